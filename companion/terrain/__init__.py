@@ -1,0 +1,1 @@
+"""City terrain: loading, OSM import, default city, cleaning, BVH collision queries."""

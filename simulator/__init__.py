@@ -1,0 +1,1 @@
+"""Skylane simulator: truth vehicles and experiment harness. May import ``companion``; never the reverse."""
