@@ -82,10 +82,13 @@ def clean_mesh(mesh: Mesh, weld_tolerance: float = WELD_TOLERANCE_M) -> tuple[Me
         raise UserError(f"weld_tolerance: must be a finite value >= 0, got {weld_tolerance}")
     v, f = mesh.vertices, mesh.faces
 
-    # 1. exact duplicates
-    uniq, inverse = np.unique(v, axis=0, return_inverse=True)
+    # 1. exact duplicates (keeping vertices in order of first appearance)
+    uniq, first_seen, inverse = np.unique(v, axis=0, return_index=True, return_inverse=True)
     n_dup_v = len(v) - len(uniq)
-    v, f = uniq, inverse.reshape(-1)[f]
+    order = np.argsort(first_seen)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    v, f = uniq[order], rank[inverse.reshape(-1)][f]
 
     # 2. weld within tolerance: union-find over close pairs so chains collapse to one vertex
     n_weld = 0

@@ -77,7 +77,7 @@ class TerrainCollider:
         _bvh.sweep_first(t.node_lo, t.node_hi, t.node_left, t.node_right, t.node_start,
                          t.node_count, t.tris, t.tri_lo, t.tri_hi, a, b, r, s, tri)
         face = np.where(tri >= 0, t.face_index[np.maximum(tri, 0)], -1)
-        return (s[0], face[0]) if single else (s, face)
+        return (float(s[0]), int(face[0])) if single else (s, face)
 
     def clearance(
         self, points: np.ndarray, max_distance: float = np.inf
@@ -109,7 +109,7 @@ class TerrainCollider:
         if np.isinf(max_distance):
             dist[tri < 0] = np.inf
         face = np.where(tri >= 0, t.face_index[np.maximum(tri, 0)], -1)
-        return (dist[0], face[0]) if single else (dist, face)
+        return (float(dist[0]), int(face[0])) if single else (dist, face)
 
     def naive_sweep_hits(self, p0: np.ndarray, p1: np.ndarray, radius) -> np.ndarray:
         """Same answer as :meth:`sweep_hits` by testing every triangle (paper's naive method)."""

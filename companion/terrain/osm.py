@@ -40,6 +40,7 @@ MIN_THICKNESS_M = 0.5
 
 _OSM_SUFFIXES = (".osm.pbf", ".pbf", ".osm", ".osm.gz", ".osm.bz2")
 _GEOJSON_SUFFIXES = (".geojson", ".json")
+_TMERC = "+proj=tmerc +lat_0={lat0!r} +lon_0={lon0!r} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m"
 _FEET_M = 0.3048
 _LENGTH_RE = re.compile(
     r"(?P<num>[+-]?(?:\d+(?:\.\d*)?|\.\d+))\s*"
@@ -111,31 +112,31 @@ def import_buildings(path: str | Path) -> ImportResult:
     """
     p = Path(path)
     if not p.is_file():
-        raise UserError(f"{p}: no such file")
+        raise UserError(f"{p}: " + ("not a file" if p.exists() else "no such file"))
     name = p.name.lower()
     if name.endswith(_GEOJSON_SUFFIXES):
         data = read_geojson(p)
         records = list(zip(data.geometries, data.properties, strict=True))
         proj, lon0, lat0 = data.proj, data.lon0, data.lat0
-        unusable, default_kind = data.unusable, "building"
-        if proj is None:
-            lon0, lat0 = _centre(shapely.total_bounds(data.geometries))
+        unusable, default_kind, box = data.unusable, "building", None
     elif name.endswith(_OSM_SUFFIXES):
         records, unusable, box = _read_osm(p)
-        lon0, lat0 = _centre(box if box is not None else shapely.total_bounds(
-            [g for g, _ in records]))
         proj, default_kind = None, None
     else:
         raise UserError(f"{p}: unsupported file type (expected one of "
                         f"{', '.join(_OSM_SUFFIXES + _GEOJSON_SUFFIXES)})")
     if not records:
-        raise UserError(f"{p}: no buildings found (no building or building:part areas)")
+        what = "polygon features" if default_kind else "building or building:part areas"
+        raise UserError(f"{p}: no buildings found (no {what})")
     if proj is None:
-        proj = f"+proj=tmerc +lat_0={lat0!r} +lon_0={lon0!r} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m"
+        if box is None:
+            box = shapely.total_bounds([g for g, _ in records])
+        lon0, lat0 = _centre(box)
+        proj = _TMERC.format(lat0=lat0, lon0=lon0)
     try:
         to_local = pyproj.Transformer.from_crs("EPSG:4326", proj, always_xy=True)
     except pyproj.exceptions.CRSError as exc:
-        raise UserError(f"{p}: local_frame is not a valid PROJ string ({exc})") from None
+        raise UserError(f"{p}: local_frame is not a valid PROJ string ({_short(exc)})") from None
     return _extrude_records(p, records, to_local, Frame(proj, lon0, lat0), unusable,
                             default_kind)
 
@@ -182,8 +183,8 @@ def _read_osm(p: Path) -> tuple[list[tuple[Any, dict[str, str]]], int, np.ndarra
     """
     keys = ("building", "building:part")
     wkb = osmium.geom.WKBFactory()
-    records: list[tuple[Any, dict[str, str]]] = []
     blobs: list[str] = []
+    tags: list[dict[str, str]] = []
     broken = 0
     try:
         processor = osmium.FileProcessor(str(p))
@@ -199,11 +200,11 @@ def _read_osm(p: Path) -> tuple[list[tuple[Any, dict[str, str]]], int, np.ndarra
             except RuntimeError:  # missing node locations (cut at the extract edge), bad rings
                 broken += 1
                 continue
-            records.append((None, dict(area.tags)))
+            tags.append(dict(area.tags))
     except Exception as exc:  # libosmium reports corrupt input as RuntimeError (sometimes others)
         raise UserError(f"{p}: not a readable OSM file ({_short(exc)})") from None
-    geoms = shapely.from_wkb(blobs) if blobs else []
-    records = [(g, tags) for g, (_, tags) in zip(geoms, records, strict=True)]
+    # one vectorised WKB decode is much faster than building shapely objects per area
+    records = list(zip(shapely.from_wkb(blobs), tags, strict=True)) if blobs else []
     box = None
     if header_box.valid():
         bl, tr = header_box.bottom_left, header_box.top_right
@@ -232,6 +233,7 @@ class _Volume:
     top: float | None  # None until the parts_max / levels / default fallbacks are applied
     levels_top: float | None
     source: str
+    replaced: bool = False  # an outline that contains parts, which stand in for it
 
 
 def _extrude_records(
@@ -259,6 +261,8 @@ def _extrude_records(
 
     outlines = [v for v in volumes if v.kind == "building"]
     parts = [v for v in volumes if v.kind == "part"]
+    for v in parts:
+        _finish_height(v, None)
     has_parts = np.zeros(len(outlines), dtype=bool)
     parts_max = np.full(len(outlines), -np.inf)
     if outlines and parts:
@@ -267,17 +271,14 @@ def _extrude_records(
         points = shapely.point_on_surface([v.geom for v in parts])
         part_idx, outline_idx = tree.query(points, predicate="within")
         has_parts[outline_idx] = True
-        for v in parts:
-            _finish_height(v, None)
-        np.maximum.at(parts_max, outline_idx, np.array([parts[i].top for i in part_idx]))
-    for v, pmax in zip(outlines, parts_max, strict=True):
+        part_tops = np.array([v.top for v in parts])
+        np.maximum.at(parts_max, outline_idx, part_tops[part_idx])
+    for v, pmax, hp in zip(outlines, parts_max, has_parts, strict=True):
         _finish_height(v, pmax if np.isfinite(pmax) else None)
-    for v in parts:
-        _finish_height(v, None)
+        v.replaced = bool(hp)
 
-    kept = [v for v, hp in zip(outlines, has_parts, strict=True) if not hp] + parts
     polys, z0, z1 = [], [], []
-    for v in kept:
+    for v in (v for v in volumes if not v.replaced):
         pieces = polygon_pieces(v.geom)
         if not pieces:
             skipped += 1
@@ -302,14 +303,7 @@ def _extrude_records(
 def _volume(props: Mapping[str, Any], geom: Any, default_kind: str | None,
             bad: Counter) -> _Volume | None:
     """Classify a feature and read its own heights; None if it is not an above-ground building."""
-    kind = props.get("kind")
-    if kind not in ("building", "part"):
-        if _yes(props.get("building:part")):
-            kind = "part"
-        elif _yes(props.get("building")):
-            kind = "building"
-        else:
-            kind = default_kind
+    kind = _kind(props, default_kind)
     if kind is None or geom is None or _underground(props):
         return None
 
@@ -317,19 +311,20 @@ def _volume(props: Mapping[str, Any], geom: Any, default_kind: str | None,
     if levels is None:
         levels = _tag(props, "levels", bad, _parse_count)
     levels_top = levels * LEVEL_HEIGHT_M if levels is not None else None
-    if isinstance(props.get("height_m"), int | float) and math.isfinite(props["height_m"]):
-        top, source = float(props["height_m"]), "height_m"
-        bottom = _tag(props, "min_height_m", bad, parse_length)
+    top = _tag(props, "height_m", bad, parse_length)
+    if top is not None:  # a precomputed height (Skylane GeoJSON) wins over raw tags
+        source, bottom = "height_m", _tag(props, "min_height_m", bad, parse_length)
     else:
         top = _tag(props, "height", bad, parse_length)
-        if top is not None and top < 0:
-            bad["height"] += 1
-            top = None
-        source = "height" if top is not None else ""
-        bottom = _tag(props, "min_height", bad, parse_length)
+        source, bottom = "height", _tag(props, "min_height", bad, parse_length)
         if bottom is None:
             min_level = _tag(props, "building:min_level", bad, _parse_count)
             bottom = min_level * LEVEL_HEIGHT_M if min_level is not None else None
+    if top is not None and top < 0:  # parseable but meaningless: fall back like garbage
+        bad["height"] += 1
+        top = None
+    if top is None:
+        source = ""
     return _Volume(kind, geom, max(bottom or 0.0, 0.0), top, levels_top, source)
 
 
@@ -364,8 +359,20 @@ def _parse_count(value: Any) -> float | None:
         value = value.split(";", 1)[0].strip()
         if not re.fullmatch(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)", value):
             return None
-    number = parse_length(value)
-    return number if number is not None and number >= -10 else None
+    return parse_length(value)
+
+
+def _kind(props: Mapping[str, Any], default_kind: str | None) -> str | None:
+    """"part", "building" or None (not a building). ``kind`` is the Skylane GeoJSON property;
+    OSM tags decide otherwise, a part tag winning (``building=yes`` + ``building:part=yes``
+    is a part). A feature with no building tag at all is ``default_kind``."""
+    if props.get("kind") in ("building", "part"):
+        return props["kind"]
+    if _yes(props.get("building:part")):
+        return "part"
+    if props.get("building") is None:
+        return default_kind
+    return "building" if _yes(props["building"]) else None
 
 
 def _yes(value: Any) -> bool:

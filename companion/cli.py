@@ -1,0 +1,214 @@
+"""The ``skylane`` command line: parse -> config -> call a library function -> print.
+
+Every subcommand is a thin shell. User errors (:class:`~companion.errors.UserError`, bad flags)
+print one line on stderr and exit 2. Commands from other packages (the simulator) join through
+the ``skylane.commands`` entry-point group, so ``companion`` never imports ``simulator``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from importlib.metadata import entry_points
+from pathlib import Path
+
+from companion.errors import UserError
+
+EXIT_USER_ERROR = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error as one line (and exit 2), like every other error."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UserError(f"{self.prog}: {message}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full ``skylane`` parser, including entry-point commands."""
+    parser = _Parser(prog="skylane", description="Autonomous navigation for UAV fleets in cities.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_terrain(sub)
+    _add_bench(sub)
+    _add_demo(sub)
+    for ep in entry_points(group="skylane.commands"):
+        ep.load()(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``skylane``; returns the process exit code."""
+    try:
+        args = build_parser().parse_args(argv)
+        handler: Callable[[argparse.Namespace], int | None] = args.handler
+        return int(handler(args) or 0)
+    except UserError as exc:
+        print(f"skylane: error: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("skylane: interrupted", file=sys.stderr)
+        return 130
+
+
+def emit(result: dict, as_json: bool, lines: Sequence[str] = ()) -> None:
+    """Print human lines, then (with ``--json``) one JSON object as the last line of stdout."""
+    for line in lines:
+        print(line)
+    if as_json:
+        print(json.dumps(result, sort_keys=False))
+
+
+def add_json_flag(p: argparse.ArgumentParser) -> None:
+    """The ``--json`` flag every inspecting/benchmarking command has."""
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+
+
+def add_terrain_flag(p: argparse.ArgumentParser, positional: bool = False) -> None:
+    """``--terrain PATH`` (or positional PATH) and ``--seed`` for the default city."""
+    helptext = "mesh (PLY/OBJ/STL/GLB), OSM (.osm.pbf/.osm) or GeoJSON; default: generated city"
+    if positional:
+        p.add_argument("terrain", nargs="?", type=Path, default=None, help=helptext)
+    else:
+        p.add_argument("--terrain", type=Path, default=None, help=helptext)
+    p.add_argument("--seed", type=int, default=0, help="seed of the default city (default 0)")
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer > 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
+    return value
+
+
+# -- terrain -------------------------------------------------------------------------------------
+
+
+def _add_terrain(sub) -> None:
+    terrain = sub.add_parser("terrain", help="generate, import and inspect city terrain")
+    tsub = terrain.add_subparsers(dest="terrain_command", required=True, parser_class=_Parser)
+
+    gen = tsub.add_parser("generate", help="write the procedural default city as PLY")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("-o", "--output", type=Path, required=True)
+    add_json_flag(gen)
+    gen.set_defaults(handler=_terrain_generate)
+
+    imp = tsub.add_parser("import", help="extrude OSM buildings (.osm.pbf/.osm/.geojson) to PLY")
+    imp.add_argument("input", type=Path)
+    imp.add_argument("-o", "--output", type=Path, required=True)
+    add_json_flag(imp)
+    imp.set_defaults(handler=_terrain_import)
+
+    info = tsub.add_parser("info", help="load, clean and index a terrain; report what was found")
+    add_terrain_flag(info, positional=True)
+    info.add_argument("--weld-tolerance", type=float, default=None, help="metres (default 1e-3)")
+    add_json_flag(info)
+    info.set_defaults(handler=_terrain_info)
+
+
+def _terrain_generate(args: argparse.Namespace) -> None:
+    from companion.terrain.citygen import CityConfig, generate_city
+    from companion.terrain.io import save_ply
+
+    city = generate_city(CityConfig(seed=args.seed))
+    save_ply(args.output, city.mesh)
+    result = {"output": str(args.output), "buildings": city.buildings,
+              "vertices": len(city.mesh.vertices), "faces": len(city.mesh.faces),
+              "injected_defects": city.injected}
+    emit(result, args.json, [f"wrote {args.output}: {city.buildings} buildings, "
+                             f"{len(city.mesh.faces)} triangles (seed {args.seed})"])
+
+
+def _terrain_import(args: argparse.Namespace) -> None:
+    from companion.terrain.io import save_ply
+    from companion.terrain.osm import import_buildings
+
+    imported = import_buildings(args.input)
+    save_ply(args.output, imported.mesh)
+    result = {"output": str(args.output), "volumes": imported.volumes,
+              "vertices": len(imported.mesh.vertices), "faces": len(imported.mesh.faces),
+              "frame": imported.mesh.frame.proj}
+    emit(result, args.json, [f"wrote {args.output}: {imported.volumes} building volumes, "
+                             f"{len(imported.mesh.faces)} triangles",
+                             "data © OpenStreetMap contributors (ODbL)"])
+
+
+def _terrain_info(args: argparse.Namespace) -> None:
+    from companion.terrain.clean import WELD_TOLERANCE_M
+    from companion.terrain.terrain import load_terrain
+
+    tol = WELD_TOLERANCE_M if args.weld_tolerance is None else args.weld_tolerance
+    terrain = load_terrain(args.terrain, seed=args.seed, weld_tolerance=tol)
+    info = terrain.info()
+    clean = ", ".join(f"{k}={v}" for k, v in info["cleaning"].items())
+    emit(info, args.json, [
+        f"{info['source']}: {info['vertices']} vertices, {info['faces']} faces, "
+        f"{info['groups']} groups, {info['bvh_nodes']} BVH nodes",
+        f"bounds {info['bounds']}",
+        f"cleaning: {clean}",
+    ])
+
+
+# -- bench ---------------------------------------------------------------------------------------
+
+
+def _add_bench(sub) -> None:
+    bench = sub.add_parser("bench", help="benchmarks (JSON on the last line with --json)")
+    bsub = bench.add_subparsers(dest="bench_command", required=True, parser_class=_Parser)
+    col = bsub.add_parser("collision", help="moving-sphere vs terrain query throughput")
+    add_terrain_flag(col)
+    col.add_argument("--queries", type=positive_int, default=1_000_000)
+    col.add_argument("--bruteforce", type=positive_int, default=2_000,
+                     help="queries checked against the brute-force reference")
+    add_json_flag(col)
+    col.set_defaults(handler=_bench_collision)
+
+
+def _bench_collision(args: argparse.Namespace) -> int:
+    from companion.terrain.terrain import load_terrain
+
+    terrain = load_terrain(args.terrain, seed=args.seed)
+    return _run_collision_bench(terrain, args.queries, args.seed, args.bruteforce, args.json)
+
+
+def _run_collision_bench(terrain, queries: int, seed: int, brute: int, as_json: bool) -> int:
+    from companion.bench import collision_benchmark
+
+    result = collision_benchmark(terrain, queries=queries, seed=seed, brute_samples=brute)
+    emit(result, as_json, [
+        f"{result['queries']} queries on {result['faces']} triangles: "
+        f"{result['queries_per_s']:,} /s (BVH), {result['fcl_queries_per_s']:,} /s (python-fcl), "
+        f"{result['naive_queries_per_s']:,} /s (naive)",
+        f"exactness: {result['misses_vs_bruteforce']} misses, "
+        f"{result['false_hits_vs_bruteforce']} false hits in {result['bruteforce_checked']} "
+        "brute-force checks",
+    ])
+    exact = result["misses_vs_bruteforce"] == 0 and result["false_hits_vs_bruteforce"] == 0
+    return 0 if exact else 1
+
+
+# -- demo ----------------------------------------------------------------------------------------
+
+
+def _add_demo(sub) -> None:
+    demo = sub.add_parser("demo", help="the main job on the default city (terrain demo for now)")
+    add_terrain_flag(demo)
+    add_json_flag(demo)
+    demo.set_defaults(handler=_demo)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from companion.terrain.terrain import load_terrain
+
+    terrain = load_terrain(args.terrain, seed=args.seed)
+    info = terrain.info()
+    print(f"terrain: {info['source']}: {info['faces']} triangles in {info['groups']} groups, "
+          f"BVH of {info['bvh_nodes']} nodes")
+    print("cleaning: " + ", ".join(f"{k}={v}" for k, v in info["cleaning"].items()))
+    return _run_collision_bench(terrain, 200_000, args.seed, 500, args.json)

@@ -1,0 +1,38 @@
+"""Shared fixtures: the real Manhattan data (read from ../shared/data) and the default city."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+MANHATTAN_PLY = SHARED_DATA / "manhattan_midtown_lod1.ply"
+
+
+def shared_file(name: str) -> Path:
+    """Path of a shared data file; skip (or fail in CI, where it must exist) when absent."""
+    path = SHARED_DATA / name
+    if not path.is_file():
+        if os.environ.get("SKYLANE_REQUIRE_SHARED") == "1":
+            pytest.fail(f"shared data missing: {path}")
+        pytest.skip(f"shared data not available: {path}")
+    return path
+
+
+@pytest.fixture(scope="session")
+def manhattan():
+    """The real Midtown Manhattan terrain, cleaned and indexed (session-wide, built once)."""
+    from companion.terrain.terrain import load_terrain
+
+    return load_terrain(shared_file(MANHATTAN_PLY.name))
+
+
+@pytest.fixture(scope="session")
+def default_city():
+    """The embedded default city (seed 0), cleaned and indexed."""
+    from companion.terrain.terrain import load_terrain
+
+    return load_terrain(None, seed=0)
