@@ -212,3 +212,7 @@ def _demo(args: argparse.Namespace) -> int:
           f"BVH of {info['bvh_nodes']} nodes")
     print("cleaning: " + ", ".join(f"{k}={v}" for k, v in info["cleaning"].items()))
     return _run_collision_bench(terrain, 200_000, args.seed, 500, args.json)
+
+
+if __name__ == "__main__":  # pragma: no cover - exercised through subprocess tests
+    sys.exit(main())

@@ -1,1 +1,4 @@
-"""Skylane simulator: truth vehicles and experiment harness. May import ``companion``; never the reverse."""
+"""Skylane simulator: truth vehicles and experiment harness.
+
+May import ``companion``; ``companion`` never imports this package.
+"""

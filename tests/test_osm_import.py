@@ -188,10 +188,11 @@ def test_geojson_height_fallbacks(tmp_path: Path) -> None:
         (box(60, 0, 70, 10), {"building": "yes"}),  # outline without height ...
         (box(60, 0, 65, 10), {"building:part": "yes", "height": 25}),  # ... gets its parts' max
         (box(80, 0, 90, 10), {"location": "underground", "height": "5"}),
+        (box(90, 0, 95, 10), {"building": "no", "height": "5"}),
         (box(100, 0, 110, 10), {"min_height": "-3", "height": "6"}),  # floor clamped to 0
     ]
     res = import_buildings(write_geojson(tmp_path / "user.geojson", feats, frame=False))
-    assert res.bad_tags == 1 and res.skipped == 1 and res.replaced == 1
+    assert res.bad_tags == 1 and res.skipped == 2 and res.replaced == 1
     assert res.height_sources == {"default": 2, "height": 3, "parts_max": 1}
     assert mesh_volume(res) == pytest.approx(100 * (10 + 10 + 30 + 6) + 50 * 25, rel=1e-4)
     # no local_frame: the origin is the centre of the data, rounded to 1e-6 deg

@@ -363,9 +363,12 @@ def _parse_count(value: Any) -> float | None:
 
 
 def _kind(props: Mapping[str, Any], default_kind: str | None) -> str | None:
-    """"part", "building" or None (not a building). ``kind`` is the Skylane GeoJSON property;
-    OSM tags decide otherwise, a part tag winning (``building=yes`` + ``building:part=yes``
-    is a part). A feature with no building tag at all is ``default_kind``."""
+    """Classify a feature as ``"part"``, ``"building"`` or None (not a building).
+
+    ``kind`` is the Skylane GeoJSON property; otherwise OSM tags decide, a part tag winning
+    (``building=yes`` + ``building:part=yes`` is a part, as in the reference data). A feature
+    with no building tag at all is ``default_kind``.
+    """
     if props.get("kind") in ("building", "part"):
         return props["kind"]
     if _yes(props.get("building:part")):
