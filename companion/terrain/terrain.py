@@ -13,7 +13,7 @@ from companion.terrain.collision import TerrainCollider
 from companion.terrain.mesh import Mesh
 
 #: Inputs that are building footprints (extruded on load) rather than meshes.
-OSM_SUFFIXES = (".pbf", ".osm", ".geojson", ".json")
+OSM_SUFFIXES = (".pbf", ".osm", ".osm.gz", ".osm.bz2", ".geojson", ".json")
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,7 @@ def load_raw_mesh(path: str | os.PathLike | None = None, *, seed: int = 0) -> Me
         from companion.terrain.citygen import CityConfig, generate_city
 
         return generate_city(CityConfig(seed=seed)).mesh
-    if Path(path).suffix.lower() in OSM_SUFFIXES:
+    if Path(path).name.lower().endswith(OSM_SUFFIXES):
         from companion.terrain.osm import import_buildings
 
         return import_buildings(path).mesh
