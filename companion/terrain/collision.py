@@ -36,7 +36,9 @@ class TerrainCollider:
 
     # -- queries ---------------------------------------------------------------------------
 
-    def sweep_hits(self, p0: np.ndarray, p1: np.ndarray, radius: float | np.ndarray) -> np.ndarray:
+    def sweep_hits(
+        self, p0: np.ndarray, p1: np.ndarray, radius: float | np.ndarray, *, check: bool = True
+    ) -> np.ndarray:
         """Does each moving sphere touch the terrain?
 
         Parameters
@@ -45,12 +47,18 @@ class TerrainCollider:
             Sphere centre at the start and end of the motion [m].
         radius : float or (N,) float
             Exclusion radius [m], >= 0.
+        check : bool
+            Validate inputs (shapes, finiteness, radius >= 0). Inner loops that own their
+            arrays ((N, 3) float64 C-contiguous, (N,) radius) pass False to skip the cost.
 
         Returns
         -------
         (N,) bool, or bool for a single query
         """
-        a, b, r, single = _check_sweep(p0, p1, radius)
+        if check:
+            a, b, r, single = _check_sweep(p0, p1, radius)
+        else:
+            a, b, r, single = p0, p1, radius, False
         out = np.empty(len(a), dtype=np.bool_)
         t = self.bvh
         _bvh.sweep_any(t.node_lo, t.node_hi, t.node_left, t.node_right, t.node_start,

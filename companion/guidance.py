@@ -1,0 +1,152 @@
+"""Route following: cross-track (eq 9) and altitude (eq 10) controllers with leg switching.
+
+Conventions as in :mod:`companion.model`. For a leg from waypoint a to b with unit direction u
+(x/y plane), the cross-track error n is the signed distance to the right of the leg [m] and
+n' = v cos(gamma) (sin psi, cos psi) . right(u). The paper's laws are
+
+    phi_ref   = -K_n n - K_n' n'                      (eq 9)
+    gamma_ref =  K_h h_e - K_h' h'   with h_e = h_ref - z  (eq 10; the damping acts on the
+                                                       climb rate h' = v sin(gamma))
+
+Beyond the paper, the n term is saturated so the intercept angle to a distant leg is at most
+``INTERCEPT_DEG`` (the linear law alone makes a far-off vehicle orbit at full bank), and legs are
+switched early by the turn-anticipation distance R tan(dpsi / 2) with R = v^2 / (g tan phi_max).
+
+Gain design (linearised, speed-independent for the lateral loop since n'' = g phi):
+lateral  tau_phi s^3 + s^2 + g K_n' s + g K_n = tau_phi (s + p)(s^2 + 2 zeta w s + w^2);
+vertical tau_gamma h_e'' + (1 + v K_h') h_e' + v K_h h_e = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from companion.model import GAMMA, PHI, PHI_MAX, PSI, TAU_GAMMA, TAU_PHI, V, X, Y, Z, G
+from companion.model import clamp_refs as _clamp
+
+INTERCEPT_DEG = 45.0
+LATERAL_ZETA = 0.7
+VERTICAL_ZETA = 1.0
+# gains columns
+K_N, K_NDOT, K_H, K_HDOT, N_LIMIT = range(5)
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Per-vehicle controller gains, ``(N, 5)``: K_n [rad/m], K_n' [rad s/m], K_h [rad/m],
+    K_h' [rad s/m], n_limit [m] (cross-track saturation that caps the intercept angle)."""
+
+    array: np.ndarray
+
+
+def design_gains(params: np.ndarray, cruise_speed: np.ndarray) -> Gains:
+    """Gains for a balanced response (see module docstring for the pole placement).
+
+    Parameters
+    ----------
+    params : (N, 8) float64
+        Model parameters (:class:`companion.model.ModelParams` array).
+    cruise_speed : (N,) float64
+        Speed the altitude loop is designed at [m/s].
+    """
+    tau_phi, tau_gamma = params[:, TAU_PHI], params[:, TAU_GAMMA]
+    v = np.asarray(cruise_speed, dtype=np.float64)
+    w = np.minimum(0.25 / tau_phi, 0.8)  # lateral bandwidth [rad/s], well inside the roll lag
+    p = 1.0 / tau_phi - 2 * LATERAL_ZETA * w
+    k_ndot = tau_phi * (w**2 + 2 * LATERAL_ZETA * w * p) / G
+    k_n = tau_phi * p * w**2 / G
+    wh = np.minimum(1.0 / (2.0 * tau_gamma), 1.0)  # vertical bandwidth [rad/s]
+    k_h = wh**2 * tau_gamma / v
+    k_hdot = np.maximum(0.0, (2 * VERTICAL_ZETA * wh * tau_gamma - 1.0) / v)
+    n_limit = k_ndot * v * np.sin(np.deg2rad(INTERCEPT_DEG)) / k_n
+    return Gains(np.ascontiguousarray(np.column_stack([k_n, k_ndot, k_h, k_hdot, n_limit])))
+
+
+@njit(cache=True)
+def follow_routes(state, waypoints, n_waypoints, leg, alt_ref, speed_ref, gains, params,
+                  accept_radius):
+    """References that fly each vehicle along its route; advances legs.
+
+    Parameters
+    ----------
+    state : (N, 7) float64
+        Vehicle states (as the autonomy sees them).
+    waypoints : (N, W, 3) float64
+        Routes [m]; row i uses waypoints[i, :n_waypoints[i]] (z ignored: altitude is alt_ref).
+    n_waypoints : (N,) int64
+        Waypoints per route (>= 2).
+    leg : (N,) int64
+        Current leg (from waypoint leg to leg+1).
+    alt_ref, speed_ref : (N,) float64
+        Reference altitude [m] and speed [m/s].
+    gains : (N, 5) float64
+    params : (N, 8) float64
+    accept_radius : (N,) float64
+        Distance before the final waypoint at which the route counts as flown [m].
+
+    Returns
+    -------
+    refs : (N, 3) float64 (saturated to the vehicle limits)
+    new_leg : (N,) int64
+    arrived : (N,) bool
+    cross_track : (N,) float64 signed cross-track error n [m] on the (new) leg
+    """
+    n = state.shape[0]
+    refs = np.empty((n, 3))
+    new_leg = leg.copy()
+    arrived = np.zeros(n, dtype=np.bool_)
+    xtrack = np.empty(n)
+    for i in range(n):
+        s = state[i]
+        v = s[V]
+        k = new_leg[i]
+        last = n_waypoints[i] - 2
+        # leg switching (loop: a short leg can be consumed within one step)
+        while True:
+            ax, ay = waypoints[i, k, 0], waypoints[i, k, 1]
+            bx, by = waypoints[i, k + 1, 0], waypoints[i, k + 1, 1]
+            lx, ly = bx - ax, by - ay
+            length = np.hypot(lx, ly)
+            ux, uy = (lx / length, ly / length) if length > 0 else (np.sin(s[PSI]), np.cos(s[PSI]))
+            along = (s[X] - ax) * ux + (s[Y] - ay) * uy
+            remaining = length - along
+            if k >= last:
+                if remaining <= accept_radius[i]:
+                    arrived[i] = True
+                break
+            cx, cy = waypoints[i, k + 2, 0] - bx, waypoints[i, k + 2, 1] - by
+            turn = abs(np.arctan2(ux * cy - uy * cx, ux * cx + uy * cy))
+            radius = v * v / (G * np.tan(params[i, PHI_MAX]))
+            anticipate = min(radius * np.tan(0.5 * min(turn, 2.8)), 0.5 * length)
+            if remaining <= anticipate:
+                k += 1
+            else:
+                break
+        new_leg[i] = k
+        # cross-track error (positive right of the leg) and its rate
+        rx, ry = uy, -ux
+        e = (s[X] - ax) * rx + (s[Y] - ay) * ry
+        cg = np.cos(s[GAMMA])
+        edot = v * cg * (np.sin(s[PSI]) * rx + np.cos(s[PSI]) * ry)
+        lim = gains[i, N_LIMIT]
+        e_sat = min(max(e, -lim), lim)
+        refs[i, 1] = -gains[i, K_N] * e_sat - gains[i, K_NDOT] * edot
+        xtrack[i] = e
+        # altitude
+        h_err = alt_ref[i] - s[Z]
+        climb = v * np.sin(s[GAMMA])
+        refs[i, 0] = gains[i, K_H] * h_err - gains[i, K_HDOT] * climb
+        refs[i, 2] = speed_ref[i]
+    return _clamp(refs, params), new_leg, arrived, xtrack
+
+
+def initial_heading(waypoints: np.ndarray) -> np.ndarray:
+    """(N,) compass heading [rad] of each route's first leg; waypoints (N, W, 3)."""
+    d = waypoints[:, 1, :2] - waypoints[:, 0, :2]
+    return np.arctan2(d[:, 0], d[:, 1])
+
+
+__all__ = ["Gains", "design_gains", "follow_routes", "initial_heading", "PHI", "TAU_PHI"]

@@ -1,0 +1,163 @@
+"""The UAV model of paper section 2.3: a 7-state kinematic point mass with first-order lags.
+
+Pure functions over a fleet in struct-of-arrays form, compiled with numba (one scalar loop over
+vehicles, so a fleet of N gives bit-for-bit the same numbers as N single-vehicle runs).
+
+Frame and signs (one convention for the whole project): positions in local ENU — x east [m],
+y north [m], z up [m]; heading psi is the compass heading, clockwise from north [rad]; flight-path
+angle gamma is positive climbing [rad]; bank phi is positive right wing down [rad]. With these,
+the paper's NED equations (2)-(5) read
+
+    x' = v cos(gamma) sin(psi),  y' = v cos(gamma) cos(psi),  z' = v sin(gamma),
+    psi' = g tan(phi) / v,
+
+i.e. (x_N, y_E, z_D) of the paper = (y, x, -z) here; NED appears only at the MAVLink edge.
+
+State array ``(N, 7)``: columns X, Y, Z [m], PSI, GAMMA, PHI [rad], V [m/s].
+Reference array ``(N, 3)``: columns GAMMA_REF, PHI_REF [rad], V_REF [m/s].
+Parameter array ``(N, 8)``: see :class:`ModelParams`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from companion.vehicles import VehicleClass
+
+G = 9.80665  # standard gravity [m/s^2]
+X, Y, Z, PSI, GAMMA, PHI, V = range(7)
+GAMMA_REF, PHI_REF, V_REF = range(3)
+# parameter columns
+TAU_GAMMA, TAU_PHI, TAU_V, V_MIN, V_MAX, PHI_MAX, GAMMA_MIN, GAMMA_MAX = range(8)
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Per-vehicle model parameters as one ``(N, 8)`` float64 array.
+
+    Columns: tau_gamma, tau_phi, tau_v [s]; v_min, v_max [m/s]; phi_max, gamma_min,
+    gamma_max [rad].
+    """
+
+    array: np.ndarray
+
+    @classmethod
+    def from_classes(cls, classes: Sequence[VehicleClass]) -> ModelParams:
+        """Stack vehicle classes (one per vehicle) into a parameter array."""
+        rows = [[c.tau_gamma, c.tau_phi, c.tau_v, c.v_min, c.v_max, c.phi_max, c.gamma_min,
+                 c.gamma_max] for c in classes]
+        return cls(np.ascontiguousarray(np.array(rows, dtype=np.float64).reshape(-1, 8)))
+
+    def scaled(self, tau_factor: np.ndarray) -> ModelParams:
+        """Copy with the three time constants multiplied by ``tau_factor`` ((N,) or (N, 3))."""
+        out = self.array.copy()
+        out[:, :3] *= np.asarray(tau_factor, dtype=np.float64).reshape(len(out), -1)
+        return ModelParams(out)
+
+    def __len__(self) -> int:
+        return len(self.array)
+
+
+@njit(cache=True)
+def _deriv(s, ref, p, out):
+    """Time derivative of one vehicle's state (eqs 2-8 in the ENU/compass convention)."""
+    v = s[V]
+    cg = np.cos(s[GAMMA])
+    out[X] = v * cg * np.sin(s[PSI])
+    out[Y] = v * cg * np.cos(s[PSI])
+    out[Z] = v * np.sin(s[GAMMA])
+    out[PSI] = G * np.tan(s[PHI]) / v
+    out[GAMMA] = (ref[GAMMA_REF] - s[GAMMA]) / p[TAU_GAMMA]
+    out[PHI] = (ref[PHI_REF] - s[PHI]) / p[TAU_PHI]
+    out[V] = (ref[V_REF] - s[V]) / p[TAU_V]
+
+
+@njit(cache=True)
+def derivatives(state: np.ndarray, refs: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """State derivatives of a fleet.
+
+    Parameters
+    ----------
+    state : (N, 7) float64
+    refs : (N, 3) float64
+    params : (N, 8) float64
+
+    Returns
+    -------
+    (N, 7) float64 time derivatives (units of the state per second).
+    """
+    out = np.empty_like(state)
+    for i in range(state.shape[0]):
+        _deriv(state[i], refs[i], params[i], out[i])
+    return out
+
+
+@njit(cache=True)
+def _rk4_one(s, ref, p, dt, out, scratch):
+    k1, k2, k3, k4, tmp = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+    _deriv(s, ref, p, k1)
+    for j in range(7):
+        tmp[j] = s[j] + 0.5 * dt * k1[j]
+    _deriv(tmp, ref, p, k2)
+    for j in range(7):
+        tmp[j] = s[j] + 0.5 * dt * k2[j]
+    _deriv(tmp, ref, p, k3)
+    for j in range(7):
+        tmp[j] = s[j] + dt * k3[j]
+    _deriv(tmp, ref, p, k4)
+    for j in range(7):
+        out[j] = s[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    out[PSI] = (out[PSI] + np.pi) % (2.0 * np.pi) - np.pi
+    # the lag cannot cross v_ref, and v_ref >= v_min > 0; guard against round-off only
+    out[V] = max(out[V], 1e-3)
+
+
+@njit(cache=True)
+def step(state: np.ndarray, refs: np.ndarray, params: np.ndarray, dt: float) -> np.ndarray:
+    """Advance a fleet by ``dt`` seconds with classical RK4, references held over the step.
+
+    Parameters
+    ----------
+    state : (N, 7) float64
+    refs : (N, 3) float64
+        Commanded gamma [rad], phi [rad], v [m/s]; the caller keeps them within limits
+        (see :func:`clamp_refs`).
+    params : (N, 8) float64
+    dt : float
+        Step [s].
+
+    Returns
+    -------
+    (N, 7) float64 new state (heading wrapped to [-pi, pi)).
+    """
+    out = np.empty_like(state)
+    scratch = np.empty((5, 7))  # stage derivatives, reused across vehicles
+    for i in range(state.shape[0]):
+        _rk4_one(state[i], refs[i], params[i], dt, out[i], scratch)
+    return out
+
+
+@njit(cache=True)
+def clamp_refs(refs: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """Saturate references to each vehicle's limits; (N, 3) in, (N, 3) out."""
+    out = np.empty_like(refs)
+    for i in range(refs.shape[0]):
+        p = params[i]
+        out[i, GAMMA_REF] = min(max(refs[i, GAMMA_REF], p[GAMMA_MIN]), p[GAMMA_MAX])
+        out[i, PHI_REF] = min(max(refs[i, PHI_REF], -p[PHI_MAX]), p[PHI_MAX])
+        out[i, V_REF] = min(max(refs[i, V_REF], p[V_MIN]), p[V_MAX])
+    return out
+
+
+def initial_state(start: np.ndarray, heading: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """(N, 7) state in level, wings-level flight at ``start`` (N, 3) [m], heading [rad], speed."""
+    n = len(start)
+    s = np.zeros((n, 7))
+    s[:, :3] = start
+    s[:, PSI] = heading
+    s[:, V] = speed
+    return s
