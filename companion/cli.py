@@ -31,10 +31,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="skylane", description="Autonomous navigation for UAV fleets in cities.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_terrain(sub)
-    _add_bench(sub)
+    groups = {"root": sub, "bench": _add_bench(sub)}
     _add_demo(sub)
+    # plug-ins get the command groups: {"root": top-level subparsers, "bench": bench subparsers}
     for ep in entry_points(group="skylane.commands"):
-        ep.load()(sub)
+        ep.load()(groups)
     return parser
 
 
@@ -158,7 +159,7 @@ def _terrain_info(args: argparse.Namespace) -> None:
 # -- bench ---------------------------------------------------------------------------------------
 
 
-def _add_bench(sub) -> None:
+def _add_bench(sub):
     bench = sub.add_parser("bench", help="benchmarks (JSON on the last line with --json)")
     bsub = bench.add_subparsers(dest="bench_command", required=True, parser_class=_Parser)
     col = bsub.add_parser("collision", help="moving-sphere vs terrain query throughput")
@@ -168,6 +169,7 @@ def _add_bench(sub) -> None:
                      help="queries checked against the brute-force reference")
     add_json_flag(col)
     col.set_defaults(handler=_bench_collision)
+    return bsub
 
 
 def _bench_collision(args: argparse.Namespace) -> int:

@@ -2,11 +2,11 @@
 
 Conventions as in :mod:`companion.model`. For a leg from waypoint a to b with unit direction u
 (x/y plane), the cross-track error n is the signed distance to the right of the leg [m] and
-n' = v cos(gamma) (sin psi, cos psi) . right(u). The paper's laws are
+n' = (ground velocity) . right(u). The paper's laws are
 
     phi_ref   = -K_n n - K_n' n'                      (eq 9)
     gamma_ref =  K_h h_e - K_h' h'   with h_e = h_ref - z  (eq 10; the damping acts on the
-                                                       climb rate h' = v sin(gamma))
+                                                       climb rate h', the vertical velocity)
 
 Beyond the paper, the n term is saturated so the intercept angle to a distant leg is at most
 ``INTERCEPT_DEG`` (the linear law alone makes a far-off vehicle orbit at full bank), and legs are
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from companion.model import GAMMA, PHI, PHI_MAX, PSI, TAU_GAMMA, TAU_PHI, V, X, Y, Z, G
+from companion.model import PHI_MAX, PSI, TAU_GAMMA, TAU_PHI, G, V, X, Y, Z
 from companion.model import clamp_refs as _clamp
 
 INTERCEPT_DEG = 45.0
@@ -66,7 +66,7 @@ def design_gains(params: np.ndarray, cruise_speed: np.ndarray) -> Gains:
 
 
 @njit(cache=True)
-def follow_routes(state, waypoints, n_waypoints, leg, alt_ref, speed_ref, gains, params,
+def follow_routes(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_ref, gains, params,
                   accept_radius):
     """References that fly each vehicle along its route; advances legs.
 
@@ -74,6 +74,10 @@ def follow_routes(state, waypoints, n_waypoints, leg, alt_ref, speed_ref, gains,
     ----------
     state : (N, 7) float64
         Vehicle states (as the autonomy sees them).
+    velocity : (N, 3) float64
+        Ground velocity in ENU [m/s] as measured (GNSS); n' and h' use it, so a steady wind
+        leaves no cross-track offset (the air-relative rate would settle at n = K_n'/K_n w).
+        Without wind this equals :func:`companion.model.velocity` of the state.
     waypoints : (N, W, 3) float64
         Routes [m]; row i uses waypoints[i, :n_waypoints[i]] (z ignored: altitude is alt_ref).
     n_waypoints : (N,) int64
@@ -129,15 +133,14 @@ def follow_routes(state, waypoints, n_waypoints, leg, alt_ref, speed_ref, gains,
         # cross-track error (positive right of the leg) and its rate
         rx, ry = uy, -ux
         e = (s[X] - ax) * rx + (s[Y] - ay) * ry
-        cg = np.cos(s[GAMMA])
-        edot = v * cg * (np.sin(s[PSI]) * rx + np.cos(s[PSI]) * ry)
+        edot = velocity[i, 0] * rx + velocity[i, 1] * ry
         lim = gains[i, N_LIMIT]
         e_sat = min(max(e, -lim), lim)
         refs[i, 1] = -gains[i, K_N] * e_sat - gains[i, K_NDOT] * edot
         xtrack[i] = e
         # altitude
         h_err = alt_ref[i] - s[Z]
-        climb = v * np.sin(s[GAMMA])
+        climb = velocity[i, 2]
         refs[i, 0] = gains[i, K_H] * h_err - gains[i, K_HDOT] * climb
         refs[i, 2] = speed_ref[i]
     return _clamp(refs, params), new_leg, arrived, xtrack
@@ -149,4 +152,3 @@ def initial_heading(waypoints: np.ndarray) -> np.ndarray:
     return np.arctan2(d[:, 0], d[:, 1])
 
 
-__all__ = ["Gains", "design_gains", "follow_routes", "initial_heading", "PHI", "TAU_PHI"]

@@ -153,6 +153,19 @@ def clamp_refs(refs: np.ndarray, params: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def velocity(state: np.ndarray) -> np.ndarray:
+    """(N, 3) air-relative velocity in ENU [m/s] of (N, 7) states (eqs 2-4)."""
+    out = np.empty((state.shape[0], 3))
+    for i in range(state.shape[0]):
+        s = state[i]
+        cg = np.cos(s[GAMMA])
+        out[i, 0] = s[V] * cg * np.sin(s[PSI])
+        out[i, 1] = s[V] * cg * np.cos(s[PSI])
+        out[i, 2] = s[V] * np.sin(s[GAMMA])
+    return out
+
+
 def initial_state(start: np.ndarray, heading: np.ndarray, speed: np.ndarray) -> np.ndarray:
     """(N, 7) state in level, wings-level flight at ``start`` (N, 3) [m], heading [rad], speed."""
     n = len(start)

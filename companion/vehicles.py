@@ -1,4 +1,4 @@
-"""Vehicle classes: time constants and limits of the kinematic model, from ``data/vehicles.yaml``."""
+"""Vehicle classes: time constants and limits of the kinematic model (data/vehicles.yaml)."""
 
 from __future__ import annotations
 

@@ -138,6 +138,7 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig) -> SimR
     collider = terrain.collider if terrain is not None else None
     steps = 0
     t = 0.0
+    wind_now = dist.wind(0.0)  # (N, 3) wind over the coming step [m/s]
     wall0 = time.perf_counter()
     while t < t_max - 1e-9:
         active = (routes.departure <= t) & ~arrived & ~crashed
@@ -151,14 +152,15 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig) -> SimR
         sel = slice(None) if len(idx) == n else idx
         observed = state[sel].copy()
         observed[:, :3] = dist.observe(observed[:, :3])
+        ground_vel = dist.observe_velocity(model.velocity(state[sel]) + wind_now[sel])
         refs, new_leg, done, _ = guidance.follow_routes(
-            observed, routes.waypoints[sel], routes.n_waypoints[sel], leg[sel],
+            observed, ground_vel, routes.waypoints[sel], routes.n_waypoints[sel], leg[sel],
             routes.altitude[sel], routes.cruise_speed[sel], gains[sel], routes.params[sel],
             accept[sel])
         leg[sel] = new_leg
-        wind = dist.wind(config.dt)[sel]
         new = model.step(state[sel], refs, truth_params[sel], config.dt)
-        new[:, :3] += wind * config.dt
+        new[:, :3] += wind_now[sel] * config.dt  # the air mass drifts the vehicle
+        wind_now = dist.wind(config.dt)
         t += config.dt
         steps += 1
         if collider is not None:
@@ -233,3 +235,19 @@ def _auto_t_max(routes: Routes) -> float:
     used = np.arange(seg.shape[1])[None, :] < (routes.n_waypoints[:, None] - 1)
     total = (lengths * used).sum(axis=1)
     return float(np.max(routes.departure + 1.5 * total / routes.cruise_speed) + 60.0)
+
+
+def straight_routes(start, goal, speed, radius, classes, departure=None) -> Routes:
+    """Two-waypoint routes at the start altitude: (N, 3) start/goal [m], (N,) speed, radius."""
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    n = len(start)
+    return Routes(
+        ids=tuple(f"uav{i}" for i in range(n)),
+        waypoints=np.ascontiguousarray(np.stack([start, goal], axis=1)),
+        n_waypoints=np.full(n, 2, dtype=np.int64),
+        altitude=start[:, 2].copy(),
+        cruise_speed=np.asarray(speed, float),
+        radius=np.asarray(radius, float),
+        departure=np.zeros(n) if departure is None else np.asarray(departure, float),
+        params=model.ModelParams.from_classes(classes).array,
+    )

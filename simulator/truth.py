@@ -75,6 +75,16 @@ class Disturbances:
                 self.rng.standard_normal(self.gust.shape)
         return np.asarray(c.wind_enu_mps) + self.gust
 
+    def observe_velocity(self, velocity: np.ndarray) -> np.ndarray:
+        """Ground velocity as the autonomy's sensors report it, (N, 3) [m/s].
+
+        Noise is the position noise over a 1 s GNSS velocity averaging window (our choice).
+        """
+        if self.config.position_noise_m == 0:
+            return velocity
+        return velocity + self.config.position_noise_m * self.rng.standard_normal(
+            velocity.shape)
+
     def observe(self, positions: np.ndarray) -> np.ndarray:
         """Positions as the autonomy's sensors report them, (N, 3) [m]."""
         if self.config.position_noise_m == 0:

@@ -1,0 +1,504 @@
+"""Mission files (version 1): a YAML description of a fleet flight, validated with pydantic.
+
+Frame: the terrain's local ENU (x east, y north, z up); metres, seconds, m/s. Every problem with
+a mission file is a one-line :class:`~companion.errors.UserError` naming the file, the field
+path (``vehicles[2].cruise_speed_mps``) and the problem. Later sections (planner, avoidance,
+MAVLink, ...) are added as optional fields of :class:`Mission`. Schema: ``missions/README.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import numpy as np
+import yaml
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StrictFloat,
+    StrictInt,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+from yaml.constructor import ConstructorError
+
+from companion.errors import UserError
+from companion.vehicles import VehicleClass, load_vehicle_classes
+
+if TYPE_CHECKING:
+    from companion.terrain.terrain import Terrain
+
+#: The mission file format version this module reads.
+MISSION_VERSION = 1
+
+
+def _as_xy(value: Any) -> tuple[float, float]:
+    """Check a coordinate pair ``[x, y]``: two finite numbers [m]."""
+    ok = isinstance(value, list | tuple) and len(value) == 2
+    if not ok or any(isinstance(c, bool) or not isinstance(c, int | float) for c in value):
+        raise ValueError(f"must be 2 numbers [x, y] in metres (got {_show(value)})")
+    if not all(math.isfinite(c) for c in value):
+        raise ValueError(f"must be finite numbers (got {_show(value)})")
+    return float(value[0]), float(value[1])
+
+
+#: A horizontal position (x, y) in the local ENU frame [m].
+XY = Annotated[tuple[float, float], BeforeValidator(_as_xy)]
+_Positive = Annotated[StrictFloat, Field(gt=0)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def _classes(info: ValidationInfo) -> dict[str, VehicleClass]:
+    """Vehicle classes from the validation context ``{"classes": ...}``, else the shipped file."""
+    ctx = info.context if isinstance(info.context, dict) else {}
+    return ctx["classes"] if "classes" in ctx else load_vehicle_classes()
+
+
+class _VehicleChecks(_Model):
+    """Checks shared by :class:`Defaults` and :class:`VehicleSpec` (class before speed)."""
+
+    @field_validator("vehicle_class", check_fields=False)
+    @classmethod
+    def _known_class(cls, name: str | None, info: ValidationInfo) -> str | None:
+        known = _classes(info)
+        if name is not None and name not in known:
+            raise ValueError(f"unknown vehicle class {name!r} (known: {', '.join(sorted(known))})")
+        return name
+
+    @field_validator("cruise_speed_mps", check_fields=False)
+    @classmethod
+    def _speed_in_limits(cls, v: float | None, info: ValidationInfo) -> float | None:
+        vc = _classes(info).get(info.data.get("vehicle_class") or "")
+        if v is not None and vc is not None and not vc.v_min <= v <= vc.v_max:
+            raise ValueError(f"must be within [{vc.v_min:g}, {vc.v_max:g}] m/s for vehicle "
+                             f"class {vc.name!r} (got {v:g})")
+        return v
+
+
+class Defaults(_VehicleChecks):
+    """Fallbacks for the same-named fields a vehicle entry leaves out (same units and checks)."""
+
+    vehicle_class: str | None = None
+    cruise_speed_mps: _Positive | None = None
+    exclusion_radius_m: _Positive | None = None
+    altitude_m: _Positive | None = None
+
+
+class VehicleSpec(_VehicleChecks):
+    """One UAV of the fleet, defaults applied.
+
+    Attributes
+    ----------
+    id : str
+        Unique, non-empty name.
+    vehicle_class : str
+        A key of :func:`companion.vehicles.load_vehicle_classes`.
+    start : (float, float)
+        Take-off position (x, y) [m]; the vehicle starts there at ``altitude_m``.
+    goal, waypoints : (float, float) or None, tuple of (float, float) or None
+        Exactly one: the destination, or the explicit route after ``start`` ending at the goal
+        (x, y) [m].
+    altitude_m, cruise_speed_mps, exclusion_radius_m, departure_s : float
+        Mission altitude z [m] (> 0), cruise speed [m/s] (within the class's [v_min, v_max]),
+        exclusion-sphere radius [m] (> 0) and take-off time after mission start [s] (>= 0).
+    """
+
+    id: Annotated[str, Field(min_length=1)]
+    vehicle_class: str
+    start: XY
+    goal: XY | None = None
+    waypoints: tuple[XY, ...] | None = None
+    altitude_m: _Positive
+    cruise_speed_mps: _Positive
+    exclusion_radius_m: _Positive
+    departure_s: Annotated[StrictFloat, Field(ge=0)] = 0.0
+
+    @model_validator(mode="after")
+    def _one_destination(self) -> VehicleSpec:
+        if (self.goal is None) == (self.waypoints is None):
+            got = "both" if self.goal is not None else "neither"
+            raise ValueError(f"give exactly one of goal or waypoints (got {got})")
+        if self.waypoints == ():
+            raise _located(("waypoints",), "must list at least one point [x, y]")
+        for k in range(1, len(self.route)):
+            if math.dist(self.route[k - 1], self.route[k]) < 1e-3:
+                where = ("goal",) if self.waypoints is None else ("waypoints", k - 1)
+                raise _located(where, "repeats the previous route point (zero-length leg)")
+        return self
+
+    @property
+    def route(self) -> tuple[tuple[float, float], ...]:
+        """Horizontal route (x, y) [m]: ``start``, then ``goal`` or every waypoint."""
+        return (self.start, *((self.goal,) if self.waypoints is None else self.waypoints))
+
+    @property
+    def final_goal(self) -> tuple[float, float]:
+        """Where the route ends (x, y) [m]: ``goal`` or the last waypoint."""
+        return self.route[-1]
+
+
+class Mission(_Model):
+    """A validated mission file.
+
+    Attributes
+    ----------
+    version : int
+        File format version; only :data:`MISSION_VERSION` is read.
+    name : str or None
+        Free-form label.
+    seed : int
+        Seed (>= 0) of everything random in a run.
+    terrain : str or None
+        Terrain file (relative to the mission file's directory); None = embedded default city.
+    defaults : Defaults or None
+        Vehicle-field fallbacks, already merged into ``vehicles``.
+    vehicles : tuple of VehicleSpec
+        The fleet: at least one vehicle, unique ids.
+    """
+
+    version: int
+    name: str | None = None
+    seed: Annotated[StrictInt, Field(ge=0)] = 0
+    terrain: Annotated[str, Field(min_length=1)] | None = None
+    defaults: Defaults | None = None
+    vehicles: tuple[VehicleSpec, ...]
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_defaults(cls, data: Any) -> Any:
+        defaults = data.get("defaults") if isinstance(data, dict) else None
+        if not isinstance(defaults, dict) or not isinstance(data.get("vehicles"), list | tuple):
+            return data
+        fallback = {k: v for k, v in defaults.items() if k in Defaults.model_fields}
+        merged = [{**fallback, **v} if isinstance(v, dict) else v for v in data["vehicles"]]
+        return {**data, "vehicles": merged}
+
+    @field_validator("version", mode="before")
+    @classmethod
+    def _known_version(cls, v: Any) -> int:
+        return _check_version(v)
+
+    @field_validator("vehicles")
+    @classmethod
+    def _unique_ids(cls, vehicles: tuple[VehicleSpec, ...]) -> tuple[VehicleSpec, ...]:
+        if not vehicles:
+            raise ValueError("must list at least one vehicle")
+        first: dict[str, int] = {}
+        for i, v in enumerate(vehicles):
+            if v.id in first:
+                raise _located((i, "id"), f"duplicate id {v.id!r} (also vehicles[{first[v.id]}])")
+            first[v.id] = i
+        return vehicles
+
+    def resolved_terrain(self, mission_path: str | os.PathLike) -> Path | None:
+        """Terrain file path, a relative one taken from ``mission_path``'s directory; None for
+        the embedded default city."""
+        if self.terrain is None:
+            return None
+        p = Path(self.terrain).expanduser()
+        return p if p.is_absolute() else Path(mission_path).parent / p
+
+
+def _check_version(v: Any) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v != MISSION_VERSION:
+        raise ValueError(f"unsupported mission version {_show(v)} "
+                         f"(this version of Skylane reads version {MISSION_VERSION})")
+    return MISSION_VERSION
+
+
+def _located(sub_loc: tuple[str | int, ...], message: str) -> PydanticCustomError:
+    """A validator error whose field path is the validator's ``loc`` extended by ``sub_loc``."""
+    return PydanticCustomError("located", "{message}", {"message": message, "sub_loc": sub_loc})
+
+
+# -- loading and messages -------------------------------------------------------------------------
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """Safe loader that rejects a mapping key given twice (PyYAML silently keeps the last)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        keys = [self.construct_object(k, deep=deep) for k, _ in node.value]
+        for j, (key_node, _) in enumerate(node.value):
+            if keys[j] in keys[:j]:
+                msg = f"duplicate key {keys[j]!r}"
+                raise ConstructorError(None, None, msg, key_node.start_mark)
+        return super().construct_mapping(node, deep=deep)
+
+
+def load_mission(path: str | os.PathLike, classes: dict[str, VehicleClass] | None = None
+                 ) -> Mission:  # fmt: skip
+    """Read and validate a mission file.
+
+    Parameters
+    ----------
+    path : path-like
+        The YAML mission file.
+    classes : dict of str to VehicleClass, optional
+        Known vehicle classes; the shipped ``data/vehicles.yaml`` if omitted.
+
+    Raises
+    ------
+    UserError
+        ``<path>: <problem>`` for a missing, unreadable or non-YAML file, else as
+        :func:`parse_mission`.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{path}: no such file")
+    try:
+        doc = yaml.load(p.read_text(encoding="utf-8"), Loader=_UniqueKeyLoader)
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise UserError(f"{path}: not valid YAML ({where}{problem})") from None
+    return parse_mission(doc, str(path), classes)
+
+
+def parse_mission(doc: object, source: str, classes: dict[str, VehicleClass] | None = None
+                  ) -> Mission:  # fmt: skip
+    """Validate a parsed mission document (a mapping, as ``yaml.safe_load`` gives it).
+
+    Raises
+    ------
+    UserError
+        ``<source>: <field path>: <problem>`` for the first problem, then ``(+N more errors)``:
+        a non-mapping top level, unknown version, unknown or missing field, wrong type, NaN/inf,
+        a value out of range, an unknown class, a speed outside the class limits, both or
+        neither of goal/waypoints, a coordinate that is not 2 numbers, a duplicate id.
+    """
+    if not isinstance(doc, dict):
+        got = "an empty file" if doc is None else f"a {type(doc).__name__}"
+        raise UserError(f"{source}: the top level must be a mapping of fields (got {got})")
+    if "version" in doc:  # other messages would be misleading for an unknown version
+        try:
+            _check_version(doc["version"])
+        except ValueError as exc:
+            raise UserError(f"{source}: version: {exc}") from None
+    known = load_vehicle_classes() if classes is None else classes
+    try:
+        return Mission.model_validate(doc, context={"classes": known})
+    except ValidationError as exc:
+        errors = _drop_inherited(exc.errors(), doc)
+        n = len(errors) - 1
+        more = f" (+{n} more error{'s' if n > 1 else ''})" if n else ""
+        raise UserError(f"{source}: {_describe(errors[0])}{more}") from None
+
+
+def _drop_inherited(errors: list[Any], doc: dict) -> list[Any]:
+    """Drop vehicle errors that only repeat an error of the ``defaults`` value they inherited."""
+    bad = {e["loc"][1] for e in errors if len(e["loc"]) == 2 and e["loc"][0] == "defaults"}
+    raw = doc.get("vehicles") if isinstance(doc.get("vehicles"), list) else []
+
+    def inherited(loc: tuple) -> bool:
+        own = raw[loc[1]] if len(loc) == 3 and loc[0] == "vehicles" else None
+        return isinstance(own, dict) and loc[2] in bad and loc[2] not in own
+
+    return [e for e in errors if not inherited(tuple(e["loc"]))]
+
+
+def _path(loc: tuple[str | int, ...]) -> str:
+    """``("vehicles", 2, "start")`` -> ``"vehicles[2].start"``."""
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else f".{part}" if out else str(part)
+    return out
+
+
+def _show(value: object, limit: int = 60) -> str:
+    text = repr(value).replace("\n", " ")
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+_PROBLEMS = {
+    "finite_number": "must be a finite number", "float_type": "must be a number",
+    "int_type": "must be an integer", "string_type": "must be a string",
+    "string_too_short": "must not be empty", "too_short": "must not be empty",
+    "model_type": "must be a mapping", "dict_type": "must be a mapping",
+    "tuple_type": "must be a list", "list_type": "must be a list",
+}  # fmt: skip
+
+
+def _describe(err: Any) -> str:
+    """One pydantic error as ``<field path>: <problem>``, on one line."""
+    loc, kind, ctx, got = tuple(err["loc"]), err["type"], err.get("ctx") or {}, err.get("input")
+    if kind == "located":
+        loc, problem = loc + tuple(ctx["sub_loc"]), ctx["message"]
+    elif kind == "value_error":
+        problem = str(ctx.get("error", err["msg"]))
+    elif kind in ("greater_than", "greater_than_equal"):
+        op, bound = (">", ctx["gt"]) if kind == "greater_than" else (">=", ctx["ge"])
+        problem = f"must be {op} {bound:g} (got {_show(got)})"
+    elif kind == "missing":
+        hint = loc[0] == "vehicles" and loc[-1] in Defaults.model_fields
+        problem = "required field missing" + (" (give it here or in defaults)" if hint else "")
+    elif kind == "extra_forbidden":
+        problem = "unknown field"
+    else:
+        problem = f"{_PROBLEMS.get(kind, err['msg'])} (got {_show(got)})"
+    return f"{_path(loc) or '<top level>'}: {problem}".replace("\n", " ")
+
+
+# -- terrain checks -------------------------------------------------------------------------------
+
+
+def check_against_terrain(mission: Mission, terrain: Terrain, source: str) -> None:
+    """Check that every start, goal and waypoint, at mission altitude, is in free space.
+
+    A point fails when it is outside the terrain's x/y bounds, inside a building
+    (:func:`points_inside`) or within its vehicle's exclusion radius of a triangle
+    (distance <= radius). ``source`` names the mission file in messages.
+
+    Raises
+    ------
+    UserError
+        The first failing point, e.g. ``m.yaml: vehicles[0].start: inside a building``, then
+        ``(+N more)`` if other points fail too.
+    """
+    paths, pts, radii = [], [], []
+    for i, v in enumerate(mission.vehicles):
+        n = len(v.route) - 1
+        ends = ["goal"] if v.waypoints is None else [f"waypoints[{k}]" for k in range(n)]
+        for name, (x, y) in zip(["start", *ends], v.route, strict=True):
+            paths.append(f"vehicles[{i}].{name}")
+            pts.append((x, y, v.altitude_m))
+            radii.append(v.exclusion_radius_m)
+    p, r = np.array(pts, dtype=np.float64), np.array(radii, dtype=np.float64)
+    lo, hi = terrain.mesh.bounds()
+    outside = ((p[:, :2] < lo[:2]) | (p[:, :2] > hi[:2])).any(axis=1)
+    inside = points_inside(terrain, p) & ~outside
+    dist, face = terrain.collider.clearance(p, max_distance=float(r.max()) + 1.0)
+    bad = np.flatnonzero(outside | inside | ((face >= 0) & (dist <= r)))
+    if len(bad) == 0:
+        return
+    k = int(bad[0])
+    if outside[k]:
+        problem = (f"outside the terrain bounds [{lo[0]:.1f}, {hi[0]:.1f}] x "
+                   f"[{lo[1]:.1f}, {hi[1]:.1f}] m (got [{p[k, 0]:g}, {p[k, 1]:g}])")
+    elif inside[k]:
+        problem = "inside a building"
+    else:
+        problem = f"within {r[k]} m of terrain (clearance {dist[k]:.1f} m)"
+    more = f" (+{len(bad) - 1} more)" if len(bad) > 1 else ""
+    raise UserError(f"{source}: {paths[k]}: {problem}{more}")
+
+
+def points_inside(terrain: Terrain, points: np.ndarray) -> np.ndarray:
+    """Which (N, 3) points [m] lie inside a closed building solid; (N,) bool.
+
+    The vertical segment (radius 0) from a point up to above the mesh top first hits a face
+    whose normal points up (faces are CCW seen from outside) only from inside: a roof seen from
+    below. The segment down to below the mesh is tested the same way (a floor seen from above),
+    so a tie between coincident faces, e.g. a setback tier's floor on the roof under it, cannot
+    hide an inside point.
+    """
+    p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    lo, hi = terrain.mesh.bounds()
+    tri = terrain.mesh.vertices[terrain.mesh.faces]
+    nz = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2]
+    inside = np.zeros(len(p), dtype=bool)
+    for sign, end_z in ((1.0, np.maximum(hi[2] + 1.0, p[:, 2])),
+                        (-1.0, np.minimum(lo[2] - 1.0, p[:, 2]))):  # fmt: skip
+        _, face = terrain.collider.first_hits(p, np.column_stack([p[:, :2], end_z]), 0.0)
+        hit = face >= 0
+        inside[hit] |= sign * nz[face[hit]] > 0
+    return inside
+
+
+# -- fleet arrays ---------------------------------------------------------------------------------
+
+_CLASS_PARAMS = ("tau_gamma", "tau_phi", "tau_v", "v_min", "v_max", "phi_max", "gamma_min",
+                 "gamma_max")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class MissionArrays:
+    """A mission as read-only struct-of-arrays over its N vehicles, in mission order.
+
+    Attributes
+    ----------
+    ids, class_name : list of str
+        Vehicle ids and class names.
+    start : (N, 3) float64
+        Start positions [m], z = altitude.
+    waypoints : (N, W, 3) float64
+        Route points [m] at z = altitude: row 0 is the start, row ``n_waypoints - 1`` the goal,
+        later rows repeat the goal (W = longest route).
+    n_waypoints : (N,) int64
+        Route length including the start (>= 2).
+    altitude, cruise_speed, radius, departure : (N,) float64
+        Mission altitude [m], cruise speed [m/s], exclusion radius [m], departure time [s].
+    tau_gamma, tau_phi, tau_v, v_min, v_max, phi_max, gamma_min, gamma_max : (N,) float64
+        The class's model parameters (see :class:`~companion.vehicles.VehicleClass`): time
+        constants [s], speed limits [m/s], bank and flight-path angle limits [rad].
+    """
+
+    ids: list[str]
+    class_name: list[str]
+    start: np.ndarray
+    waypoints: np.ndarray
+    n_waypoints: np.ndarray
+    altitude: np.ndarray
+    cruise_speed: np.ndarray
+    radius: np.ndarray
+    departure: np.ndarray
+    tau_gamma: np.ndarray
+    tau_phi: np.ndarray
+    tau_v: np.ndarray
+    v_min: np.ndarray
+    v_max: np.ndarray
+    phi_max: np.ndarray
+    gamma_min: np.ndarray
+    gamma_max: np.ndarray
+
+
+def _frozen(values: object, dtype: type = np.float64) -> np.ndarray:
+    arr = np.array(values, dtype=dtype)
+    arr.setflags(write=False)
+    return arr
+
+
+def mission_arrays(mission: Mission, classes: dict[str, VehicleClass] | None = None
+                   ) -> MissionArrays:  # fmt: skip
+    """Fleet arrays for the simulator; ``classes`` defaults to the shipped vehicle classes.
+
+    Raises
+    ------
+    UserError
+        If a vehicle's class is not in ``classes``.
+    """
+    known = load_vehicle_classes() if classes is None else classes
+    vs = mission.vehicles
+    for i, v in enumerate(vs):
+        if v.vehicle_class not in known:
+            raise UserError(f"vehicles[{i}].vehicle_class: unknown vehicle class "
+                            f"{v.vehicle_class!r} (known: {', '.join(sorted(known))})")
+    n_wp = [len(v.route) for v in vs]
+    width = max(n_wp)
+    waypoints = [[(*xy, v.altitude_m) for xy in v.route + (v.route[-1],) * (width - len(v.route))]
+                 for v in vs]  # fmt: skip
+    return MissionArrays(
+        ids=[v.id for v in vs],
+        class_name=[v.vehicle_class for v in vs],
+        start=_frozen([(*v.start, v.altitude_m) for v in vs]),
+        waypoints=_frozen(waypoints),
+        n_waypoints=_frozen(n_wp, np.int64),
+        altitude=_frozen([v.altitude_m for v in vs]),
+        cruise_speed=_frozen([v.cruise_speed_mps for v in vs]),
+        radius=_frozen([v.exclusion_radius_m for v in vs]),
+        departure=_frozen([v.departure_s for v in vs]),
+        **{k: _frozen([getattr(known[v.vehicle_class], k) for v in vs]) for k in _CLASS_PARAMS},
+    )

@@ -1,0 +1,110 @@
+"""The fast fleet simulator: ground truth events, departures/arrivals, disturbances."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.errors import UserError
+from companion.vehicles import load_vehicle_classes
+from simulator.fleet import SimConfig, overlap_pairs, simulate, straight_routes
+from simulator.truth import TruthConfig
+
+SMALL = load_vehicle_classes()["fixed-wing-small"]
+
+
+def routes(start, goal, speed=15.0, radius=3.0, departure=None):
+    start = np.atleast_2d(np.asarray(start, float))
+    goal = np.atleast_2d(np.asarray(goal, float))
+    n = len(start)
+    return straight_routes(start, goal, np.full(n, speed), np.full(n, radius), [SMALL] * n,
+                           departure)
+
+
+@pytest.mark.manhattan
+def test_uav_flown_into_the_empire_state_building_is_detected(manhattan):
+    v = manhattan.mesh.vertices
+    top = v[np.argmax(v[:, 2])]  # Empire State Building antenna, 443 m
+    start = top + [-600.0, 0.0, 0.0]
+    start[2] = 150.0
+    goal = start + [1200.0, 0.0, 0.0]
+    result = simulate(routes(start, goal), manhattan, SimConfig())
+    assert len(result.terrain_collisions) == 1
+    event = result.terrain_collisions[0]
+    assert not result.arrived[0]
+    hit = np.array(event["position"])
+    # contact at exactly the exclusion radius from a building on the way
+    dist, _ = manhattan.collider.clearance(hit)
+    assert dist == pytest.approx(3.0, abs=2e-3)  # event positions are rounded to 1 mm
+    assert 0 < np.linalg.norm(hit[:2] - start[:2]) < 600  # before (or at) the tower itself
+    assert event["t"] == pytest.approx(np.linalg.norm(hit[:2] - start[:2]) / 15.0, rel=0.02)
+
+
+def test_free_flight_arrives_and_departure_is_respected(default_city):
+    lo, hi = default_city.mesh.bounds()
+    start = np.array([[lo[0] + 50, 0.0, 420.0], [lo[0] + 50, 40.0, 420.0]])  # above every roof
+    goal = start + [600.0, 0.0, 0.0]
+    result = simulate(routes(start, goal, departure=[0.0, 30.0]), default_city, SimConfig())
+    assert result.arrived.all() and not result.terrain_collisions
+    assert result.arrival_time[0] == pytest.approx(595 / 15.0, abs=1.0)
+    assert result.arrival_time[1] == pytest.approx(30 + 595 / 15.0, abs=1.0)
+    assert np.linalg.norm(result.final_state[:, :2] - goal[:, :2], axis=1).max() < 6.0
+
+
+def test_head_on_pair_records_one_conflict():
+    start = np.array([[0.0, 0.0, 100.0], [1000.0, 0.0, 100.0]])
+    goal = np.array([[1000.0, 0.0, 100.0], [0.0, 0.0, 100.0]])
+    result = simulate(routes(start, goal), None, SimConfig())
+    assert len(result.uav_conflicts) == 1
+    event = result.uav_conflicts[0]
+    assert sorted(event["ids"]) == ["uav0", "uav1"]
+    assert event["t"] == pytest.approx(994 / 30.0, abs=0.2)  # spheres of 3 m meet at 6 m gap
+    assert event["distance"] < 6.0
+
+
+def test_steady_crosswind_leaves_no_cross_track_offset():
+    start, goal = [[0.0, 0.0, 100.0]], [[0.0, 3000.0, 100.0]]
+    cfg = SimConfig(t_max=120.0, truth=TruthConfig(wind_enu_mps=(5.0, 0.0, 0.0)))
+    result = simulate(routes(start, goal), None, cfg)
+    assert abs(result.final_state[0, 0]) < 0.5  # x is the cross-track error here
+    # the autonomy's model knows nothing of the wind: it had to crab into it
+    assert abs(np.sin(result.final_state[0, 3]) * 15.0 + 5.0) < 0.2
+
+
+def test_disturbances_change_truth_but_are_seeded():
+    start, goal = [[0.0, 0.0, 100.0]], [[2000.0, 2000.0, 100.0]]
+    truth = TruthConfig(gust_std_mps=2.0, position_noise_m=1.0, tau_mismatch=0.2)
+    a = simulate(routes(start, goal), None, SimConfig(t_max=60, truth=truth, seed=4))
+    b = simulate(routes(start, goal), None, SimConfig(t_max=60, truth=truth, seed=4))
+    c = simulate(routes(start, goal), None, SimConfig(t_max=60, truth=truth, seed=5))
+    calm = simulate(routes(start, goal), None, SimConfig(t_max=60))
+    assert np.array_equal(a.final_state, b.final_state)
+    assert not np.array_equal(a.final_state, c.final_state)
+    assert not np.array_equal(a.final_state, calm.final_state)
+
+
+def test_overlap_pairs_matches_bruteforce():
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0, 200, (300, 3))
+    r = rng.uniform(1, 8, 300)
+    d = np.linalg.norm(p[:, None] - p[None], axis=2)
+    ref = {(i, j) for i, j in zip(*np.nonzero(d < r[:, None] + r[None]), strict=True) if i < j}
+    got = {tuple(x) for x in overlap_pairs(p, r)}
+    assert got == ref and len(ref) > 10
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"dt": 0.0}, "sim.dt"), ({"dt": float("nan")}, "sim.dt"), ({"t_max": -1.0}, "sim.t_max"),
+])
+def test_bad_sim_config(kwargs, field):
+    with pytest.raises(UserError, match=field):
+        SimConfig(**kwargs)
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"gust_std_mps": -1.0}, "gust_std_mps"), ({"gust_tau_s": 0.0}, "gust_tau_s"),
+    ({"wind_enu_mps": (np.nan, 0, 0)}, "wind_enu_mps"), ({"tau_mismatch": 0.7}, "tau_mismatch"),
+])
+def test_bad_truth_config(kwargs, field):
+    with pytest.raises(UserError, match=field):
+        TruthConfig(**kwargs)
