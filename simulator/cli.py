@@ -1,4 +1,4 @@
-"""The simulator's ``skylane`` subcommands (registered through the ``skylane.commands`` entry point).
+"""The simulator's ``skylane`` subcommands, registered via the ``skylane.commands`` entry point.
 
 ``skylane sim MISSION.yaml`` and ``skylane bench sim``: thin shells over :mod:`simulator.fleet`.
 """

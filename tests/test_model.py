@@ -121,8 +121,9 @@ def follow(cls, offset, alt0, seconds=90.0, dt=0.1, v=15.0):
     leg = np.zeros(1, dtype=np.int64)
     out = []
     for k in range(round(seconds / dt)):
-        refs, leg, _, xt = guidance.follow_routes(s, model.velocity(s), wp, np.array([2]), leg, np.array([100.0]),
-                                                  np.array([v]), gains, p, np.array([5.0]))
+        refs, leg, _, xt = guidance.follow_routes(
+            s, model.velocity(s), wp, np.array([2]), leg, np.array([100.0]), np.array([v]),
+            gains, p, np.array([5.0]))
         s = model.step(s, refs, p, dt)
         out.append((k * dt, xt[0], 100.0 - s[0, Z]))
     return np.array(out)
@@ -165,8 +166,8 @@ def test_leg_switching_turns_the_corner():
     worst = 0.0
     for _ in range(2000):
         refs, leg, arrived, xt = guidance.follow_routes(
-            s, model.velocity(s), wp, np.array([4]), leg, np.array([50.0]), np.array([15.0]), gains, p,
-            np.array([5.0]))
+            s, model.velocity(s), wp, np.array([4]), leg, np.array([50.0]), np.array([15.0]),
+            gains, p, np.array([5.0]))
         if arrived[0]:
             break
         s = model.step(s, refs, p, 0.1)

@@ -41,7 +41,7 @@ def test_uav_flown_into_the_empire_state_building_is_detected(manhattan):
 
 
 def test_free_flight_arrives_and_departure_is_respected(default_city):
-    lo, hi = default_city.mesh.bounds()
+    lo = default_city.mesh.bounds()[0]
     start = np.array([[lo[0] + 50, 0.0, 420.0], [lo[0] + 50, 40.0, 420.0]])  # above every roof
     goal = start + [600.0, 0.0, 0.0]
     result = simulate(routes(start, goal, departure=[0.0, 30.0]), default_city, SimConfig())
