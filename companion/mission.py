@@ -399,23 +399,10 @@ def check_against_terrain(mission: Mission, terrain: Terrain, source: str) -> No
 def points_inside(terrain: Terrain, points: np.ndarray) -> np.ndarray:
     """Which (N, 3) points [m] lie inside a closed building solid; (N,) bool.
 
-    The vertical segment (radius 0) from a point up to above the mesh top first hits a face
-    whose normal points up (faces are CCW seen from outside) only from inside: a roof seen from
-    below. The segment down to below the mesh is tested the same way (a floor seen from above),
-    so a tie between coincident faces, e.g. a setback tier's floor on the roof under it, cannot
-    hide an inside point.
+    See :meth:`companion.terrain.collision.TerrainCollider.inside` (vertical ray, roof seen
+    from below; coincident faces at the first height all count).
     """
-    p = np.atleast_2d(np.asarray(points, dtype=np.float64))
-    lo, hi = terrain.mesh.bounds()
-    tri = terrain.mesh.vertices[terrain.mesh.faces]
-    nz = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2]
-    inside = np.zeros(len(p), dtype=bool)
-    for sign, end_z in ((1.0, np.maximum(hi[2] + 1.0, p[:, 2])),
-                        (-1.0, np.minimum(lo[2] - 1.0, p[:, 2]))):  # fmt: skip
-        _, face = terrain.collider.first_hits(p, np.column_stack([p[:, :2], end_z]), 0.0)
-        hit = face >= 0
-        inside[hit] |= sign * nz[face[hit]] > 0
-    return inside
+    return terrain.collider.inside(np.atleast_2d(np.asarray(points, dtype=np.float64)))
 
 
 # -- fleet arrays ---------------------------------------------------------------------------------

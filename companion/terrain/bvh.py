@@ -339,3 +339,53 @@ def naive_any(tris, p0, p1, radius, out):
                 hit = True
                 break
         out[q] = hit
+
+
+@njit(cache=True)
+def inside_up(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, points, out):
+    """Vertical-ray inside test: ``out[i]`` is True when the lowest surface above points[i]
+    includes an up-facing triangle (a roof seen from below, i.e. the point is inside a volume).
+
+    Faces at the same lowest height all count, so a setback tier's floor lying exactly on the
+    roof below it does not hide that roof. Vertical faces are parallel to the ray and skipped;
+    points on a triangle's edge count as under it (inclusive).
+    """
+    stack = np.empty(_STACK, dtype=np.int64)
+    for q in range(points.shape[0]):
+        px, py, pz = points[q, 0], points[q, 1], points[q, 2]
+        best = np.inf
+        up = False
+        sp = 1
+        stack[0] = 0
+        while sp > 0:
+            sp -= 1
+            n = stack[sp]
+            if (bvh_lo[n, 0] > px or bvh_hi[n, 0] < px or bvh_lo[n, 1] > py
+                    or bvh_hi[n, 1] < py or bvh_hi[n, 2] < pz or bvh_lo[n, 2] > best):
+                continue
+            if left[n] >= 0:
+                stack[sp] = left[n]
+                stack[sp + 1] = right[n]
+                sp += 2
+                continue
+            for t in range(nstart[n], nstart[n] + ncount[n]):
+                ax, ay, az = tris[t, 0, 0], tris[t, 0, 1], tris[t, 0, 2]
+                e1x, e1y = tris[t, 1, 0] - ax, tris[t, 1, 1] - ay
+                e2x, e2y = tris[t, 2, 0] - ax, tris[t, 2, 1] - ay
+                nz = e1x * e2y - e1y * e2x  # z of the (unnormalised) normal = 2 * signed area
+                if nz == 0.0:
+                    continue
+                qx, qy = px - ax, py - ay
+                u = (qx * e2y - qy * e2x) / nz  # barycentric coordinates in the x/y projection
+                w = (e1x * qy - e1y * qx) / nz
+                if u < 0.0 or w < 0.0 or u + w > 1.0:
+                    continue
+                z = az + u * (tris[t, 1, 2] - az) + w * (tris[t, 2, 2] - az)
+                if z < pz:
+                    continue
+                if z < best - 1e-9:
+                    best = z
+                    up = nz > 0.0
+                elif z <= best + 1e-9 and nz > 0.0:
+                    up = True
+        out[q] = up

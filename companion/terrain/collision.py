@@ -119,6 +119,29 @@ class TerrainCollider:
         face = np.where(tri >= 0, t.face_index[np.maximum(tri, 0)], -1)
         return (float(dist[0]), int(face[0])) if single else (dist, face)
 
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """Is each point inside a building (a closed, outward-wound volume)?
+
+        Casts a vertical ray upward: the first surface above a point inside a volume is a
+        roof seen from below, whose outward normal points up. Open sky, or the underside of a
+        floating part (skybridge, setback), means outside; where coincident faces tie (a tier's
+        floor on the roof below) any up-facing one decides. Needs consistent outward winding.
+
+        Parameters
+        ----------
+        points : (N, 3) or (3,) float [m]
+
+        Returns
+        -------
+        (N,) bool, or bool for a single point
+        """
+        pts, single = _check_points(points, "points")
+        result = np.empty(len(pts), dtype=np.bool_)
+        t = self.bvh
+        _bvh.inside_up(t.node_lo, t.node_hi, t.node_left, t.node_right, t.node_start,
+                       t.node_count, t.tris, pts, result)
+        return bool(result[0]) if single else result
+
     def naive_sweep_hits(self, p0: np.ndarray, p1: np.ndarray, radius) -> np.ndarray:
         """Same answer as :meth:`sweep_hits` by testing every triangle (paper's naive method)."""
         a, b, r, single = _check_sweep(p0, p1, radius)
