@@ -107,3 +107,87 @@ def collision_benchmark(
         "disagreements_vs_fcl": int((fcl_hits != hits[:nf]).sum()),
         "threads": 1,
     }
+
+
+def sample_missions(planner, n: int, band: tuple[float, float], radius: float,
+                    rng: np.random.Generator, min_distance: float = 200.0):
+    """Random missions with start and goal in free space of their altitude's map.
+
+    Returns starts (n, 2), goals (n, 2) [m] and altitudes (n,) [m]; radius and vehicle come from
+    the caller (the map depends on the radius: ``planner.maps(h, radius)``).
+    """
+    lo, hi = planner.terrain.mesh.bounds()[:, :2]
+    starts, goals, alts = [], [], []
+    while len(starts) < n:
+        h = float(rng.uniform(*band))
+        omap, _ = planner.maps(h, radius)
+        for _ in range(100):
+            pair = rng.uniform(lo, hi, (2, 2))
+            if np.linalg.norm(pair[1] - pair[0]) >= min_distance and omap.points_free(pair).all():
+                starts.append(pair[0])
+                goals.append(pair[1])
+                alts.append(h)
+                break
+    return np.array(starts), np.array(goals), np.array(alts)
+
+
+def planner_benchmark(
+    terrain: Terrain,
+    missions: int = 1000,
+    seed: int = 0,
+    band: tuple[float, float] = (50.0, 60.0),
+    vehicle_class: str = "multirotor-delivery",
+    speed: float = 10.0,
+    radius: float = 2.0,
+) -> dict:
+    """Cold map time, warm route query time and the paper's rates, paper vs improved mode.
+
+    Both modes plan the same missions (same starts, goals and altitudes).
+    """
+    from companion.model import ModelParams
+    from companion.planner.obstacles import build_obstacle_map
+    from companion.planner.planner import PlannerConfig, RoutePlanner, Vehicle, rates
+    from companion.planner.roadmap import build_roadmap
+    from companion.vehicles import load_vehicle_classes
+
+    rng = np.random.default_rng(seed)
+    build_roadmap(build_obstacle_map(terrain, 500.0, radius))  # compile kernels, warm caches
+    obstacle_s, roadmap_s = [], []
+    for h in (band[0] + 0.25, 0.5 * sum(band) + 0.25, band[1] - 0.25):
+        t0 = time.perf_counter()
+        omap = build_obstacle_map(terrain, h, radius)
+        t1 = time.perf_counter()
+        build_roadmap(omap)
+        obstacle_s.append(t1 - t0)
+        roadmap_s.append(time.perf_counter() - t1)
+    cls = load_vehicle_classes()[vehicle_class]
+    vehicle = Vehicle(speed, radius, ModelParams.from_classes([cls]).array[0])
+    out: dict = {
+        "benchmark": "planner", "terrain": terrain.mesh.source, "missions": missions,
+        "band_m": list(band), "vehicle_class": vehicle_class, "speed_mps": speed,
+        "radius_m": radius, "turn_radius_m": round(vehicle.turn_radius, 2),
+        "cold_map_s": round(float(np.median(np.add(obstacle_s, roadmap_s))), 3),
+        "cold_obstacle_map_s": round(float(np.median(obstacle_s)), 3),
+        "cold_roadmap_s": round(float(np.median(roadmap_s)), 3),
+    }
+    planners = {m: RoutePlanner(terrain, PlannerConfig(mode=m)) for m in ("paper", "improved")}
+    starts, goals, alts = sample_missions(planners["paper"], missions, band, radius, rng)
+    for mode, planner in planners.items():
+        for h in np.unique([planner.map_key(a, radius)[0] for a in alts]):
+            planner.maps(float(h), radius)  # warm: the query timing excludes map builds
+        times = []
+        for s, g, h in zip(starts, goals, alts, strict=True):
+            t0 = time.perf_counter()
+            planner.candidates(s, g, float(h), vehicle)
+            times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        results = planner.plan_many(starts, goals, alts, [vehicle] * missions)
+        r = rates(results)
+        out[f"{mode}_route_query_ms_median"] = round(1e3 * float(np.median(times)), 3)
+        out[f"{mode}_plan_and_validate_s"] = round(time.perf_counter() - t0, 2)
+        for key in ("attempts", "replans", "failures", "replan_rate", "failure_rate"):
+            out[f"{mode}_{key}"] = round(r[key], 4) if isinstance(r[key], float) else r[key]
+    for key in ("route_query_ms_median", "attempts", "replan_rate", "failure_rate"):
+        out[key] = out[f"improved_{key}"]
+    out["threads"] = 1
+    return out

@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_terrain(sub)
     groups = {"root": sub, "bench": _add_bench(sub)}
+    _add_plan(sub, groups["bench"])
     _add_demo(sub)
     # plug-ins get the command groups: {"root": top-level subparsers, "bench": bench subparsers}
     for ep in entry_points(group="skylane.commands"):
@@ -193,6 +194,90 @@ def _run_collision_bench(terrain, queries: int, seed: int, brute: int, as_json: 
     ])
     exact = result["misses_vs_bruteforce"] == 0 and result["false_hits_vs_bruteforce"] == 0
     return 0 if exact else 1
+
+
+# -- plan ----------------------------------------------------------------------------------------
+
+
+def _add_plan(sub, bench_sub) -> None:
+    plan = sub.add_parser("plan", help="plan validated routes for a mission file's vehicles")
+    plan.add_argument("mission", type=Path)
+    plan.add_argument("--terrain", type=Path, default=None, help="override the mission terrain")
+    plan.add_argument("--mode", choices=("paper", "improved"), default="improved")
+    plan.add_argument("--alternatives", type=positive_int, default=5)
+    plan.add_argument("--plot", type=Path, default=None, help="write a top-view PNG")
+    add_json_flag(plan)
+    plan.set_defaults(handler=_plan)
+
+    bench = bench_sub.add_parser("planner", help="route planner timing and replan/failure rates")
+    add_terrain_flag(bench)
+    bench.add_argument("--missions", type=positive_int, default=1000)
+    bench.add_argument("--band", type=float, nargs=2, default=(50.0, 60.0), metavar=("LO", "HI"))
+    bench.add_argument("--vehicle-class", default="multirotor-delivery")
+    bench.add_argument("--speed", type=float, default=10.0)
+    bench.add_argument("--radius", type=float, default=2.0)
+    add_json_flag(bench)
+    bench.set_defaults(handler=_bench_planner)
+
+
+def _plan(args: argparse.Namespace) -> int:
+    from companion.mission import check_against_terrain, load_mission
+    from companion.planner.planner import PlannerConfig, RoutePlanner, plan_mission, rates
+    from companion.terrain.terrain import load_terrain
+    from companion.vehicles import load_vehicle_classes
+
+    classes = load_vehicle_classes()
+    mission = load_mission(args.mission, classes)
+    terrain_path = args.terrain if args.terrain is not None else \
+        mission.resolved_terrain(args.mission)
+    terrain = load_terrain(terrain_path, seed=mission.seed)
+    check_against_terrain(mission, terrain, str(args.mission))
+    planner = RoutePlanner(terrain, PlannerConfig(mode=args.mode, alternatives=args.alternatives))
+    results = plan_mission(planner, mission, classes)
+    vehicles = [{"id": v.id, **r.as_dict()} for v, r in zip(mission.vehicles, results,
+                                                            strict=True)]
+    summary = {"mission": str(args.mission), "mode": args.mode, **rates(results),
+               "vehicles": vehicles}
+    lines = [f"{v['id']}: " + (f"FAILED ({v['reason']})" if v["failed"] else
+                               f"{len(v['waypoints'])} waypoints, {v['length_m']:.0f} m, "
+                               f"{v['replans']} replans") for v in vehicles]
+    if args.plot is not None:
+        from companion.planner.plot import plot_maps
+
+        panels: dict = {}
+        for spec, r in zip(mission.vehicles, results, strict=True):
+            key = planner.map_key(spec.altitude_m, spec.exclusion_radius_m)
+            if key not in panels:
+                panels[key] = (*planner.maps(spec.altitude_m, spec.exclusion_radius_m), [])
+            if r.waypoints is not None:
+                panels[key][2].append((spec.id, r.waypoints))
+        plot_maps(args.plot, list(panels.values())[:4], title=f"{args.mission} ({args.mode})")
+        lines.append(f"wrote {args.plot}")
+    emit(summary, args.json, lines)
+    return 0
+
+
+def _bench_planner(args: argparse.Namespace) -> int:
+    from companion.bench import planner_benchmark
+    from companion.terrain.terrain import load_terrain
+    from companion.vehicles import load_vehicle_classes
+
+    if args.vehicle_class not in load_vehicle_classes():
+        raise UserError(f"--vehicle-class: unknown class {args.vehicle_class!r}")
+    lo, hi = args.band
+    if not (0 <= lo < hi):
+        raise UserError(f"--band: need 0 <= LO < HI, got {lo} {hi}")
+    terrain = load_terrain(args.terrain, seed=args.seed)
+    r = planner_benchmark(terrain, missions=args.missions, seed=args.seed, band=(lo, hi),
+                          vehicle_class=args.vehicle_class, speed=args.speed, radius=args.radius)
+    emit(r, args.json, [
+        f"cold map {r['cold_map_s']} s; route query median {r['paper_route_query_ms_median']} ms"
+        f" (paper) / {r['improved_route_query_ms_median']} ms (improved)",
+        f"replan rate {r['paper_replan_rate']:.2f} % (paper) / {r['improved_replan_rate']:.2f} %"
+        f" (improved); failure rate {r['paper_failure_rate']:.3f} % / "
+        f"{r['improved_failure_rate']:.3f} % over {r['attempts']} attempts",
+    ])
+    return 0
 
 
 # -- demo ----------------------------------------------------------------------------------------

@@ -31,18 +31,21 @@ INTERCEPT_DEG = 45.0
 LATERAL_ZETA = 0.7
 VERTICAL_ZETA = 1.0
 # gains columns
-K_N, K_NDOT, K_H, K_HDOT, N_LIMIT = range(5)
+K_N, K_NDOT, K_H, K_HDOT, N_LIMIT, ANTICIPATE = range(6)
 
 
 @dataclass(frozen=True)
 class Gains:
-    """Per-vehicle controller gains, ``(N, 5)``: K_n [rad/m], K_n' [rad s/m], K_h [rad/m],
-    K_h' [rad s/m], n_limit [m] (cross-track saturation that caps the intercept angle)."""
+    """Per-vehicle controller gains, ``(N, 6)``: K_n [rad/m], K_n' [rad s/m], K_h [rad/m],
+    K_h' [rad s/m], n_limit [m] (cross-track saturation that caps the intercept angle),
+    anticipation [-] (fraction of the fly-by distance R tan(dpsi/2) used; 0 = switch legs
+    only when the waypoint is reached, as a fly-over waypoint)."""
 
     array: np.ndarray
 
 
-def design_gains(params: np.ndarray, cruise_speed: np.ndarray) -> Gains:
+def design_gains(params: np.ndarray, cruise_speed: np.ndarray, anticipation: float = 1.0
+                 ) -> Gains:
     """Gains for a balanced response (see module docstring for the pole placement).
 
     Parameters
@@ -62,7 +65,9 @@ def design_gains(params: np.ndarray, cruise_speed: np.ndarray) -> Gains:
     k_h = wh**2 * tau_gamma / v
     k_hdot = np.maximum(0.0, (2 * VERTICAL_ZETA * wh * tau_gamma - 1.0) / v)
     n_limit = k_ndot * v * np.sin(np.deg2rad(INTERCEPT_DEG)) / k_n
-    return Gains(np.ascontiguousarray(np.column_stack([k_n, k_ndot, k_h, k_hdot, n_limit])))
+    anticipate = np.full(len(v), float(anticipation))
+    return Gains(np.ascontiguousarray(np.column_stack([k_n, k_ndot, k_h, k_hdot, n_limit,
+                                                       anticipate])))
 
 
 @njit(cache=True)
@@ -124,7 +129,9 @@ def follow_routes(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_r
             cx, cy = waypoints[i, k + 2, 0] - bx, waypoints[i, k + 2, 1] - by
             turn = abs(np.arctan2(ux * cy - uy * cx, ux * cx + uy * cy))
             radius = v * v / (G * np.tan(params[i, PHI_MAX]))
-            anticipate = min(radius * np.tan(0.5 * min(turn, 2.8)), 0.5 * length)
+            # fly-by distance, capped by half of both legs so a short leg is never skipped
+            anticipate = gains[i, ANTICIPATE] * min(radius * np.tan(0.5 * min(turn, 2.8)),
+                                                    0.5 * length, 0.5 * np.hypot(cx, cy))
             if remaining <= anticipate:
                 k += 1
             else:

@@ -10,7 +10,7 @@ The union is inflated by the exclusion radius plus a margin.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
@@ -54,6 +54,16 @@ class ObstacleMap:
     obstacles: shapely.Geometry
     free: shapely.Geometry
     bounds: np.ndarray
+    _guards: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def grown(self, margin: float) -> shapely.Geometry:
+        """Obstacles grown by a further ``margin`` [m] (prepared, cached per margin)."""
+        key = round(float(margin), 3)
+        if key not in self._guards:
+            g = shapely.buffer(self.obstacles, key, quad_segs=2) if key > 0 else self.obstacles
+            shapely.prepare(g)
+            self._guards[key] = g
+        return self._guards[key]
 
     @property
     def empty(self) -> bool:
@@ -107,11 +117,11 @@ def build_obstacle_map(
         normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         vertical = np.abs(normal[:, 2]) <= 1e-9 * np.linalg.norm(normal, axis=1)
         polys, counts = clip_to_slab(np.ascontiguousarray(tri[~vertical]), lo, hi)
-        pieces.extend(_area_pieces(polys, counts))
-        segs = _wall_segments(tri[vertical], lo, hi)
+        segs = np.concatenate([_wall_segments(tri[vertical]), _outline_segments(polys, counts)])
         if len(segs):
-            pieces.extend(_enclosed_faces(terrain, segs, lo, hi, altitude))
-    footprints = shapely.union_all(pieces) if pieces else shapely.Polygon()
+            pieces = _enclosed_faces(terrain, merge_collinear(segs), lo, hi, altitude)
+    # the faces are a planar partition (shared edges are identical), so a coverage union works
+    footprints = shapely.coverage_union_all(pieces) if pieces else shapely.Polygon()
     inflation = radius + inflate_margin
     obstacles = shapely.intersection(shapely.buffer(footprints, inflation, quad_segs=2), box) \
         if not footprints.is_empty else shapely.Polygon()
@@ -171,32 +181,34 @@ def clip_to_slab(tri: np.ndarray, lo: float, hi: float):
     return polys, counts
 
 
-def _area_pieces(polys: np.ndarray, counts: np.ndarray) -> list[shapely.Geometry]:
-    """Shapely polygons of the projected non-vertical clipped triangles (grouped by corners)."""
+def _outline_segments(polys: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """(S, 2, 2) edges of the projected clipped non-vertical polygons (roofs, floors, slopes)."""
     out = []
     for k in (3, 4, 5):
-        sel = counts == k
-        if sel.any():
-            out.extend(shapely.polygons(polys[sel, :k]).tolist())
-    return [p for p in out if p.area > 1e-9]
+        sel = polys[counts == k, :k]
+        if len(sel):
+            out.append(np.stack([sel, np.roll(sel, -1, axis=1)], axis=2).reshape(-1, 2, 2))
+    seg = np.concatenate(out) if out else np.zeros((0, 2, 2))
+    return seg[np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1) > 1e-6]
 
 
-def _wall_segments(walls: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """(S, 2, 2) unique x/y segments of vertical triangles reaching into the slab."""
+def _wall_segments(walls: np.ndarray) -> np.ndarray:
+    """(S, 2, 2) x/y segments of vertical triangles reaching into the slab.
+
+    A vertical triangle projects onto a segment; its clipped part onto a sub-segment. The whole
+    triangle's segment is used: exact for the rectangular walls of extruded buildings (the two
+    triangles of a wall quad together always span the wall's width inside the slab) and
+    conservative (a slightly larger obstacle) for general vertical triangles.
+    """
     if not len(walls):
         return np.zeros((0, 2, 2))
-    polys, counts = clip_to_slab(np.ascontiguousarray(walls), lo, hi)
-    keep = counts >= 2
-    polys, counts = polys[keep], counts[keep]
-    # a vertical polygon projects onto a segment: its two most distant corners
-    valid = np.arange(5)[None, :] < counts[:, None]
-    d = np.linalg.norm(polys[:, :, None, :] - polys[:, None, :, :], axis=3)
-    d[~(valid[:, :, None] & valid[:, None, :])] = -1.0
-    flat = np.argmax(d.reshape(len(polys), 25), axis=1)
-    rows = np.arange(len(polys))
-    seg = np.stack([polys[rows, flat // 5], polys[rows, flat % 5]], axis=1)
-    seg = seg[np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1) > 1e-6]
-    return merge_collinear(seg)
+    xy = walls[:, :, :2]
+    # the projection is the segment between the two most distant corners
+    gaps = np.linalg.norm(xy - np.roll(xy, -1, axis=1), axis=2)  # corner k to corner k+1
+    k = np.argmax(gaps, axis=1)
+    rows = np.arange(len(xy))
+    seg = np.stack([xy[rows, k], xy[rows, (k + 1) % 3]], axis=1)
+    return seg[gaps[rows, k] > 1e-6]
 
 
 def merge_collinear(seg: np.ndarray, angle_decimals: int = 6, offset_decimals: int = 3
@@ -251,7 +263,9 @@ def _enclosed_faces(terrain: Terrain, segs: np.ndarray, lo: float, hi: float,
     if not len(faces):
         return []
     probe = shapely.get_coordinates(shapely.point_on_surface(faces))
-    levels = np.unique(np.clip([lo + 1e-3, altitude, hi - 1e-3], 0.0, None))
+    # closed slab: a roof exactly at lo or a floor exactly at hi still touches it (the ray test
+    # counts surfaces at the probe height as above it, hence hi is nudged into such a floor)
+    levels = np.unique(np.clip([lo, altitude, hi + 1e-6], 0.0, None))
     inside = np.zeros(len(faces), dtype=bool)
     for z in levels:
         pts = np.column_stack([probe, np.full(len(probe), z)])

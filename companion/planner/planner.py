@@ -1,0 +1,294 @@
+"""The route planner facade: cached maps per altitude, candidates, validation by flight, and
+the paper's replan/failure accounting (section 3.2, eqs 11-12).
+
+Accounting (per planning *attempt*, i.e. one mission): candidate routes are tried shortest
+first; each candidate whose validation flight touches the terrain and is replaced by the next
+one is a *replan*; when every candidate collides (or no route exists at all) the attempt is a
+*failure*. So an attempt with k collided candidates before a good one has k replans; a failed
+attempt with k candidates has k - 1 replans and 1 failure.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from companion.errors import UserError
+from companion.model import PHI_MAX, TAU_PHI, G
+from companion.planner.obstacles import ObstacleMap, build_obstacle_map
+from companion.planner.roadmap import Roadmap, build_roadmap
+from companion.planner.route import (
+    RouteRequest,
+    make_flyable,
+    paper_weights,
+    polyline_length,
+    shortest_paths,
+    straighten,
+    turn_aware_weights,
+)
+from companion.planner.validate import fly_routes
+from companion.terrain.terrain import Terrain
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Route planner settings.
+
+    Attributes
+    ----------
+    mode : "paper" or "improved"
+        Paper: shortest Voronoi path, every roadmap vertex a waypoint. Improved: chain costs
+        grow where clearance < turn radius R, the path is straightened wherever a chord keeps
+        R of clearance, and corners the vehicle cannot fly at cruise speed (fly-by distance
+        or fillet arc not free) are cut where the chord is free.
+    alternatives : int
+        Candidate routes tried per attempt (1 = no replanning).
+    spacing_m : float
+        Boundary sampling of the Voronoi roadmap [m].
+    slab_margin_m, inflate_margin_m : float
+        Slab half-thickness and obstacle inflation beyond the exclusion radius [m].
+    altitude_step_m, radius_step_m : float
+        Map cache quanta: maps are built at the rounded altitude with the slab widened by half a
+        step, and at the radius rounded up (both conservative).
+    cache_size : int
+        Maps kept (least recently used are dropped).
+    dt_s : float
+        Validation flight step [s].
+    """
+
+    mode: Literal["paper", "improved"] = "improved"
+    alternatives: int = 5
+    spacing_m: float = 8.0
+    slab_margin_m: float = 2.0
+    inflate_margin_m: float = 1.0
+    altitude_step_m: float = 1.0
+    radius_step_m: float = 0.5
+    cache_size: int = 64
+    dt_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("paper", "improved"):
+            raise UserError(f"planner.mode: must be 'paper' or 'improved', got {self.mode!r}")
+        if not (isinstance(self.alternatives, int) and self.alternatives >= 1):
+            raise UserError(f"planner.alternatives: must be an integer >= 1, got "
+                            f"{self.alternatives!r}")
+        for name in ("spacing_m", "altitude_step_m", "radius_step_m", "dt_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise UserError(f"planner.{name}: must be > 0, got {value}")
+        for name in ("slab_margin_m", "inflate_margin_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise UserError(f"planner.{name}: must be >= 0, got {value}")
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """One planning attempt.
+
+    Attributes
+    ----------
+    waypoints : (K, 3) float64 or None
+        The route at the mission altitude [m] (None when the attempt failed).
+    length_m : float
+        Route length [m] (NaN when failed).
+    replans : int
+        Candidates that collided and were replaced (eq 11's numerator).
+    failed : bool
+        No candidate was flyable (eq 12's numerator).
+    reason : str
+        Why it failed ("" on success).
+    candidates : int
+        Candidate routes that were available.
+    """
+
+    waypoints: np.ndarray | None
+    length_m: float
+    replans: int
+    failed: bool
+    reason: str = ""
+    candidates: int = 0
+
+    def as_dict(self) -> dict:
+        """JSON-ready form."""
+        wp = None if self.waypoints is None else np.round(self.waypoints, 3).tolist()
+        return {"waypoints": wp,
+                "length_m": None if self.waypoints is None else round(self.length_m, 3),
+                "replans": self.replans, "failed": self.failed, "reason": self.reason,
+                "candidates": self.candidates}
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """What the planner needs to know about a vehicle: speed, size and model parameters."""
+
+    speed: float  # cruise speed [m/s]
+    radius: float  # exclusion radius [m]
+    params: np.ndarray  # (8,) model parameters (companion.model.ModelParams row)
+
+    @property
+    def turn_radius(self) -> float:
+        """Turn radius at cruise speed and full bank, v^2 / (g tan phi_max) [m]."""
+        return self.speed**2 / (G * math.tan(float(self.params[PHI_MAX])))
+
+
+@dataclass
+class RoutePlanner:
+    """Plans validated routes on one terrain; maps are built once per (altitude, radius)."""
+
+    terrain: Terrain
+    config: PlannerConfig = field(default_factory=PlannerConfig)
+    _cache: OrderedDict = field(default_factory=OrderedDict, repr=False)
+    cold_builds: int = 0
+
+    def map_key(self, altitude: float, radius: float) -> tuple[float, float]:
+        """Quantised (altitude, radius) the map for a request is built at."""
+        c = self.config
+        return (round(altitude / c.altitude_step_m) * c.altitude_step_m,
+                math.ceil(radius / c.radius_step_m - 1e-9) * c.radius_step_m)
+
+    def maps(self, altitude: float, radius: float) -> tuple[ObstacleMap, Roadmap]:
+        """Obstacle map and roadmap for a request (cached)."""
+        key = self.map_key(altitude, radius)
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        c = self.config
+        omap = build_obstacle_map(self.terrain, key[0], key[1],
+                                  slab_margin=c.slab_margin_m + 0.5 * c.altitude_step_m,
+                                  inflate_margin=c.inflate_margin_m)
+        entry = (omap, build_roadmap(omap, c.spacing_m))
+        self.cold_builds += 1
+        self._cache[key] = entry
+        while len(self._cache) > c.cache_size:
+            self._cache.popitem(last=False)
+        return entry
+
+    def candidates(self, start: np.ndarray, goal: np.ndarray, altitude: float,
+                   vehicle: Vehicle) -> tuple[list[np.ndarray], str]:
+        """Candidate x/y polylines start -> goal (shortest first), or [] and the reason."""
+        start, goal = np.asarray(start, float)[:2], np.asarray(goal, float)[:2]
+        omap, roadmap = self.maps(altitude, vehicle.radius)
+        free = omap.points_free(np.stack([start, goal]))
+        if not free[0]:
+            return [], "start is inside an obstacle (or too close) at this altitude"
+        if not free[1]:
+            return [], "goal is inside an obstacle (or too close) at this altitude"
+        if omap.segments_clear(start[None], goal[None])[0]:
+            return [np.stack([start, goal])], ""  # open sky or a clear line of sight
+        if not len(roadmap.vertices):
+            return [], "no roadmap at this altitude"
+        req = RouteRequest(start, goal)
+        if self.config.mode == "paper":
+            paths = shortest_paths(roadmap, omap, req, paper_weights(roadmap),
+                                   self.config.alternatives)
+        else:
+            r_turn = vehicle.turn_radius
+            weights = turn_aware_weights(roadmap, r_turn)
+            lead_in = 2.0 * vehicle.speed * float(vehicle.params[TAU_PHI])
+            paths = [make_flyable(omap, straighten(omap, p, r_turn), 1.2 * r_turn, lead_in)
+                     for p in shortest_paths(roadmap, omap, req, weights,
+                                             self.config.alternatives)]
+        if not paths:
+            return [], "goal not reachable on the roadmap (enclosed, or no visible roadmap)"
+        return paths, ""
+
+    def plan(self, start, goal, altitude: float, vehicle: Vehicle) -> PlanResult:
+        """One attempt: candidates, each validated by flight until one is clear."""
+        return self.plan_many([start], [goal], [altitude], [vehicle])[0]
+
+    def plan_many(self, starts, goals, altitudes, vehicles: list[Vehicle]) -> list[PlanResult]:
+        """Many attempts; validation flights of each round run together (vectorised)."""
+        n = len(vehicles)
+        cands, reasons = [], []
+        for s, g, h, v in zip(starts, goals, altitudes, vehicles, strict=True):
+            c, why = self.candidates(s, g, float(h), v)
+            cands.append(c)
+            reasons.append(why)
+        tried = np.zeros(n, dtype=int)
+        chosen: list[np.ndarray | None] = [None] * n
+        pending = [i for i in range(n) if cands[i]]
+        while pending:
+            routes = [cands[i][tried[i]] for i in pending]
+            check = fly_routes(
+                self.terrain.collider, routes,
+                np.array([altitudes[i] for i in pending], float),
+                np.array([vehicles[i].speed for i in pending]),
+                np.array([vehicles[i].radius for i in pending]),
+                np.stack([vehicles[i].params for i in pending]), dt=self.config.dt_s)
+            nxt = []
+            for k, i in enumerate(pending):
+                tried[i] += 1
+                if check.completed[k]:
+                    chosen[i] = routes[k]
+                elif tried[i] < len(cands[i]):
+                    nxt.append(i)
+                elif not check.collided[k]:
+                    reasons[i] = "route not completed in time (vehicle cannot follow it)"
+                else:
+                    reasons[i] = "every candidate route collides with terrain"
+            pending = nxt
+        results = []
+        for i in range(n):
+            if chosen[i] is not None:
+                wp = np.column_stack([chosen[i], np.full(len(chosen[i]), float(altitudes[i]))])
+                results.append(PlanResult(wp, polyline_length(chosen[i]), int(tried[i] - 1),
+                                          False, "", len(cands[i])))
+            else:
+                results.append(PlanResult(None, float("nan"), max(int(tried[i]) - 1, 0), True,
+                                          reasons[i], len(cands[i])))
+        return results
+
+
+def rates(results: list[PlanResult]) -> dict:
+    """The paper's metrics over attempts: replan rate (eq 11) and failure rate (eq 12) [%]."""
+    attempts = len(results)
+    replans = sum(r.replans for r in results)
+    failures = sum(r.failed for r in results)
+    return {"attempts": attempts, "replans": replans, "failures": failures,
+            "replan_rate": 100.0 * replans / attempts if attempts else 0.0,
+            "failure_rate": 100.0 * failures / attempts if attempts else 0.0}
+
+
+def vehicle_of(spec, classes) -> Vehicle:
+    """:class:`Vehicle` of a mission vehicle spec (``companion.mission.VehicleSpec``)."""
+    from companion.model import ModelParams
+
+    return Vehicle(float(spec.cruise_speed_mps), float(spec.exclusion_radius_m),
+                   ModelParams.from_classes([classes[spec.vehicle_class]]).array[0])
+
+
+def plan_mission(planner: RoutePlanner, mission, classes) -> list[PlanResult]:
+    """Routes for every vehicle of a mission, in mission order.
+
+    Vehicles with a ``goal`` are planned; vehicles with explicit ``waypoints`` keep their route,
+    which is validated by flight like a planned one (no alternatives: a collision is a failure).
+    """
+    vehicles = [vehicle_of(v, classes) for v in mission.vehicles]
+    planned = [i for i, v in enumerate(mission.vehicles) if v.waypoints is None]
+    given = [i for i, v in enumerate(mission.vehicles) if v.waypoints is not None]
+    results: list[PlanResult | None] = [None] * len(vehicles)
+    specs = mission.vehicles
+    for i, r in zip(planned, planner.plan_many(
+            [np.array(specs[i].start) for i in planned], [np.array(specs[i].goal) for i in planned],
+            [specs[i].altitude_m for i in planned], [vehicles[i] for i in planned]),
+            strict=True):
+        results[i] = r
+    if given:
+        routes = [np.array(specs[i].route, float) for i in given]
+        check = fly_routes(planner.terrain.collider, routes,
+                           np.array([specs[i].altitude_m for i in given], float),
+                           np.array([vehicles[i].speed for i in given]),
+                           np.array([vehicles[i].radius for i in given]),
+                           np.stack([vehicles[i].params for i in given]),
+                           dt=planner.config.dt_s)
+        for k, i in enumerate(given):
+            wp = np.column_stack([routes[k], np.full(len(routes[k]), specs[i].altitude_m)])
+            ok = bool(check.completed[k])
+            results[i] = PlanResult(wp, polyline_length(routes[k]), 0, not ok,
+                                    "" if ok else "the given waypoints collide with terrain", 1)
+    return results  # type: ignore[return-value]
