@@ -178,7 +178,7 @@ def planner_benchmark(
         times = []
         for s, g, h in zip(starts, goals, alts, strict=True):
             t0 = time.perf_counter()
-            planner.candidates(s, g, float(h), vehicle)
+            planner.route(s, g, float(h), vehicle)
             times.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         results = planner.plan_many(starts, goals, alts, [vehicle] * missions)

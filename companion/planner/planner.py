@@ -169,8 +169,12 @@ class RoutePlanner:
         return entry
 
     def candidates(self, start: np.ndarray, goal: np.ndarray, altitude: float,
-                   vehicle: Vehicle) -> tuple[list[np.ndarray], str]:
-        """Candidate x/y polylines start -> goal (shortest first), or [] and the reason."""
+                   vehicle: Vehicle, count: int | None = None) -> tuple[list[np.ndarray], str]:
+        """Raw candidate x/y polylines start -> goal (shortest first), or [] and the reason.
+
+        Use :meth:`finish` to turn a candidate into the flown route (cheap in paper mode);
+        the split lets an attempt post-process only the candidates it actually tries.
+        """
         start, goal = np.asarray(start, float)[:2], np.asarray(goal, float)[:2]
         omap, roadmap = self.maps(altitude, vehicle.radius)
         free = omap.points_free(np.stack([start, goal]))
@@ -183,19 +187,27 @@ class RoutePlanner:
         if not len(roadmap.vertices):
             return [], "no roadmap at this altitude"
         req = RouteRequest(start, goal)
-        if self.config.mode == "paper":
-            paths = shortest_paths(roadmap, omap, req, paper_weights(roadmap),
-                                   self.config.alternatives)
-        else:
-            r_turn = vehicle.turn_radius
-            weights = turn_aware_weights(roadmap, r_turn)
-            lead_in = 2.0 * vehicle.speed * float(vehicle.params[TAU_PHI])
-            paths = [make_flyable(omap, straighten(omap, p, r_turn), 1.2 * r_turn, lead_in)
-                     for p in shortest_paths(roadmap, omap, req, weights,
-                                             self.config.alternatives)]
+        weights = paper_weights(roadmap) if self.config.mode == "paper" else \
+            turn_aware_weights(roadmap, vehicle.turn_radius)
+        paths = shortest_paths(roadmap, omap, req, weights, count or self.config.alternatives)
         if not paths:
             return [], "goal not reachable on the roadmap (enclosed, or no visible roadmap)"
         return paths, ""
+
+    def finish(self, path: np.ndarray, altitude: float, vehicle: Vehicle) -> np.ndarray:
+        """The route flown for a raw candidate: as is (paper) or made flyable (improved)."""
+        if self.config.mode == "paper" or len(path) <= 2:
+            return path
+        omap, _ = self.maps(altitude, vehicle.radius)
+        r_turn = vehicle.turn_radius
+        lead_in = 2.0 * vehicle.speed * float(vehicle.params[TAU_PHI])
+        margin = 2.0 * round(0.5 * r_turn)  # quantised so the grown-obstacle cache stays small
+        return make_flyable(omap, straighten(omap, path, margin), 1.2 * r_turn, lead_in)
+
+    def route(self, start, goal, altitude: float, vehicle: Vehicle) -> np.ndarray | None:
+        """The first (shortest) route without validation: the warm route query."""
+        paths, _ = self.candidates(start, goal, altitude, vehicle, count=1)
+        return self.finish(paths[0], altitude, vehicle) if paths else None
 
     def plan(self, start, goal, altitude: float, vehicle: Vehicle) -> PlanResult:
         """One attempt: candidates, each validated by flight until one is clear."""
@@ -213,7 +225,8 @@ class RoutePlanner:
         chosen: list[np.ndarray | None] = [None] * n
         pending = [i for i in range(n) if cands[i]]
         while pending:
-            routes = [cands[i][tried[i]] for i in pending]
+            routes = [self.finish(cands[i][tried[i]], float(altitudes[i]), vehicles[i])
+                      for i in pending]
             check = fly_routes(
                 self.terrain.collider, routes,
                 np.array([altitudes[i] for i in pending], float),

@@ -156,6 +156,7 @@ def straighten(omap: ObstacleMap, polyline: np.ndarray, margin: float) -> np.nda
     """
     if len(polyline) <= 2:
         return polyline
+    polyline = simplify(omap, polyline)  # far fewer vertices, same corridor: fewer chord tests
     guard = omap.grown(margin)
     keep = np.zeros(len(polyline), dtype=bool)
     keep[[0, -1]] = True
@@ -165,7 +166,8 @@ def straighten(omap: ObstacleMap, polyline: np.ndarray, margin: float) -> np.nda
         if j - i < 2:
             continue
         chord = shapely.LineString(polyline[[i, j]])
-        if not shapely.intersects(guard, chord) and shapely.contains(omap.free, chord):
+        # both ends are in the (convex) map box, so clear of the grown obstacles means free
+        if not guard.intersects(chord):
             continue
         a, b = polyline[i], polyline[j]
         seg = polyline[i + 1:j]
@@ -230,10 +232,12 @@ def make_flyable(omap: ObstacleMap, polyline: np.ndarray, radius: float, lead_in
         if not chords_ok.any():
             break
         # drop several at once, sharpest first, never two neighbours in one pass
-        drop: list[int] = []
+        taken = np.zeros(len(turn) + 2, dtype=bool)
+        drop = []
         for k in bad[chords_ok][np.argsort(-turn[bad[chords_ok]], kind="stable")]:
-            if all(abs(k - j) > 1 for j in drop):
-                drop.append(int(k))
+            if not (taken[k] or taken[k + 2]):
+                taken[k + 1] = True
+                drop.append(k)
         p = np.delete(p, np.array(drop) + 1, axis=0)
     return p
 
