@@ -35,17 +35,21 @@ def register(groups: dict) -> None:
 def _sim(args: argparse.Namespace) -> int:
     from simulator.run import run_mission_file
 
-    result = run_mission_file(args.mission, terrain_override=args.terrain, dt=args.dt,
-                              t_max=args.t_max)
-    summary = result.summary()
-    lines = [f"{summary['uavs']} UAVs, {summary['sim_s']} s simulated in {summary['wall_s']} s "
-             f"({summary['realtime_factor']}x real time): {summary['arrived']} arrived, "
-             f"{summary['terrain_collisions']} terrain collisions, "
-             f"{summary['uav_conflicts']} UAV conflicts"]
-    lines += [f"  terrain collision: t={e['t']} s {e['id']} at {e['position']}"
-              for e in result.terrain_collisions[:20]]
-    lines += [f"  conflict: t={e['t']} s {e['ids'][0]}-{e['ids'][1]} d={e['distance']} m"
-              for e in result.uav_conflicts[:20]]
+    run = run_mission_file(args.mission, terrain_override=args.terrain, dt=args.dt,
+                           t_max=args.t_max)
+    summary = run.summary()
+    lines = [f"planned {summary['planned']} routes: {summary['plan_failures']} failed, "
+             f"{summary['plan_replans']} replans"]
+    lines += [f"  plan failed: {why}" for why in (p.reason for p in run.plans if p.failed)]
+    lines.append(f"{summary['uavs']} UAVs, {summary['sim_s']} s simulated in "
+                 f"{summary['wall_s']} s ({summary['realtime_factor']}x real time): "
+                 f"{summary['arrived']} arrived, {summary['terrain_collisions']} terrain "
+                 f"collisions, {summary['uav_conflicts']} UAV conflicts")
+    if run.flight is not None:
+        lines += [f"  terrain collision: t={e['t']} s {e['id']} at {e['position']}"
+                  for e in run.flight.terrain_collisions[:20]]
+        lines += [f"  conflict: t={e['t']} s {e['ids'][0]}-{e['ids'][1]} d={e['distance']} m"
+                  for e in run.flight.uav_conflicts[:20]]
     emit(summary, args.json, lines)
     return 0
 

@@ -142,9 +142,9 @@ def test_bad_planner_input(default_city):
         build_obstacle_map(default_city, -5.0, 2.0)
     with pytest.raises(UserError, match="radius"):
         build_obstacle_map(default_city, 50.0, 0.0)
-    with pytest.raises(UserError, match="planner.mode"):
+    with pytest.raises(UserError, match=r"planner\.mode"):
         PlannerConfig(mode="fast")
-    with pytest.raises(UserError, match="planner.alternatives"):
+    with pytest.raises(UserError, match=r"planner\.alternatives"):
         PlannerConfig(alternatives=0)
 
 
