@@ -283,8 +283,12 @@ def _bench_planner(args: argparse.Namespace) -> int:
 # -- demo ----------------------------------------------------------------------------------------
 
 
+DEMO_MISSION = Path(__file__).resolve().parents[1] / "missions" / "crossing.yaml"
+
+
 def _add_demo(sub) -> None:
-    demo = sub.add_parser("demo", help="the main job on the default city (terrain demo for now)")
+    demo = sub.add_parser("demo", help="the main job: terrain, collision engine, plan and fly "
+                                       "the example mission on the default city")
     add_terrain_flag(demo)
     add_json_flag(demo)
     demo.set_defaults(handler=_demo)
@@ -298,7 +302,16 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"terrain: {info['source']}: {info['faces']} triangles in {info['groups']} groups, "
           f"BVH of {info['bvh_nodes']} nodes")
     print("cleaning: " + ", ".join(f"{k}={v}" for k, v in info["cleaning"].items()))
-    return _run_collision_bench(terrain, 200_000, args.seed, 500, args.json)
+    code = _run_collision_bench(terrain, 200_000, args.seed, 500, False)
+    if args.terrain is None and DEMO_MISSION.is_file():
+        # the example mission is written for the default city: plan its routes and fly them
+        # (``sim`` comes from the simulator through the entry point, not an import)
+        sim = build_parser().parse_args(["sim", str(DEMO_MISSION), *(["--json"] * args.json)])
+        print(f"mission {DEMO_MISSION.name}:")
+        code |= int(sim.handler(sim) or 0)
+    elif args.json:
+        print(json.dumps(info))
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover - exercised through subprocess tests
