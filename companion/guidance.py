@@ -71,8 +71,8 @@ def design_gains(params: np.ndarray, cruise_speed: np.ndarray, anticipation: flo
 
 
 @njit(cache=True)
-def follow_routes(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_ref, gains, params,
-                  accept_radius):
+def follow_routes(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_ref, lateral_offset,
+                  gains, params, accept_radius):
     """References that fly each vehicle along its route; advances legs.
 
     Parameters
@@ -91,6 +91,9 @@ def follow_routes(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_r
         Current leg (from waypoint leg to leg+1).
     alt_ref, speed_ref : (N,) float64
         Reference altitude [m] and speed [m/s].
+    lateral_offset : (N,) float64
+        Fly parallel to each leg this far to its right [m] (0 = on the route; avoidance
+        manoeuvres use it).
     gains : (N, 5) float64
     params : (N, 8) float64
     accept_radius : (N,) float64
@@ -139,7 +142,7 @@ def follow_routes(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_r
         new_leg[i] = k
         # cross-track error (positive right of the leg) and its rate
         rx, ry = uy, -ux
-        e = (s[X] - ax) * rx + (s[Y] - ay) * ry
+        e = (s[X] - ax) * rx + (s[Y] - ay) * ry - lateral_offset[i]
         edot = velocity[i, 0] * rx + velocity[i, 1] * ry
         lim = gains[i, N_LIMIT]
         e_sat = min(max(e, -lim), lim)

@@ -12,7 +12,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 import yaml
@@ -149,6 +149,34 @@ class VehicleSpec(_VehicleChecks):
         return self.route[-1]
 
 
+class AvoidanceSpec(_Model):
+    """Optional ``avoidance:`` section: how the fleet resolves predicted conflicts.
+
+    Attributes
+    ----------
+    enabled : bool
+    manoeuvres : list of "vertical", "horizontal", "speed"
+        Allowed manoeuvre kinds (default vertical only, as the paper's Monte Carlo).
+    mode : "decoupled" or "reorder"
+        Fixed-priority decoupled resolution (paper) or with priority reordering on failure.
+    horizon_s, cycle_s : float
+        Prediction horizon t_hor and cycle period [s].
+    """
+
+    enabled: bool = True
+    manoeuvres: tuple[Literal["vertical", "horizontal", "speed"], ...] = ("vertical",)
+    mode: Literal["decoupled", "reorder"] = "reorder"
+    horizon_s: _Positive = 20.0
+    cycle_s: _Positive = 1.0
+
+    def config(self):
+        """The :class:`companion.avoidance.config.AvoidanceConfig` this section describes."""
+        from companion.avoidance.config import AvoidanceConfig
+
+        return AvoidanceConfig(enabled=self.enabled, manoeuvres=tuple(self.manoeuvres),
+                               mode=self.mode, horizon_s=self.horizon_s, cycle_s=self.cycle_s)
+
+
 class Mission(_Model):
     """A validated mission file.
 
@@ -166,6 +194,8 @@ class Mission(_Model):
         Vehicle-field fallbacks, already merged into ``vehicles``.
     vehicles : tuple of VehicleSpec
         The fleet: at least one vehicle, unique ids.
+    avoidance : AvoidanceSpec
+        Collision avoidance settings (on, vertical manoeuvres, reorder mode by default).
     """
 
     version: int
@@ -174,6 +204,7 @@ class Mission(_Model):
     terrain: Annotated[str, Field(min_length=1)] | None = None
     defaults: Defaults | None = None
     vehicles: tuple[VehicleSpec, ...]
+    avoidance: AvoidanceSpec = AvoidanceSpec()
 
     @model_validator(mode="before")
     @classmethod

@@ -7,10 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.avoidance.config import AvoidanceConfig
 from companion.errors import UserError
+from companion.planner.planner import PlannerConfig
+from companion.routes import Routes, straight_routes
 from companion.terrain.terrain import Terrain, load_terrain
 from companion.vehicles import load_vehicle_classes
-from simulator.fleet import Routes, SimConfig, simulate, straight_routes
+from simulator.fleet import SimConfig, simulate
 
 MANHATTAN = Path(__file__).resolve().parents[2] / "shared" / "data" / "manhattan_midtown_lod1.ply"
 
@@ -20,26 +23,76 @@ def sim_benchmark(
     uavs: int = 100,
     sim_seconds: float = 300.0,
     seed: int = 0,
+    avoidance: bool = True,
 ) -> dict:
-    """Fly ``uavs`` straight routes at 50-160 m for ``sim_seconds`` and time it.
+    """Time the fleet simulation over a terrain.
 
-    Vehicles keep flying through terrain contacts (``stop_on_collision=False``) so the load
-    stays at ``uavs`` for the whole run; contacts are still detected and counted.
+    With avoidance (default): ``uavs`` multirotors on planned, validated, crossing routes at
+    50-60 m, departing within 30 s, cooperative avoidance (vertical manoeuvres) on; reports the
+    avoidance counters and the share of time spent in prediction, detection and resolution.
+    Without: the pure-flight figure: straight routes at 50-160 m; vehicles keep flying through
+    terrain contacts (``stop_on_collision=False``) so the load stays at ``uavs``.
     """
     if not (np.isfinite(sim_seconds) and sim_seconds > 0):
         raise UserError(f"sim_seconds: must be > 0, got {sim_seconds}")
     path = terrain_path if terrain_path is not None else (MANHATTAN if MANHATTAN.is_file()
                                                           else None)
     terrain = load_terrain(path)
-    routes = bench_routes(terrain, uavs, np.random.default_rng(seed))
-    config = SimConfig(t_max=sim_seconds, stop_on_collision=False, seed=seed)
-    simulate(routes, terrain, SimConfig(t_max=2.0, stop_on_collision=False))  # compile/warm
-    result = simulate(routes, terrain, config)
+    rng = np.random.default_rng(seed)
+    if avoidance:
+        routes = planned_routes(terrain, uavs, rng)
+        config = SimConfig(t_max=sim_seconds, seed=seed, avoidance=AvoidanceConfig())
+    else:
+        routes = bench_routes(terrain, uavs, rng)
+        config = SimConfig(t_max=sim_seconds, stop_on_collision=False, seed=seed)
+    warm = SimConfig(t_max=2.0, stop_on_collision=False, avoidance=config.avoidance)
+    simulate(routes, terrain, warm)  # compile / warm caches outside the timing
+    result = simulate(routes, terrain, config, profile=avoidance)
     out = {"benchmark": "sim", "terrain": terrain.mesh.source}
     out.update(result.summary())
     out["dt"] = config.dt
     out["threads"] = 1
     return out
+
+
+def planned_routes(terrain: Terrain, n: int, rng: np.random.Generator,
+                   band: tuple[float, float] = (50.0, 60.0)) -> Routes:
+    """Crossing missions at altitudes in ``band`` (2.5 m steps) with improved-mode routes.
+
+    Starts and goals are free points at least 1 km apart; departures spread over 30 s.
+    Missions whose planning fails are redrawn.
+    """
+    from companion.bench import sample_missions
+    from companion.model import ModelParams
+    from companion.planner.planner import RoutePlanner, Vehicle
+
+    cls = load_vehicle_classes()["multirotor-delivery"]
+    params = ModelParams.from_classes([cls]).array[0]
+    planner = RoutePlanner(terrain, PlannerConfig(altitude_step_m=2.5))
+    waypoints: list[np.ndarray] = []
+    speeds: list[float] = []
+    while len(waypoints) < n:
+        m = n - len(waypoints)
+        starts, goals, alts = sample_missions(planner, m, band, 2.0, rng, min_distance=1000.0)
+        speed = rng.uniform(8.0, 12.0, m)
+        vehicles = [Vehicle(float(v), 2.0, params) for v in speed]
+        for res, v in zip(planner.plan_many(starts, goals, alts, vehicles), speed, strict=True):
+            if not res.failed:
+                waypoints.append(res.waypoints)
+                speeds.append(float(v))
+    width = max(len(w) for w in waypoints)
+    wp = np.stack([np.vstack([w, np.repeat(w[-1:], width - len(w), axis=0)])
+                   for w in waypoints])
+    return Routes(
+        ids=tuple(f"uav{i}" for i in range(n)),
+        waypoints=np.ascontiguousarray(wp),
+        n_waypoints=np.array([len(w) for w in waypoints], dtype=np.int64),
+        altitude=wp[:, 0, 2].copy(),
+        cruise_speed=np.array(speeds),
+        radius=np.full(n, 2.0),
+        departure=rng.uniform(0.0, 30.0, n),
+        params=np.tile(params, (n, 1)),
+    )
 
 
 def bench_routes(terrain: Terrain, n: int, rng: np.random.Generator) -> Routes:

@@ -19,6 +19,8 @@ def register(groups: dict) -> None:
                      help="override the mission's terrain (mesh, OSM or GeoJSON)")
     sim.add_argument("--dt", type=float, default=0.1, help="step [s] (default 0.1)")
     sim.add_argument("--t-max", type=float, default=None, help="stop time [s]")
+    sim.add_argument("--no-avoidance", action="store_true",
+                     help="fly the routes without collision avoidance (for comparison)")
     add_json_flag(sim)
     sim.set_defaults(handler=_sim)
 
@@ -28,6 +30,8 @@ def register(groups: dict) -> None:
     bench.add_argument("--uavs", type=positive_int, default=100)
     bench.add_argument("--sim-seconds", type=float, default=300.0)
     bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--no-avoidance", action="store_true",
+                       help="pure flight: straight routes at 50-160 m, no avoidance")
     add_json_flag(bench)
     bench.set_defaults(handler=_bench_sim)
 
@@ -36,7 +40,7 @@ def _sim(args: argparse.Namespace) -> int:
     from simulator.run import run_mission_file
 
     run = run_mission_file(args.mission, terrain_override=args.terrain, dt=args.dt,
-                           t_max=args.t_max)
+                           t_max=args.t_max, avoidance=not args.no_avoidance)
     summary = run.summary()
     lines = [f"planned {summary['planned']} routes: {summary['plan_failures']} failed, "
              f"{summary['plan_replans']} replans"]
@@ -44,7 +48,9 @@ def _sim(args: argparse.Namespace) -> int:
     lines.append(f"{summary['uavs']} UAVs, {summary['sim_s']} s simulated in "
                  f"{summary['wall_s']} s ({summary['realtime_factor']}x real time): "
                  f"{summary['arrived']} arrived, {summary['terrain_collisions']} terrain "
-                 f"collisions, {summary['uav_conflicts']} UAV conflicts")
+                 f"collisions, {summary['losses_of_separation']} losses of separation; "
+                 f"avoidance: {summary['activations']} activations, "
+                 f"{summary['resolution_failures']} failures")
     if run.flight is not None:
         lines += [f"  terrain collision: t={e['t']} s {e['id']} at {e['position']}"
                   for e in run.flight.terrain_collisions[:20]]
@@ -58,7 +64,7 @@ def _bench_sim(args: argparse.Namespace) -> int:
     from simulator.bench import sim_benchmark
 
     result = sim_benchmark(args.terrain, uavs=args.uavs, sim_seconds=args.sim_seconds,
-                           seed=args.seed)
+                           seed=args.seed, avoidance=not args.no_avoidance)
     emit(result, args.json, [
         f"{result['uavs']} UAVs x {result['sim_s']} s on {result['terrain']}: "
         f"{result['realtime_factor']}x real time, {result['uav_steps_per_s']:,} UAV-steps/s"])

@@ -1,9 +1,11 @@
 """Fast in-process fleet simulation on simulated time, with ground-truth collision events.
 
-Each fixed step: the autonomy's route follower sees the (noisy) observed state and computes
-references; the truth fleet integrates the shared model with its own (mismatched) parameters,
-drifts with the wind, and is checked against the terrain (moving sphere vs mesh, exact) and
-against the other vehicles (exclusion-sphere overlaps). No wall-clock sleeps.
+Each fixed step: the autonomy (:class:`companion.autonomy.Autonomy`, avoidance on or off) sees
+the observed fleet and returns guidance references; each vehicle's route follower (the
+companion's controllers, standing in for the autopilot) turns them into commands; the truth
+fleet integrates the shared model with its own mismatched parameters, drifts with the wind, and
+is checked against the terrain (moving sphere vs mesh, exact) and the other vehicles
+(exclusion-sphere overlaps = losses of separation). No wall-clock sleeps.
 """
 
 from __future__ import annotations
@@ -12,41 +14,17 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from companion import guidance, model
+from companion.autonomy import Autonomy, AvoidanceStats, FleetEstimate
+from companion.avoidance.config import AvoidanceConfig
+from companion.avoidance.conflicts import overlap_pairs
 from companion.errors import UserError
+from companion.routes import Routes, straight_routes
 from companion.terrain.terrain import Terrain
 from simulator.truth import Disturbances, TruthConfig
 
-
-@dataclass(frozen=True)
-class Routes:
-    """What the fleet is asked to fly, struct-of-arrays over N vehicles.
-
-    Attributes
-    ----------
-    ids : tuple of str, (N,)
-    waypoints : (N, W, 3) float64 [m]; row i uses the first n_waypoints[i]; waypoint 0 = start
-    n_waypoints : (N,) int64, >= 2
-    altitude : (N,) float64 mission altitude [m]
-    cruise_speed : (N,) float64 [m/s]
-    radius : (N,) float64 exclusion radius [m]
-    departure : (N,) float64 departure time [s]
-    params : (N, 8) float64 nominal model parameters (:class:`companion.model.ModelParams`)
-    """
-
-    ids: tuple[str, ...]
-    waypoints: np.ndarray
-    n_waypoints: np.ndarray
-    altitude: np.ndarray
-    cruise_speed: np.ndarray
-    radius: np.ndarray
-    departure: np.ndarray
-    params: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.ids)
+__all__ = ["Routes", "SimConfig", "SimResult", "overlap_pairs", "simulate", "straight_routes"]
 
 
 @dataclass(frozen=True)
@@ -65,6 +43,10 @@ class SimConfig:
         A vehicle that hits terrain stops (True) or keeps flying (benchmarks: constant load).
     seed : int
     truth : TruthConfig
+    avoidance : AvoidanceConfig
+        ``enabled=False`` flies the routes without collision avoidance.
+    record_track : bool
+        Keep every step's true positions in :attr:`SimResult.track`.
     """
 
     dt: float = 0.1
@@ -73,6 +55,8 @@ class SimConfig:
     stop_on_collision: bool = True
     seed: int = 0
     truth: TruthConfig = field(default_factory=TruthConfig)
+    avoidance: AvoidanceConfig = field(default_factory=lambda: AvoidanceConfig(enabled=False))
+    record_track: bool = False
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt) and 0 < self.dt <= 1.0):
@@ -85,7 +69,8 @@ class SimConfig:
 class SimResult:
     """Outcome of :func:`simulate` (times in simulated seconds).
 
-    ``terrain_collisions`` and ``uav_conflicts`` are event lists (dicts with t, ids, position).
+    ``terrain_collisions`` and ``uav_conflicts`` (ground-truth losses of separation) are event
+    lists (dicts with t, ids, position / distance).
     """
 
     ids: tuple[str, ...]
@@ -97,11 +82,15 @@ class SimResult:
     final_state: np.ndarray
     terrain_collisions: list[dict]
     uav_conflicts: list[dict]
+    avoidance: AvoidanceStats
+    avoidance_enabled: bool
+    track: np.ndarray | None = None  # (steps + 1, N, 3) true positions [m] if recorded
 
     def summary(self) -> dict:
         """JSON-ready summary (the ``skylane sim --json`` object)."""
         n = len(self.ids)
-        return {
+        a = self.avoidance
+        out = {
             "uavs": n,
             "sim_s": round(self.sim_s, 3),
             "steps": self.steps,
@@ -111,11 +100,26 @@ class SimResult:
             "arrived": int(self.arrived.sum()),
             "terrain_collisions": len(self.terrain_collisions),
             "uav_conflicts": len(self.uav_conflicts),
+            "losses_of_separation": len(self.uav_conflicts),
+            "avoidance": self.avoidance_enabled,
+            "activations": a.activations,
+            "resolution_failures": a.failures,
+            "decoupled_failures": a.decoupled_failures,
         }
+        total = sum(a.seconds.values())
+        if total > 0:
+            out["avoidance_s"] = {k: round(v, 4) for k, v in a.seconds.items()}
+            out["avoidance_share_of_wall"] = round(total / max(self.wall_s, 1e-9), 3)
+        return out
 
 
-def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig) -> SimResult:
-    """Fly every route to its end (or until ``t_max``), recording ground-truth events."""
+def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
+             profile: bool = False) -> SimResult:
+    """Fly every route to its end (or until ``t_max``), recording ground-truth events.
+
+    With ``profile`` the autonomy is given a clock to time its phases (simulated behaviour is
+    unchanged: the autonomy never uses the clock to decide anything).
+    """
     n = len(routes)
     rng = np.random.default_rng(config.seed)
     dist = Disturbances.create(config.truth, n, rng)
@@ -125,6 +129,9 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig) -> SimR
     start[:, 2] = routes.altitude
     state = model.initial_state(start, guidance.initial_heading(routes.waypoints),
                                 routes.cruise_speed)
+    collider = terrain.collider if terrain is not None else None
+    autonomy = Autonomy(routes, collider, config.avoidance,
+                        clock=time.perf_counter if profile else None)
     leg = np.zeros(n, dtype=np.int64)
     arrived = np.zeros(n, dtype=bool)
     crashed = np.zeros(n, dtype=bool)
@@ -135,13 +142,13 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig) -> SimR
     conflicts: list[dict] = []
     in_conflict: set[tuple[int, int]] = set()
     in_terrain = np.zeros(n, dtype=bool)
-    collider = terrain.collider if terrain is not None else None
     steps = 0
     t = 0.0
     wind_now = dist.wind(0.0)  # (N, 3) wind over the coming step [m/s]
+    track = [state[:, :3].copy()] if config.record_track else None
     wall0 = time.perf_counter()
     while t < t_max - 1e-9:
-        active = (routes.departure <= t) & ~arrived & ~crashed
+        active = (routes.departure <= t + 1e-9) & ~arrived & ~crashed
         if not active.any():
             if (routes.departure > t).any():
                 t = float(routes.departure[routes.departure > t].min())  # skip idle time
@@ -150,15 +157,16 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig) -> SimR
         idx = np.flatnonzero(active)
         # all-active is the common case: plain views instead of gathered copies
         sel = slice(None) if len(idx) == n else idx
-        observed = state[sel].copy()
-        observed[:, :3] = dist.observe(observed[:, :3])
+        observed = state.copy()
+        observed[sel, :3] = dist.observe(observed[sel, :3])
+        refs = autonomy.step(FleetEstimate(t, observed, leg, active))
         ground_vel = dist.observe_velocity(model.velocity(state[sel]) + wind_now[sel])
-        refs, new_leg, done, _ = guidance.follow_routes(
-            observed, ground_vel, routes.waypoints[sel], routes.n_waypoints[sel], leg[sel],
-            routes.altitude[sel], routes.cruise_speed[sel], gains[sel], routes.params[sel],
-            accept[sel])
+        cmd, new_leg, done, _ = guidance.follow_routes(
+            observed[sel], ground_vel, routes.waypoints[sel], routes.n_waypoints[sel],
+            leg[sel], refs.altitude[sel], refs.speed[sel], refs.lateral_offset[sel], gains[sel],
+            routes.params[sel], accept[sel])
         leg[sel] = new_leg
-        new = model.step(state[sel], refs, truth_params[sel], config.dt)
+        new = model.step(state[sel], cmd, truth_params[sel], config.dt)
         new[:, :3] += wind_now[sel] * config.dt  # the air mass drifts the vehicle
         wind_now = dist.wind(config.dt)
         t += config.dt
@@ -178,44 +186,15 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig) -> SimR
                 if config.stop_on_collision:
                     crashed[i] = True
         state[sel] = new
+        if track is not None:
+            track.append(state[:, :3].copy())
         _record_conflicts(state, routes, idx, t, in_conflict, conflicts)
         just = idx[done]
         arrived[just] = True
         arrival_time[just] = t
     return SimResult(routes.ids, t, steps, time.perf_counter() - wall0, arrived, arrival_time,
-                     state, collisions, conflicts)
-
-
-@njit(cache=True)
-def overlap_pairs(p: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """(M, 2) index pairs (i < j) whose exclusion spheres overlap: |p_i - p_j| < r_i + r_j.
-
-    p : (N, 3) positions [m]; r : (N,) radii [m]. Sort-and-sweep along x: after sorting, only
-    neighbours closer in x than r_i + max(r) can overlap, so the cost is O(N log N + pairs).
-    """
-    n = p.shape[0]
-    order = np.argsort(p[:, 0])
-    r_max = r.max() if n else 0.0
-    out = np.empty((16, 2), dtype=np.int64)
-    m = 0
-    for a in range(n):
-        i = order[a]
-        for b in range(a + 1, n):
-            j = order[b]
-            dx = p[j, 0] - p[i, 0]
-            if dx >= r[i] + r_max:
-                break
-            reach = r[i] + r[j]
-            dy = p[i, 1] - p[j, 1]
-            dz = p[i, 2] - p[j, 2]
-            if dx * dx + dy * dy + dz * dz < reach * reach:
-                if m == out.shape[0]:
-                    grown = np.empty((2 * m, 2), dtype=np.int64)
-                    grown[:m] = out
-                    out = grown
-                out[m, 0], out[m, 1] = min(i, j), max(i, j)
-                m += 1
-    return out[:m]
+                     state, collisions, conflicts, autonomy.stats, config.avoidance.enabled,
+                     np.array(track) if track is not None else None)
 
 
 def _record_conflicts(state, routes: Routes, idx, t, in_conflict: set, events) -> None:
@@ -235,19 +214,3 @@ def _auto_t_max(routes: Routes) -> float:
     used = np.arange(seg.shape[1])[None, :] < (routes.n_waypoints[:, None] - 1)
     total = (lengths * used).sum(axis=1)
     return float(np.max(routes.departure + 1.5 * total / routes.cruise_speed) + 60.0)
-
-
-def straight_routes(start, goal, speed, radius, classes, departure=None) -> Routes:
-    """Two-waypoint routes at the start altitude: (N, 3) start/goal [m], (N,) speed, radius."""
-    start, goal = np.asarray(start, float), np.asarray(goal, float)
-    n = len(start)
-    return Routes(
-        ids=tuple(f"uav{i}" for i in range(n)),
-        waypoints=np.ascontiguousarray(np.stack([start, goal], axis=1)),
-        n_waypoints=np.full(n, 2, dtype=np.int64),
-        altitude=start[:, 2].copy(),
-        cruise_speed=np.asarray(speed, float),
-        radius=np.asarray(radius, float),
-        departure=np.zeros(n) if departure is None else np.asarray(departure, float),
-        params=model.ModelParams.from_classes(classes).array,
-    )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass
 
@@ -9,9 +10,10 @@ import numpy as np
 
 from companion.mission import check_against_terrain, load_mission, mission_arrays
 from companion.planner.planner import PlannerConfig, PlanResult, RoutePlanner, plan_mission
+from companion.routes import Routes
 from companion.terrain.terrain import load_terrain
 from companion.vehicles import load_vehicle_classes
-from simulator.fleet import Routes, SimConfig, SimResult, simulate
+from simulator.fleet import SimConfig, SimResult, simulate
 
 
 @dataclass(frozen=True)
@@ -26,7 +28,8 @@ class MissionRun:
         """JSON-ready summary: the flight's figures plus planning counts."""
         out = self.flight.summary() if self.flight is not None else {
             "uavs": 0, "sim_s": 0.0, "steps": 0, "wall_s": 0.0, "realtime_factor": 0.0,
-            "uav_steps_per_s": 0, "arrived": 0, "terrain_collisions": 0, "uav_conflicts": 0}
+            "uav_steps_per_s": 0, "arrived": 0, "terrain_collisions": 0, "uav_conflicts": 0,
+            "losses_of_separation": 0, "activations": 0, "resolution_failures": 0}
         out["planned"] = len(self.plans)
         out["plan_failures"] = sum(p.failed for p in self.plans)
         out["plan_replans"] = sum(p.replans for p in self.plans)
@@ -71,8 +74,11 @@ def run_mission_file(
     dt: float = 0.1,
     t_max: float | None = None,
     planner: PlannerConfig | None = None,
+    avoidance: bool = True,
 ) -> MissionRun:
     """Load, check, plan (vehicles with a goal) and fly a mission file's vehicles.
+
+    ``avoidance=False`` flies without collision avoidance whatever the mission says.
 
     Raises
     ------
@@ -86,7 +92,10 @@ def run_mission_file(
         mission.resolved_terrain(path)
     terrain = load_terrain(terrain_path, seed=mission.seed)
     check_against_terrain(mission, terrain, str(path))
-    config = SimConfig(dt=dt, t_max=t_max, seed=mission.seed)  # validates before planning
+    avoid = mission.avoidance.config()
+    if not avoidance:
+        avoid = dataclasses.replace(avoid, enabled=False)
+    config = SimConfig(dt=dt, t_max=t_max, seed=mission.seed, avoidance=avoid)
     plans = plan_mission(RoutePlanner(terrain, planner or PlannerConfig()), mission, classes)
     routes = routes_from_mission(mission_arrays(mission, classes), plans)
     flight = simulate(routes, terrain, config) if len(routes) else None

@@ -77,7 +77,9 @@ def test_bench_collision_small_run_is_exact():
 def test_demo_runs_on_default_city():
     proc = run("demo", "--json")
     assert proc.returncode == 0, proc.stderr
-    assert "cleaning:" in proc.stdout and last_json(proc)["misses_vs_bruteforce"] == 0
+    assert "cleaning:" in proc.stdout and "exactness: 0 misses, 0 false hits" in proc.stdout
+    flight = last_json(proc)  # the example mission, planned and flown with avoidance
+    assert flight["arrived"] == flight["uavs"] == 4 and flight["losses_of_separation"] == 0
 
 
 # -- bad input: exit 2, one line naming the file/field --------------------------------------------

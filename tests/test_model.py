@@ -123,7 +123,7 @@ def follow(cls, offset, alt0, seconds=90.0, dt=0.1, v=15.0):
     for k in range(round(seconds / dt)):
         refs, leg, _, xt = guidance.follow_routes(
             s, model.velocity(s), wp, np.array([2]), leg, np.array([100.0]), np.array([v]),
-            gains, p, np.array([5.0]))
+            np.zeros(1), gains, p, np.array([5.0]))
         s = model.step(s, refs, p, dt)
         out.append((k * dt, xt[0], 100.0 - s[0, Z]))
     return np.array(out)
@@ -167,7 +167,7 @@ def test_leg_switching_turns_the_corner():
     for _ in range(2000):
         refs, leg, arrived, xt = guidance.follow_routes(
             s, model.velocity(s), wp, np.array([4]), leg, np.array([50.0]), np.array([15.0]),
-            gains, p, np.array([5.0]))
+            np.zeros(1), gains, p, np.array([5.0]))
         if arrived[0]:
             break
         s = model.step(s, refs, p, 0.1)

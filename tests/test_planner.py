@@ -30,11 +30,12 @@ def vehicle(cls="multirotor-delivery", speed=10.0, radius=2.0) -> Vehicle:
 
 
 def boxes_terrain(boxes) -> Terrain:
-    """Terrain from axis-aligned boxes given as (xmin, ymin, xmax, ymax, height)."""
+    """Terrain from axis-aligned boxes (xmin, ymin, xmax, ymax, top[, bottom = 0])."""
     parts = []
-    for x0, y0, x1, y1, h in boxes:
-        b = trimesh.creation.box(extents=(x1 - x0, y1 - y0, h))
-        b.apply_translation(((x0 + x1) / 2, (y0 + y1) / 2, h / 2))
+    for x0, y0, x1, y1, top, *bottom in boxes:
+        z0 = bottom[0] if bottom else 0.0
+        b = trimesh.creation.box(extents=(x1 - x0, y1 - y0, top - z0))
+        b.apply_translation(((x0 + x1) / 2, (y0 + y1) / 2, (top + z0) / 2))
         parts.append(b)
     m = trimesh.util.concatenate(parts)
     return Terrain.from_mesh(make_mesh(m.vertices, m.faces, source="boxes"))

@@ -26,15 +26,30 @@ def test_sim_crossing_mission_json_summary():
                 "uav_conflicts"):
         assert key in d
     assert d["uavs"] == 4 and d["arrived"] == 4 and d["terrain_collisions"] == 0
-    assert d["uav_conflicts"] == 2  # the file times two pairs to meet (no avoidance yet)
+    # the file times two pairs to meet: avoidance resolves both, without it both happen
+    assert d["avoidance"] and d["activations"] >= 2 and d["resolution_failures"] == 0
+    assert d["losses_of_separation"] == 0
+    off = run("sim", str(CROSSING), "--json", "--no-avoidance")
+    d_off = json.loads(off.stdout.strip().splitlines()[-1])
+    assert not d_off["avoidance"] and d_off["losses_of_separation"] == 2
 
 
 def test_bench_sim_reports_throughput():
-    proc = run("bench", "sim", "--uavs", "20", "--sim-seconds", "30", "--json")
+    proc = run("bench", "sim", "--uavs", "20", "--sim-seconds", "30", "--json",
+               "--no-avoidance")
     assert proc.returncode == 0, proc.stderr
     d = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert d["uavs"] == 20 and d["steps"] == 300
+    assert d["uavs"] == 20 and d["steps"] == 300 and not d["avoidance"]
     assert d["realtime_factor"] > 10 and d["uav_steps_per_s"] > 0
+
+
+def test_bench_sim_with_avoidance_reports_counters():
+    proc = run("bench", "sim", "--uavs", "12", "--sim-seconds", "40", "--json")
+    assert proc.returncode == 0, proc.stderr
+    d = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert d["avoidance"] and d["uavs"] == 12
+    for key in ("activations", "resolution_failures", "losses_of_separation", "avoidance_s"):
+        assert key in d
 
 
 MISSION = """version: 1

@@ -91,7 +91,7 @@ def fly_routes(
         s = state[idx]
         refs, leg[idx], done, _ = guidance.follow_routes(
             s, model.velocity(s), wp[idx], n_wp[idx], leg[idx], altitude[idx], speed[idx],
-            gains[idx], params[idx], accept[idx])
+            np.zeros(len(idx)), gains[idx], params[idx], accept[idx])
         new = model.step(s, refs, params[idx], dt)
         hit = collider.sweep_hits(np.ascontiguousarray(s[:, :3]), np.ascontiguousarray(new[:, :3]),
                                   np.ascontiguousarray(radius[idx]), check=False)

@@ -1,0 +1,250 @@
+"""The autonomy: one ``step(estimate) -> references`` for the in-process simulator and the
+MAVLink companion alike. Pure computation on simulated time; it never reads a clock (an
+optional ``clock`` callable may be injected for profiling only).
+
+Every ``cycle_s`` it predicts the intended trajectories of all airborne vehicles to t_hor,
+detects UAV-UAV and UAV-terrain conflicts, groups them into clusters and resolves each cluster
+(decoupled priority order, with reordering in "reorder" mode). Between cycles it reports the
+references of the current intents: each vehicle's altitude, speed and lateral-offset
+references; the vehicle's route follower turns them into attitude and speed commands.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion import guidance
+from companion.avoidance.config import AvoidanceConfig
+from companion.avoidance.conflicts import clusters, terrain_conflicts, trajectory_conflicts
+from companion.avoidance.prediction import Intent, predict
+from companion.avoidance.resolution import Situation, resolve_cluster
+from companion.routes import Routes
+from companion.terrain.collision import TerrainCollider
+
+ACCEPT_RADIUS_M = 5.0
+#: A previous prediction is reused while the estimate stays this close to it [m].
+REUSE_TOLERANCE_M = 0.5
+
+
+@dataclass(frozen=True)
+class FleetEstimate:
+    """What the companion knows of the fleet at time t (struct-of-arrays over N vehicles).
+
+    Attributes
+    ----------
+    t : float
+        Simulated (or vehicle) time [s].
+    state : (N, 7) float64
+        Estimated model states (see :mod:`companion.model`).
+    leg : (N,) int64
+        Current route leg of each vehicle (its current mission item).
+    airborne : (N,) bool
+        Vehicles flying their mission now (departed, not arrived, not lost).
+    """
+
+    t: float
+    state: np.ndarray
+    leg: np.ndarray
+    airborne: np.ndarray
+
+
+@dataclass(frozen=True)
+class References:
+    """Per-vehicle guidance references, (N,) each: altitude [m], speed [m/s], lateral route
+    offset [m] (right positive)."""
+
+    altitude: np.ndarray
+    speed: np.ndarray
+    lateral_offset: np.ndarray
+
+
+@dataclass
+class AvoidanceStats:
+    """Counters of the paper's eq 13 and more.
+
+    activations : clusters resolved (one per cluster and cycle a predicted conflict triggers)
+    failures : activations whose chosen resolution left a vehicle without a conflict-free
+        sequence (eq 13's numerator, in the configured mode)
+    decoupled_failures : activations the fixed-priority pass alone could not solve (the
+        paper-faithful count, recorded in either mode)
+    vehicle_failures : vehicles without a conflict-free sequence (chosen resolution)
+    orders_tried : priority orders evaluated in total
+    cycles : prediction cycles run
+    failed_vehicles : vehicle indices that were left without a conflict-free sequence at
+        least once
+    seconds : time per phase when a clock was injected ("prediction", "detection",
+        "resolution")
+    """
+
+    activations: int = 0
+    failures: int = 0
+    decoupled_failures: int = 0
+    vehicle_failures: int = 0
+    orders_tried: int = 0
+    cycles: int = 0
+    failed_vehicles: set = field(default_factory=set)
+    seconds: dict = field(default_factory=lambda: {"prediction": 0.0, "detection": 0.0,
+                                                   "resolution": 0.0})
+
+
+class Autonomy:
+    """Cooperative collision avoidance over a fleet's routes."""
+
+    def __init__(self, routes: Routes, collider: TerrainCollider | None,
+                 config: AvoidanceConfig | None = None,
+                 clock: Callable[[], float] | None = None) -> None:
+        self.routes = routes
+        self.collider = collider
+        self.config = config or AvoidanceConfig()
+        self.clock = clock
+        n = len(routes)
+        self.intent = Intent.none(n, self.config.segments)
+        self.gains = guidance.design_gains(routes.params, routes.cruise_speed).array
+        self.accept = np.full(n, ACCEPT_RADIUS_M)
+        self.stats = AvoidanceStats()
+        self._next_cycle = -np.inf
+        # last cycle's predictions, reused where nothing changed (see _predict)
+        k = self.config.steps
+        self._pred_t0 = -np.inf
+        self._pred_traj = np.full((n, k + 1, 3), np.nan)
+        self._pred_end = np.zeros((n, 7))
+        self._pred_end[:, 6] = 1.0  # a valid (positive) speed for never-used rows
+        self._pred_end_leg = np.zeros(n, dtype=np.int64)
+        self._pred_valid = np.zeros(n, dtype=bool)
+
+    def references(self, t: float) -> References:
+        """References of the current intents at time t."""
+        dh, dl, dv = self.intent.offsets(t)
+        return References(self.routes.altitude + dh, self.routes.cruise_speed + dv, dl)
+
+    def step(self, estimate: FleetEstimate) -> References:
+        """Run a prediction/resolution cycle when due, then return the references."""
+        if self.config.enabled and estimate.t >= self._next_cycle - 1e-9:
+            self._next_cycle = estimate.t + self.config.cycle_s
+            self._cycle(estimate)
+        return self.references(estimate.t)
+
+    def _tick(self, phase: str, since: float) -> float:
+        if self.clock is None:
+            return 0.0
+        now = self.clock()
+        self.stats.seconds[phase] += now - since
+        return now
+
+    def _predict(self, est: FleetEstimate, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted trajectories (n, K + 1, 3) of vehicles ``idx`` and, per vehicle, which
+        sample intervals still need a terrain check (first index; K = none).
+
+        A vehicle whose intent is unchanged since the last cycle and whose estimated position
+        is within ``REUSE_TOLERANCE_M`` of where that prediction put it now keeps the old
+        prediction, shifted, and only the newly exposed tail is predicted (from the old
+        prediction's end state): most vehicles most of the time.
+        """
+        cfg, r, it = self.config, self.routes, self.intent
+        k_all = cfg.steps
+        elapsed = est.t - self._pred_t0  # inf before the first cycle
+        shift = round(elapsed / cfg.dt_s) if np.isfinite(elapsed) else 0
+        traj = np.full((len(idx), k_all + 1, 3), np.nan)
+        check_from = np.zeros(len(idx), dtype=np.int64)
+        reuse = np.zeros(len(idx), dtype=bool)
+        if 0 < shift <= k_all and abs(est.t - self._pred_t0 - shift * cfg.dt_s) < 1e-6:
+            old = self._pred_traj[idx, shift]
+            near = np.linalg.norm(old - est.state[idx, :3], axis=1) < REUSE_TOLERANCE_M
+            reuse = self._pred_valid[idx] & near
+        full = np.flatnonzero(~reuse)
+        part = np.flatnonzero(reuse)
+
+        def take(a, rows):
+            return np.ascontiguousarray(a[rows])
+
+        if len(full):
+            g = idx[full]
+            traj[full], self._pred_end[g], self._pred_end_leg[g] = predict(
+                take(est.state, g), take(r.waypoints, g), take(r.n_waypoints, g),
+                take(est.leg, g), take(r.altitude, g), take(r.cruise_speed, g),
+                take(self.gains, g), take(r.params, g), take(self.accept, g), take(it.t0, g),
+                take(it.t1, g), take(it.dh, g), take(it.dlat, g), take(it.dv, g), est.t,
+                cfg.dt_s, k_all)
+        if len(part):
+            g = idx[part]
+            tail, self._pred_end[g], self._pred_end_leg[g] = predict(
+                take(self._pred_end, g), take(r.waypoints, g), take(r.n_waypoints, g),
+                take(self._pred_end_leg, g), take(r.altitude, g), take(r.cruise_speed, g),
+                take(self.gains, g), take(r.params, g), take(self.accept, g), take(it.t0, g),
+                take(it.t1, g), take(it.dh, g), take(it.dlat, g), take(it.dv, g),
+                self._pred_t0 + cfg.horizon_s, cfg.dt_s, shift)
+            gone = np.isnan(self._pred_traj[g, -1, 0])
+            tail[gone] = np.nan  # arrived within the old horizon: stays out of the airspace
+            traj[part] = np.concatenate([self._pred_traj[g, shift:], tail[:, 1:]], axis=1)
+            check_from[part] = k_all - shift
+        self._pred_traj[idx] = traj
+        self._pred_valid[:] = False
+        self._pred_valid[idx] = True
+        self._pred_t0 = est.t
+        return traj, check_from
+
+    def _terrain(self, traj: np.ndarray, radius: np.ndarray, check_from: np.ndarray
+                 ) -> np.ndarray:
+        """(n,) first predicted terrain contact interval (-1 none), checking only the
+        sample intervals from ``check_from`` on (earlier ones were checked last cycle)."""
+        if self.collider is None:
+            return np.full(len(traj), -1)
+        first = np.full(len(traj), -1)
+        for start in np.unique(check_from):
+            rows = np.flatnonzero(check_from == start)
+            if start >= traj.shape[1] - 1:
+                continue
+            hit = terrain_conflicts(self.collider, np.ascontiguousarray(traj[rows, start:]),
+                                    radius[rows])
+            first[rows] = np.where(hit >= 0, hit + start, -1)
+        return first
+
+    def _cycle(self, est: FleetEstimate) -> None:
+        idx = np.flatnonzero(est.airborne)
+        if not len(idx):
+            return
+        cfg, r = self.config, self.routes
+        self.stats.cycles += 1
+        clock = self.clock() if self.clock else 0.0
+        it = self.intent
+        traj, check_from = self._predict(est, idx)
+        clock = self._tick("prediction", clock)
+        radius = np.ascontiguousarray(r.radius[idx])
+        pairs, _ = trajectory_conflicts(traj, radius, cfg.separation_margin_m)
+        hits = self._terrain(traj, radius, check_from)
+        groups = clusters(len(idx), pairs, np.flatnonzero(hits >= 0))
+        clock = self._tick("detection", clock)
+        if not groups:
+            return
+
+        def take(a):
+            return np.ascontiguousarray(a[idx])
+
+        sit = Situation(est.t, take(est.state), take(r.waypoints), take(r.n_waypoints),
+                        take(est.leg), take(r.altitude), take(r.cruise_speed), radius,
+                        take(self.gains), take(r.params), take(self.accept), traj,
+                        self.collider, cfg)
+        table = cfg.actions()
+        seg = cfg.horizon_s / cfg.segments
+        for group in groups:
+            res = resolve_cluster(sit, group)
+            self.stats.activations += 1
+            self.stats.failures += res.failures > 0
+            self.stats.decoupled_failures += res.decoupled_failures > 0
+            self.stats.vehicle_failures += res.failures
+            self.stats.orders_tried += res.orders_tried
+            for u, choice in res.choices.items():
+                g = idx[u]
+                if not choice.ok:
+                    self.stats.failed_vehicles.add(int(g))
+                it.t0[g] = it.t1[g] = it.dh[g] = it.dlat[g] = it.dv[g] = 0.0
+                for j, a in enumerate(choice.actions):
+                    it.t0[g, j] = est.t + j * seg
+                    it.t1[g, j] = est.t + (j + 1) * seg
+                    it.dh[g, j], it.dlat[g, j], it.dv[g, j] = table[a]
+                traj[u] = choice.traj  # later clusters plan around the new intent
+                self._pred_valid[g] = False  # new intent: predict afresh next cycle
+        self._tick("resolution", clock)

@@ -1,0 +1,100 @@
+"""Avoidance settings and the manoeuvre table."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from companion.errors import UserError
+
+MANOEUVRE_KINDS = ("vertical", "horizontal", "speed")
+
+
+@dataclass(frozen=True)
+class AvoidanceConfig:
+    """Collision avoidance settings.
+
+    Attributes
+    ----------
+    enabled : bool
+    cycle_s : float
+        Time between prediction/detection cycles [s].
+    horizon_s : float
+        Prediction horizon t_hor [s]: two successive manoeuvres (``segments`` = 2) fit in it.
+    dt_s : float
+        Prediction step [s]; the predicted controllers run at this rate, so keep it near the
+        vehicle's (0.25 s stays faithful for the agile classes; 0.5 s lets a tau_phi = 0.15 s
+        multirotor's predicted loop ring and raises false terrain alarms).
+    manoeuvres : tuple of str
+        Allowed kinds: "vertical" (temporary reference-altitude increments, climb before
+        descend), "horizontal" (lateral offsets of the route, right before left), "speed".
+        The paper's Monte Carlo uses vertical only.
+    climb_m, lateral_m, speed_mps : float
+        Manoeuvre increments [m], [m], [m/s].
+    separation_margin_m : float
+        Extra predicted distance required beyond the sum of the exclusion radii [m] (covers
+        prediction error from disturbances).
+    segments : int
+        Manoeuvres per sequence (search-tree depth); each holds for horizon / segments.
+    mode : "decoupled" or "reorder"
+        Decoupled: the paper's fixed priority order. Reorder: when the decoupled pass fails,
+        try other priority orders within the cluster (bounded by ``max_orders``).
+    max_orders : int
+        Orders tried per activation in reorder mode (including the original).
+    """
+
+    enabled: bool = True
+    cycle_s: float = 1.0
+    horizon_s: float = 20.0
+    dt_s: float = 0.25
+    manoeuvres: tuple[str, ...] = ("vertical",)
+    climb_m: float = 15.0
+    lateral_m: float = 20.0
+    speed_mps: float = 3.0
+    separation_margin_m: float = 1.0
+    segments: int = 2
+    mode: Literal["decoupled", "reorder"] = "reorder"
+    max_orders: int = 24
+
+    def __post_init__(self) -> None:
+        for name in ("cycle_s", "horizon_s", "dt_s", "climb_m", "lateral_m", "speed_mps"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise UserError(f"avoidance.{name}: must be > 0, got {value}")
+        if not (math.isfinite(self.separation_margin_m) and self.separation_margin_m >= 0):
+            raise UserError("avoidance.separation_margin_m: must be >= 0")
+        if self.dt_s > self.horizon_s:
+            raise UserError("avoidance.dt_s: must not exceed horizon_s")
+        unknown = [m for m in self.manoeuvres if m not in MANOEUVRE_KINDS]
+        if unknown or not self.manoeuvres:
+            raise UserError(f"avoidance.manoeuvres: choose from {', '.join(MANOEUVRE_KINDS)}; "
+                            f"got {list(self.manoeuvres)}")
+        if self.mode not in ("decoupled", "reorder"):
+            raise UserError(f"avoidance.mode: 'decoupled' or 'reorder', got {self.mode!r}")
+        if not (isinstance(self.segments, int) and 1 <= self.segments <= 4):
+            raise UserError("avoidance.segments: must be an integer in 1..4")
+        if not (isinstance(self.max_orders, int) and self.max_orders >= 1):
+            raise UserError("avoidance.max_orders: must be an integer >= 1")
+
+    @property
+    def steps(self) -> int:
+        """Prediction steps to the horizon."""
+        return round(self.horizon_s / self.dt_s)
+
+    def actions(self) -> np.ndarray:
+        """(A, 3) manoeuvre table: altitude offset [m], lateral offset [m], speed change [m/s].
+
+        Row 0 is "keep the route". Order is the tie-break order of equal-cost sequences:
+        climb before descend (descending is likelier to meet terrain, paper 3.1.2).
+        """
+        rows = [(0.0, 0.0, 0.0)]
+        if "vertical" in self.manoeuvres:
+            rows += [(self.climb_m, 0.0, 0.0), (-self.climb_m, 0.0, 0.0)]
+        if "horizontal" in self.manoeuvres:
+            rows += [(0.0, self.lateral_m, 0.0), (0.0, -self.lateral_m, 0.0)]
+        if "speed" in self.manoeuvres:
+            rows += [(0.0, 0.0, -self.speed_mps), (0.0, 0.0, self.speed_mps)]
+        return np.array(rows)

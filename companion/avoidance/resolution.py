@@ -1,0 +1,211 @@
+"""Conflict resolution (paper section 2.5): a search tree of manoeuvre sequences per UAV, A* on
+the cumulative deviation from the long-term route, decoupled in priority order; plus priority
+reordering within the cluster when the decoupled pass fails (the paper's future work).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.avoidance.config import AvoidanceConfig
+from companion.avoidance.conflicts import first_conflict_with, terrain_conflicts
+from companion.avoidance.prediction import predict
+from companion.terrain.collision import TerrainCollider
+
+
+@dataclass(frozen=True)
+class Situation:
+    """Everything resolution needs at one cycle, for the n active vehicles (local indices).
+
+    Arrays are the autonomy's view: estimated states, routes, current legs and the current
+    predicted trajectories ``traj`` (n, K + 1, 3) of every vehicle's present intent.
+    """
+
+    t0: float
+    state: np.ndarray
+    waypoints: np.ndarray
+    n_waypoints: np.ndarray
+    leg: np.ndarray
+    altitude: np.ndarray
+    speed: np.ndarray
+    radius: np.ndarray
+    gains: np.ndarray
+    params: np.ndarray
+    accept: np.ndarray
+    traj: np.ndarray
+    collider: TerrainCollider | None
+    config: AvoidanceConfig
+
+
+@dataclass(frozen=True)
+class Choice:
+    """Resolution outcome for one vehicle: action indices per segment and its trajectory."""
+
+    actions: tuple[int, ...]
+    traj: np.ndarray
+    cost: float
+    ok: bool
+
+
+def _predict_sequences(sit: Situation, u: int, sequences: list[tuple[int, ...]]) -> np.ndarray:
+    """(len(sequences), K + 1, 3) predictions of vehicle u flying each action sequence."""
+    cfg = sit.config
+    table = cfg.actions()
+    m, s_max = len(sequences), cfg.segments
+    seg = cfg.horizon_s / s_max
+    t0 = np.zeros((m, s_max))
+    t1 = np.zeros((m, s_max))
+    dh, dl, dv = np.zeros((m, s_max)), np.zeros((m, s_max)), np.zeros((m, s_max))
+    for r, seq in enumerate(sequences):
+        for j, a in enumerate(seq):
+            t0[r, j] = sit.t0 + j * seg
+            t1[r, j] = sit.t0 + (j + 1) * seg
+            dh[r, j], dl[r, j], dv[r, j] = table[a]
+    rep = np.zeros(m, dtype=np.int64) + u
+
+    def pick(a):
+        return np.ascontiguousarray(a[rep])
+
+    traj, _, _ = predict(pick(sit.state), pick(sit.waypoints), pick(sit.n_waypoints),
+                         pick(sit.leg), pick(sit.altitude), pick(sit.speed), pick(sit.gains),
+                         pick(sit.params), pick(sit.accept), t0, t1, dh, dl, dv, sit.t0,
+                         cfg.dt_s, cfg.steps)
+    return traj
+
+
+def sequence_cost(config: AvoidanceConfig, seq: tuple[int, ...]) -> float:
+    """Cumulative deviation from the long-term route commanded by a sequence [m s].
+
+    Each segment of duration T_s costs (|dh| + |dlat| + |dv| T_s / 2) T_s: the altitude or
+    lateral offset held over it, and for a speed change the along-track displacement it builds
+    up. Commanded rather than flown deviation keeps climb and descend of one increment equal
+    (the paper's Fig. 17 discussion), so the tie-break decides: climb first.
+    """
+    table = config.actions()
+    seg = config.horizon_s / config.segments
+    return float(sum((abs(table[a, 0]) + abs(table[a, 1]) + abs(table[a, 2]) * seg / 2) * seg
+                     for a in seq))
+
+
+def plan_vehicle(sit: Situation, u: int, obstacles: np.ndarray, obstacle_radius: np.ndarray
+                 ) -> Choice:
+    """A* over manoeuvre sequences for vehicle u against fixed obstacle trajectories.
+
+    Nodes are prefixes of actions (one per segment) keyed by their cumulative deviation
+    (:func:`sequence_cost`; additive, so a prefix's cost bounds all its completions). A prefix
+    whose trajectory (rest of the horizon back on the route) is conflict-free is a solution;
+    the first solution popped is the least-deviation one. Children whose first conflict falls
+    inside their own prefix window cannot be saved by later segments and are dropped. Ties go
+    to the earlier-pushed node: earlier manoeuvres first, and climb before descend.
+    """
+    cfg = sit.config
+    n_act = len(cfg.actions())
+    steps_per_seg = cfg.steps / cfg.segments
+    margin = cfg.separation_margin_m
+    evaluated: list[tuple[int, float, tuple[int, ...], np.ndarray]] = []
+    heap: list = []
+    counter = itertools.count()
+
+    def evaluate(seqs: list[tuple[int, ...]]) -> None:
+        trajs = _predict_sequences(sit, u, seqs)
+        hits = terrain_conflicts(sit.collider, trajs, np.full(len(seqs), sit.radius[u])) \
+            if sit.collider is not None else np.full(len(seqs), -1)
+        for r, seq in enumerate(seqs):
+            k = first_conflict_with(trajs[r], sit.radius[u], obstacles, obstacle_radius, margin) \
+                if len(obstacles) else -1
+            if hits[r] >= 0 and (k < 0 or hits[r] < k):
+                k = int(hits[r])
+            cost = sequence_cost(cfg, seq)
+            evaluated.append((k, cost, seq, trajs[r]))
+            window = round(len(seq) * steps_per_seg)
+            if k < 0:
+                heapq.heappush(heap, (cost, next(counter), seq, trajs[r], True))
+            elif len(seq) < cfg.segments and k >= window:
+                heapq.heappush(heap, (cost, next(counter), seq, None, False))
+
+    evaluate([()])
+    while heap:
+        key, _, seq, traj, solved = heapq.heappop(heap)
+        if solved:
+            return Choice(seq, traj, key, True)
+        evaluate([(*seq, a) for a in range(n_act)])
+    # no conflict-free sequence: fly the one that meets the conflict latest (then least cost)
+    _, total, seq, traj = max(evaluated, key=lambda e: (e[0] if e[0] >= 0 else 1 << 30, -e[1]))
+    return Choice(seq, traj, total, False)
+
+
+def resolve_in_order(sit: Situation, cluster: list[int], order: list[int]
+                     ) -> tuple[dict[int, Choice], int]:
+    """Decoupled resolution: each vehicle of ``order`` plans around the fixed trajectories of
+    everyone outside the cluster and of the cluster members already planned (higher priority);
+    lower-priority members are ignored. Returns the choices and the number of failures."""
+    members = set(cluster)
+    outside = np.array([i for i in range(len(sit.traj)) if i not in members], dtype=np.int64)
+    choices: dict[int, Choice] = {}
+    failures = 0
+    for u in order:
+        done = np.array(list(choices), dtype=np.int64)
+        obs_idx = np.concatenate([outside, done]) if len(done) else outside
+        obstacles = [sit.traj[i] for i in outside] + [choices[i].traj for i in done]
+        obst = np.ascontiguousarray(np.stack(obstacles)) if obstacles else \
+            np.zeros((0, sit.traj.shape[1], 3))
+        choice = plan_vehicle(sit, u, obst, np.ascontiguousarray(sit.radius[obs_idx]))
+        choices[u] = choice
+        failures += not choice.ok
+    return choices, failures
+
+
+def candidate_orders(cluster: list[int], failed_first: list[int], limit: int):
+    """Priority orders to try after the fixed one fails: vehicles that failed moved to the
+    front first, then the remaining permutations in lexicographic order; at most ``limit``."""
+    seen = {tuple(cluster)}
+    yielded = 0
+    front = [*failed_first, *[c for c in cluster if c not in failed_first]]
+    for order in itertools.chain([tuple(front)], itertools.permutations(cluster)):
+        if yielded >= limit:
+            return
+        if order in seen:
+            continue
+        seen.add(order)
+        yielded += 1
+        yield list(order)
+
+
+@dataclass(frozen=True)
+class Resolution:
+    """A cluster's resolution: chosen manoeuvres, failures of the chosen and the fixed order."""
+
+    choices: dict[int, Choice]
+    failures: int
+    decoupled_failures: int
+    orders_tried: int
+
+
+def resolve_cluster(sit: Situation, cluster: list[int]) -> Resolution:
+    """Resolve one conflict cluster; the priority order is the cluster's index order.
+
+    In "reorder" mode a failed decoupled pass is retried with other orders (bounded) until one
+    has no failures; the best order found is used for this activation only, so the fixed
+    priorities are restored for the next one.
+    """
+    base = sorted(cluster)
+    choices, failures = resolve_in_order(sit, base, base)
+    decoupled = failures
+    tried = 1
+    if failures and sit.config.mode == "reorder" and len(base) > 1:
+        failed = [u for u in base if not choices[u].ok]
+        best = (failures, sum(c.cost for c in choices.values()), choices)
+        for order in candidate_orders(base, failed, sit.config.max_orders - 1):
+            tried += 1
+            alt, f = resolve_in_order(sit, base, order)
+            cost = sum(c.cost for c in alt.values())
+            if (f, cost) < best[:2]:
+                best = (f, cost, alt)
+            if f == 0:
+                break
+        failures, _, choices = best
+    return Resolution(choices, failures, decoupled, tried)
