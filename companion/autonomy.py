@@ -106,6 +106,9 @@ class Autonomy:
         self.accept = np.full(n, ACCEPT_RADIUS_M)
         self.stats = AvoidanceStats()
         self._next_cycle = -np.inf
+        self._intents_end = -np.inf  # latest end of any manoeuvre segment [s]
+        self._on_route = References(routes.altitude.copy(), routes.cruise_speed.copy(),
+                                    np.zeros(n))
         # last cycle's predictions, reused where nothing changed (see _predict)
         k = self.config.steps
         self._pred_t0 = -np.inf
@@ -117,6 +120,8 @@ class Autonomy:
 
     def references(self, t: float) -> References:
         """References of the current intents at time t."""
+        if t >= self._intents_end:  # nobody manoeuvring: the routes' own references
+            return self._on_route
         dh, dl, dv = self.intent.offsets(t)
         return References(self.routes.altitude + dh, self.routes.cruise_speed + dv, dl)
 
@@ -245,6 +250,7 @@ class Autonomy:
                     it.t0[g, j] = est.t + j * seg
                     it.t1[g, j] = est.t + (j + 1) * seg
                     it.dh[g, j], it.dlat[g, j], it.dv[g, j] = table[a]
+                self._intents_end = max(self._intents_end, float(it.t1[g].max()))
                 traj[u] = choice.traj  # later clusters plan around the new intent
                 self._pred_valid[g] = False  # new intent: predict afresh next cycle
         self._tick("resolution", clock)

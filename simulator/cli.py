@@ -34,6 +34,77 @@ def register(groups: dict) -> None:
                        help="pure flight: straight routes at 50-160 m, no avoidance")
     add_json_flag(bench)
     bench.set_defaults(handler=_bench_sim)
+    _register_campaign(groups)
+
+
+def _band(text: str) -> tuple[float, float]:
+    """argparse type: "LO-HI" metres."""
+    try:
+        lo, hi = (float(x) for x in text.split("-"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO-HI in metres, got {text!r}") from None
+    return lo, hi
+
+
+def _register_campaign(groups: dict) -> None:
+    mc = groups["root"].add_parser("montecarlo", help="Monte Carlo campaign (paper Tables 1-2)")
+    mc.add_argument("--band", type=_band, action="append", default=None,
+                    help="altitude band LO-HI [m], repeatable (default: 50-60 100-110 150-160)")
+    mc.add_argument("--sims", type=positive_int, default=20, help="simulations per band and mode")
+    mc.add_argument("--uavs", type=positive_int, default=100)
+    mc.add_argument("--seed", type=int, default=0)
+    mc.add_argument("--workers", type=positive_int, default=1)
+    mc.add_argument("--dask", default=None, metavar="ADDRESS", help="Dask scheduler address")
+    mc.add_argument("--mode", choices=("paper", "improved", "both"), default="improved")
+    mc.add_argument("--manoeuvres", default="vertical",
+                    help="comma-separated: vertical,horizontal,speed (default vertical)")
+    mc.add_argument("--terrain", type=Path, default=None,
+                    help="mesh/OSM/GeoJSON (default: the embedded default city)")
+    mc.add_argument("--db", type=Path, required=True, help="SQLite results database")
+    mc.add_argument("--resume", action="store_true", help="continue a campaign in --db")
+    mc.add_argument("--allow-mixed", action="store_true",
+                    help="store a different configuration in the same database")
+    add_json_flag(mc)
+    mc.set_defaults(handler=_montecarlo)
+
+    rep = groups["root"].add_parser("report", help="Tables 1-2, Figs 18-19 from a campaign db")
+    rep.add_argument("db", type=Path)
+    rep.add_argument("--out", type=Path, required=True)
+    add_json_flag(rep)
+    rep.set_defaults(handler=_report)
+
+
+def _montecarlo(args: argparse.Namespace) -> int:
+    from simulator.campaign.execute import run_campaign
+    from simulator.campaign.spec import PAPER_BANDS, CampaignConfig
+
+    modes = ("paper", "improved") if args.mode == "both" else (args.mode,)
+    config = CampaignConfig(bands=tuple(args.band or PAPER_BANDS), sims=args.sims,
+                            uavs=args.uavs, seed=args.seed, modes=modes,
+                            manoeuvres=tuple(m.strip() for m in args.manoeuvres.split(",")))
+    from companion.avoidance.config import AvoidanceConfig
+
+    AvoidanceConfig(manoeuvres=config.manoeuvres)  # validates the flag before any work
+    result = run_campaign(config, args.db,
+                          terrain=None if args.terrain is None else str(args.terrain),
+                          workers=args.workers, dask_address=args.dask, resume=args.resume,
+                          allow_mixed=args.allow_mixed, progress=not args.json)
+    lines = [f"{m['band']} m [{m['mode']}]: {m['sims']} sims, RR_RP {m['replan_rate']:.3g} %, "
+             f"FR_RP {m['failure_rate']:.3g} %, FR_CR {m['resolution_failure_rate']:.3g} % "
+             f"({m['activations']} activations), {m['losses_of_separation']} losses of "
+             f"separation, {m['terrain_collisions']} terrain collisions" for m in result["bands"]]
+    lines.append(f"{result['simulations_run']} simulations in {result['wall_s']} s "
+                 f"({result['sims_per_s']} sims/s, {result['uav_s_per_wall_s']} UAV-s per s)")
+    emit(result, args.json, lines)
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from simulator.campaign.report import write_report
+
+    result = write_report(args.db, args.out)
+    emit(result, args.json, [f"wrote {f}" for f in result["files"]])
+    return 0
 
 
 def _sim(args: argparse.Namespace) -> int:

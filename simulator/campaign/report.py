@@ -1,0 +1,155 @@
+"""Campaign report: the paper's Tables 1 and 2 (Markdown and CSV), Fig. 19 and a Fig. 18-like
+snapshot, from a campaign database. Columns side by side when several modes are stored."""
+
+from __future__ import annotations
+
+import csv
+import os
+import sqlite3
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only
+import matplotlib.pyplot as plt
+import numpy as np
+
+from companion.errors import UserError
+from simulator.campaign import store
+
+TABLE1 = ("Attempts", "Replans", "Failures", "Replan rate (%)", "Failure rate (%)")
+TABLE2 = ("Activations", "Failures", "Failure rate (%)", "Fixed-order failures",
+          "Losses of separation", "Terrain collisions")
+
+
+def _side_by_side(metrics: list[dict], columns, values) -> tuple[list[str], list[tuple]]:
+    """One row per band; with several modes each column appears once per mode."""
+    modes = sorted({m["mode"] for m in metrics}, key=lambda m: (m != "paper", m))
+    header = ["Altitude range (m)"] + [c if len(modes) == 1 else f"{c} [{mode}]"
+                                       for c in columns for mode in modes]
+    rows = []
+    for band in dict.fromkeys(m["band"] for m in metrics):
+        by_mode = {m["mode"]: m for m in metrics if m["band"] == band}
+        row = [band]
+        for k in range(len(columns)):
+            row += [values(by_mode[mode])[k] if mode in by_mode else "" for mode in modes]
+        rows.append(tuple(row))
+    return header, rows
+
+
+def _rate(x: float) -> str:
+    return "0" if x == 0 else (f"{x:.2f}" if x >= 0.01 else f"{x:.2e}")
+
+
+def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
+    """Write table1.md/.csv, table2.md/.csv, fig19.png and fig18.png into ``out``.
+
+    Raises
+    ------
+    UserError
+        Missing or foreign database, or one without simulations.
+    """
+    p = Path(db)
+    if not p.is_file():
+        raise UserError(f"{p}: no such file")
+    try:
+        con = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
+        metrics = store.band_metrics(con)
+    except sqlite3.DatabaseError as exc:
+        raise UserError(f"{p}: not a Skylane campaign database ({exc})") from None
+    if not metrics:
+        raise UserError(f"{p}: holds no simulations")
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    h1, t1 = _side_by_side(metrics, TABLE1, lambda m: (
+        m["attempts"], m["replans"], m["failures"], _rate(m["replan_rate"]),
+        _rate(m["failure_rate"])))
+    h2, t2 = _side_by_side(metrics, TABLE2, lambda m: (
+        m["activations"], m["resolution_failures"], _rate(m["resolution_failure_rate"]),
+        m["decoupled_failures"], m["losses_of_separation"], m["terrain_collisions"]))
+    files = {}
+    for name, header, rows, title in (
+            ("table1", h1, t1, "Table 1. Route planner numerical results."),
+            ("table2", h2, t2, "Table 2. Collision resolution numerical results.")):
+        files[f"{name}.md"] = _write_md(out_dir / f"{name}.md", title, header, rows)
+        files[f"{name}.csv"] = _write_csv(out_dir / f"{name}.csv", header, rows)
+    files["fig19.png"] = _fig19(out_dir / "fig19.png", metrics)
+    snap = _fig18(out_dir / "fig18.png", con, metrics)
+    if snap:
+        files["fig18.png"] = snap
+    con.close()
+    return {"out": str(out_dir), "files": sorted(files), "bands": metrics}
+
+
+def _atomic(path: Path, text: str) -> str:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return str(path)
+
+
+def _write_md(path: Path, title: str, header, rows) -> str:
+    lines = [title, "", "| " + " | ".join(header) + " |",
+             "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return _atomic(path, "\n".join(lines) + "\n")
+
+
+def _write_csv(path: Path, header, rows) -> str:
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    os.replace(tmp, path)
+    return str(path)
+
+
+def _fig19(path: Path, metrics: list[dict]) -> str:
+    """Fig. 19: RR_RP, FR_RP and FR_CR per altitude band (one line per mode)."""
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
+    for mode in sorted({m["mode"] for m in metrics}):
+        ms = [m for m in metrics if m["mode"] == mode]
+        bands = [m["band"] for m in ms]
+        for ax, key, label in zip(axes, ("replan_rate", "failure_rate",
+                                         "resolution_failure_rate"),
+                                  ("Route planner replan rate RR_RP (%)",
+                                   "Route planner failure rate FR_RP (%)",
+                                   "Collision resolution failure rate FR_CR (%)"), strict=True):
+            ax.plot(bands, [m[key] for m in ms], "o-", label=mode)
+            ax.set_title(label, fontsize=9)
+            ax.set_xlabel("altitude range (m)")
+    axes[0].legend()
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return str(path)
+
+
+def _fig18(path: Path, con: sqlite3.Connection, metrics: list[dict]) -> str | None:
+    """Fig. 18-like snapshot 50 s into the lowest band's first simulation."""
+    lo = min(float(m["band"].split("-")[0]) for m in metrics)
+    mode = "paper" if any(m["mode"] == "paper" for m in metrics) else metrics[0]["mode"]
+    snap = store.snapshot(con, lo, mode)
+    if snap is None:
+        return None
+    k = min(50, len(snap) - 1)
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for i in range(snap.shape[1]):
+        xy = snap[: k + 1, i, :2]
+        xy = xy[np.isfinite(xy).all(axis=1)]
+        ax.plot(xy[:, 0], xy[:, 1], "-", lw=0.8, color="tab:blue")
+    ax.plot(snap[k, :, 0], snap[k, :, 1], "o", mfc="none", mec="tab:red", ms=7)
+    ax.set_aspect("equal")
+    ax.set_title(f"{k} s into a simulation at {metrics[0]['band']} m ({mode}): positions (red) "
+                 "and tracks", fontsize=9)
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return str(path)

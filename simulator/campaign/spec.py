@@ -1,0 +1,135 @@
+"""Campaign configuration: what is sampled, from which ranges, and how it is flown.
+
+Every sampling range is here, documented; the configuration's hash identifies a campaign in
+its database so runs of different configurations are never mixed by accident.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field
+
+from companion.errors import UserError
+
+PAPER_BANDS = ((50.0, 60.0), (100.0, 110.0), (150.0, 160.0))
+MODES = ("paper", "improved")
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """A Monte Carlo campaign.
+
+    Attributes
+    ----------
+    bands : tuple of (lo, hi)
+        Mission-altitude bands [m]; each UAV's altitude is uniform in its simulation's band.
+    sims : int
+        Simulations per band (and per mode).
+    uavs : int
+        UAVs per simulation (the paper: 100).
+    seed : int
+        Campaign seed; simulation i of band b gets its own seed derived from (seed, b, i), so
+        results do not depend on how many workers run them.
+    modes : tuple of "paper" / "improved"
+        paper = the paper's planner (shortest Voronoi path) with fixed-priority decoupled
+        resolution; improved = turn-aware planner with priority reordering. Both modes fly the
+        same sampled missions.
+    vehicle_class : str
+        Class of every UAV (``data/vehicles.yaml``).
+    speed_mps : (lo, hi)
+        Cruise airspeed, uniform [m/s].
+    radius_m : (lo, hi)
+        Exclusion radius ("physical size"), uniform [m].
+    departure_s : (lo, hi)
+        Departure time, uniform [s]: all UAVs in the air together so the fleet is congested.
+    min_separation_m : float
+        Minimum straight distance between a UAV's start and goal [m].
+    manoeuvres : tuple of str
+        Avoidance manoeuvres allowed (the paper: vertical only).
+    horizon_s : float
+        Prediction horizon t_hor [s]; routes shorter than cruise speed x t_hor are discarded
+        (and counted as attempts, as the paper does).
+    altitude_step_m, radius_step_m : float
+        Planner map quanta (maps are shared by all UAVs in a bin; conservative rounding).
+    max_draws : int
+        Missions a UAV slot may draw before the simulation gives up on that slot.
+    """
+
+    bands: tuple[tuple[float, float], ...] = PAPER_BANDS
+    sims: int = 20
+    uavs: int = 100
+    seed: int = 0
+    modes: tuple[str, ...] = ("improved",)
+    vehicle_class: str = "multirotor-delivery"
+    speed_mps: tuple[float, float] = (8.0, 12.0)
+    radius_m: tuple[float, float] = (1.0, 3.0)
+    departure_s: tuple[float, float] = (0.0, 60.0)
+    min_separation_m: float = 500.0
+    manoeuvres: tuple[str, ...] = ("vertical",)
+    horizon_s: float = 20.0
+    altitude_step_m: float = 2.5
+    radius_step_m: float = 1.0
+    max_draws: int = 50
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.bands:
+            raise UserError("--band: at least one altitude band is needed")
+        for lo, hi in self.bands:
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+                raise UserError(f"--band: {lo:g}-{hi:g} is empty or negative (need 0 <= LO < HI)")
+        for name in ("sims", "uavs", "max_draws"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise UserError(f"--{name}: must be an integer >= 1, got {value!r}")
+        if self.uavs > 1000:
+            raise UserError(f"--uavs: {self.uavs} UAVs do not fit one simulation (max 1000)")
+        unknown = [m for m in self.modes if m not in MODES]
+        if unknown or not self.modes:
+            raise UserError(f"--mode: choose from {', '.join(MODES)}, got {list(self.modes)}")
+        for name in ("speed_mps", "radius_m", "departure_s"):
+            lo, hi = getattr(self, name)
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
+                raise UserError(f"campaign.{name}: need 0 <= lo <= hi, got {lo} {hi}")
+        if self.radius_m[0] <= 0 or self.speed_mps[0] <= 0:
+            raise UserError("campaign: speeds and radii must be > 0")
+
+    def key(self) -> str:
+        """Hash of everything that shapes results (not ``sims``: a campaign may be extended;
+        not ``modes``: modes are rows of their own)."""
+        d = asdict(self)
+        d.pop("sims")
+        d.pop("modes")
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+    def as_json(self) -> str:
+        """The configuration as JSON (stored in the database)."""
+        return json.dumps(asdict(self), sort_keys=True)
+
+
+@dataclass(frozen=True)
+class SimTask:
+    """One simulation to run: band index, simulation index, mode, and the campaign."""
+
+    band: int
+    index: int
+    mode: str
+    config: CampaignConfig
+    terrain: str | None
+    snapshot: bool = False
+
+    @property
+    def sim_id(self) -> str:
+        """Stable identifier (unique within a campaign)."""
+        lo, hi = self.config.bands[self.band]
+        return f"{lo:g}-{hi:g}/{self.mode}/{self.index:05d}"
+
+    def seed_sequence(self):
+        """numpy SeedSequence of this simulation (independent of workers and of the mode)."""
+        import numpy as np
+
+        lo, hi = self.config.bands[self.band]
+        return np.random.SeedSequence([self.config.seed, int(lo * 10), int(hi * 10),
+                                       self.index])

@@ -1,0 +1,131 @@
+"""The campaign database (SQLite): one row per simulation, event tables, written atomically.
+
+Each finished simulation is inserted in a single transaction (its row and all its events), so a
+campaign killed at any moment holds only whole simulations; ``--resume`` skips the ids already
+present. The campaign's configuration key is stored once; a database of another configuration is
+refused unless mixing is explicitly allowed.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+
+from companion.errors import UserError
+from simulator.campaign.runner import SimRecord
+from simulator.campaign.spec import CampaignConfig
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS campaign (key TEXT PRIMARY KEY, config TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS simulations (
+    sim_id TEXT PRIMARY KEY, campaign TEXT NOT NULL, band_lo REAL, band_hi REAL,
+    band INTEGER, sim_index INTEGER, mode TEXT,
+    attempts INTEGER, replans INTEGER, failures INTEGER, discarded INTEGER, uavs_flown INTEGER,
+    activations INTEGER, resolution_failures INTEGER, decoupled_failures INTEGER,
+    losses_of_separation INTEGER, terrain_collisions INTEGER, arrived INTEGER,
+    sim_s REAL, wall_s REAL);
+CREATE TABLE IF NOT EXISTS uavs (
+    sim_id TEXT, slot INTEGER, draws INTEGER, attempts INTEGER, replans INTEGER,
+    failures INTEGER, discarded INTEGER, altitude_m REAL, speed_mps REAL, radius_m REAL,
+    route_m REAL, PRIMARY KEY (sim_id, slot));
+CREATE TABLE IF NOT EXISTS los_events (sim_id TEXT, t REAL, uav_a INTEGER, uav_b INTEGER,
+    distance_m REAL);
+CREATE TABLE IF NOT EXISTS terrain_events (sim_id TEXT, t REAL, uav INTEGER, x REAL, y REAL,
+    z REAL);
+CREATE TABLE IF NOT EXISTS snapshots (sim_id TEXT PRIMARY KEY, shape TEXT, positions BLOB);
+"""
+
+SIM_COLUMNS = ("attempts", "replans", "failures", "discarded", "uavs_flown", "activations",
+               "resolution_failures", "decoupled_failures", "losses_of_separation",
+               "terrain_collisions", "arrived", "sim_s", "wall_s")
+
+
+def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = False
+               ) -> sqlite3.Connection:
+    """Open (or create) a campaign database for ``config``.
+
+    Raises
+    ------
+    UserError
+        The file is not a SQLite database, or it belongs to another campaign configuration
+        (and ``allow_mixed`` is False).
+    """
+    p = Path(path)
+    if p.parent and not p.parent.exists():
+        raise UserError(f"--db: directory {p.parent} does not exist")
+    try:
+        con = sqlite3.connect(p, timeout=30.0)
+        con.executescript(SCHEMA)
+        keys = [k for (k,) in con.execute("SELECT key FROM campaign")]
+    except sqlite3.DatabaseError as exc:
+        raise UserError(f"{p}: not a Skylane campaign database ({exc})") from None
+    key = config.key()
+    if keys and key not in keys and not allow_mixed:
+        con.close()
+        raise UserError(f"{p}: holds another campaign configuration ({', '.join(keys)}; this "
+                        f"one is {key}); use another --db or --allow-mixed")
+    with con:
+        con.execute("INSERT OR IGNORE INTO campaign VALUES (?, ?)", (key, config.as_json()))
+    return con
+
+
+def finished(con: sqlite3.Connection) -> set[str]:
+    """Ids of the simulations already stored."""
+    return {s for (s,) in con.execute("SELECT sim_id FROM simulations")}
+
+
+def save(con: sqlite3.Connection, config: CampaignConfig, rec: SimRecord) -> None:
+    """Store one simulation and its events in one transaction (all or nothing)."""
+    lo, hi = config.bands[rec.band]
+    values = [getattr(rec, c) for c in SIM_COLUMNS]
+    with con:
+        con.execute(f"INSERT INTO simulations VALUES ({', '.join(['?'] * (7 + len(values)))})",
+                    (rec.sim_id, config.key(), lo, hi, rec.band, rec.index, rec.mode, *values))
+        con.executemany("INSERT INTO uavs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        [(rec.sim_id, *row) for row in rec.uav_rows])
+        con.executemany("INSERT INTO los_events VALUES (?, ?, ?, ?, ?)",
+                        [(rec.sim_id, *e) for e in rec.los])
+        con.executemany("INSERT INTO terrain_events VALUES (?, ?, ?, ?, ?, ?)",
+                        [(rec.sim_id, *e) for e in rec.terrain])
+        if rec.snapshot is not None:
+            con.execute("INSERT INTO snapshots VALUES (?, ?, ?)",
+                        (rec.sim_id, ",".join(map(str, rec.snapshot.shape)),
+                         rec.snapshot.tobytes()))
+
+
+def band_metrics(con: sqlite3.Connection) -> list[dict]:
+    """Per band and mode: the paper's Tables 1-2 columns plus ground truth (eqs 11-13)."""
+    rows = con.execute(
+        "SELECT band_lo, band_hi, mode, COUNT(*), SUM(attempts), SUM(replans), SUM(failures), "
+        "SUM(activations), SUM(resolution_failures), SUM(decoupled_failures), "
+        "SUM(losses_of_separation), SUM(terrain_collisions), SUM(uavs_flown), SUM(arrived), "
+        "SUM(sim_s), SUM(wall_s) FROM simulations GROUP BY band_lo, band_hi, mode "
+        "ORDER BY band_lo, mode").fetchall()
+    out = []
+    for lo, hi, mode, n, att, rep, fail, act, rfail, dfail, los, terr, flown, arr, sim_s, wall \
+            in rows:
+        out.append({
+            "band": f"{lo:g}-{hi:g}", "mode": mode, "sims": n, "attempts": att, "replans": rep,
+            "failures": fail, "replan_rate": 100.0 * rep / att if att else 0.0,
+            "failure_rate": 100.0 * fail / att if att else 0.0, "activations": act,
+            "resolution_failures": rfail,
+            "resolution_failure_rate": 100.0 * rfail / act if act else 0.0,
+            "decoupled_failures": dfail,
+            "decoupled_failure_rate": 100.0 * dfail / act if act else 0.0,
+            "losses_of_separation": los, "terrain_collisions": terr, "uavs_flown": flown,
+            "arrived": arr, "sim_s": sim_s, "wall_s": wall,
+        })
+    return out
+
+
+def snapshot(con: sqlite3.Connection, band_lo: float, mode: str) -> np.ndarray | None:
+    """(T, N, 3) snapshot positions of the first stored simulation of a band/mode, if any."""
+    row = con.execute("SELECT s.shape, s.positions FROM snapshots s JOIN simulations m "
+                      "ON s.sim_id = m.sim_id WHERE m.band_lo = ? AND m.mode = ? "
+                      "ORDER BY m.sim_index LIMIT 1", (band_lo, mode)).fetchone()
+    if row is None:
+        return None
+    shape = tuple(int(x) for x in row[0].split(","))
+    return np.frombuffer(row[1], dtype=np.float32).reshape(shape)

@@ -1,0 +1,172 @@
+"""Monte Carlo campaigns: determinism across workers and Dask, durability, counting, errors."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import pytest
+
+from companion.errors import UserError
+from simulator.campaign.execute import run_campaign
+from simulator.campaign.spec import CampaignConfig
+from tests.conftest import MANHATTAN_PLY, shared_file
+
+SMALL = CampaignConfig(bands=((40.0, 50.0), (100.0, 110.0)), sims=2, uavs=12, seed=3,
+                       modes=("paper", "improved"))
+
+
+def contents(db) -> dict:
+    """Everything in a campaign database except wall-clock times, order-independent."""
+    con = sqlite3.connect(db)
+    cols = [r[1] for r in con.execute("PRAGMA table_info(simulations)") if r[1] != "wall_s"]
+    out = {"simulations": sorted(con.execute(f"SELECT {', '.join(cols)} FROM simulations"))}
+    for table in ("uavs", "los_events", "terrain_events", "snapshots", "campaign"):
+        out[table] = sorted(con.execute(f"SELECT * FROM {table}"))
+    con.close()
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference_db(tmp_path_factory):
+    db = tmp_path_factory.mktemp("mc") / "one.sqlite"
+    run_campaign(SMALL, db, workers=1)
+    return db
+
+
+def test_same_seed_same_results_with_two_workers(reference_db, tmp_path):
+    db = tmp_path / "two.sqlite"
+    summary = run_campaign(SMALL, db, workers=2)
+    assert summary["simulations_run"] == 8
+    assert contents(db) == contents(reference_db)
+
+
+def test_same_results_on_a_dask_local_cluster(reference_db, tmp_path):
+    from distributed import LocalCluster
+
+    db = tmp_path / "dask.sqlite"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        summary = run_campaign(SMALL, db, dask_address=cluster.scheduler_address)
+    assert summary["workers"].startswith("dask:")
+    assert contents(db) == contents(reference_db)
+
+
+def test_counting_follows_the_paper(reference_db):
+    con = sqlite3.connect(reference_db)
+    for sim_id, att, rep, fail, disc, flown in con.execute(
+            "SELECT sim_id, attempts, replans, failures, discarded, uavs_flown FROM simulations"):
+        rows = con.execute("SELECT attempts, replans, failures, discarded, route_m FROM uavs "
+                           "WHERE sim_id = ?", (sim_id,)).fetchall()
+        assert len(rows) == SMALL.uavs
+        assert att == sum(r[0] for r in rows) and rep == sum(r[1] for r in rows)
+        assert fail == sum(r[2] for r in rows) and disc == sum(r[3] for r in rows)
+        assert flown == sum(r[4] is not None for r in rows)
+        for a, _, f, d, route in rows:  # each attempt fails, is discarded, or is flown
+            assert a == f + d + (route is not None)
+    from simulator.campaign.store import band_metrics
+
+    for m in band_metrics(con):
+        assert m["replan_rate"] == pytest.approx(100 * m["replans"] / m["attempts"])
+        if m["activations"]:
+            assert m["resolution_failure_rate"] == pytest.approx(
+                100 * m["resolution_failures"] / m["activations"])
+    con.close()
+
+
+def test_short_routes_are_discarded_but_counted(tmp_path):
+    cfg = CampaignConfig(bands=((100.0, 110.0),), sims=1, uavs=6, seed=1, min_separation_m=50,
+                         horizon_s=60.0)  # routes under ~600 m are shorter than v * t_hor
+    run_campaign(cfg, tmp_path / "d.sqlite")
+    con = sqlite3.connect(tmp_path / "d.sqlite")
+    att, disc = con.execute("SELECT attempts, discarded FROM simulations").fetchone()
+    assert disc > 0 and att > cfg.uavs
+
+
+def _cli(*args):
+    return [sys.executable, "-m", "companion.cli", *args]
+
+
+def test_killed_campaign_resumes_to_the_same_database(tmp_path):
+    args = ["montecarlo", "--band", "40-50", "--sims", "6", "--uavs", "10", "--seed", "5",
+            "--mode", "both", "--json"]
+    full = tmp_path / "full.sqlite"
+    subprocess.run(_cli(*args, "--db", str(full)), check=True, capture_output=True, timeout=600)
+    killed = tmp_path / "killed.sqlite"
+    proc = subprocess.Popen(_cli(*args, "--db", str(killed)), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline:  # kill once a few (not all) simulations are stored
+        time.sleep(0.2)
+        if killed.exists():
+            try:
+                n = sqlite3.connect(killed).execute("SELECT COUNT(*) FROM simulations")
+                if n.fetchone()[0] >= 3:
+                    break
+            except sqlite3.OperationalError:
+                pass
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = sqlite3.connect(killed).execute("SELECT COUNT(*) FROM simulations").fetchone()[0]
+    assert 0 < partial < 12
+    done = subprocess.run(_cli(*args, "--db", str(killed), "--resume"), capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert contents(killed) == contents(full)
+
+
+@pytest.mark.parametrize(("extra", "needle"), [
+    (["--band", "60-50"], "--band"),
+    (["--band", "900-950"], "above the terrain's top"),
+    (["--uavs", "5000"], "--uavs"),
+    (["--manoeuvres", "warp"], "avoidance.manoeuvres"),
+    (["--dask", "tcp://127.0.0.1:9"], "--dask"),
+])
+def test_bad_campaign_input(tmp_path, extra, needle):
+    db = tmp_path / "bad.sqlite"
+    proc = subprocess.run(_cli("montecarlo", "--sims", "1", "--uavs", "5", "--db", str(db),
+                               *extra), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and needle in proc.stderr
+    assert not db.exists()  # nothing written half-way
+
+
+def test_foreign_or_finished_database_is_refused(reference_db, tmp_path):
+    other = CampaignConfig(bands=((40.0, 50.0),), sims=1, uavs=5, seed=99)
+    with pytest.raises(UserError, match="another campaign configuration"):
+        run_campaign(other, reference_db)
+    with pytest.raises(UserError, match="--resume"):
+        run_campaign(SMALL, reference_db)
+    before = contents(reference_db)
+    assert run_campaign(SMALL, reference_db, resume=True)["simulations_run"] == 0
+    assert contents(reference_db) == before
+
+
+def test_report_writes_tables_and_figures(reference_db, tmp_path):
+    proc = subprocess.run(_cli("report", str(reference_db), "--out", str(tmp_path / "r"),
+                               "--json"), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("table1.md", "table1.csv", "table2.md", "table2.csv", "fig19.png",
+                 "fig18.png"):
+        assert (tmp_path / "r" / name).stat().st_size > 100
+    table1 = (tmp_path / "r" / "table1.md").read_text()
+    assert "Replan rate (%) [paper]" in table1 and "Replan rate (%) [improved]" in table1
+    assert "| 40-50 |" in table1 and "| 100-110 |" in table1
+
+
+@pytest.mark.manhattan
+@pytest.mark.slow
+def test_reduced_manhattan_campaign_shows_the_papers_trend(tmp_path):
+    terrain = str(shared_file(MANHATTAN_PLY.name))
+    cfg = CampaignConfig(sims=20, uavs=100, seed=0, modes=("paper", "improved"))
+    result = run_campaign(cfg, tmp_path / "m.sqlite", terrain=terrain, workers=2)
+    by = {(m["band"], m["mode"]): m for m in result["bands"]}
+    paper = [by[(b, "paper")] for b in ("50-60", "100-110", "150-160")]
+    assert paper[0]["replan_rate"] > paper[1]["replan_rate"] >= paper[2]["replan_rate"]
+    assert paper[0]["activations"] > paper[2]["activations"]
+    for band in ("50-60", "100-110", "150-160"):
+        assert by[(band, "improved")]["replan_rate"] <= by[(band, "paper")]["replan_rate"]
