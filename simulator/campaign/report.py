@@ -120,12 +120,7 @@ def _fig19(path: Path, metrics: list[dict]) -> str:
             ax.set_title(label, fontsize=9)
             ax.set_xlabel("altitude range (m)")
     axes[0].legend()
-    fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return str(path)
+    return _save(fig, path)
 
 
 def _fig18(path: Path, con: sqlite3.Connection, metrics: list[dict]) -> str | None:
@@ -147,6 +142,11 @@ def _fig18(path: Path, con: sqlite3.Connection, metrics: list[dict]) -> str | No
                  "and tracks", fontsize=9)
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> str:
+    """Write a figure atomically (temporary file, then rename) and close it."""
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
