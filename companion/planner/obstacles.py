@@ -105,17 +105,15 @@ def build_obstacle_map(
         raise UserError(f"exclusion radius: must be > 0 m, got {radius}")
     tol = radius + slab_margin
     lo, hi = altitude - tol, altitude + tol
-    tri = terrain.mesh.triangles
-    zmin, zmax = tri[:, :, 2].min(axis=1), tri[:, :, 2].max(axis=1)
-    tri = tri[(zmax >= lo) & (zmin <= hi)]
+    all_tri, zmin, zmax, all_vertical = terrain.slab_arrays
+    in_slab = (zmax >= lo) & (zmin <= hi)
+    tri, vertical = all_tri[in_slab], all_vertical[in_slab]
     b3 = terrain.mesh.bounds()
     bounds = b3[:, :2].copy()
     box = shapely.box(*bounds[0], *bounds[1])
 
     pieces: list[shapely.Geometry] = []
     if len(tri):
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        vertical = np.abs(normal[:, 2]) <= 1e-9 * np.linalg.norm(normal, axis=1)
         polys, counts = clip_to_slab(np.ascontiguousarray(tri[~vertical]), lo, hi)
         segs = np.concatenate([_wall_segments(tri[vertical]), _outline_segments(polys, counts)])
         if len(segs):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,18 @@ class Terrain:
         """Clean ``raw`` and build its collider."""
         mesh, report = clean_mesh(raw, weld_tolerance)
         return cls(mesh, len(raw.vertices), len(raw.faces), report, TerrainCollider.from_mesh(mesh))
+
+    @cached_property
+    def slab_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(triangles (F, 3, 3), zmin (F,), zmax (F,), vertical (F,) bool), computed once.
+
+        What slab clipping for obstacle maps needs per altitude; building it per map cost a
+        tenth of a second on Manhattan.
+        """
+        tri = self.mesh.triangles
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        vertical = np.abs(normal[:, 2]) <= 1e-9 * np.linalg.norm(normal, axis=1)
+        return tri, tri[:, :, 2].min(axis=1), tri[:, :, 2].max(axis=1), vertical
 
     def info(self) -> dict:
         """Summary for ``skylane terrain info`` (JSON-serialisable)."""
