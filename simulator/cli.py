@@ -8,7 +8,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from companion.cli import add_json_flag, emit, positive_int
+from companion.errors import UserError
 
 
 def register(groups: dict) -> None:
@@ -35,6 +38,78 @@ def register(groups: dict) -> None:
     add_json_flag(bench)
     bench.set_defaults(handler=_bench_sim)
     _register_campaign(groups)
+    _register_simulator(groups)
+
+
+def _endpoint(text: str) -> tuple[str, int]:
+    """argparse type: "udp:HOST:PORT"."""
+    kind, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind != "udp" or not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"expected udp:HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def _register_simulator(groups: dict) -> None:
+    sim = groups["root"].add_parser(
+        "simulator", help="simulated vehicles that speak ArduPilot-compatible MAVLink")
+    who = sim.add_mutually_exclusive_group()
+    who.add_argument("--vehicles", type=positive_int, default=None, help="number of vehicles")
+    who.add_argument("--mission", type=Path, default=None,
+                     help="spawn the mission file's vehicles at their starts")
+    sim.add_argument("--base-port", type=positive_int, default=5760,
+                     help="vehicle i on TCP BASE + 10 i (default 5760, as SITL)")
+    sim.add_argument("--host", default="127.0.0.1")
+    sim.add_argument("--gcs", type=_endpoint, default=None, help="udp:HOST:PORT for a GCS")
+    sim.add_argument("--companion", type=_endpoint, default=None,
+                     help="udp:HOST:PORT, vehicle i sends to PORT + i")
+    sim.add_argument("--speedup", type=float, default=1.0)
+    sim.add_argument("--signing-key", type=Path, default=None,
+                     help="file with a 32-byte key, or a passphrase (key = SHA-256 of it)")
+    sim.add_argument("--terrain", type=Path, default=None)
+    sim.add_argument("--no-terrain", action="store_true", help="no ground truth terrain")
+    sim.add_argument("--log-dir", type=Path, default=None, help="tlogs and ground truth")
+    sim.add_argument("--duration", type=float, default=None, help="simulated seconds to run")
+    add_json_flag(sim)
+    sim.set_defaults(handler=_simulator)
+
+    bench = groups["bench"].add_parser("sitl", help="simulator process throughput")
+    bench.add_argument("--vehicles", type=positive_int, default=100)
+    bench.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
+    bench.add_argument("--base-port", type=positive_int, default=16760)
+    add_json_flag(bench)
+    bench.set_defaults(handler=_bench_sitl)
+
+
+def _simulator(args: argparse.Namespace) -> int:
+    from simulator.mavlink.launch import build_server, read_signing_key
+
+    if not (np.isfinite(args.speedup) and args.speedup > 0):
+        raise UserError(f"--speedup: must be > 0, got {args.speedup}")
+    key = read_signing_key(args.signing_key) if args.signing_key else None
+    server = build_server(vehicles=args.vehicles, mission=args.mission, host=args.host,
+                          base_port=args.base_port, gcs=args.gcs, companion=args.companion,
+                          speedup=args.speedup, signing_key=key, terrain=args.terrain,
+                          no_terrain=args.no_terrain, log_dir=args.log_dir)
+    n = len(server.pilots)
+    print(f"simulator: {n} vehicles, sysid 1..{n}, TCP {args.host}:{args.base_port}"
+          f"..{args.base_port + 10 * (n - 1)}", flush=True)
+    try:
+        stats = server.run(args.duration)
+    finally:
+        server.close()
+    emit(stats, args.json, [f"stopped after {stats['sim_s']} s simulated"])
+    return 0
+
+
+def _bench_sitl(args: argparse.Namespace) -> int:
+    from simulator.mavlink.launch import sitl_benchmark
+
+    result = sitl_benchmark(args.vehicles, args.duration, args.base_port)
+    emit(result, args.json, [f"{result['vehicles']} vehicles: {result['realtime_factor']}x real "
+                             f"time, {result['cpu_percent']} % CPU, "
+                             f"{result['messages_per_s']:.0f} messages/s"])
+    return 0
 
 
 def _band(text: str) -> tuple[float, float]:

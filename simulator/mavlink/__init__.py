@@ -1,0 +1,1 @@
+"""MAVLink edge of the simulator: pure translation between the wire and the domain model."""

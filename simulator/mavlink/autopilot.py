@@ -1,0 +1,530 @@
+"""One simulated vehicle's ArduPlane-like behaviour: modes, arming, commands, parameters,
+missions, guided setpoints and the lost-control failsafe (reference: shared mavlink.md).
+
+Pure state machine over decoded MAVLink messages: ``handle(msg, now)`` returns the replies for
+the sender; ``tick(now)`` runs timers and returns messages for every link. The physics lives in
+:class:`simulator.mavlink.airframe.Airframe`; this class only rewrites its vehicle's row.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion import model
+from simulator.mavlink import codec
+from simulator.mavlink.airframe import Airframe
+from simulator.mavlink.codec import PlaneMode
+from simulator.mavlink.params import Param
+
+A = mav  # enum namespace
+FORCE_DISARM = 21196
+UPLOAD_RETRY_S = 1.5
+GUIDED_VELOCITY_TIMEOUT_S = 3.0
+FLYING_MODES = (PlaneMode.AUTO, PlaneMode.GUIDED, PlaneMode.LOITER, PlaneMode.RTL,
+                PlaneMode.TAKEOFF, PlaneMode.CIRCLE, PlaneMode.CRUISE, PlaneMode.FBWA,
+                PlaneMode.FBWB, PlaneMode.STABILIZE, PlaneMode.MANUAL)
+
+
+class Autopilot:
+    """Vehicle ``index`` of an :class:`Airframe`, MAVLink system ``sysid``."""
+
+    def __init__(self, index: int, sysid: int, air: Airframe, geo: codec.GeoFrame,
+                 params: dict[str, Param], home: np.ndarray) -> None:
+        self.i = index
+        self.sysid = sysid
+        self.air = air
+        self.geo = geo
+        self.params = params
+        self.param_names = list(params)
+        self.home = np.asarray(home, float)  # ENU [m]; z is the ground there
+        self.mode = PlaneMode.MANUAL
+        self.armed = False
+        self.landing = False
+        self.crashed = False
+        self.takeoff_alt: float | None = None
+        self.mission: list[codec.MissionItem] = []
+        self.mission_current = 0
+        self.route_items: list[int] = []  # mission seq of each route waypoint (AUTO)
+        self.last_leg = 0
+        self.upload: dict | None = None
+        self.last_control = -math.inf
+        self.failsafe_from: PlaneMode | None = None
+        self.guided_target: codec.Target | None = None
+        self.velocity_deadline = math.inf
+        self.outbox: list = []
+
+    # -- helpers -------------------------------------------------------------------------------
+
+    def p(self, name: str) -> float:
+        return self.params[name].value
+
+    @property
+    def flying(self) -> bool:
+        return bool(self.air.flying[self.i])
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.air.state[self.i, :3].copy()
+
+    def cruise(self) -> float:
+        return self.p("AIRSPEED_CRUISE")
+
+    def say(self, severity: int, text: str) -> None:
+        self.outbox.append(codec.statustext(severity, text))
+
+    def ack(self, msg, result: int):
+        return codec.command_ack(msg.command, result, msg.get_srcSystem(),
+                                 msg.get_srcComponent())
+
+    def landed_state(self) -> int:
+        if not self.flying:
+            return A.MAV_LANDED_STATE_ON_GROUND
+        if self.landing:
+            return A.MAV_LANDED_STATE_LANDING
+        if self.mode == PlaneMode.TAKEOFF:
+            return A.MAV_LANDED_STATE_TAKEOFF
+        return A.MAV_LANDED_STATE_IN_AIR
+
+    def system_status(self) -> int:
+        if self.crashed or self.failsafe_from is not None:
+            return A.MAV_STATE_CRITICAL
+        return A.MAV_STATE_ACTIVE if self.flying else A.MAV_STATE_STANDBY
+
+    # -- behaviours ------------------------------------------------------------------------------
+
+    def set_mode(self, mode: PlaneMode, now: float) -> bool:
+        """Enter ``mode``; False if it cannot be entered now."""
+        self.mode = mode
+        self.failsafe_from = None if mode != PlaneMode.LOITER else self.failsafe_from
+        self.landing = False
+        if not self.flying:
+            if mode == PlaneMode.TAKEOFF and self.armed:
+                self.start_takeoff(self.p("TKOFF_ALT"))
+            elif mode == PlaneMode.AUTO and self.armed and len(self.mission) > 1:
+                self.air.launch(self.i)
+                self.fly_mission(1)
+            return True
+        if mode == PlaneMode.LOITER or mode == PlaneMode.CIRCLE:
+            self.loiter_here()
+        elif mode == PlaneMode.RTL:
+            home = self.home.copy()
+            self.air.set_route(self.i, np.stack([self.position, home]),
+                               self.home[2] + self.p("RTL_ALTITUDE"), self.cruise())
+        elif mode == PlaneMode.AUTO:
+            self.fly_mission(max(self.mission_current, 1))
+        elif mode == PlaneMode.GUIDED:
+            self.loiter_here()  # until a target arrives (ArduPlane loiters in GUIDED)
+        elif mode == PlaneMode.TAKEOFF:
+            self.loiter_here()
+        return True
+
+    def loiter_here(self, centre: np.ndarray | None = None, altitude: float | None = None
+                    ) -> None:
+        c = self.position if centre is None else centre
+        alt = self.position[2] if altitude is None else altitude
+        self.air.loiter(self.i, c, self.p("WP_LOITER_RAD"), alt, self.cruise())
+
+    def start_takeoff(self, rel_alt: float) -> None:
+        """Launch and climb straight ahead to ``rel_alt`` above home."""
+        self.air.launch(self.i)
+        self.takeoff_alt = self.home[2] + rel_alt
+        psi = self.air.state[self.i, model.PSI]
+        ahead = self.position + 5000.0 * np.array([math.sin(psi), math.cos(psi), 0.0])
+        self.air.set_route(self.i, np.stack([self.position, ahead]), self.takeoff_alt,
+                           self.cruise())
+        self.mode = PlaneMode.TAKEOFF
+
+    def start_landing(self) -> None:
+        """Glide down straight ahead at the descent limit until touch-down."""
+        psi = self.air.state[self.i, model.PSI]
+        ahead = self.position + 5000.0 * np.array([math.sin(psi), math.cos(psi), 0.0])
+        self.air.set_route(self.i, np.stack([self.position, ahead]), self.home[2] - 20.0,
+                           self.air.params[self.i, model.V_MIN])
+        self.landing = True
+
+    def go_to(self, target: codec.Target, speed: float | None = None) -> None:
+        """Fly to a guided target (position or velocity), then loiter there."""
+        self.guided_target = target
+        spd = self.cruise() if speed is None or speed <= 0 else speed
+        if target.position_enu is not None:
+            self.air.set_route(self.i, np.stack([self.position, target.position_enu]),
+                               float(target.position_enu[2]), spd)
+            self.velocity_deadline = math.inf
+        elif target.velocity_enu is not None:
+            v = np.asarray(target.velocity_enu, float)
+            horizontal = float(np.hypot(v[0], v[1]))
+            psi = math.atan2(v[0], v[1]) if horizontal > 0.1 else \
+                float(self.air.state[self.i, model.PSI])
+            ahead = self.position + 5000.0 * np.array([math.sin(psi), math.cos(psi), 0.0])
+            alt = self.position[2] + float(np.clip(v[2] * 10.0, -50, 50))
+            self.air.set_route(self.i, np.stack([self.position, ahead]), alt,
+                               horizontal if horizontal > 0.1 else self.cruise())
+
+    def fly_mission(self, start_seq: int) -> None:
+        """AUTO: route through the mission's position items from ``start_seq`` on."""
+        pts, seqs = [self.position], []
+        for item in self.mission[start_seq:]:
+            if item.position_enu is not None and item.command in (
+                    A.MAV_CMD_NAV_WAYPOINT, A.MAV_CMD_NAV_TAKEOFF, A.MAV_CMD_NAV_LAND,
+                    A.MAV_CMD_NAV_LOITER_UNLIM, A.MAV_CMD_NAV_LOITER_TIME,
+                    A.MAV_CMD_NAV_LOITER_TURNS):
+                p = np.array(item.position_enu, float)
+                if item.command == A.MAV_CMD_NAV_TAKEOFF:
+                    p[:2] = self.position[:2] if not seqs else pts[-1][:2]
+                pts.append(p)
+                seqs.append(item.seq)
+            if item.command in (A.MAV_CMD_NAV_LAND, A.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                                A.MAV_CMD_NAV_LOITER_UNLIM):
+                break
+        if not seqs:
+            self.loiter_here()
+            return
+        route = np.array(pts)
+        self.air.set_route(self.i, route, float(route[1, 2]), self.cruise())
+        self.air.waypoints[self.i, :len(route), 2] = route[:, 2]
+        self.route_items = seqs
+        self.last_leg = 0
+        self.mission_current = seqs[0]
+
+    # -- messages ------------------------------------------------------------------------------
+
+    def handle(self, msg, now: float) -> list:
+        """Replies (pymavlink messages) to one decoded message from a client."""
+        kind = msg.get_type()
+        target = getattr(msg, "target_system", None)
+        if target not in (None, 0, self.sysid):
+            return []  # for another vehicle
+        handler = getattr(self, f"_on_{kind.lower()}", None)
+        return handler(msg, now) or [] if handler else []
+
+    def _control(self, now: float) -> None:
+        self.last_control = now
+        if self.failsafe_from is not None:
+            mode, self.failsafe_from = self.failsafe_from, None
+            self.mode = mode
+            if mode == PlaneMode.GUIDED and self.guided_target is not None:
+                self.go_to(self.guided_target)
+            self.say(A.MAV_SEVERITY_INFO, "GCS failsafe cleared: control resumed")
+
+    def _on_heartbeat(self, msg, now):
+        if msg.type == A.MAV_TYPE_GCS or msg.get_srcSystem() != self.sysid:
+            self._control(now)
+
+    def _on_set_mode(self, msg, now):
+        mode = codec.mode_from_set_mode(msg.base_mode, msg.custom_mode)
+        if mode is not None:
+            self.set_mode(mode, now)
+
+    def _on_command_long(self, msg, now):
+        return self._command(msg, now, None)
+
+    def _on_command_int(self, msg, now):
+        return self._command(msg, now, msg)
+
+    def _command(self, msg, now, as_int):
+        c = msg.command
+        if c == A.MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 == 1:
+                self.armed = True
+                return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+            if self.flying and int(msg.param2) != FORCE_DISARM:
+                self.say(A.MAV_SEVERITY_WARNING, "Disarm refused: flying")
+                return [self.ack(msg, A.MAV_RESULT_FAILED)]
+            self.armed = False
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+        if c == A.MAV_CMD_DO_SET_MODE:
+            mode = codec.mode_from_set_mode(int(msg.param1), int(msg.param2))
+            if mode is None:
+                return [self.ack(msg, A.MAV_RESULT_FAILED)]
+            self.set_mode(mode, now)
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+        if c == A.MAV_CMD_NAV_TAKEOFF:
+            alt = float(msg.z if as_int is not None else msg.param7)
+            if not self.armed or self.flying or not math.isfinite(alt) or alt <= 0:
+                return [self.ack(msg, A.MAV_RESULT_DENIED if self.flying else
+                                 A.MAV_RESULT_FAILED)]
+            self.start_takeoff(alt)
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+        if c == A.MAV_CMD_NAV_LAND:
+            if not self.flying:
+                return [self.ack(msg, A.MAV_RESULT_DENIED)]
+            self.start_landing()
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+        if c in (A.MAV_CMD_NAV_RETURN_TO_LAUNCH, A.MAV_CMD_NAV_LOITER_UNLIM,
+                 A.MAV_CMD_MISSION_START):
+            mode = {A.MAV_CMD_NAV_RETURN_TO_LAUNCH: PlaneMode.RTL,
+                    A.MAV_CMD_NAV_LOITER_UNLIM: PlaneMode.LOITER,
+                    A.MAV_CMD_MISSION_START: PlaneMode.AUTO}[c]
+            self.set_mode(mode, now)
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+        if c == A.MAV_CMD_DO_REPOSITION:
+            if as_int is None:
+                return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]  # ArduPilot: COMMAND_INT only
+            decoded = codec.decode_reposition(msg, self.geo, self.home[2])
+            if decoded is None or not self.flying:
+                return [self.ack(msg, A.MAV_RESULT_DENIED)]
+            target, speed, change_mode = decoded
+            if self.mode != PlaneMode.GUIDED and not change_mode:
+                return [self.ack(msg, A.MAV_RESULT_DENIED)]
+            self.mode = PlaneMode.GUIDED
+            self._control(now)
+            self.go_to(target, speed)
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+        if c == A.MAV_CMD_DO_CHANGE_SPEED:
+            speed = float(msg.param2)
+            if not (math.isfinite(speed) and speed > 0):
+                return [self.ack(msg, A.MAV_RESULT_DENIED)]
+            lo, hi = self.air.params[self.i, model.V_MIN], self.air.params[self.i, model.V_MAX]
+            self.params["AIRSPEED_CRUISE"].value = float(np.clip(speed, lo, hi))
+            self.air.speed_ref[self.i] = self.cruise()
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+        if c == A.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
+            alt = float(msg.param7 if as_int is None else msg.z)
+            if self.mode != PlaneMode.GUIDED or not math.isfinite(alt) or not self.flying:
+                return [self.ack(msg, A.MAV_RESULT_DENIED)]
+            self.air.alt_ref[self.i] = self.home[2] + alt
+            self.air.waypoints[self.i, :, 2] = self.home[2] + alt
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+        if c in (A.MAV_CMD_REQUEST_MESSAGE, A.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                 A.MAV_CMD_GET_HOME_POSITION):
+            legacy = {A.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+                      mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                      A.MAV_CMD_GET_HOME_POSITION: mav.MAVLINK_MSG_ID_HOME_POSITION}
+            wanted = legacy.get(c, int(msg.param1) if math.isfinite(msg.param1) else -1)
+            if wanted == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                return [self.ack(msg, A.MAV_RESULT_ACCEPTED), codec.autopilot_version(self.sysid)]
+            if wanted == mav.MAVLINK_MSG_ID_HOME_POSITION:
+                return [self.ack(msg, A.MAV_RESULT_ACCEPTED),
+                        codec.home_position(self.geo, self.home)]
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED), ("request", wanted)]
+        if c == A.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)):
+                return [self.ack(msg, A.MAV_RESULT_DENIED)]
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED),
+                    ("interval", int(msg.param1), float(msg.param2))]
+        return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]
+
+    def _on_set_position_target_local_ned(self, msg, now):
+        # LOCAL_NED's origin is home (ArduPilot's EKF origin), the decoder's is its own
+        target = codec.decode_position_target_local(
+            msg, self.position - self.home, float(self.air.state[self.i, model.PSI]))
+        if target is not None and target.position_enu is not None:
+            target = codec.Target(np.asarray(target.position_enu) + self.home,
+                                  target.velocity_enu, target.yaw)
+        self._setpoint(target, now)
+
+    def _on_set_position_target_global_int(self, msg, now):
+        self._setpoint(codec.decode_position_target_global(msg, self.geo, self.home[2]), now)
+
+    def _setpoint(self, target, now):
+        if target is None or self.mode != PlaneMode.GUIDED or not self.flying:
+            return  # setpoints are not commands: ignored silently outside GUIDED
+        self._control(now)
+        self.go_to(target)
+        if target.position_enu is None:
+            self.velocity_deadline = now + GUIDED_VELOCITY_TIMEOUT_S
+
+    # parameters
+    def _param_msg(self, name: str):
+        p = self.params[name]
+        return codec.param_value(name, p.value, p.type, len(self.params),
+                                 self.param_names.index(name))
+
+    def _on_param_request_list(self, msg, now):
+        return [self._param_msg(n) for n in self.param_names]
+
+    def _on_param_request_read(self, msg, now):
+        if msg.param_index >= 0:
+            if msg.param_index < len(self.param_names):
+                return [self._param_msg(self.param_names[msg.param_index])]
+            return []
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else \
+            msg.param_id.decode(errors="replace").rstrip("\x00")
+        return [self._param_msg(name)] if name in self.params else []
+
+    def _on_param_set(self, msg, now):
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else \
+            msg.param_id.decode(errors="replace").rstrip("\x00")
+        if name not in self.params or not math.isfinite(msg.param_value):
+            return []
+        p = self.params[name]
+        value = float(np.clip(msg.param_value, p.lo, p.hi))
+        if p.type != 9:
+            value = float(round(value))
+        if name == "SYSID_THISMAV":
+            value = float(self.sysid)  # identity is fixed for the process' lifetime
+        p.value = value
+        self._apply_param(name, value)
+        return [self._param_msg(name)]
+
+    def _apply_param(self, name: str, value: float) -> None:
+        row = self.air.params[self.i]
+        column = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TAU_GAMMA,
+                  "TECS_TIME_CONST": model.TAU_V, "AIRSPEED_MIN": model.V_MIN,
+                  "AIRSPEED_MAX": model.V_MAX}.get(name)
+        if column is not None:
+            row[column] = value
+        elif name == "ROLL_LIMIT_DEG":
+            row[model.PHI_MAX] = math.radians(value)
+        elif name == "PTCH_LIM_MAX_DEG":
+            row[model.GAMMA_MAX] = math.radians(value)
+        elif name == "PTCH_LIM_MIN_DEG":
+            row[model.GAMMA_MIN] = math.radians(value)
+        elif name == "AIRSPEED_CRUISE" and self.flying:
+            self.air.speed_ref[self.i] = value
+
+    # missions (mission_type 0 only; fence/rally are answered empty)
+    def _on_mission_count(self, msg, now):
+        kind = getattr(msg, "mission_type", 0)
+        if kind != 0:
+            return [mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                    A.MAV_MISSION_UNSUPPORTED, kind)]
+        if msg.count == 0:
+            self.mission = []
+            return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
+        self.upload = {"count": msg.count, "items": [], "sys": msg.get_srcSystem(),
+                       "comp": msg.get_srcComponent(), "asked": now, "tries": 0}
+        return [self._request(0)]
+
+    def _request(self, seq: int):
+        u = self.upload
+        return mav.MAVLink_mission_request_int_message(u["sys"], u["comp"], seq, 0)
+
+    def _mission_ack(self, msg, result: int):
+        return mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                               result, getattr(msg, "mission_type", 0))
+
+    def _on_mission_item_int(self, msg, now):
+        u = self.upload
+        if u is None:
+            return []
+        expected = len(u["items"])
+        if msg.seq != expected:
+            return [self._request(expected)]
+        item = codec.decode_mission_item_int(msg, self.geo, self.home[2])
+        if item is None:
+            self.upload = None
+            return [self._mission_ack(msg, A.MAV_MISSION_INVALID)]
+        u["items"].append(item)
+        u["asked"], u["tries"] = now, 0
+        if len(u["items"]) < u["count"]:
+            return [self._request(len(u["items"]))]
+        self.mission = u["items"]
+        self.upload = None
+        self.mission_current = 1 if len(self.mission) > 1 else 0
+        return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
+
+    def _on_mission_request_list(self, msg, now):
+        kind = getattr(msg, "mission_type", 0)
+        n = len(self.mission) if kind == 0 else 0
+        return [mav.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                  n, kind)]
+
+    def _on_mission_request_int(self, msg, now):
+        if getattr(msg, "mission_type", 0) != 0 or not 0 <= msg.seq < len(self.mission):
+            return [self._mission_ack(msg, A.MAV_MISSION_INVALID_SEQUENCE)]
+        return [codec.encode_mission_item_int(self.mission[msg.seq], self.geo, self.home[2],
+                                              msg.get_srcSystem(), msg.get_srcComponent())]
+
+    _on_mission_request = _on_mission_request_int  # legacy request: answered with ITEM_INT
+
+    def _on_mission_clear_all(self, msg, now):
+        self.mission = []
+        return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
+
+    def _on_mission_set_current(self, msg, now):
+        if 0 <= msg.seq < len(self.mission):
+            self.mission_current = msg.seq
+            if self.mode == PlaneMode.AUTO and self.flying:
+                self.fly_mission(max(msg.seq, 1))
+        return [codec.mission_current(self.mission_current, len(self.mission))]
+
+    def _on_timesync(self, msg, now):
+        if msg.tc1 == 0:
+            return [codec.timesync_reply(msg, int(now * 1e9))]
+
+    # -- timers ------------------------------------------------------------------------------------
+
+    def tick(self, now: float) -> list:
+        """Timers: upload retries, takeoff/landing completion, failsafe, velocity timeout."""
+        out, self.outbox = self.outbox, []
+        u = self.upload
+        if u is not None and now - u["asked"] > UPLOAD_RETRY_S:
+            u["tries"] += 1
+            u["asked"] = now
+            if u["tries"] > 5:
+                self.upload = None
+                self.say(A.MAV_SEVERITY_WARNING, "Mission upload timed out")
+            else:
+                out.append(self._request(len(u["items"])))
+        if not self.flying:
+            return out + self.outbox
+        z = self.air.state[self.i, model.Z]
+        if self.mode == PlaneMode.TAKEOFF and self.takeoff_alt is not None and \
+                z >= self.takeoff_alt - 1.0:
+            self.takeoff_alt = None
+            self.say(A.MAV_SEVERITY_INFO, "Takeoff complete")
+            self.mode = PlaneMode.LOITER
+            self.loiter_here()
+        if self.landing and z <= self.home[2] + 0.3:
+            self.air.land(self.i, self.home[2])
+            self.landing = False
+            self.armed = False
+            self.say(A.MAV_SEVERITY_INFO, "Landed, disarmed")
+        if now > self.velocity_deadline:
+            self.velocity_deadline = math.inf
+            self.loiter_here()
+        if (self.mode == PlaneMode.GUIDED and self.p("FS_GCS_ENABL") > 0 and
+                now - self.last_control > self.p("FS_GCS_TIMEOUT")
+                and self.failsafe_from is None):
+            self.failsafe_from = PlaneMode.GUIDED
+            action = PlaneMode.RTL if self.p("FS_GCS_ACTION") == 1 else PlaneMode.LOITER
+            self.mode = action
+            if action == PlaneMode.RTL:
+                self.air.set_route(self.i, np.stack([self.position, self.home]),
+                                   self.home[2] + self.p("RTL_ALTITUDE"), self.cruise())
+            else:
+                self.loiter_here()
+            self.say(A.MAV_SEVERITY_CRITICAL, f"GCS failsafe: no control, {action.name}")
+        if self.mode == PlaneMode.AUTO and self.route_items:
+            leg = int(self.air.leg[self.i])
+            while self.last_leg < leg and self.last_leg < len(self.route_items):
+                out.append(codec.mission_item_reached(self.route_items[self.last_leg]))
+                self.last_leg += 1
+                if self.last_leg < len(self.route_items):
+                    self.mission_current = self.route_items[self.last_leg]
+        return out + self.outbox
+
+    def route_done(self, now: float) -> list:
+        """The vehicle reached the end of its route (not a loiter circle)."""
+        if self.landing:
+            return []
+        if self.mode == PlaneMode.AUTO and self.route_items:
+            last = self.route_items[-1]
+            msgs = [codec.mission_item_reached(last)]
+            item = self.mission[last]
+            self.route_items = []
+            if item.command == A.MAV_CMD_NAV_LAND:
+                self.start_landing()
+            elif item.command == A.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                self.set_mode(PlaneMode.RTL, now)
+            else:
+                self.loiter_here()
+            return msgs
+        if self.mode == PlaneMode.RTL:
+            self.loiter_here(self.home, self.home[2] + self.p("RTL_ALTITUDE"))
+        else:
+            self.loiter_here()
+        return []
+
+    def crash(self, where: np.ndarray) -> None:
+        """Ground truth: the vehicle touched the terrain; it stops where it hit."""
+        self.air.land(self.i, float(where[2]))
+        self.air.state[self.i, :3] = where
+        self.armed = False
+        self.crashed = True
+        self.landing = False
+        self.say(A.MAV_SEVERITY_EMERGENCY, "Crash: touched terrain")

@@ -1,0 +1,203 @@
+"""Geodesy and frame conventions at the MAVLink edge (pure functions, no state).
+
+The domain works in a local ENU frame (x east, y north, z up [m]) with compass heading psi
+(clockwise from north [rad]), see :mod:`companion.model`. MAVLink works in WGS84 lat/lon, NED
+vectors and NED yaw. NED yaw is the compass heading, so headings need only wrapping and unit
+changes; vectors swap x/y and negate z.
+
+Altitudes: ``alt_amsl`` here is the WGS84 ellipsoidal height of pymap3d; the geoid undulation is
+ignored (it is constant to centimetres over a city and the simulator has no geoid model), so it
+is reported as AMSL on the wire.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pymap3d
+
+if TYPE_CHECKING:
+    from companion.terrain.mesh import Frame
+
+# Midtown Manhattan (Herald Square): the origin when a mesh carries no geodetic anchor.
+DEFAULT_LAT = 40.7475
+DEFAULT_LON = -73.9885
+
+HDG_UNKNOWN = 65535  # GLOBAL_POSITION_INT.hdg / GPS_RAW_INT.cog "unknown" (UINT16_MAX)
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _out(value: np.ndarray, scalar: bool) -> float | np.ndarray:
+    return float(value) if scalar else value
+
+
+@dataclass(frozen=True)
+class GeoFrame:
+    """Tangent-plane ENU frame anchored at a geodetic origin.
+
+    Attributes
+    ----------
+    lat0, lon0 : float
+        Geodetic origin of the local frame [deg], WGS84.
+    alt0 : float
+        Altitude of the local ``z = 0`` plane at the origin [m AMSL].
+
+    Notes
+    -----
+    The local frame is the ENU tangent plane at the origin (pymap3d ``enu2geodetic``), so a
+    constant local ``z`` lies above the ellipsoid by about ``d**2 / (2 R)`` at horizontal
+    distance ``d`` (0.3 m at 2 km, 7.8 m at 10 km).
+    """
+
+    lat0: float
+    lon0: float
+    alt0: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lat0) and math.isfinite(self.lon0)
+                and math.isfinite(self.alt0)):
+            raise ValueError(f"non-finite geodetic origin {self!r}")
+        if not (-90.0 <= self.lat0 <= 90.0 and -180.0 <= self.lon0 <= 180.0):
+            raise ValueError(f"geodetic origin out of range {self!r}")
+
+    @classmethod
+    def from_frame(cls, frame: Frame, default_lat: float = DEFAULT_LAT,
+                   default_lon: float = DEFAULT_LON, alt0: float = 0.0) -> GeoFrame:
+        """Anchor at a mesh :class:`~companion.terrain.mesh.Frame` origin when it is known.
+
+        Parameters
+        ----------
+        frame : Frame
+            Mesh frame; its ``lat0``/``lon0`` [deg] are used unless either is NaN.
+        default_lat, default_lon : float
+            Origin [deg] for frames without a geodetic anchor (procedural cities).
+        alt0 : float
+            Altitude of local ``z = 0`` [m AMSL].
+        """
+        if math.isnan(frame.lat0) or math.isnan(frame.lon0):
+            return cls(float(default_lat), float(default_lon), float(alt0))
+        return cls(float(frame.lat0), float(frame.lon0), float(alt0))
+
+    def enu_to_geodetic(self, x, y, z):
+        """Local ENU [m] to geodetic coordinates.
+
+        Parameters
+        ----------
+        x, y, z : float or array_like
+            East, north, up [m] (broadcast together).
+
+        Returns
+        -------
+        lat, lon : float or ndarray
+            [deg], WGS84.
+        alt : float or ndarray
+            [m AMSL] (ellipsoidal height, see module notes).
+        """
+        scalar = np.ndim(x) == 0 and np.ndim(y) == 0 and np.ndim(z) == 0
+        lat, lon, alt = pymap3d.enu2geodetic(
+            np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(z, dtype=float),
+            self.lat0, self.lon0, self.alt0)
+        return _out(lat, scalar), _out(lon, scalar), _out(alt, scalar)
+
+    def geodetic_to_enu(self, lat, lon, alt):
+        """Geodetic coordinates to local ENU.
+
+        Parameters
+        ----------
+        lat, lon : float or array_like
+            [deg], WGS84.
+        alt : float or array_like
+            [m AMSL].
+
+        Returns
+        -------
+        x, y, z : float or ndarray
+            East, north, up [m].
+        """
+        scalar = np.ndim(lat) == 0 and np.ndim(lon) == 0 and np.ndim(alt) == 0
+        x, y, z = pymap3d.geodetic2enu(
+            np.asarray(lat, dtype=float), np.asarray(lon, dtype=float),
+            np.asarray(alt, dtype=float), self.lat0, self.lon0, self.alt0)
+        return _out(x, scalar), _out(y, scalar), _out(z, scalar)
+
+
+# --- vectors ---------------------------------------------------------------------------------
+
+def enu_to_ned(v) -> np.ndarray:
+    """ENU (..., 3) vectors to NED: (e, n, u) -> (n, e, -u). Its own inverse up to naming."""
+    v = np.asarray(v, dtype=float)
+    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+
+
+def ned_to_enu(v) -> np.ndarray:
+    """NED (..., 3) vectors to ENU: (n, e, d) -> (e, n, -d)."""
+    v = np.asarray(v, dtype=float)
+    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+
+
+def body_to_enu(v_body, heading: float) -> np.ndarray:
+    """Rotate a heading-aligned body vector (forward, right, down) [any unit] to ENU.
+
+    Only the heading is applied (ArduPilot ``rotate_body_frame_to_NE``): forward/right turn with
+    the compass heading ``heading`` [rad], down stays down.
+    """
+    f, r, d = (float(c) for c in np.asarray(v_body, dtype=float).reshape(3))
+    s, c = math.sin(heading), math.cos(heading)
+    north = f * c - r * s
+    east = f * s + r * c
+    return np.array([east, north, -d])
+
+
+# --- headings --------------------------------------------------------------------------------
+
+def wrap_pi(angle):
+    """Wrap an angle [rad] (float or array) to [-pi, pi)."""
+    a = (np.asarray(angle, dtype=float) + math.pi) % _TWO_PI - math.pi
+    a = np.where(a >= math.pi, a - _TWO_PI, a)  # float % may round up to exactly 2 pi
+    return float(a) if a.ndim == 0 else a
+
+
+def heading_to_yaw(psi):
+    """Compass heading [rad] to MAVLink NED yaw [rad] in [-pi, pi) (same angle, wrapped)."""
+    return wrap_pi(psi)
+
+
+def yaw_to_heading(yaw):
+    """MAVLink NED yaw [rad] to compass heading [rad] in [-pi, pi) (same angle, wrapped)."""
+    return wrap_pi(yaw)
+
+
+def heading_to_cdeg(psi: float) -> int:
+    """Compass heading [rad] to centidegrees 0..35999; non-finite -> 65535 (unknown)."""
+    if not math.isfinite(psi):
+        return HDG_UNKNOWN
+    return round(math.degrees(psi) % 360.0 * 100.0) % 36000
+
+
+def cdeg_to_heading(hdg: int) -> float | None:
+    """Centidegrees (0..35999) to compass heading [rad] in [-pi, pi); 65535 -> None."""
+    if hdg == HDG_UNKNOWN:
+        return None
+    return wrap_pi(math.radians(hdg / 100.0))
+
+
+# --- integer geodetic encoding ---------------------------------------------------------------
+
+def deg_to_e7(deg: float) -> int:
+    """Degrees to MAVLink degE7 integer (rounded)."""
+    return round(deg * 1e7)
+
+
+def e7_to_deg(value: int) -> float:
+    """MAVLink degE7 integer to degrees."""
+    return value / 1e7
+
+
+def valid_latlon(lat: float, lon: float) -> bool:
+    """True for finite lat in [-90, 90] and lon in [-180, 180] [deg]."""
+    return (math.isfinite(lat) and math.isfinite(lon)
+            and -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0)

@@ -1,0 +1,115 @@
+"""Assembling the simulator process from CLI options, and its benchmark."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from companion.errors import UserError
+from simulator.mavlink.server import ServerConfig, SimulatorServer, VehicleSpec
+
+#: Spacing of default homes along the street axis [m].
+HOME_SPACING_M = 15.0
+
+
+def read_signing_key(path: str | os.PathLike) -> bytes:
+    """32-byte key from a file: raw 32 bytes, 64 hex digits, or a passphrase (SHA-256 of it,
+    MAVProxy's ``signing setup`` convention)."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{p}: no such file")
+    data = p.read_bytes()
+    if len(data) == 32:
+        return data
+    text = data.decode("utf-8", "replace").strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    if not text:
+        raise UserError(f"{p}: empty signing key file")
+    return hashlib.sha256(text.encode()).digest()
+
+
+def default_specs(n: int, terrain) -> list[VehicleSpec]:
+    """Homes in a row along the default city's avenue through the origin (a free corridor),
+    noses along the avenue; without a generated city, along +y."""
+    axis = np.array([0.0, 1.0])
+    if terrain is not None and terrain.mesh.source.startswith("default city"):
+        from companion.terrain.citygen import CityConfig, grid_axes
+
+        axis = np.asarray(grid_axes(CityConfig()))[1]
+    heading = math.atan2(axis[0], axis[1])
+    side = np.array([axis[1], -axis[0]])
+    specs = []
+    for i in range(n):
+        row, col = divmod(i, 2)
+        xy = (row - n / 4) * HOME_SPACING_M * axis + (col - 0.5) * 6.0 * side
+        specs.append(VehicleSpec((float(xy[0]), float(xy[1]), 0.0), heading))
+    return specs
+
+
+def mission_specs(path) -> tuple[list[VehicleSpec], str | None]:
+    """Vehicles of a mission file, on the ground below their starts, facing their goals."""
+    from companion.mission import load_mission
+
+    mission = load_mission(path)
+    specs = []
+    for v in mission.vehicles:
+        goal = np.array(v.route[1], float)
+        start = np.array(v.start, float)
+        d = goal - start
+        specs.append(VehicleSpec((float(start[0]), float(start[1]), 0.0),
+                                 math.atan2(d[0], d[1]), v.vehicle_class,
+                                 v.exclusion_radius_m, v.cruise_speed_mps))
+    terrain = mission.resolved_terrain(path)
+    return specs, None if terrain is None else str(terrain)
+
+
+def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=5760, gcs=None,
+                 companion=None, speedup=1.0, signing_key=None, terrain=None, no_terrain=False,
+                 log_dir=None) -> SimulatorServer:
+    """The simulator for the CLI's options (vehicles default to 1)."""
+    from companion.terrain.terrain import load_terrain
+
+    terrain_path = None if terrain is None else str(terrain)
+    if mission is not None:
+        specs, mission_terrain = mission_specs(mission)
+        terrain_path = terrain_path or mission_terrain
+    world = None if no_terrain else load_terrain(terrain_path)
+    if mission is None:
+        specs = default_specs(vehicles or 1, world)
+    if base_port + 10 * (len(specs) - 1) > 65535:
+        raise UserError(f"--base-port: {len(specs)} vehicles need ports up to "
+                        f"{base_port + 10 * (len(specs) - 1)} (> 65535)")
+    config = ServerConfig(host=host, base_port=base_port, gcs=gcs, companion=companion,
+                          speedup=speedup, signing_key=signing_key,
+                          log_dir=None if log_dir is None else Path(log_dir))
+    return SimulatorServer(specs, config, world)
+
+
+def sitl_benchmark(vehicles: int, duration: float, base_port: int) -> dict:
+    """Run N airborne vehicles in real time, each streaming its default telemetry over UDP;
+    report whether the process keeps real time and what it costs."""
+    import socket
+
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)
+    server = build_server(vehicles=vehicles, base_port=base_port, no_terrain=False,
+                          gcs=("127.0.0.1", sink.getsockname()[1]))
+    for p in server.pilots:  # everyone airborne: physics and telemetry at full load
+        p.armed = True
+        p.start_takeoff(60.0)
+    try:
+        stats = server.run(duration)
+    finally:
+        server.close()
+        sink.close()
+    stats["benchmark"] = "sitl"
+    return stats

@@ -1,0 +1,430 @@
+"""The simulator process: N simulated vehicles, each one MAVLink system on its own endpoints.
+
+One selector loop for every socket of every vehicle (TCP server 5760 + 10 i like ArduPilot SITL,
+optional UDP out to a GCS and to the companion), batched physics for all vehicles at a fixed
+step on simulated time (real time x ``speedup``), per-link telemetry schedules, MAVLink 2
+signing and a .tlog per vehicle. This is the I/O edge: it alone reads the wall clock.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import math
+import selectors
+import socket
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.errors import UserError
+from simulator.mavlink import codec
+from simulator.mavlink.airframe import Airframe
+from simulator.mavlink.autopilot import Autopilot
+from simulator.mavlink.params import default_params
+
+PHYSICS_DT_S = 0.05
+TICK_S = 0.1
+
+
+def _msg_id(name: str) -> int:
+    return getattr(mav, f"MAVLINK_MSG_ID_{name}")
+
+
+#: Default telemetry rates and REQUEST_DATA_STREAM groups, by message id.
+DEFAULT_RATES = {_msg_id(n): hz for n, hz in codec.DEFAULT_RATES_HZ.items()}
+STREAM_GROUPS = {sid: tuple(_msg_id(n) for n in names)
+                 for sid, names in codec.STREAM_MESSAGES.items()}
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """One simulated vehicle: home (ENU, z = ground) [m], heading [rad], class, radius [m]."""
+
+    home: tuple[float, float, float]
+    heading: float
+    vehicle_class: str = "fixed-wing-small"
+    radius: float = 2.0
+    cruise: float | None = None
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """Where and how the simulator serves.
+
+    Attributes
+    ----------
+    host : str
+        Bind address (127.0.0.1 by default: nothing is exposed beyond this machine).
+    base_port : int
+        Vehicle i listens on TCP base_port + 10 i.
+    gcs : (host, port) or None
+        UDP out to a ground station (all vehicles to one port, as SITL + MAVProxy --out).
+    companion : (host, port) or None
+        UDP out to the companion, vehicle i to port + i.
+    speedup : float
+        Simulated seconds per wall second.
+    signing_key : bytes or None
+        32-byte MAVLink 2 signing key: sign everything, drop unsigned/badly signed input.
+    log_dir : Path or None
+        Where vehicle_<sysid>.tlog and ground_truth.jsonl go.
+    """
+
+    host: str = "127.0.0.1"
+    base_port: int = 5760
+    gcs: tuple[str, int] | None = None
+    companion: tuple[str, int] | None = None
+    speedup: float = 1.0
+    signing_key: bytes | None = None
+    log_dir: Path | None = None
+
+
+class _Sink:
+    """File-like object pymavlink's MAVLink wants; we send frames ourselves."""
+
+    def write(self, data: bytes) -> None:  # pragma: no cover - never used for sending
+        pass
+
+
+@dataclass
+class Link:
+    """One client connection of one vehicle, with its own parser, signing and stream rates."""
+
+    vehicle: int
+    sock: socket.socket
+    kind: str  # "tcp" or "udp"
+    peer: tuple[str, int] | None
+    parser: mav.MAVLink
+    rates: dict[int, float] = field(default_factory=dict)  # msg id -> Hz
+    generation: dict[int, int] = field(default_factory=dict)
+    outbuf: bytearray = field(default_factory=bytearray)
+    closed: bool = False
+
+
+class SimulatorServer:
+    """The simulated fleet behind MAVLink endpoints. Use :meth:`run` (blocking)."""
+
+    def __init__(self, specs: list[VehicleSpec], config: ServerConfig, terrain=None) -> None:
+        from companion.model import ModelParams
+        from companion.vehicles import load_vehicle_classes
+
+        if not specs:
+            raise UserError("--vehicles: at least one vehicle is needed")
+        if len(specs) > 254:
+            raise UserError(f"--vehicles: at most 254 vehicles (one MAVLink sysid each), "
+                            f"got {len(specs)}")
+        classes = load_vehicle_classes()
+        self.config = config
+        from companion.terrain.mesh import Frame
+
+        self.geo = codec.GeoFrame.from_frame(terrain.mesh.frame if terrain is not None
+                                             else Frame())
+        homes = np.array([s.home for s in specs], float)
+        params = ModelParams.from_classes([classes[s.vehicle_class] for s in specs]).array
+        self.air = Airframe(homes, np.array([s.heading for s in specs]), params,
+                            np.array([s.radius for s in specs]),
+                            terrain.collider if terrain is not None else None)
+        self.pilots = []
+        for i, s in enumerate(specs):
+            cls = classes[s.vehicle_class]
+            cruise = s.cruise or float(np.clip(1.3 * cls.v_min, cls.v_min, cls.v_max))
+            self.pilots.append(Autopilot(i, i + 1, self.air, self.geo,
+                                         default_params(i + 1, cls, cruise), homes[i]))
+        self.sel = selectors.DefaultSelector()
+        self.links: list[Link] = []
+        self.queue: list[tuple[float, int, int, int]] = []  # (due, link id, msg id, generation)
+        self.t = 0.0
+        self.messages_sent = 0
+        self.overlaps: set[tuple[int, int]] = set()
+        self.tlogs = []
+        self.truth_log = None
+        self.truth_events: list[dict] = []
+        self._open_endpoints()
+
+    # -- endpoints -----------------------------------------------------------------------------
+
+    def _parser(self, sysid: int) -> mav.MAVLink:
+        p = mav.MAVLink(_Sink(), srcSystem=sysid, srcComponent=1)
+        p.robust_parsing = True
+        if self.config.signing_key is not None:
+            p.signing.secret_key = self.config.signing_key
+            p.signing.sign_outgoing = True
+            p.signing.link_id = 0
+            p.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+            p.signing.allow_unsigned_callback = \
+                lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_RADIO_STATUS
+        return p
+
+    def _open_endpoints(self) -> None:
+        c = self.config
+        if c.log_dir is not None:
+            c.log_dir.mkdir(parents=True, exist_ok=True)
+            self.tlogs = [open(c.log_dir / f"vehicle_{i + 1}.tlog", "ab")
+                          for i in range(len(self.pilots))]
+            self.truth_log = open(c.log_dir / "ground_truth.jsonl", "a")
+        for i in range(len(self.pilots)):
+            port = c.base_port + 10 * i
+            srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                srv.bind((c.host, port))
+            except OSError as exc:
+                raise UserError(f"--base-port: cannot listen on {c.host}:{port} ({exc})") \
+                    from None
+            srv.listen(4)
+            srv.setblocking(False)
+            self.sel.register(srv, selectors.EVENT_READ, ("accept", i))
+            for out, step in ((c.gcs, 0), (c.companion, 1)):
+                if out is None:
+                    continue
+                u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                u.bind((c.host, 0))
+                u.setblocking(False)
+                link = self._add_link(i, u, "udp", (out[0], out[1] + step * i))
+                self.sel.register(u, selectors.EVENT_READ, ("link", link))
+
+    def _add_link(self, i: int, sock, kind: str, peer) -> int:
+        link = Link(i, sock, kind, peer, self._parser(i + 1))
+        self.links.append(link)
+        lid = len(self.links) - 1
+        for msg_id, hz in DEFAULT_RATES.items():
+            self._set_rate(lid, msg_id, hz)
+        return lid
+
+    def _set_rate(self, lid: int, msg_id: int, hz: float) -> None:
+        link = self.links[lid]
+        gen = link.generation.get(msg_id, 0) + 1
+        link.generation[msg_id] = gen
+        if hz > 0 and math.isfinite(hz):
+            link.rates[msg_id] = min(hz, 50.0)
+            heapq.heappush(self.queue, (self.t, lid, msg_id, gen))
+        else:
+            link.rates.pop(msg_id, None)
+
+    # -- sending ---------------------------------------------------------------------------------
+
+    def _send(self, lid: int, msg) -> None:
+        link = self.links[lid]
+        if link.closed:
+            return
+        try:
+            data = msg.pack(link.parser)
+        except Exception:  # a field out of range must never stop the loop
+            return
+        self.messages_sent += 1
+        if self.tlogs:
+            self.tlogs[link.vehicle].write(struct.pack(">Q", int(time.time() * 1e6)) + data)
+        if link.kind == "udp":
+            try:
+                link.sock.sendto(data, link.peer)
+            except OSError:
+                pass
+        else:
+            link.outbuf += data
+            if len(link.outbuf) > 1 << 20:  # a stalled client: drop the oldest backlog
+                del link.outbuf[: len(link.outbuf) // 2]
+
+    def _broadcast(self, i: int, msgs) -> None:
+        for lid, link in enumerate(self.links):
+            if link.vehicle == i and not link.closed:
+                for m in msgs:
+                    self._send(lid, m)
+
+    def _telemetry(self, i: int, msg_id: int):
+        p = self.pilots[i]
+        s = self.air.state[i]
+        v = self.air.velocity[i]
+        boot_ms = int(self.t * 1000) & 0xFFFFFFFF
+        alt_amsl = self.geo.alt0 + float(s[2])
+        if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            return codec.heartbeat(int(p.mode), p.armed, p.mode == codec.PlaneMode.GUIDED,
+                                   p.system_status())
+        if msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return codec.global_position_int(s, v, self.geo, self.geo.alt0 + p.home[2], boot_ms)
+        if msg_id == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return codec.local_position_ned(s - np.r_[p.home, np.zeros(4)], v, boot_ms)
+        if msg_id == mav.MAVLINK_MSG_ID_ATTITUDE:
+            return codec.attitude(s, np.zeros(3), boot_ms)
+        if msg_id == mav.MAVLINK_MSG_ID_VFR_HUD:
+            return codec.vfr_hud(s, v, 50 if p.flying else 0, alt_amsl)
+        if msg_id == mav.MAVLINK_MSG_ID_GPS_RAW_INT:
+            return codec.gps_raw_int(s, v, self.geo, boot_ms * 1000)
+        if msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
+            return codec.sys_status(100, 12600)
+        if msg_id == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return codec.extended_sys_state(p.landed_state())
+        if msg_id == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return codec.battery_status(100, 12600)
+        if msg_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return codec.mission_current(p.mission_current, len(p.mission))
+        if msg_id == mav.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return codec.system_time(int(time.time() * 1e6), boot_ms)
+        if msg_id == mav.MAVLINK_MSG_ID_HOME_POSITION:
+            return codec.home_position(self.geo, p.home)
+        if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return codec.autopilot_version(p.sysid)
+        return None
+
+    # -- receiving -------------------------------------------------------------------------------
+
+    def _read(self, lid: int) -> None:
+        link = self.links[lid]
+        try:
+            if link.kind == "udp":
+                data, _ = link.sock.recvfrom(65535)
+            else:
+                data = link.sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            if link.kind == "tcp":
+                self._close(lid)
+            return
+        if self.tlogs:
+            self.tlogs[link.vehicle].write(struct.pack(">Q", int(time.time() * 1e6)) + data)
+        for msg in codec.parse_frames(link.parser, data):
+            self._dispatch(lid, msg)
+
+    def _dispatch(self, lid: int, msg) -> None:
+        link = self.links[lid]
+        pilot = self.pilots[link.vehicle]
+        if msg.get_type() == "REQUEST_DATA_STREAM":
+            if msg.target_system in (0, pilot.sysid):
+                group = STREAM_GROUPS.get(msg.req_stream_id, ())
+                hz = float(msg.req_message_rate) if msg.start_stop else 0.0
+                for msg_id in group:
+                    self._set_rate(lid, msg_id, hz)
+            return
+        for reply in pilot.handle(msg, self.t):
+            if isinstance(reply, tuple):
+                if reply[0] == "interval":
+                    _, msg_id, us = reply
+                    hz = DEFAULT_RATES.get(msg_id, 0.0) if us == 0 else \
+                        (0.0 if us < 0 else 1e6 / us)
+                    self._set_rate(lid, msg_id, hz)
+                elif reply[0] == "request":
+                    m = self._telemetry(link.vehicle, reply[1])
+                    if m is not None:
+                        self._send(lid, m)
+                continue
+            self._send(lid, reply)
+
+    def _close(self, lid: int) -> None:
+        link = self.links[lid]
+        link.closed = True
+        try:
+            self.sel.unregister(link.sock)
+        except (KeyError, ValueError):
+            pass
+        link.sock.close()
+
+    # -- loop ------------------------------------------------------------------------------------
+
+    def _physics(self) -> None:
+        ev = self.air.step(PHYSICS_DT_S)
+        self.t += PHYSICS_DT_S
+        for i, where in ev.terrain_hits:
+            if not self.pilots[i].crashed:
+                self.pilots[i].crash(where)
+                self._truth({"t": round(self.t, 3), "event": "terrain_collision",
+                             "sysid": i + 1, "position": np.round(where, 3).tolist()})
+        for a, b in sorted(ev.overlaps - self.overlaps):
+            self._truth({"t": round(self.t, 3), "event": "loss_of_separation",
+                         "sysids": [a + 1, b + 1]})
+        self.overlaps = ev.overlaps
+        for i in ev.route_done:
+            self._broadcast(int(i), self.pilots[int(i)].route_done(self.t))
+
+    def _truth(self, record: dict) -> None:
+        self.truth_events.append(record)
+        if self.truth_log is not None:
+            self.truth_log.write(json.dumps(record) + "\n")
+            self.truth_log.flush()
+
+    def run(self, duration: float | None = None) -> dict:
+        """Serve until ``duration`` simulated seconds (forever if None); returns statistics."""
+        wall0 = time.monotonic()
+        cpu0 = time.process_time()
+        next_physics = PHYSICS_DT_S
+        next_tick = 0.0
+        sent0 = self.messages_sent
+        speed = self.config.speedup
+        try:
+            while duration is None or self.t < duration:
+                sim_now = (time.monotonic() - wall0) * speed
+                while next_physics <= sim_now:
+                    self._physics()
+                    next_physics += PHYSICS_DT_S
+                if self.t >= next_tick:
+                    next_tick = self.t + TICK_S
+                    for i, p in enumerate(self.pilots):
+                        out = p.tick(self.t)
+                        if out:
+                            self._broadcast(i, out)
+                self._stream()
+                self._flush()
+                wait = max(0.0, min(next_physics - sim_now, TICK_S) / speed)
+                for key, _ in self.sel.select(timeout=min(wait, 0.01)):
+                    kind, arg = key.data
+                    if kind == "accept":
+                        try:
+                            conn, _ = key.fileobj.accept()
+                        except OSError:
+                            continue
+                        conn.setblocking(False)
+                        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                        lid = self._add_link(arg, conn, "tcp", None)
+                        self.sel.register(conn, selectors.EVENT_READ, ("link", lid))
+                    else:
+                        self._read(arg)
+        except KeyboardInterrupt:
+            pass
+        wall = time.monotonic() - wall0
+        return {"vehicles": len(self.pilots), "sim_s": round(self.t, 3),
+                "wall_s": round(wall, 3),
+                "realtime_factor": round(self.t / wall / speed, 3) if wall > 0 else 0.0,
+                "cpu_percent": round(100 * (time.process_time() - cpu0) / wall, 1)
+                if wall > 0 else 0.0,
+                "messages_per_s": round((self.messages_sent - sent0) / wall, 1)
+                if wall > 0 else 0.0,
+                "ground_truth_events": len(self.truth_events)}
+
+    def _stream(self) -> None:
+        q = self.queue
+        while q and q[0][0] <= self.t:
+            due, lid, msg_id, gen = heapq.heappop(q)
+            link = self.links[lid]
+            if link.closed or link.generation.get(msg_id) != gen or msg_id not in link.rates:
+                continue
+            m = self._telemetry(link.vehicle, msg_id)
+            if m is not None:
+                self._send(lid, m)
+            nxt = due + 1.0 / link.rates[msg_id]
+            heapq.heappush(q, (max(nxt, self.t), lid, msg_id, gen))
+
+    def _flush(self) -> None:
+        for lid, link in enumerate(self.links):
+            if link.outbuf and not link.closed:
+                try:
+                    n = link.sock.send(link.outbuf)
+                    del link.outbuf[:n]
+                except (BlockingIOError, InterruptedError):
+                    pass
+                except OSError:
+                    self._close(lid)
+
+    def close(self) -> None:
+        """Close every socket and log."""
+        for key in list(self.sel.get_map().values()):
+            key.fileobj.close()
+        self.sel.close()
+        for f in self.tlogs:
+            f.close()
+        if self.truth_log is not None:
+            self.truth_log.close()
