@@ -40,6 +40,7 @@ class Autopilot:
         self.params = params
         self.param_names = list(params)
         self.home = np.asarray(home, float)  # ENU [m]; z is the ground there
+        self.home_alt = float(geo.enu_to_geodetic(*self.home)[2])  # [m AMSL] for the wire
         self.mode = PlaneMode.MANUAL
         self.armed = False
         self.landing = False
@@ -236,7 +237,7 @@ class Autopilot:
             self.armed = False
             return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
         if c == A.MAV_CMD_DO_SET_MODE:
-            mode = codec.mode_from_set_mode(int(msg.param1), int(msg.param2))
+            mode = codec.mode_from_set_mode(msg.param1, msg.param2)
             if mode is None:
                 return [self.ack(msg, A.MAV_RESULT_FAILED)]
             self.set_mode(mode, now)
@@ -263,7 +264,7 @@ class Autopilot:
         if c == A.MAV_CMD_DO_REPOSITION:
             if as_int is None:
                 return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]  # ArduPilot: COMMAND_INT only
-            decoded = codec.decode_reposition(msg, self.geo, self.home[2])
+            decoded = codec.decode_reposition(msg, self.geo, self.home_alt)
             if decoded is None or not self.flying:
                 return [self.ack(msg, A.MAV_RESULT_DENIED)]
             target, speed, change_mode = decoded
@@ -317,7 +318,7 @@ class Autopilot:
         self._setpoint(target, now)
 
     def _on_set_position_target_global_int(self, msg, now):
-        self._setpoint(codec.decode_position_target_global(msg, self.geo, self.home[2]), now)
+        self._setpoint(codec.decode_position_target_global(msg, self.geo, self.home_alt), now)
 
     def _setpoint(self, target, now):
         if target is None or self.mode != PlaneMode.GUIDED or not self.flying:
@@ -404,7 +405,7 @@ class Autopilot:
         expected = len(u["items"])
         if msg.seq != expected:
             return [self._request(expected)]
-        item = codec.decode_mission_item_int(msg, self.geo, self.home[2])
+        item = codec.decode_mission_item_int(msg, self.geo, self.home_alt)
         if item is None:
             self.upload = None
             return [self._mission_ack(msg, A.MAV_MISSION_INVALID)]
@@ -426,7 +427,7 @@ class Autopilot:
     def _on_mission_request_int(self, msg, now):
         if getattr(msg, "mission_type", 0) != 0 or not 0 <= msg.seq < len(self.mission):
             return [self._mission_ack(msg, A.MAV_MISSION_INVALID_SEQUENCE)]
-        return [codec.encode_mission_item_int(self.mission[msg.seq], self.geo, self.home[2],
+        return [codec.encode_mission_item_int(self.mission[msg.seq], self.geo, self.home_alt,
                                               msg.get_srcSystem(), msg.get_srcComponent())]
 
     _on_mission_request = _on_mission_request_int  # legacy request: answered with ITEM_INT
@@ -461,7 +462,7 @@ class Autopilot:
             else:
                 out.append(self._request(len(u["items"])))
         if not self.flying:
-            return out + self.outbox
+            return out + self._drain()
         z = self.air.state[self.i, model.Z]
         if self.mode == PlaneMode.TAKEOFF and self.takeoff_alt is not None and \
                 z >= self.takeoff_alt - 1.0:
@@ -496,7 +497,11 @@ class Autopilot:
                 self.last_leg += 1
                 if self.last_leg < len(self.route_items):
                     self.mission_current = self.route_items[self.last_leg]
-        return out + self.outbox
+        return out + self._drain()
+
+    def _drain(self) -> list:
+        msgs, self.outbox = self.outbox, []
+        return msgs
 
     def route_done(self, now: float) -> list:
         """The vehicle reached the end of its route (not a loiter circle)."""

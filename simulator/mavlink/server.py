@@ -244,7 +244,7 @@ class SimulatorServer:
             return codec.heartbeat(int(p.mode), p.armed, p.mode == codec.PlaneMode.GUIDED,
                                    p.system_status())
         if msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return codec.global_position_int(s, v, self.geo, self.geo.alt0 + p.home[2], boot_ms)
+            return codec.global_position_int(s, v, self.geo, p.home_alt, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return codec.local_position_ned(s - np.r_[p.home, np.zeros(4)], v, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_ATTITUDE:

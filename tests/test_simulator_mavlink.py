@@ -1,0 +1,298 @@
+"""The simulator process with real MAVLink clients on 127.0.0.1 (pymavlink, MAVProxy, MAVSDK)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")  # tests are clients: MAVLink 2 like ArduPilot's links
+from pymavlink import mavutil  # noqa: E402
+
+M = mavutil.mavlink
+SPEEDUP = 4.0
+
+
+def free_base_port(n: int = 2) -> int:
+    """A base port with n free TCP ports at +10 steps."""
+    for base in range(20000, 60000, 97):
+        ok = True
+        for i in range(n):
+            with socket.socket() as s:
+                try:
+                    s.bind(("127.0.0.1", base + 10 * i))
+                except OSError:
+                    ok = False
+                    break
+        if ok:
+            return base
+    raise RuntimeError("no free ports")
+
+
+def start(tmp_path: Path, *args: str, vehicles: int = 2):
+    base = free_base_port(vehicles)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli", "simulator", "--vehicles", str(vehicles),
+         "--base-port", str(base), "--speedup", str(SPEEDUP), "--log-dir", str(tmp_path),
+         "--no-terrain", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", base + 10 * (vehicles - 1))) == 0:
+                return proc, base
+        if proc.poll() is not None:
+            raise RuntimeError(proc.stderr.read())
+        time.sleep(0.2)
+    proc.kill()
+    raise RuntimeError("simulator did not start")
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    logs = tmp_path_factory.mktemp("sitl")
+    proc, base = start(logs)
+    yield base, logs
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def connect(port: int, **kw):
+    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, **kw)
+    hb = m.wait_heartbeat(timeout=15)
+    assert hb is not None
+    return m
+
+
+def keepalive(m) -> None:
+    """A GCS heartbeat every 0.2 s of wall time (1 Hz in simulated time at 4x): the
+    simulator's lost-control failsafe runs on simulated time, as ArduPilot SITL's does."""
+    now = time.time()
+    if getattr(m, "silent", False) or now - getattr(m, "last_hb", 0.0) < 0.2:
+        return
+    m.last_hb = now
+    m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+
+def ack(m, command, timeout=5.0):
+    end = time.time() + timeout
+    while time.time() < end:
+        keepalive(m)
+        a = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+        if a is not None and a.command == command:
+            return a.result
+    return None
+
+
+def wait(m, kind, cond=lambda _m: True, timeout=20.0):
+    end = time.time() + timeout
+    while time.time() < end:
+        keepalive(m)
+        msg = m.recv_match(type=kind, blocking=True, timeout=0.2)
+        if msg is not None and cond(msg):
+            return msg
+    return None
+
+
+def airborne(m, alt=40.0):
+    m.set_mode("GUIDED")
+    assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+    m.arducopter_arm()
+    assert ack(m, M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
+    m.mav.command_long_send(m.target_system, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, alt)
+    assert ack(m, M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_ACCEPTED
+    assert wait(m, "GLOBAL_POSITION_INT", lambda g: g.relative_alt > (alt - 2) * 1000, 40)
+
+
+def test_heartbeat_identifies_an_ardupilot_plane(sim):
+    base, _ = sim
+    for i in range(2):
+        m = connect(base + 10 * i)
+        hb = wait(m, "HEARTBEAT", lambda h: h.get_srcComponent() == 1)
+        assert hb.type == M.MAV_TYPE_FIXED_WING and hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+        assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and hb.mavlink_version == 3
+        assert m.target_system == i + 1 and hb.get_srcComponent() == 1
+        m.close()
+
+
+def test_parameters_list_read_and_set(sim):
+    m = connect(sim[0])
+    m.mav.param_request_list_send(m.target_system, 1)
+    seen = {}
+    while True:
+        p = wait(m, "PARAM_VALUE", timeout=5)
+        assert p is not None
+        seen[p.param_index] = (p.param_id, p.param_value, p.param_count)
+        if len(seen) == p.param_count:
+            break
+    names = {v[0]: v[1] for v in seen.values()}
+    assert names["SYSID_THISMAV"] == 1 and "RLL2SRV_TCONST" in names and "FS_GCS_TIMEOUT" in names
+    m.mav.param_set_send(1, 1, b"WP_LOITER_RAD", 55.0, M.MAV_PARAM_TYPE_INT16)
+    echo = wait(m, "PARAM_VALUE", lambda p: p.param_id == "WP_LOITER_RAD", 5)
+    assert echo.param_value == 55.0
+    m.mav.param_request_read_send(1, 1, b"WP_LOITER_RAD", -1)
+    assert wait(m, "PARAM_VALUE", lambda p: p.param_id == "WP_LOITER_RAD", 5).param_value == 55
+    m.close()
+
+
+def test_arm_guided_takeoff_and_setpoint_moves_the_vehicle(sim):
+    m = connect(sim[0])
+    airborne(m)
+    hb = wait(m, "HEARTBEAT", lambda h: h.get_srcComponent() == 1)
+    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    m.set_mode("GUIDED")
+    assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+    start = wait(m, "LOCAL_POSITION_NED")
+    # fly to 300 m north, 200 m east of home at 60 m (position-only type mask)
+    for _ in range(3):
+        m.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8,
+                                                 300, 200, -60, 0, 0, 0, 0, 0, 0, 0, 0)
+        m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    near = wait(m, "LOCAL_POSITION_NED",
+                lambda p: abs(p.x - 300) < 60 and abs(p.y - 200) < 60 and abs(p.z + 60) < 5, 60)
+    assert near is not None, start
+    m.close()
+
+
+def test_mission_round_trip_and_auto(sim):
+    m = connect(sim[0] + 10)  # vehicle 2
+    home = wait(m, "GLOBAL_POSITION_INT")
+    lat, lon = home.lat, home.lon
+    items = [(0, M.MAV_CMD_NAV_WAYPOINT, lat, lon, 0.0)]
+    for k, (dn, de) in enumerate(((0.002, 0.0), (0.002, 0.002)), start=1):
+        items.append((k, M.MAV_CMD_NAV_WAYPOINT, lat + int(dn * 1e7), lon + int(de * 1e7), 50))
+    m.mav.mission_count_send(2, 1, len(items), 0)
+    for _ in items:
+        req = wait(m, "MISSION_REQUEST_INT", timeout=5)
+        assert req is not None
+        seq, cmd, la, lo, alt = items[req.seq]
+        m.mav.mission_item_int_send(2, 1, seq, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 0, 1,
+                                    0, 0, 0, 0, la, lo, alt, 0)
+    assert wait(m, "MISSION_ACK", timeout=5).type == M.MAV_MISSION_ACCEPTED
+    m.mav.mission_request_list_send(2, 1, 0)
+    count = wait(m, "MISSION_COUNT", timeout=5)
+    assert count.count == 3
+    got = []
+    for seq in range(3):
+        m.mav.mission_request_int_send(2, 1, seq, 0)
+        got.append(wait(m, "MISSION_ITEM_INT", lambda it, s=seq: it.seq == s, 5))
+    m.mav.mission_ack_send(2, 1, M.MAV_MISSION_ACCEPTED, 0)
+    assert [(g.x, g.y) for g in got[1:]] == [(it[2], it[3]) for it in items[1:]]
+    assert abs(got[1].z - 50) < 0.01
+    airborne(m, 30)
+    m.set_mode("AUTO")
+    assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+    reached = wait(m, "MISSION_ITEM_REACHED", lambda r: r.seq == 2, 120)
+    assert reached is not None
+    m.close()
+
+
+def test_stream_rates_follow_requests(sim):
+    m = connect(sim[0])
+
+    def rate(kind, seconds=4.0):
+        end, n = time.time() + seconds, 0
+        while time.time() < end:
+            keepalive(m)
+            if m.recv_match(type=kind, blocking=True, timeout=0.2) is not None:
+                n += 1
+        return n / seconds
+
+    m.mav.command_long_send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                            M.MAVLINK_MSG_ID_ATTITUDE, 1e6 / 10, 0, 0, 0, 0, 0)
+    assert ack(m, M.MAV_CMD_SET_MESSAGE_INTERVAL) == M.MAV_RESULT_ACCEPTED
+    fast = rate("ATTITUDE")
+    m.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_EXTRA1, 1, 1)
+    wait(m, "HEARTBEAT", timeout=0.5)
+    slow = rate("ATTITUDE")
+    # simulated time runs SPEEDUP x faster than the wall clock
+    assert fast == pytest.approx(10 * SPEEDUP, rel=0.35)
+    assert slow == pytest.approx(1 * SPEEDUP, rel=0.5)
+    m.close()
+
+
+def test_unknown_commands_foreign_sysids_and_garbage(sim):
+    m = connect(sim[0])
+    m.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert ack(m, 31999) == M.MAV_RESULT_UNSUPPORTED
+    m.mav.command_long_send(7, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert ack(m, M.MAV_CMD_COMPONENT_ARM_DISARM, timeout=2) is None  # not for us: silence
+    m.mav.command_long_send(1, 1, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1, float("nan"), -1, 0, 0, 0, 0)
+    assert ack(m, M.MAV_CMD_DO_CHANGE_SPEED) == M.MAV_RESULT_DENIED
+    m.port.send(b"\xfd\x09\x00\x00\x00\xff\xbe" + os.urandom(40))  # garbage and a bad frame
+    m.port.send(bytes(range(256)) * 4)
+    version = None
+    for attempt in range(5):  # garbage may swallow a frame: clients retransmit, as here
+        m.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, attempt,
+                                M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        version = wait(m, "AUTOPILOT_VERSION", timeout=2)  # still alive and answering
+        if version is not None:
+            break
+    assert version.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    assert not version.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP
+    m.close()
+
+
+def test_tlog_is_readable_by_pymavlink(sim):
+    _, logs = sim
+    log = mavutil.mavlink_connection(str(logs / "vehicle_1.tlog"))
+    kinds = set()
+    while True:
+        msg = log.recv_match()
+        if msg is None:
+            break
+        kinds.add(msg.get_type())
+    assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "PARAM_VALUE", "COMMAND_ACK"} <= kinds
+
+
+def test_lost_control_failsafe_loiters_and_resumes(tmp_path):
+    proc, base = start(tmp_path, vehicles=1)
+    try:
+        m = connect(base)
+        m.mav.param_set_send(1, 1, b"FS_GCS_TIMEOUT", 2.0, M.MAV_PARAM_TYPE_REAL32)
+        airborne(m)
+        m.set_mode("GUIDED")
+        assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+        m.silent = True  # the GCS goes quiet
+        text = wait(m, "STATUSTEXT", lambda s: "failsafe" in s.text.lower(), 30)
+        assert text is not None and "LOITER" in text.text
+        hb = wait(m, "HEARTBEAT", lambda h: h.get_srcComponent() == 1)
+        assert hb.custom_mode == 12  # LOITER
+        m.silent = False  # and comes back
+        assert wait(m, "STATUSTEXT", lambda s: "cleared" in s.text, 10) is not None
+        assert wait(m, "HEARTBEAT", lambda h: h.custom_mode == 15, 10) is not None  # GUIDED
+        m.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def test_signing_ignores_unsigned_commands(tmp_path):
+    key_file = tmp_path / "key.txt"
+    key_file.write_text("correct horse battery staple")
+    proc, base = start(tmp_path, "--signing-key", str(key_file), vehicles=1)
+    try:
+        import hashlib
+
+        key = hashlib.sha256(b"correct horse battery staple").digest()
+        plain = connect(base, ignore_unsigned=False) if False else \
+            mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=255)
+        plain.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0,
+                                    0)
+        assert ack(plain, M.MAV_CMD_COMPONENT_ARM_DISARM, timeout=3) is None
+        plain.close()
+        signed = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=255)
+        signed.setup_signing(key, sign_outgoing=True)
+        assert signed.wait_heartbeat(timeout=10) is not None
+        signed.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0,
+                                     0, 0)
+        assert ack(signed, M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
+        assert signed.mav.signing.goodsig_count > 0
+        signed.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
