@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")  # tests are clients: MAVLink 2 like ArduPilot's links
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 M = mavutil.mavlink
 SPEEDUP = 4.0
@@ -247,6 +247,29 @@ def test_tlog_is_readable_by_pymavlink(sim):
             break
         kinds.add(msg.get_type())
     assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "PARAM_VALUE", "COMMAND_ACK"} <= kinds
+
+
+def test_land_touches_down_and_disarms(tmp_path):
+    proc, base = start(tmp_path, vehicles=1)
+    try:
+        m = connect(base)
+        airborne(m, 30)
+        m.mav.command_long_send(1, 1, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
+        assert ack(m, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
+        assert wait(m, "EXTENDED_SYS_STATE",
+                    lambda e: e.landed_state == M.MAV_LANDED_STATE_LANDING, 10) is not None
+        assert wait(m, "STATUSTEXT", lambda s: "Landed" in s.text, 60) is not None
+        on_ground = wait(m, "EXTENDED_SYS_STATE",
+                         lambda e: e.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 10)
+        assert on_ground is not None
+        hb = wait(m, "HEARTBEAT", lambda h: h.get_srcComponent() == 1)
+        assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        g = wait(m, "GLOBAL_POSITION_INT")
+        assert abs(g.relative_alt) < 500  # within 0.5 m of home's ground
+        m.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
 
 
 def test_lost_control_failsafe_loiters_and_resumes(tmp_path):

@@ -105,7 +105,7 @@ def sitl_benchmark(vehicles: int, duration: float, base_port: int) -> dict:
                           gcs=("127.0.0.1", sink.getsockname()[1]))
     for p in server.pilots:  # everyone airborne: physics and telemetry at full load
         p.armed = True
-        p.start_takeoff(60.0)
+        p.start_takeoff(450.0)  # above every roof of the default city: no crashes
     try:
         stats = server.run(duration)
     finally:

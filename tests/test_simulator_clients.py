@@ -1,0 +1,147 @@
+"""Third-party clients against the simulator: MAVProxy (non-interactive) and MAVSDK-Python."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import select
+import shutil
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.test_simulator_mavlink import connect, start, wait
+
+
+@pytest.fixture()
+def one_vehicle(tmp_path):
+    proc, base = start(tmp_path, vehicles=1)
+    yield base, tmp_path
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def test_mavproxy_connects_downloads_parameters_and_changes_mode(one_vehicle):
+    base, tmp = one_vehicle
+    exe = shutil.which("mavproxy.py")
+    assert exe, "MAVProxy is a test dependency"
+    proc = subprocess.Popen([sys.executable, exe, f"--master=tcp:127.0.0.1:{base}",
+                             f"--state-basedir={tmp / 'mavproxy'}", "--default-modules=",
+                             "--load-module=param,mode,wp,cmdlong"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, bufsize=1)
+    os.set_blocking(proc.stdout.fileno(), False)
+    text, sent = "", False
+    deadline = time.time() + 60
+    try:
+        while time.time() < deadline and "GUIDED>" not in text:
+            ready, _, _ = select.select([proc.stdout], [], [], 0.5)
+            if ready:
+                text += proc.stdout.read() or ""
+            if "Received" in text and "parameters" in text and not sent:
+                proc.stdin.write("mode GUIDED\n")
+                proc.stdin.flush()
+                sent = True
+    finally:
+        try:
+            proc.stdin.write("quit\n")
+            proc.stdin.flush()
+        except BrokenPipeError:
+            pass
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    assert "Detected vehicle 1:1" in text
+    assert "Received 26 parameters" in text
+    assert "DO_SET_MODE: ACCEPTED" in text and "GUIDED>" in text
+    m = connect(base)  # and the vehicle itself says GUIDED
+    assert wait(m, "HEARTBEAT", lambda h: h.custom_mode == 15, 10) is not None
+
+
+def test_mavsdk_connects_arms_takes_off_and_goes_to_a_location(one_vehicle):
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    base, _ = one_vehicle
+
+    async def fly():
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as sdk:
+            await sdk.add_any_connection(f"tcpout://127.0.0.1:{base}")
+            system = await sdk.first_autopilot(timeout_s=20)
+            assert system is not None
+            action, tel = ActionAsync(system), TelemetryAsync(system)
+            await action.arm()
+            await action.set_takeoff_altitude(40.0)
+            await action.takeoff()
+            async for in_air in tel.subscribe_in_air():
+                if in_air:
+                    break
+            async for pos in tel.subscribe_position():
+                if pos.relative_altitude_m > 35:
+                    break
+            goal = pos.latitude_deg + 0.003  # ~330 m north
+            await action.goto_location(goal, pos.longitude_deg, pos.absolute_altitude_m + 10, 0)
+            async for p in tel.subscribe_position():
+                if abs(p.latitude_deg - goal) < 0.0006:
+                    return p
+        return None
+
+    arrived = asyncio.run(asyncio.wait_for(fly(), 150))
+    assert arrived is not None and arrived.relative_altitude_m > 40
+
+
+def test_ground_truth_records_a_crash_into_the_default_city(tmp_path):
+    """With terrain: a vehicle sent into a tower crashes, and the truth log says so."""
+    from companion.terrain.citygen import generate_city
+
+    city = generate_city()
+    tallest = int(city.z_range[:, 1].argmax())
+    x, y = city.footprints[tallest].mean(axis=0)
+    base = None
+    proc = None
+    try:
+        import socket
+
+        from tests.test_simulator_mavlink import M, ack, airborne, free_base_port
+
+        base = free_base_port(1)
+        proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "simulator",
+                                 "--vehicles", "1", "--base-port", str(base), "--speedup",
+                                 "8", "--log-dir", str(tmp_path)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", base)) == 0:
+                    break
+            time.sleep(0.2)
+        m = connect(base)
+        airborne(m, 40)
+        m.set_mode("GUIDED")
+        assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+        # straight into the tallest building, 40 m above its base
+        m.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, y, x,
+                                                 -40, 0, 0, 0, 0, 0, 0, 0, 0)
+        assert wait(m, "STATUSTEXT", lambda s: "Crash" in s.text, 60) is not None
+        events = [json.loads(line) for line in (tmp_path / "ground_truth.jsonl").open()]
+        assert any(e["event"] == "terrain_collision" and e["sysid"] == 1 for e in events)
+    finally:
+        if proc is not None:
+            proc.terminate()
+            proc.wait(timeout=10)
+
+
+def test_bench_sitl_reports_realtime_and_cost():
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "bench", "sitl", "--vehicles",
+                           "20", "--duration", "4", "--base-port", "31760", "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    d = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert d["vehicles"] == 20 and d["realtime_factor"] > 0.9
+    assert d["messages_per_s"] > 20 * 10 and 0 < d["cpu_percent"] < 200
