@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.mavlink import codec, geo
+from companion.mavlink.codec import MissionItem, PlaneMode, mavlink2
 from companion.model import GAMMA, PHI, PSI, V, X, Y, Z
 from companion.terrain.mesh import Frame
-from simulator.mavlink import codec, geo
-from simulator.mavlink.codec import MissionItem, PlaneMode, mavlink2
 
 m2 = mavlink2
 GF = geo.GeoFrame(40.7475, -73.9885, 10.0)

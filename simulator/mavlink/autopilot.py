@@ -14,9 +14,9 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion import model
-from simulator.mavlink import codec
+from companion.mavlink import codec
+from companion.mavlink.codec import PlaneMode
 from simulator.mavlink.airframe import Airframe
-from simulator.mavlink.codec import PlaneMode
 from simulator.mavlink.params import Param
 
 A = mav  # enum namespace

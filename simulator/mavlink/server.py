@@ -22,7 +22,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.errors import UserError
-from simulator.mavlink import codec
+from companion.mavlink import codec
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.autopilot import Autopilot
 from simulator.mavlink.params import default_params

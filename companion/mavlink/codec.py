@@ -2,7 +2,7 @@
 
 Pure functions: no sockets, no globals, no import-time side effects. Builders take one
 vehicle's domain values (state row ``X, Y, Z, PSI, GAMMA, PHI, V`` of :mod:`companion.model`,
-ENU velocity, a :class:`~simulator.mavlink.geo.GeoFrame`) and return pymavlink message objects
+ENU velocity, a :class:`~companion.mavlink.geo.GeoFrame`) and return pymavlink message objects
 of the MAVLink 2 ``ardupilotmega`` dialect; pack them with ``msg.pack(mav)`` on a
 ``mavlink2.MAVLink`` whose ``srcSystem`` is the vehicle's sysid. Decoders turn client messages
 into domain targets/items, returning ``None`` to reject. The behaviour follows
@@ -18,8 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.model import GAMMA, PHI, PSI, V, X, Y, Z
-from simulator.mavlink.geo import (
+from companion.mavlink.geo import (
     HDG_UNKNOWN,
     GeoFrame,
     body_to_enu,
@@ -32,6 +31,7 @@ from simulator.mavlink.geo import (
     valid_latlon,
     wrap_pi,
 )
+from companion.model import GAMMA, PHI, PSI, V, X, Y, Z
 
 m2 = mavlink2
 Message = mavlink2.MAVLink_message

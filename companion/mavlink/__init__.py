@@ -1,0 +1,1 @@
+"""The companion's MAVLink edge: wire <-> domain translation (codec, geodesy) and links."""
