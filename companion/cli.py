@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_terrain(sub)
     groups = {"root": sub, "bench": _add_bench(sub)}
     _add_plan(sub, groups["bench"])
+    _add_companion(sub)
     _add_demo(sub)
     # plug-ins get the command groups: {"root": top-level subparsers, "bench": bench subparsers}
     for ep in entry_points(group="skylane.commands"):
@@ -278,6 +279,62 @@ def _bench_planner(args: argparse.Namespace) -> int:
         f"{r['improved_failure_rate']:.3f} % over {r['attempts']} attempts",
     ])
     return 0
+
+
+# -- companion -----------------------------------------------------------------------------------
+
+
+def _add_companion(sub) -> None:
+    comp = sub.add_parser("companion", help="fly a mission's vehicles over MAVLink "
+                                            "(plan, avoid, guided setpoints)")
+    comp.add_argument("mission", type=Path)
+    comp.add_argument("--connect", action="append", required=True, metavar="URL",
+                      help="tcp:H:P | udpin:H:P | udpout:H:P; one per vehicle or one shared")
+    comp.add_argument("--terrain", type=Path, default=None)
+    comp.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
+                      help="forward vehicle traffic to a ground station")
+    comp.add_argument("--timeout", type=float, default=3600.0, help="wall seconds")
+    add_json_flag(comp)
+    comp.set_defaults(handler=_companion)
+
+
+def _companion(args: argparse.Namespace) -> int:
+    from companion.mavlink.geo import GeoFrame
+    from companion.mission import check_against_terrain, load_mission, mission_arrays
+    from companion.planner.planner import RoutePlanner, plan_mission
+    from companion.routes import routes_from_mission
+    from companion.runtime import CompanionRuntime
+    from companion.terrain.terrain import load_terrain
+    from companion.vehicles import load_vehicle_classes
+
+    classes = load_vehicle_classes()
+    mission = load_mission(args.mission, classes)
+    if len(args.connect) not in (1, len(mission.vehicles)):
+        raise UserError(f"--connect: give one URL per vehicle ({len(mission.vehicles)}) or one "
+                        f"shared URL, got {len(args.connect)}")
+    gcs = None
+    if args.gcs is not None:
+        kind, _, rest = args.gcs.partition(":")
+        host, _, port = rest.rpartition(":")
+        if kind != "udp" or not port.isdigit():
+            raise UserError(f"--gcs: expected udp:HOST:PORT, got {args.gcs!r}")
+        gcs = (host, int(port))
+    terrain_path = args.terrain if args.terrain is not None else \
+        mission.resolved_terrain(args.mission)
+    terrain = load_terrain(terrain_path, seed=mission.seed)
+    check_against_terrain(mission, terrain, str(args.mission))
+    plans = plan_mission(RoutePlanner(terrain), mission, classes)
+    failed = [v.id for v, p in zip(mission.vehicles, plans, strict=True) if p.failed]
+    if failed:
+        raise UserError(f"{args.mission}: no flyable route for {', '.join(failed)}")
+    routes = routes_from_mission(mission_arrays(mission, classes), plans)
+    runtime = CompanionRuntime(routes, args.connect, GeoFrame.from_frame(terrain.mesh.frame),
+                               terrain.collider, mission.avoidance.config(), gcs)
+    result = runtime.run(args.timeout)
+    emit({k: v for k, v in result.items() if k != "events"}, args.json,
+         [f"{result['arrived']}/{result['uavs']} arrived, {result['activations']} activations, "
+          f"{result['resolution_failures']} resolution failures"])
+    return 0 if result["arrived"] == result["uavs"] else 1
 
 
 # -- demo ----------------------------------------------------------------------------------------

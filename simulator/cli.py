@@ -73,6 +73,15 @@ def _register_simulator(groups: dict) -> None:
     add_json_flag(sim)
     sim.set_defaults(handler=_simulator)
 
+    run = groups["root"].add_parser("sitl", help="simulator + companion processes over MAVLink, "
+                                                 "flying a mission end to end")
+    run.add_argument("mission", type=Path)
+    run.add_argument("--terrain", type=Path, default=None)
+    run.add_argument("--speedup", type=float, default=4.0)
+    run.add_argument("--log-dir", type=Path, default=None)
+    add_json_flag(run)
+    run.set_defaults(handler=_sitl)
+
     bench = groups["bench"].add_parser("sitl", help="simulator process throughput")
     bench.add_argument("--vehicles", type=positive_int, default=100)
     bench.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
@@ -91,6 +100,12 @@ def _simulator(args: argparse.Namespace) -> int:
                           base_port=args.base_port, gcs=args.gcs, companion=args.companion,
                           speedup=args.speedup, signing_key=key, terrain=args.terrain,
                           no_terrain=args.no_terrain, log_dir=args.log_dir)
+    import signal
+
+    def _stop(_sig, _frame):
+        raise KeyboardInterrupt  # the loop closes sockets and flushes tlogs on its way out
+
+    signal.signal(signal.SIGTERM, _stop)
     n = len(server.pilots)
     print(f"simulator: {n} vehicles, sysid 1..{n}, TCP {args.host}:{args.base_port}"
           f"..{args.base_port + 10 * (n - 1)}", flush=True)
@@ -100,6 +115,20 @@ def _simulator(args: argparse.Namespace) -> int:
         server.close()
     emit(stats, args.json, [f"stopped after {stats['sim_s']} s simulated"])
     return 0
+
+
+def _sitl(args: argparse.Namespace) -> int:
+    from simulator.sitl import run_sitl
+
+    r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
+                 speedup=args.speedup, log_dir=args.log_dir)
+    emit(r, args.json, [
+        f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "
+        f"{r['resolution_failures']} failures; ground truth {r['terrain_collisions']} terrain "
+        f"collisions, {r['losses_of_separation']} losses of separation",
+        f"CPU: simulator {r['simulator_cpu_s']} s, companion {r['companion_cpu_s']} s over "
+        f"{r['sitl_wall_s']} s; tlogs in {r['log_dir']}"])
+    return 0 if r["arrived"] == r["uavs"] else 1
 
 
 def _bench_sitl(args: argparse.Namespace) -> int:

@@ -6,11 +6,9 @@ import dataclasses
 import os
 from dataclasses import dataclass
 
-import numpy as np
-
 from companion.mission import check_against_terrain, load_mission, mission_arrays
 from companion.planner.planner import PlannerConfig, PlanResult, RoutePlanner, plan_mission
-from companion.routes import Routes
+from companion.routes import routes_from_mission
 from companion.terrain.terrain import load_terrain
 from companion.vehicles import load_vehicle_classes
 from simulator.fleet import SimConfig, SimResult, simulate
@@ -34,37 +32,6 @@ class MissionRun:
         out["plan_failures"] = sum(p.failed for p in self.plans)
         out["plan_replans"] = sum(p.replans for p in self.plans)
         return out
-
-
-def routes_from_mission(arrays, plans: list[PlanResult] | None = None) -> Routes:
-    """:class:`Routes` from :class:`companion.mission.MissionArrays` (same vehicle order);
-    with ``plans``, each vehicle flies its planned waypoints and failed plans are left out."""
-    params = np.column_stack([arrays.tau_gamma, arrays.tau_phi, arrays.tau_v, arrays.v_min,
-                              arrays.v_max, arrays.phi_max, arrays.gamma_min, arrays.gamma_max])
-    n = len(arrays.ids)
-    keep = np.arange(n) if plans is None else np.array([i for i in range(n)
-                                                        if not plans[i].failed], dtype=int)
-    if plans is None:
-        waypoints, n_wp = np.asarray(arrays.waypoints, float), np.asarray(arrays.n_waypoints)
-    else:
-        width = max([len(plans[i].waypoints) for i in keep], default=2)
-        waypoints = np.zeros((n, width, 3))
-        n_wp = np.full(n, 2, dtype=np.int64)
-        for i in keep:
-            wp = plans[i].waypoints
-            waypoints[i, :len(wp)] = wp
-            waypoints[i, len(wp):] = wp[-1]
-            n_wp[i] = len(wp)
-    return Routes(
-        ids=tuple(arrays.ids[i] for i in keep),
-        waypoints=np.ascontiguousarray(waypoints[keep], dtype=np.float64),
-        n_waypoints=np.asarray(n_wp[keep], dtype=np.int64),
-        altitude=np.asarray(arrays.altitude, dtype=np.float64)[keep],
-        cruise_speed=np.asarray(arrays.cruise_speed, dtype=np.float64)[keep],
-        radius=np.asarray(arrays.radius, dtype=np.float64)[keep],
-        departure=np.asarray(arrays.departure, dtype=np.float64)[keep],
-        params=np.ascontiguousarray(params[keep], dtype=np.float64),
-    )
 
 
 def run_mission_file(

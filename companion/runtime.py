@@ -1,0 +1,264 @@
+"""The companion process: MAVLink links + estimation + planner + autonomy -> guided setpoints.
+
+Per vehicle: wait for its heartbeat, read the parameters the prediction model needs, switch to
+GUIDED, arm and take off at the departure time, then fly the planned route by guided targets
+(SET_POSITION_TARGET_GLOBAL_INT to the current leg's end, shifted and raised by the autonomy's
+manoeuvre references; DO_CHANGE_SPEED for speed changes), re-sent every second. The autonomy is
+the same :class:`companion.autonomy.Autonomy` the in-process simulator runs; its clock is the
+vehicles' (time_boot_ms of their telemetry), not this process' wall clock.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion import guidance, model
+from companion.autonomy import Autonomy, FleetEstimate
+from companion.avoidance.config import AvoidanceConfig
+from companion.estimation import FleetEstimator
+from companion.mavlink import codec
+from companion.mavlink.geo import deg_to_e7
+from companion.mavlink.link import COMPANION_COMPID, open_link
+from companion.routes import Routes
+
+CONTROL_PERIOD_S = 0.25  # vehicle time between autonomy steps
+RESEND_S = 1.0  # guided targets are re-sent this often (vehicle time)
+ARRIVE_M = 20.0
+PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TAU_GAMMA,
+                    "TECS_TIME_CONST": model.TAU_V, "AIRSPEED_MIN": model.V_MIN,
+                    "AIRSPEED_MAX": model.V_MAX}
+
+
+@dataclass
+class Craft:
+    """Companion-side bookkeeping of one vehicle."""
+
+    sysid: int
+    link: object
+    phase: str = "connecting"  # connecting, ready, climbing, enroute, arrived, failed
+    last_heard: float = -math.inf  # wall clock of the last message (link health)
+    lost: bool = False
+    target: np.ndarray | None = None
+    sent_at: float = -math.inf
+    speed_sent: float = 0.0
+    home_alt: float = 0.0
+    params: dict = field(default_factory=dict)
+    mode: int = -1  # custom_mode of the last heartbeat
+    mode_asked: float = -math.inf  # vehicle time of the last mode request
+
+
+class CompanionRuntime:
+    """Fly ``routes`` (planned, validated) with vehicles reachable on ``urls``."""
+
+    def __init__(self, routes: Routes, urls: list[str], geo: codec.GeoFrame, collider=None,
+                 avoidance: AvoidanceConfig | None = None, gcs: tuple[str, int] | None = None
+                 ) -> None:
+        n = len(routes)
+        links = [open_link(u) for u in urls]
+        self.crafts = [Craft(i + 1, links[i] if len(links) == n else links[0]) for i in range(n)]
+        self.links = links
+        self.routes = routes
+        self.geo = geo
+        self.params = routes.params.copy()
+        self.autonomy = Autonomy(routes, collider, avoidance or AvoidanceConfig())
+        self.estimator = FleetEstimator(n)
+        self.legs = np.zeros(n, dtype=np.int64)
+        self.gains = guidance.design_gains(routes.params, routes.cruise_speed).array
+        self.t = 0.0  # vehicle time [s]
+        self.next_control = 0.0
+        self.gcs = None
+        if gcs is not None:
+            self.gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.gcs_addr = gcs
+        self.events: list[dict] = []
+
+    # -- wire ----------------------------------------------------------------------------------
+
+    def _send_heartbeats(self) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
+        for link in self.links:
+            link.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
+                                    0, 0, mav.MAV_STATE_ACTIVE)
+
+    def _poll(self, timeout: float) -> None:
+        fds = [link.port.fileno() for link in self.links if hasattr(link, "port")]
+        if fds:
+            select.select(fds, [], [], timeout)
+        for link in self.links:
+            while True:
+                try:
+                    msg = link.recv_msg()
+                except Exception:  # a broken frame or a dropped link must not stop the loop
+                    msg = None
+                if msg is None:
+                    break
+                self._on_message(msg)
+
+    def _on_message(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return
+        i = msg.get_srcSystem() - 1
+        if not 0 <= i < len(self.crafts) or msg.get_srcComponent() != 1:
+            return
+        c = self.crafts[i]
+        c.last_heard = time.monotonic()
+        if c.lost:
+            c.lost = False
+            self.events.append({"t": self.t, "sysid": c.sysid, "event": "link regained"})
+        if self.gcs is not None:
+            self.gcs.sendto(msg.get_msgbuf(), self.gcs_addr)
+        if kind == "HEARTBEAT":
+            c.mode = msg.custom_mode
+            if c.phase == "connecting":
+                c.phase = "ready"
+        elif kind == "GLOBAL_POSITION_INT":
+            t = msg.time_boot_ms / 1000.0
+            self.t = max(self.t, t)
+            p = self.geo.geodetic_to_enu(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
+            v = codec.ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]) / 100.0)
+            self.estimator.update(i, t, np.array(p), v)
+            c.home_alt = msg.alt / 1000.0 - msg.relative_alt / 1000.0
+        elif kind == "ATTITUDE":
+            self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
+        elif kind == "PARAM_VALUE" and msg.param_id in PARAMS_FOR_MODEL:
+            c.params[msg.param_id] = float(msg.param_value)
+
+    def _command(self, c: Craft, command: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        c.link.mav.command_long_send(c.sysid, 1, command, 0, *p)
+
+    def _set_mode(self, c: Craft, mode: int) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
+        self._command(c, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+
+    def _goto(self, c: Craft, enu: np.ndarray) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
+        lat, lon, alt = self.geo.enu_to_geodetic(*enu)
+        c.link.mav.set_position_target_global_int_send(
+            0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT, 0x0DF8, deg_to_e7(lat), deg_to_e7(lon),
+            float(alt), 0, 0, 0, 0, 0, 0, 0, 0)
+
+    # -- behaviour -------------------------------------------------------------------------------
+
+    def _start(self, i: int) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
+        c = self.crafts[i]
+        for name in PARAMS_FOR_MODEL:  # the prediction model uses the vehicle's own values
+            c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
+        self._set_mode(c, codec.PlaneMode.GUIDED)
+        self._command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        self._command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0,
+                      float(self.routes.altitude[i]))
+        c.phase = "climbing"
+        self.events.append({"t": self.t, "sysid": c.sysid, "event": "takeoff"})
+
+    def _apply_params(self, i: int) -> None:
+        for name, col in PARAMS_FOR_MODEL.items():
+            if name in self.crafts[i].params:
+                self.params[i, col] = self.crafts[i].params[name]
+
+    def _control(self) -> None:
+        n = len(self.crafts)
+        state = np.zeros((n, 7))
+        state[:, model.V] = 1.0
+        airborne = np.zeros(n, dtype=bool)
+        for i, c in enumerate(self.crafts):
+            est = self.estimator.state(i, self.t)
+            if est is None:
+                continue
+            state[i], stale = est
+            if c.phase == "climbing" and state[i, 2] >= self.routes.altitude[i] - 3.0:
+                self._apply_params(i)
+                c.phase = "enroute"
+            if c.phase == "enroute" and c.mode != codec.PlaneMode.GUIDED and \
+                    self.t - c.mode_asked > 1.0:
+                self._set_mode(c, codec.PlaneMode.GUIDED)  # setpoints only count in GUIDED
+                c.mode_asked = self.t
+            airborne[i] = c.phase == "enroute" and not stale
+        refs = self.autonomy.step(FleetEstimate(self.t, state, self.legs, airborne))
+        idx = np.flatnonzero(airborne)
+        if not len(idx):
+            return
+        r = self.routes
+        _, new_leg, done, _ = guidance.follow_routes(
+            state[idx], model.velocity(state[idx]), r.waypoints[idx], r.n_waypoints[idx],
+            self.legs[idx], refs.altitude[idx], refs.speed[idx], refs.lateral_offset[idx],
+            self.gains[idx], self.params[idx], np.full(len(idx), ARRIVE_M))
+        self.legs[idx] = new_leg
+        for k, i in enumerate(idx):
+            c = self.crafts[i]
+            if done[k]:
+                c.phase = "arrived"
+                self._set_mode(c, codec.PlaneMode.LOITER)
+                self.events.append({"t": self.t, "sysid": c.sysid, "event": "arrived"})
+                continue
+            a, b = r.waypoints[i, new_leg[k], :2], r.waypoints[i, new_leg[k] + 1, :2]
+            u = (b - a) / max(float(np.linalg.norm(b - a)), 1e-9)
+            right = np.array([u[1], -u[0]])
+            target = np.r_[b + refs.lateral_offset[i] * right, refs.altitude[i]]
+            if c.target is None or np.linalg.norm(target - c.target) > 0.5 or \
+                    self.t - c.sent_at >= RESEND_S:
+                self._goto(c, target)
+                c.target, c.sent_at = target, self.t
+            if abs(refs.speed[i] - c.speed_sent) > 0.05:
+                from pymavlink.dialects.v20 import ardupilotmega as mav
+
+                self._command(c, mav.MAV_CMD_DO_CHANGE_SPEED, 0, float(refs.speed[i]), -1)
+                c.speed_sent = float(refs.speed[i])
+
+    def run(self, timeout_s: float = 3600.0, link_timeout_s: float = 3.0) -> dict:
+        """Fly until every vehicle has arrived (or failed) or ``timeout_s`` of wall time."""
+        wall0 = time.monotonic()
+        next_hb = 0.0
+        try:
+            while time.monotonic() - wall0 < timeout_s:
+                now = time.monotonic()
+                if now >= next_hb:
+                    self._send_heartbeats()
+                    next_hb = now + 0.5
+                self._poll(0.02)
+                for i, c in enumerate(self.crafts):
+                    if c.phase == "ready" and self.t >= self.routes.departure[i]:
+                        self._start(i)
+                    if c.last_heard > -math.inf and now - c.last_heard > link_timeout_s \
+                            and not c.lost:
+                        c.lost = True
+                        self.events.append({"t": self.t, "sysid": c.sysid,
+                                            "event": "link lost"})
+                if self.t >= self.next_control:
+                    self.next_control = self.t + CONTROL_PERIOD_S
+                    self._control()
+                if all(c.phase in ("arrived", "failed") for c in self.crafts):
+                    break
+        finally:
+            self.shutdown()
+        s = self.autonomy.stats
+        return {"uavs": len(self.crafts), "cpu_s": round(time.process_time(), 2),
+                "arrived": sum(c.phase == "arrived" for c in self.crafts),
+                "vehicle_time_s": round(self.t, 2),
+                "wall_s": round(time.monotonic() - wall0, 2),
+                "activations": s.activations, "resolution_failures": s.failures,
+                "links_lost": sum(e["event"] == "link lost" for e in self.events),
+                "events": self.events}
+
+    def shutdown(self) -> None:
+        """Leave every airborne vehicle loitering (never falling out of the sky)."""
+        for c in self.crafts:
+            if c.phase in ("climbing", "enroute"):
+                self._set_mode(c, codec.PlaneMode.LOITER)
+        if self.gcs is not None:
+            self.gcs.close()
+
+
+__all__ = ["COMPANION_COMPID", "CompanionRuntime"]

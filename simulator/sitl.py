@@ -1,0 +1,95 @@
+"""``skylane sitl``: the whole stack on one machine — the simulator process and the companion
+process, two real OS processes talking MAVLink over loopback — flown to the end of a mission."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from companion.errors import UserError
+
+
+def _free_base(n: int) -> int:
+    for base in range(23000, 60000, 113):
+        ok = True
+        for i in range(n):
+            with socket.socket() as s:
+                try:
+                    s.bind(("127.0.0.1", base + 10 * i))
+                except OSError:
+                    ok = False
+                    break
+        if ok:
+            return base
+    raise UserError("no free TCP ports on 127.0.0.1 for the simulated vehicles")
+
+
+def _cpu_s(proc: subprocess.Popen) -> float:
+    """Wait for a child and return its CPU time [s] (user + system, from wait4)."""
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup: float = 4.0,
+             log_dir: str | os.PathLike | None = None, timeout_s: float = 1800.0) -> dict:
+    """Start the simulator and the companion, fly ``mission``, stop both, summarise."""
+    from companion.mission import load_mission
+
+    n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
+    logs = Path(log_dir) if log_dir is not None else Path(tempfile.mkdtemp(prefix="skylane-"))
+    logs.mkdir(parents=True, exist_ok=True)
+    base = _free_base(n)
+    cli = [sys.executable, "-m", "companion.cli"]
+    extra = ["--terrain", str(terrain)] if terrain else []
+    sim = subprocess.Popen([*cli, "simulator", "--mission", str(mission), "--base-port",
+                            str(base), "--speedup", str(speedup), "--log-dir", str(logs),
+                            *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           text=True)
+    wall0 = time.monotonic()
+    try:
+        deadline = time.monotonic() + 120
+        while True:  # wait until the last vehicle's port accepts connections
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", base + 10 * (n - 1))) == 0:
+                    break
+            if sim.poll() is not None or time.monotonic() > deadline:
+                raise UserError(f"simulator did not start: {sim.stderr.read().strip()[-300:]}")
+            time.sleep(0.2)
+        urls = [a for i in range(n) for a in ("--connect", f"tcp:127.0.0.1:{base + 10 * i}")]
+        comp = subprocess.Popen([*cli, "companion", str(mission), *urls, *extra, "--json",
+                                 "--timeout", str(timeout_s)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        out, err = comp.communicate(timeout=timeout_s + 120)
+        comp_cpu = 0.0
+        try:
+            comp_cpu = float(json.loads(out.strip().splitlines()[-1]).get("cpu_s", 0.0))
+        except (ValueError, IndexError):
+            pass
+        if comp.returncode not in (0, 1):
+            raise UserError(f"companion failed: {err.strip().splitlines()[-1:]}")
+        summary = json.loads(out.strip().splitlines()[-1])
+    finally:
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGTERM)
+        try:
+            sim_cpu = _cpu_s(sim)
+        except ChildProcessError:
+            sim_cpu = 0.0
+    truth = [json.loads(line) for line in (logs / "ground_truth.jsonl").open()] \
+        if (logs / "ground_truth.jsonl").exists() else []
+    summary.update({
+        "terrain_collisions": sum(e["event"] == "terrain_collision" for e in truth),
+        "losses_of_separation": sum(e["event"] == "loss_of_separation" for e in truth),
+        "sitl_wall_s": round(time.monotonic() - wall0, 2),
+        "simulator_cpu_s": round(sim_cpu, 2), "companion_cpu_s": round(comp_cpu, 2),
+        "log_dir": str(logs), "tlogs": sorted(p.name for p in logs.glob("*.tlog")),
+    })
+    return summary
