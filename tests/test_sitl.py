@@ -1,0 +1,103 @@
+"""The whole stack over loopback: simulator process + companion process (``skylane sitl``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from tests.conftest import REPO  # noqa: E402
+from tests.test_simulator_mavlink import free_base_port  # noqa: E402
+
+HEAD_ON = REPO / "missions" / "head-on.yaml"
+CROSSING = REPO / "missions" / "crossing.yaml"
+CLI = [sys.executable, "-m", "companion.cli"]
+
+
+def max_relative_alt(tlog) -> float:
+    log = mavutil.mavlink_connection(str(tlog))
+    best = 0.0
+    while (m := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        best = max(best, m.relative_alt / 1000.0)
+    return best
+
+
+def test_sitl_head_on_matches_the_in_process_decision(tmp_path):
+    proc = subprocess.run([*CLI, "sitl", str(HEAD_ON), "--log-dir", str(tmp_path), "--json"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["arrived"] == 2 and r["terrain_collisions"] == 0
+    assert r["losses_of_separation"] == 0 and r["activations"] >= 1
+    # same autonomy as in-process: uav1 (priority) keeps 60 m, uav2 climbs over it
+    inproc = subprocess.run([*CLI, "sim", str(HEAD_ON), "--json"], capture_output=True,
+                            text=True, timeout=300)
+    assert json.loads(inproc.stdout.strip().splitlines()[-1])["activations"] >= 1
+    assert max_relative_alt(tmp_path / "vehicle_1.tlog") < 63.0
+    assert max_relative_alt(tmp_path / "vehicle_2.tlog") > 70.0
+
+
+def test_sitl_crossing_mission_arrives_without_collisions(tmp_path):
+    proc = subprocess.run([*CLI, "sitl", str(CROSSING), "--log-dir", str(tmp_path), "--json"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["arrived"] == 4 and r["terrain_collisions"] == 0
+    assert r["losses_of_separation"] == 0
+    assert r["tlogs"] == [f"vehicle_{i}.tlog" for i in range(1, 5)]
+
+
+def test_companion_killed_then_restarted_completes_the_mission(tmp_path):
+    base = free_base_port(2)
+    sim = subprocess.Popen([*CLI, "simulator", "--mission", str(HEAD_ON), "--base-port",
+                            str(base), "--speedup", "4", "--log-dir", str(tmp_path)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    urls = ["--connect", f"tcp:127.0.0.1:{base}", "--connect", f"tcp:127.0.0.1:{base + 10}"]
+    try:
+        time.sleep(3)
+        # a silent observer: it sends no heartbeats, so it is no control link
+        watch = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=200)
+        assert watch.wait_heartbeat(timeout=20)
+        comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 120
+        while time.time() < deadline:  # wait until the companion flies it in GUIDED
+            hb = watch.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+            if hb is not None and hb.get_srcComponent() == 1 and hb.custom_mode == 15:
+                break
+        else:
+            raise AssertionError("vehicle never went GUIDED")
+        comp.send_signal(signal.SIGKILL)
+        comp.wait(timeout=10)
+        text = None
+        deadline = time.time() + 30
+        while time.time() < deadline and text is None:
+            m = watch.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
+            if m is not None and "failsafe" in m.text.lower():
+                text = m.text
+        assert text is not None, "no failsafe after the companion died"
+        again = subprocess.run([*CLI, "companion", str(HEAD_ON), *urls, "--json"],
+                               capture_output=True, text=True, timeout=300)
+        assert again.returncode == 0, again.stderr
+        assert json.loads(again.stdout.strip().splitlines()[-1])["arrived"] == 2
+        watch.close()
+    finally:
+        sim.terminate()
+        sim.wait(timeout=10)
+
+
+def test_companion_bad_input():
+    for args, needle in [(["--connect", "serial:/dev/x"], "--connect"),
+                         (["--connect", "tcp:127.0.0.1:1", "--connect", "tcp:127.0.0.1:2",
+                           "--connect", "tcp:127.0.0.1:3"], "one URL per vehicle"),
+                         (["--connect", "tcp:127.0.0.1:5760", "--gcs", "tcp:x"], "--gcs")]:
+        proc = subprocess.run([*CLI, "companion", str(HEAD_ON), *args], capture_output=True,
+                              text=True, timeout=120)
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1 and needle in proc.stderr
