@@ -10,10 +10,10 @@ import sys
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from tests.conftest import REPO  # noqa: E402
-from tests.test_simulator_mavlink import free_base_port  # noqa: E402
+from tests.conftest import REPO
+from tests.test_simulator_mavlink import free_base_port
 
 HEAD_ON = REPO / "missions" / "head-on.yaml"
 CROSSING = REPO / "missions" / "crossing.yaml"
