@@ -319,3 +319,25 @@ def test_signing_ignores_unsigned_commands(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_floods_and_bad_setpoints_never_stall_the_vehicle(sim):
+    m = connect(sim[0] + 10)
+    start = time.time()
+    n = 0
+    while time.time() - start < 1.5:  # as fast as the socket takes them (no replies due)
+        m.mav.param_request_read_send(2, 1, b"NO_SUCH_PARAM", -1)
+        m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        n += 2
+    nan = float("nan")
+    m.mav.set_position_target_local_ned_send(0, 2, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, nan, 0,
+                                             -50, 0, 0, 0, 0, 0, 0, 0, 0)
+    m.mav.set_position_target_global_int_send(0, 2, 1, M.MAV_FRAME_GLOBAL_INT, 0x0DF8,
+                                              950000000, 0, 50, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert n > 2000
+    m.mav.command_long_send(2, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_HOME_POSITION,
+                            0, 0, 0, 0, 0, 0)
+    assert wait(m, "HOME_POSITION", timeout=30) is not None  # still answering after the flood
+    g = wait(m, "GLOBAL_POSITION_INT", timeout=5)
+    assert g is not None and abs(g.lat) <= 90e7  # the bad setpoints changed nothing absurd
+    m.close()
