@@ -207,6 +207,8 @@ def _add_plan(sub, bench_sub) -> None:
     plan.add_argument("--mode", choices=("paper", "improved"), default="improved")
     plan.add_argument("--alternatives", type=positive_int, default=5)
     plan.add_argument("--plot", type=Path, default=None, help="write a top-view PNG")
+    plan.add_argument("--export-plan", type=Path, default=None, metavar="DIR",
+                      help="write each route as a QGroundControl .plan file into DIR")
     add_json_flag(plan)
     plan.set_defaults(handler=_plan)
 
@@ -242,6 +244,18 @@ def _plan(args: argparse.Namespace) -> int:
     lines = [f"{v['id']}: " + (f"FAILED ({v['reason']})" if v["failed"] else
                                f"{len(v['waypoints'])} waypoints, {v['length_m']:.0f} m, "
                                f"{v['replans']} replans") for v in vehicles]
+    if args.export_plan is not None:
+        from companion.mavlink.geo import GeoFrame
+        from companion.qgc_plan import export_plan
+
+        if not args.export_plan.is_dir():
+            raise UserError(f"--export-plan: {args.export_plan} is not a directory")
+        geo = GeoFrame.from_frame(terrain.mesh.frame)
+        for spec, r in zip(mission.vehicles, results, strict=True):
+            if r.waypoints is not None:
+                out = export_plan(args.export_plan / f"{spec.id}.plan", r.waypoints, geo,
+                                  spec.cruise_speed_mps)
+                lines.append(f"wrote {out}")
     if args.plot is not None:
         from companion.planner.plot import plot_maps
 
