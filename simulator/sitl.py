@@ -16,8 +16,9 @@ from pathlib import Path
 from companion.errors import UserError
 
 
-def _free_base(n: int) -> int:
-    for base in range(23000, 60000, 113):
+def free_base_port(n: int, start: int = 23000) -> int:
+    """A base port with n free TCP ports on 127.0.0.1 at steps of 10 (vehicle i: base + 10 i)."""
+    for base in range(start, 60000, 113):
         ok = True
         for i in range(n):
             with socket.socket() as s:
@@ -46,7 +47,7 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
     logs = Path(log_dir) if log_dir is not None else Path(tempfile.mkdtemp(prefix="skylane-"))
     logs.mkdir(parents=True, exist_ok=True)
-    base = _free_base(n)
+    base = free_base_port(n)
     cli = [sys.executable, "-m", "companion.cli"]
     extra = ["--terrain", str(terrain)] if terrain else []
     sim = subprocess.Popen([*cli, "simulator", "--mission", str(mission), "--base-port",

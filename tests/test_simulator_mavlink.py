@@ -14,24 +14,15 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")  # tests are clients: MAVLink 2 like ArduPilot's links
 from pymavlink import mavutil
 
+from simulator import sitl
+
 M = mavutil.mavlink
 SPEEDUP = 4.0
 
 
 def free_base_port(n: int = 2) -> int:
-    """A base port with n free TCP ports at +10 steps."""
-    for base in range(20000, 60000, 97):
-        ok = True
-        for i in range(n):
-            with socket.socket() as s:
-                try:
-                    s.bind(("127.0.0.1", base + 10 * i))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
-            return base
-    raise RuntimeError("no free ports")
+    """Free ports for n vehicles, searched in a range of their own (the sitl tests use 23000+)."""
+    return sitl.free_base_port(n, start=20000)
 
 
 def start(tmp_path: Path, *args: str, vehicles: int = 2):
