@@ -1,9 +1,12 @@
 """The companion process: MAVLink links + estimation + planner + autonomy -> guided setpoints.
 
 Per vehicle: wait for its heartbeat, read the parameters the prediction model needs, switch to
-GUIDED, arm and take off at the departure time, then fly the planned route by guided targets
-(SET_POSITION_TARGET_GLOBAL_INT to the current leg's end, shifted and raised by the autonomy's
-manoeuvre references; DO_CHANGE_SPEED for speed changes), re-sent every second. The autonomy is
+GUIDED, arm and take off at the departure time; a few metres up, hand over to guided flight of
+the planned route (SET_POSITION_TARGET_GLOBAL_INT to the current leg's end, shifted and raised
+by the autonomy's manoeuvre references; DO_CHANGE_SPEED for speed changes), re-sent every
+second, so the climb to the mission altitude happens on the route, seen by the autonomy. At the
+goal a VTOL lands (QLAND) when the column below is clear; anything else holds on a circle clear
+of the terrain and of other holding vehicles (:mod:`companion.arrival`). The autonomy is
 the same :class:`companion.autonomy.Autonomy` the in-process simulator runs; its clock is the
 vehicles' (time_boot_ms of their telemetry), not this process' wall clock.
 """
@@ -18,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion import guidance, model
+from companion import arrival, guidance, model
 from companion.autonomy import Autonomy, FleetEstimate
 from companion.avoidance.config import AvoidanceConfig
 from companion.estimation import FleetEstimator
@@ -30,9 +33,15 @@ from companion.routes import Routes
 CONTROL_PERIOD_S = 0.25  # vehicle time between autonomy steps
 RESEND_S = 1.0  # guided targets are re-sent this often (vehicle time)
 ARRIVE_M = 20.0
+#: Take-off climbs straight ahead to this height [m], then the route takes over.
+HANDOFF_HEIGHT_M = 10.0
 PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TAU_GAMMA,
                     "TECS_TIME_CONST": model.TAU_V, "AIRSPEED_MIN": model.V_MIN,
                     "AIRSPEED_MAX": model.V_MAX}
+PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE")
+LOOKAHEAD_S = 3.0  # carrot lead time [s] ...
+LOOKAHEAD_MIN_M = 25.0  # ... and minimum distance [m]
+PARAM_WAIT_S = 3.0  # wall time to wait for the parameters before taking off anyway
 
 
 @dataclass
@@ -47,10 +56,38 @@ class Craft:
     target: np.ndarray | None = None
     sent_at: float = -math.inf
     speed_sent: float = 0.0
-    home_alt: float = 0.0
+    home_alt: float = 0.0  # [m AMSL]
+    rel_alt: float = 0.0  # height above home [m]
     params: dict = field(default_factory=dict)
     mode: int = -1  # custom_mode of the last heartbeat
     mode_asked: float = -math.inf  # vehicle time of the last mode request
+    params_asked: float = -math.inf  # wall clock of the parameter requests
+    handoff: float = 0.0  # height above home at which the route takes over [m]
+
+
+def lookahead(speed: float) -> float:
+    """Carrot distance [m] ahead of the vehicle's projection on its leg."""
+    return max(LOOKAHEAD_MIN_M, LOOKAHEAD_S * float(speed))
+
+
+def carrot(a: np.ndarray, b: np.ndarray, p: np.ndarray, offset: float, ahead: float
+           ) -> np.ndarray:
+    """Guided target (2,) [m] on leg a->b (shifted ``offset`` m to the right), ``ahead`` m
+    past the projection of position p (2,), at most the leg's end.
+
+    A GUIDED autopilot flies straight at its target; chasing a point on the route (not the
+    leg's end) makes it converge onto the route line the autonomy predicts, instead of flying
+    a line parallel to it from wherever it happens to be.
+    """
+    d = b - a
+    length = float(np.hypot(d[0], d[1]))
+    if length < 1e-9:
+        return b.copy()
+    u = d / length
+    right = np.array([u[1], -u[0]])
+    a_off = a + offset * right
+    s = float(np.clip(np.dot(p - a_off, u), 0.0, length))
+    return a_off + min(s + ahead, length) * u
 
 
 class CompanionRuntime:
@@ -66,6 +103,8 @@ class CompanionRuntime:
         self.routes = routes
         self.geo = geo
         self.params = routes.params.copy()
+        self.collider = collider
+        self.holds: list[tuple[arrival.Hold, float]] = []  # taken holding circles
         self.autonomy = Autonomy(routes, collider, avoidance or AvoidanceConfig())
         self.estimator = FleetEstimator(n)
         self.legs = np.zeros(n, dtype=np.int64)
@@ -119,6 +158,9 @@ class CompanionRuntime:
             c.mode = msg.custom_mode
             if c.phase == "connecting":
                 c.phase = "ready"
+                for name in PARAMS_READ:  # the prediction model uses the vehicle's own values
+                    c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
+                c.params_asked = time.monotonic()
         elif kind == "GLOBAL_POSITION_INT":
             t = msg.time_boot_ms / 1000.0
             self.t = max(self.t, t)
@@ -126,9 +168,10 @@ class CompanionRuntime:
             v = codec.ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]) / 100.0)
             self.estimator.update(i, t, np.array(p), v)
             c.home_alt = msg.alt / 1000.0 - msg.relative_alt / 1000.0
+            c.rel_alt = msg.relative_alt / 1000.0
         elif kind == "ATTITUDE":
             self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
-        elif kind == "PARAM_VALUE" and msg.param_id in PARAMS_FOR_MODEL:
+        elif kind == "PARAM_VALUE" and msg.param_id in PARAMS_READ:
             c.params[msg.param_id] = float(msg.param_value)
 
     def _command(self, c: Craft, command: int, *params: float) -> None:
@@ -154,12 +197,24 @@ class CompanionRuntime:
         from pymavlink.dialects.v20 import ardupilotmega as mav
 
         c = self.crafts[i]
-        for name in PARAMS_FOR_MODEL:  # the prediction model uses the vehicle's own values
-            c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
+        if "Q_ENABLE" not in c.params and time.monotonic() - c.params_asked < PARAM_WAIT_S:
+            return  # decide how to take off once the vehicle said what it is
         self._set_mode(c, codec.PlaneMode.GUIDED)
         self._command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        self._command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0,
-                      float(self.routes.altitude[i]))
+        spiral = arrival.landing_spiral_radius(self.params[i, model.V_MIN],
+                                               self.params[i, model.PHI_MAX])
+        alt = float(self.routes.altitude[i])
+        start = self.routes.waypoints[i, 0]
+        if c.params.get("Q_ENABLE", 0.0) >= 1 and arrival.column_clear(
+                self.collider, start[:2], alt, 0.0,
+                spiral + float(self.routes.radius[i]) + arrival.MARGIN_M):
+            # straight up over the start, clear of the buildings the route's first leg
+            # passes below the mission altitude
+            self._command(c, mav.MAV_CMD_NAV_VTOL_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)
+            c.handoff = alt
+        else:
+            c.handoff = min(HANDOFF_HEIGHT_M, alt)
+            self._command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, c.handoff)
         c.phase = "climbing"
         self.events.append({"t": self.t, "sysid": c.sysid, "event": "takeoff"})
 
@@ -178,7 +233,7 @@ class CompanionRuntime:
             if est is None:
                 continue
             state[i], stale = est
-            if c.phase == "climbing" and state[i, 2] >= self.routes.altitude[i] - 3.0:
+            if c.phase == "climbing" and c.rel_alt >= c.handoff - 3.0:
                 self._apply_params(i)
                 c.phase = "enroute"
             if c.phase == "enroute" and c.mode != codec.PlaneMode.GUIDED and \
@@ -200,13 +255,13 @@ class CompanionRuntime:
             c = self.crafts[i]
             if done[k]:
                 c.phase = "arrived"
-                self._set_mode(c, codec.PlaneMode.LOITER)
                 self.events.append({"t": self.t, "sysid": c.sysid, "event": "arrived"})
+                self._leave_airspace(i, state[i])
                 continue
-            a, b = r.waypoints[i, new_leg[k], :2], r.waypoints[i, new_leg[k] + 1, :2]
-            u = (b - a) / max(float(np.linalg.norm(b - a)), 1e-9)
-            right = np.array([u[1], -u[0]])
-            target = np.r_[b + refs.lateral_offset[i] * right, refs.altitude[i]]
+            target = np.r_[carrot(r.waypoints[i, new_leg[k], :2],
+                                  r.waypoints[i, new_leg[k] + 1, :2], state[i, :2],
+                                  refs.lateral_offset[i], lookahead(refs.speed[i])),
+                           refs.altitude[i]]
             if c.target is None or np.linalg.norm(target - c.target) > 0.5 or \
                     self.t - c.sent_at >= RESEND_S:
                 self._goto(c, target)
@@ -216,6 +271,41 @@ class CompanionRuntime:
 
                 self._command(c, mav.MAV_CMD_DO_CHANGE_SPEED, 0, float(refs.speed[i]), -1)
                 c.speed_sent = float(refs.speed[i])
+
+    def _leave_airspace(self, i: int, state: np.ndarray) -> None:
+        """At the goal: land vertically if the vehicle can and the column is clear, else hold
+        on a clear circle (the autonomy no longer protects an arrived vehicle)."""
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
+        c, r = self.crafts[i], self.routes
+        here = state[:3].copy()
+        exclusion = float(r.radius[i])
+        ground = here[2] - c.rel_alt
+        spiral = arrival.landing_spiral_radius(self.params[i, model.V_MIN],
+                                               self.params[i, model.PHI_MAX])
+        if c.params.get("Q_ENABLE", 0.0) >= 1 and arrival.column_clear(
+                self.collider, here[:2], here[2], ground,
+                spiral + exclusion + arrival.MARGIN_M):
+            self._set_mode(c, codec.PlaneMode.QLAND)
+            self.events.append({"t": self.t, "sysid": c.sysid, "event": "landing"})
+            return
+        radius = max(1.5 * arrival.turn_radius(float(r.cruise_speed[i]),
+                                               self.params[i, model.PHI_MAX]), 10.0)
+        hold = arrival.holding_circle(self.collider, here, radius, exclusion, self.holds)
+        if hold is None:
+            self._set_mode(c, codec.PlaneMode.LOITER)
+            self.events.append({"t": self.t, "sysid": c.sysid,
+                                "event": "no clear holding circle: loitering"})
+            return
+        self.holds.append((hold, exclusion))
+        lat, lon, alt = self.geo.enu_to_geodetic(*hold.centre)
+        c.link.mav.command_int_send(
+            c.sysid, 1, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_DO_REPOSITION, 0, 0,
+            float(r.cruise_speed[i]), mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, hold.radius,
+            math.nan, deg_to_e7(lat), deg_to_e7(lon), float(alt))
+        self.events.append({"t": self.t, "sysid": c.sysid, "event": "holding",
+                            "centre": np.round(hold.centre, 1).tolist(),
+                            "radius": round(hold.radius, 1)})
 
     def run(self, timeout_s: float = 3600.0, link_timeout_s: float = 3.0) -> dict:
         """Fly until every vehicle has arrived (or failed) or ``timeout_s`` of wall time."""

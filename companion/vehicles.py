@@ -30,6 +30,8 @@ class VehicleClass:
         Bank limit [rad].
     gamma_min, gamma_max : float
         Flight-path angle limits [rad] (negative = descending).
+    vtol : bool
+        Can land vertically at its goal (ArduPlane QuadPlane ``Q_ENABLE``; multirotors).
     """
 
     name: str
@@ -42,6 +44,7 @@ class VehicleClass:
     gamma_min: float
     gamma_max: float
     description: str = ""
+    vtol: bool = False
 
 
 _FIELDS = ("tau_gamma_s", "tau_phi_s", "tau_v_s", "v_min_mps", "v_max_mps", "phi_max_deg",
@@ -102,4 +105,12 @@ def _parse(p: Path, name: str, spec: object) -> VehicleClass:
         gamma_min=math.radians(values["gamma_min_deg"]),
         gamma_max=math.radians(values["gamma_max_deg"]),
         description=str(spec.get("description", "")),
+        vtol=_flag(where, spec, "vtol"),
     )
+
+
+def _flag(where: str, spec: dict, key: str) -> bool:
+    raw = spec.get(key, False)
+    if not isinstance(raw, bool):
+        raise UserError(f"{where}.{key}: expected true or false, got {raw!r}")
+    return raw

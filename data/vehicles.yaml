@@ -36,3 +36,4 @@ classes:
     phi_max_deg: 30.0    # ANGLE_MAX default 30 deg (3000 cdeg)
     gamma_max_deg: 15.0  # our choice: climb of ~2.5 m/s (PILOT_SPEED_UP 250 cm/s) at 10 m/s
     gamma_min_deg: -10.0 # our choice: descent of ~1.5 m/s (PILOT_SPEED_DN 150 cm/s) at 10 m/s
+    vtol: true           # lands vertically at its goal (QuadPlane Q_ENABLE / Copter LAND)

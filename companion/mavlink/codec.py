@@ -109,6 +109,7 @@ class PlaneMode(enum.IntEnum):
     LOITER = 12
     TAKEOFF = 13
     GUIDED = 15
+    QLAND = 20  # QuadPlane vertical landing (needs Q_ENABLE)
 
 
 def mode_from_set_mode(base_mode: float, custom_mode: float) -> PlaneMode | None:
@@ -394,11 +395,14 @@ class Target:
         ENU velocity [m/s].
     yaw : float or None
         Compass heading [rad] in [-pi, pi).
+    loiter_radius : float or None
+        Radius of the circle held at the target [m] (DO_REPOSITION param3); None = WP_LOITER_RAD.
     """
 
     position_enu: np.ndarray | None = None
     velocity_enu: np.ndarray | None = None
     yaw: float | None = None
+    loiter_radius: float | None = None
 
 
 _POS_IGNORE = 0b111
@@ -526,7 +530,8 @@ def decode_reposition(msg: Message, frame: GeoFrame, home_alt: float
 
     x/y = lat/lon [degE7], z = altitude [m] in the command's frame (as for setpoints), param1 =
     ground speed [m/s] (<= 0 or NaN, e.g. -1 -> ``None`` = default), param2 bit CHANGE_MODE,
-    param4 = yaw [deg] (NaN -> ``None``; ArduPlane reads it as loiter direction).
+    param3 = loiter radius [m] (ArduPlane; <= 0 or NaN -> ``None`` = WP_LOITER_RAD), param4 = yaw
+    [deg] (NaN -> ``None``; ArduPlane reads it as loiter direction).
 
     Returns
     -------
@@ -542,7 +547,8 @@ def decode_reposition(msg: Message, frame: GeoFrame, home_alt: float
     change_mode = math.isfinite(msg.param2) and bool(
         int(msg.param2) & m2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
     yaw = wrap_pi(math.radians(msg.param4)) if math.isfinite(msg.param4) else None
-    return Target(position, None, yaw), speed, change_mode
+    radius = float(msg.param3) if math.isfinite(msg.param3) and 0 < msg.param3 < 10_000 else None
+    return Target(position, None, yaw, radius), speed, change_mode
 
 
 # --- missions --------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion import model
+from companion.arrival import landing_spiral_radius
 from companion.mavlink import codec
 from companion.mavlink.codec import PlaneMode
 from simulator.mavlink.airframe import Airframe
@@ -25,7 +26,7 @@ UPLOAD_RETRY_S = 1.5
 GUIDED_VELOCITY_TIMEOUT_S = 3.0
 FLYING_MODES = (PlaneMode.AUTO, PlaneMode.GUIDED, PlaneMode.LOITER, PlaneMode.RTL,
                 PlaneMode.TAKEOFF, PlaneMode.CIRCLE, PlaneMode.CRUISE, PlaneMode.FBWA,
-                PlaneMode.FBWB, PlaneMode.STABILIZE, PlaneMode.MANUAL)
+                PlaneMode.FBWB, PlaneMode.STABILIZE, PlaneMode.MANUAL, PlaneMode.QLAND)
 
 
 class Autopilot:
@@ -56,6 +57,8 @@ class Autopilot:
         self.guided_target: codec.Target | None = None
         self.velocity_deadline = math.inf
         self.outbox: list = []
+        self.fixed_wing_limits = air.params[index, [model.GAMMA_MIN, model.GAMMA_MAX]].copy()
+        self.vtol_takeoff = False
 
     # -- helpers -------------------------------------------------------------------------------
 
@@ -98,6 +101,10 @@ class Autopilot:
 
     def set_mode(self, mode: PlaneMode, now: float) -> bool:
         """Enter ``mode``; False if it cannot be entered now."""
+        if mode == PlaneMode.QLAND and (self.p("Q_ENABLE") < 1 or not self.flying):
+            return False  # not a QuadPlane, or nothing to land
+        self.vtol_regime(False)
+        self.vtol_takeoff = False
         self.mode = mode
         self.failsafe_from = None if mode != PlaneMode.LOITER else self.failsafe_from
         self.landing = False
@@ -120,13 +127,61 @@ class Autopilot:
             self.loiter_here()  # until a target arrives (ArduPlane loiters in GUIDED)
         elif mode == PlaneMode.TAKEOFF:
             self.loiter_here()
+        elif mode == PlaneMode.QLAND:
+            self.start_vertical_landing()
         return True
 
-    def loiter_here(self, centre: np.ndarray | None = None, altitude: float | None = None
-                    ) -> None:
+    def loiter_here(self, centre: np.ndarray | None = None, altitude: float | None = None,
+                    radius: float | None = None, speed: float | None = None) -> None:
         c = self.position if centre is None else centre
         alt = self.position[2] if altitude is None else altitude
-        self.air.loiter(self.i, c, self.p("WP_LOITER_RAD"), alt, self.cruise())
+        r = self.p("WP_LOITER_RAD") if radius is None else radius
+        self.air.loiter(self.i, c, r, alt, self.cruise() if speed is None else speed)
+
+    def vtol_regime(self, on: bool) -> None:
+        """QuadPlane VTOL flight: the vertical path limits follow the VTOL climb and descent
+        rates at minimum speed (the point-mass model cannot hover); off = the wing's limits."""
+        lo, hi = self.fixed_wing_limits
+        if on:
+            v = float(self.air.params[self.i, model.V_MIN])
+            hi = max(hi, math.atan2(self.p("Q_WP_SPEED_UP") / 100.0, v))
+            lo = min(lo, -math.atan2(self.p("Q_WP_SPEED_DN") / 100.0, v))
+        self.air.params[self.i, model.GAMMA_MIN] = lo
+        self.air.params[self.i, model.GAMMA_MAX] = hi
+
+    def start_vtol_takeoff(self, rel_alt: float) -> None:
+        """NAV_VTOL_TAKEOFF: spiral straight up over home at minimum speed to ``rel_alt``."""
+        self.air.launch(self.i)
+        self.vtol_regime(True)
+        self.takeoff_alt = self.home[2] + rel_alt
+        self.vtol_takeoff = True
+        self.loiter_here(self.position, self.takeoff_alt, self.qland_radius(),
+                         float(self.air.params[self.i, model.V_MIN]))
+        self.mode = PlaneMode.TAKEOFF
+
+    def hold_guided_circle(self) -> None:
+        """Loiter; on the circle a guided target asked for when already holding there (a
+        failsafe must not swing the vehicle onto a new, larger circle next to buildings)."""
+        g = self.guided_target
+        if g is not None and g.loiter_radius is not None and g.position_enu is not None and \
+                np.linalg.norm(self.position[:2] - g.position_enu[:2]) < 2 * g.loiter_radius:
+            self.loiter_here(g.position_enu, float(g.position_enu[2]), g.loiter_radius)
+        else:
+            self.loiter_here()
+
+    def qland_radius(self) -> float:
+        """Radius of the QLAND descent spiral [m]: a few minimum turn radii at minimum speed
+        (the kinematic model cannot hover)."""
+        return landing_spiral_radius(self.air.params[self.i, model.V_MIN],
+                                     self.air.params[self.i, model.PHI_MAX])
+
+    def start_vertical_landing(self) -> None:
+        """QLAND: spiral down over the current position at minimum speed to touch-down."""
+        v = float(self.air.params[self.i, model.V_MIN])
+        self.vtol_regime(True)
+        self.air.loiter(self.i, self.position, self.qland_radius(), self.home[2] - 20.0, v)
+        self.landing = True
+        self.say(A.MAV_SEVERITY_INFO, "QLAND: descending")
 
     def start_takeoff(self, rel_alt: float) -> None:
         """Launch and climb straight ahead to ``rel_alt`` above home."""
@@ -148,9 +203,16 @@ class Autopilot:
 
     def go_to(self, target: codec.Target, speed: float | None = None) -> None:
         """Fly to a guided target (position or velocity), then loiter there."""
+        self.vtol_regime(False)
+        self.vtol_takeoff = False
         self.guided_target = target
         spd = self.cruise() if speed is None or speed <= 0 else speed
-        if target.position_enu is not None:
+        if target.position_enu is not None and target.loiter_radius is not None:
+            # DO_REPOSITION with a radius: join that circle round the target and hold it
+            self.air.loiter(self.i, target.position_enu, target.loiter_radius,
+                            float(target.position_enu[2]), spd)
+            self.velocity_deadline = math.inf
+        elif target.position_enu is not None:
             self.air.set_route(self.i, np.stack([self.position, target.position_enu]),
                                float(target.position_enu[2]), spd)
             self.velocity_deadline = math.inf
@@ -198,6 +260,8 @@ class Autopilot:
         target = getattr(msg, "target_system", None)
         if target not in (None, 0, self.sysid):
             return []  # for another vehicle
+        if getattr(msg, "target_component", 0) not in (0, 1):
+            return []  # for another component of this system (ArduPilot's routing rule)
         handler = getattr(self, f"_on_{kind.lower()}", None)
         return handler(msg, now) or [] if handler else []
 
@@ -231,16 +295,17 @@ class Autopilot:
             if msg.param1 == 1:
                 self.armed = True
                 return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
-            if self.flying and int(msg.param2) != FORCE_DISARM:
+            if msg.param1 != 0:  # ArduPilot: 1 arms, 0 disarms, anything else (NaN) neither
+                return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]
+            if self.flying and msg.param2 != FORCE_DISARM:
                 self.say(A.MAV_SEVERITY_WARNING, "Disarm refused: flying")
                 return [self.ack(msg, A.MAV_RESULT_FAILED)]
             self.armed = False
             return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
         if c == A.MAV_CMD_DO_SET_MODE:
             mode = codec.mode_from_set_mode(msg.param1, msg.param2)
-            if mode is None:
+            if mode is None or not self.set_mode(mode, now):
                 return [self.ack(msg, A.MAV_RESULT_FAILED)]
-            self.set_mode(mode, now)
             return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
         if c == A.MAV_CMD_NAV_TAKEOFF:
             alt = float(msg.z if as_int is not None else msg.param7)
@@ -248,6 +313,15 @@ class Autopilot:
                 return [self.ack(msg, A.MAV_RESULT_DENIED if self.flying else
                                  A.MAV_RESULT_FAILED)]
             self.start_takeoff(alt)
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+        if c == A.MAV_CMD_NAV_VTOL_TAKEOFF:
+            alt = float(msg.z if as_int is not None else msg.param7)
+            if self.p("Q_ENABLE") < 1:
+                return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]
+            if not self.armed or self.flying or not math.isfinite(alt) or alt <= 0:
+                return [self.ack(msg, A.MAV_RESULT_DENIED if self.flying else
+                                 A.MAV_RESULT_FAILED)]
+            self.start_vtol_takeoff(alt)
             return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
         if c == A.MAV_CMD_NAV_LAND:
             if not self.flying:
@@ -279,7 +353,8 @@ class Autopilot:
             if not (math.isfinite(speed) and speed > 0):
                 return [self.ack(msg, A.MAV_RESULT_DENIED)]
             lo, hi = self.air.params[self.i, model.V_MIN], self.air.params[self.i, model.V_MAX]
-            self.params["AIRSPEED_CRUISE"].value = float(np.clip(speed, lo, hi))
+            cruise = self.params["AIRSPEED_CRUISE"]  # within its own bounds too, as PARAM_SET
+            cruise.value = float(np.clip(np.clip(speed, lo, hi), cruise.lo, cruise.hi))
             self.air.speed_ref[self.i] = self.cruise()
             return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
         if c == A.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
@@ -469,7 +544,11 @@ class Autopilot:
             self.takeoff_alt = None
             self.say(A.MAV_SEVERITY_INFO, "Takeoff complete")
             self.mode = PlaneMode.LOITER
-            self.loiter_here()
+            if self.vtol_takeoff:  # keep circling tightly over home, as a hover would
+                self.loiter_here(radius=self.qland_radius(),
+                                 speed=float(self.air.params[self.i, model.V_MIN]))
+            else:
+                self.loiter_here()
         if self.landing and z <= self.home[2] + 0.3:
             self.air.land(self.i, self.home[2])
             self.landing = False
@@ -488,7 +567,7 @@ class Autopilot:
                 self.air.set_route(self.i, np.stack([self.position, self.home]),
                                    self.home[2] + self.p("RTL_ALTITUDE"), self.cruise())
             else:
-                self.loiter_here()
+                self.hold_guided_circle()
             self.say(A.MAV_SEVERITY_CRITICAL, f"GCS failsafe: no control, {action.name}")
         if self.mode == PlaneMode.AUTO and self.route_items:
             leg = int(self.air.leg[self.i])
@@ -521,6 +600,8 @@ class Autopilot:
             return msgs
         if self.mode == PlaneMode.RTL:
             self.loiter_here(self.home, self.home[2] + self.p("RTL_ALTITUDE"))
+        elif self.mode == PlaneMode.GUIDED and self.guided_target is not None:
+            self.loiter_here(radius=self.guided_target.loiter_radius)
         else:
             self.loiter_here()
         return []

@@ -41,6 +41,9 @@ def default_params(sysid: int, cls: VehicleClass, cruise: float) -> dict[str, Pa
         "PTCH2SRV_TCONST": Param(cls.tau_gamma, REAL32, 0.05, 5),
         "TECS_TIME_CONST": Param(cls.tau_v, REAL32, 0.2, 30),
         "TKOFF_ALT": Param(50.0, REAL32, 5, 1000),
+        "Q_ENABLE": Param(1 if cls.vtol else 0, INT8, 0, 2),
+        "Q_WP_SPEED_UP": Param(250, INT16, 10, 1000),  # VTOL climb rate [cm/s]
+        "Q_WP_SPEED_DN": Param(150, INT16, 10, 500),  # VTOL descent rate [cm/s]
         "RTL_ALTITUDE": Param(100.0, REAL32, 5, 1000),
         "WP_RADIUS": Param(10.0, INT16, 1, 500),
         "WP_LOITER_RAD": Param(40.0, INT16, 5, 1000),
