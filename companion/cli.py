@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
@@ -302,12 +303,14 @@ def _add_companion(sub) -> None:
     comp = sub.add_parser("companion", help="fly a mission's vehicles over MAVLink "
                                             "(plan, avoid, guided setpoints)")
     comp.add_argument("mission", type=Path)
-    comp.add_argument("--connect", action="append", required=True, metavar="URL",
-                      help="tcp:H:P | udpin:H:P | udpout:H:P; one per vehicle or one shared")
+    comp.add_argument("--connect", action="append", default=None, metavar="URL",
+                      help="tcp:H:P | udpin:H:P | udpout:H:P; one per vehicle or one shared "
+                           "(default: each vehicle's connect: in the mission file)")
     comp.add_argument("--terrain", type=Path, default=None)
     comp.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
                       help="forward vehicle traffic to a ground station")
-    comp.add_argument("--timeout", type=float, default=3600.0, help="wall seconds")
+    comp.add_argument("--timeout", type=float, default=None,
+                      help="wall seconds (default: the mission's companion.timeout_s)")
     add_json_flag(comp)
     comp.set_defaults(handler=_companion)
 
@@ -323,10 +326,24 @@ def _companion(args: argparse.Namespace) -> int:
 
     classes = load_vehicle_classes()
     mission = load_mission(args.mission, classes)
+    if args.connect is None:
+        missing = [v.id for v in mission.vehicles if v.connect is None]
+        if missing:
+            raise UserError(f"--connect: required (the mission gives no connect: for "
+                            f"{', '.join(missing[:3])}{'...' if len(missing) > 3 else ''})")
+        args.connect = [v.connect for v in mission.vehicles]
+    for url in args.connect:
+        kind, _, rest = url.partition(":")
+        host, _, port = rest.rpartition(":")
+        if kind not in ("tcp", "udpin", "udpout", "udp") or not host or not port.isdigit():
+            raise UserError(f"--connect: expected tcp:HOST:PORT, udpin:HOST:PORT or "
+                            f"udpout:HOST:PORT, got {url!r}")
     if len(args.connect) not in (1, len(mission.vehicles)):
         raise UserError(f"--connect: give one URL per vehicle ({len(mission.vehicles)}) or one "
                         f"shared URL, got {len(args.connect)}")
     gcs = None
+    if args.gcs is None:
+        args.gcs = mission.companion.gcs
     if args.gcs is not None:
         kind, _, rest = args.gcs.partition(":")
         host, _, port = rest.rpartition(":")
@@ -343,8 +360,12 @@ def _companion(args: argparse.Namespace) -> int:
         raise UserError(f"{args.mission}: no flyable route for {', '.join(failed)}")
     routes = routes_from_mission(mission_arrays(mission, classes), plans)
     runtime = CompanionRuntime(routes, args.connect, GeoFrame.from_frame(terrain.mesh.frame),
-                               terrain.collider, mission.avoidance.config(), gcs)
-    result = runtime.run(args.timeout)
+                               terrain.collider, mission.avoidance.config(), gcs,
+                               mission.sysids)
+    timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
+    if not (timeout > 0 and math.isfinite(timeout)):
+        raise UserError(f"--timeout: must be a positive number of seconds, got {timeout}")
+    result = runtime.run(timeout, mission.companion.link_timeout_s)
     emit({k: v for k, v in result.items() if k != "events"}, args.json,
          [f"{result['arrived']}/{result['uavs']} arrived, {result['activations']} activations, "
           f"{result['resolution_failures']} resolution failures"])

@@ -51,6 +51,32 @@ def _as_xy(value: Any) -> tuple[float, float]:
     return float(value[0]), float(value[1])
 
 
+_URL_KINDS = ("tcp", "udpin", "udpout", "udp")
+
+
+def _as_url(value: Any) -> str:
+    """Check a pymavlink connection URL ``tcp|udpin|udpout|udp:HOST:PORT``."""
+    if not isinstance(value, str):
+        raise ValueError(f"must be a URL like tcp:127.0.0.1:5760 (got {_show(value)})")
+    kind, _, rest = value.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind not in _URL_KINDS or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"must be tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT with a "
+                         f"port in 1-65535 (got {_show(value)})")
+    return value
+
+
+def _as_gcs(value: Any) -> str:
+    """Check a ground-station endpoint ``udp:HOST:PORT``."""
+    url = _as_url(value)
+    if not url.startswith("udp:"):
+        raise ValueError(f"must be udp:HOST:PORT (got {_show(value)})")
+    return url
+
+
+#: A MAVLink endpoint as pymavlink spells it.
+URL = Annotated[str, BeforeValidator(_as_url)]
+
 #: A horizontal position (x, y) in the local ENU frame [m].
 XY = Annotated[tuple[float, float], BeforeValidator(_as_xy)]
 _Positive = Annotated[StrictFloat, Field(gt=0)]
@@ -113,6 +139,10 @@ class VehicleSpec(_VehicleChecks):
     altitude_m, cruise_speed_mps, exclusion_radius_m, departure_s : float
         Mission altitude z [m] (> 0), cruise speed [m/s] (within the class's [v_min, v_max]),
         exclusion-sphere radius [m] (> 0) and take-off time after mission start [s] (>= 0).
+    sysid : int or None
+        MAVLink system id (1-255, unique); None = position in the list + 1.
+    connect : str or None
+        The vehicle's MAVLink endpoint for ``skylane companion`` (``--connect`` overrides).
     """
 
     id: Annotated[str, Field(min_length=1)]
@@ -124,6 +154,8 @@ class VehicleSpec(_VehicleChecks):
     cruise_speed_mps: _Positive
     exclusion_radius_m: _Positive
     departure_s: Annotated[StrictFloat, Field(ge=0)] = 0.0
+    sysid: Annotated[StrictInt, Field(ge=1, le=255)] | None = None
+    connect: URL | None = None
 
     @model_validator(mode="after")
     def _one_destination(self) -> VehicleSpec:
@@ -177,6 +209,24 @@ class AvoidanceSpec(_Model):
                                mode=self.mode, horizon_s=self.horizon_s, cycle_s=self.cycle_s)
 
 
+class CompanionSpec(_Model):
+    """Optional ``companion:`` section: how ``skylane companion`` runs this mission.
+
+    Attributes
+    ----------
+    gcs : str or None
+        ``udp:HOST:PORT`` ground station the vehicle traffic is forwarded to.
+    link_timeout_s : float
+        Silence after which a vehicle's link counts as lost [s].
+    timeout_s : float
+        Wall-clock limit of the whole flight [s].
+    """
+
+    gcs: Annotated[str, BeforeValidator(_as_gcs)] | None = None
+    link_timeout_s: _Positive = 3.0
+    timeout_s: _Positive = 3600.0
+
+
 class Mission(_Model):
     """A validated mission file.
 
@@ -196,6 +246,8 @@ class Mission(_Model):
         The fleet: at least one vehicle, unique ids.
     avoidance : AvoidanceSpec
         Collision avoidance settings (on, vertical manoeuvres, reorder mode by default).
+    companion : CompanionSpec
+        Endpoints and link settings of the MAVLink companion.
     """
 
     version: int
@@ -205,6 +257,7 @@ class Mission(_Model):
     defaults: Defaults | None = None
     vehicles: tuple[VehicleSpec, ...]
     avoidance: AvoidanceSpec = AvoidanceSpec()
+    companion: CompanionSpec = CompanionSpec()
 
     @model_validator(mode="before")
     @classmethod
@@ -231,7 +284,19 @@ class Mission(_Model):
             if v.id in first:
                 raise _located((i, "id"), f"duplicate id {v.id!r} (also vehicles[{first[v.id]}])")
             first[v.id] = i
+        taken: dict[int, int] = {}
+        for i, v in enumerate(vehicles):
+            sysid = v.sysid if v.sysid is not None else i + 1
+            if sysid in taken:
+                raise _located((i, "sysid"), f"duplicate MAVLink system id {sysid} (also "
+                                             f"vehicles[{taken[sysid]}])")
+            taken[sysid] = i
         return vehicles
+
+    @property
+    def sysids(self) -> list[int]:
+        """MAVLink system id of each vehicle, in order."""
+        return [v.sysid if v.sysid is not None else i + 1 for i, v in enumerate(self.vehicles)]
 
     def resolved_terrain(self, mission_path: str | os.PathLike) -> Path | None:
         """Terrain file path, a relative one taken from ``mission_path``'s directory; None for
@@ -296,7 +361,58 @@ def load_mission(path: str | os.PathLike, classes: dict[str, VehicleClass] | Non
         where = f"line {mark.line + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise UserError(f"{path}: not valid YAML ({where}{problem})") from None
-    return parse_mission(doc, str(path), classes)
+    return parse_mission(_expand_plans(doc, p), str(path), classes)
+
+
+def _expand_plans(doc: object, path: Path) -> object:
+    """Replace each vehicle's ``plan: FILE.plan`` (QGroundControl; relative to the mission
+    file) by the start, goal/waypoints, altitude and speed of its mission items. Fields given
+    next to ``plan`` win; the plan's lat/lon are placed with the terrain's geodetic anchor."""
+    vehicles = doc.get("vehicles") if isinstance(doc, dict) else None
+    if not isinstance(vehicles, list) or not any(
+            isinstance(v, dict) and "plan" in v for v in vehicles):
+        return doc
+    from companion.mavlink.geo import GeoFrame
+    from companion.qgc_plan import import_plan
+    from companion.terrain.terrain import load_raw_mesh
+
+    terrain = doc.get("terrain")
+    terrain_path = None
+    if isinstance(terrain, str) and terrain:
+        t = Path(terrain).expanduser()
+        terrain_path = t if t.is_absolute() else path.parent / t
+    seed = doc.get("seed", 0) if isinstance(doc.get("seed", 0), int) else 0
+    geo = GeoFrame.from_frame(load_raw_mesh(terrain_path, seed=seed).frame)
+    out = []
+    for i, v in enumerate(vehicles):
+        if not (isinstance(v, dict) and "plan" in v):
+            out.append(v)
+            continue
+        ref = v["plan"]
+        if not isinstance(ref, str) or not ref:
+            raise UserError(f"{path}: vehicles[{i}].plan: must be a .plan file name "
+                            f"(got {_show(ref)})")
+        plan_path = Path(ref).expanduser()
+        plan_path = plan_path if plan_path.is_absolute() else path.parent / plan_path
+        try:
+            plan = import_plan(plan_path, geo)
+        except UserError as exc:
+            raise UserError(f"{path}: vehicles[{i}].plan: {exc}") from None
+        fields: dict[str, Any] = {"start": [float(c) for c in plan.start],
+                                  "altitude_m": float(plan.altitude_m)}
+        if len(plan.waypoints):
+            fields["waypoints"] = [[float(x), float(y)] for x, y in plan.waypoints] + \
+                [[float(c) for c in plan.goal]]
+        else:
+            fields["goal"] = [float(c) for c in plan.goal]
+        if plan.speed_mps is not None:
+            fields["cruise_speed_mps"] = float(plan.speed_mps)
+        given = {k: val for k, val in v.items() if k != "plan"}
+        if "goal" in given or "waypoints" in given:
+            fields.pop("goal", None)
+            fields.pop("waypoints", None)
+        out.append({**fields, **given})
+    return {**doc, "vehicles": out}
 
 
 def parse_mission(doc: object, source: str, classes: dict[str, VehicleClass] | None = None

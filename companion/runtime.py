@@ -62,6 +62,7 @@ class Craft:
     mode: int = -1  # custom_mode of the last heartbeat
     mode_asked: float = -math.inf  # vehicle time of the last mode request
     params_asked: float = -math.inf  # wall clock of the parameter requests
+    armed_seen: bool = False  # armed since take-off was commanded
     handoff: float = 0.0  # height above home at which the route takes over [m]
 
 
@@ -94,11 +95,14 @@ class CompanionRuntime:
     """Fly ``routes`` (planned, validated) with vehicles reachable on ``urls``."""
 
     def __init__(self, routes: Routes, urls: list[str], geo: codec.GeoFrame, collider=None,
-                 avoidance: AvoidanceConfig | None = None, gcs: tuple[str, int] | None = None
-                 ) -> None:
+                 avoidance: AvoidanceConfig | None = None, gcs: tuple[str, int] | None = None,
+                 sysids: list[int] | None = None) -> None:
         n = len(routes)
         links = [open_link(u) for u in urls]
-        self.crafts = [Craft(i + 1, links[i] if len(links) == n else links[0]) for i in range(n)]
+        sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
+        self.crafts = [Craft(sysids[i], links[i] if len(links) == n else links[0])
+                       for i in range(n)]
+        self.index = {s: i for i, s in enumerate(sysids)}  # sysid -> vehicle row
         self.links = links
         self.routes = routes
         self.geo = geo
@@ -144,8 +148,8 @@ class CompanionRuntime:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             return
-        i = msg.get_srcSystem() - 1
-        if not 0 <= i < len(self.crafts) or msg.get_srcComponent() != 1:
+        i = self.index.get(msg.get_srcSystem(), -1)
+        if i < 0 or msg.get_srcComponent() != 1:
             return
         c = self.crafts[i]
         c.last_heard = time.monotonic()
@@ -156,6 +160,13 @@ class CompanionRuntime:
             self.gcs.sendto(msg.get_msgbuf(), self.gcs_addr)
         if kind == "HEARTBEAT":
             c.mode = msg.custom_mode
+            armed = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+            if armed and c.phase in ("climbing", "enroute"):
+                c.armed_seen = True
+            elif c.armed_seen and not armed and c.phase in ("climbing", "enroute"):
+                c.phase = "failed"  # disarmed in flight: crashed or landed by someone else
+                self.events.append({"t": self.t, "sysid": c.sysid,
+                                    "event": "disarmed in flight: vehicle lost"})
             if c.phase == "connecting":
                 c.phase = "ready"
                 for name in PARAMS_READ:  # the prediction model uses the vehicle's own values
@@ -340,6 +351,9 @@ class CompanionRuntime:
                 "wall_s": round(time.monotonic() - wall0, 2),
                 "activations": s.activations, "resolution_failures": s.failures,
                 "links_lost": sum(e["event"] == "link lost" for e in self.events),
+                "vehicles_lost": sum(c.phase == "failed" for c in self.crafts),
+                "landed_at_goal": sum(e["event"] == "landing" for e in self.events),
+                "holding_at_goal": sum(e["event"] == "holding" for e in self.events),
                 "events": self.events}
 
     def shutdown(self) -> None:

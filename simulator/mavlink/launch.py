@@ -60,13 +60,13 @@ def mission_specs(path) -> tuple[list[VehicleSpec], str | None]:
 
     mission = load_mission(path)
     specs = []
-    for v in mission.vehicles:
+    for v, sysid in zip(mission.vehicles, mission.sysids, strict=True):
         goal = np.array(v.route[1], float)
         start = np.array(v.start, float)
         d = goal - start
         specs.append(VehicleSpec((float(start[0]), float(start[1]), 0.0),
                                  math.atan2(d[0], d[1]), v.vehicle_class,
-                                 v.exclusion_radius_m, v.cruise_speed_mps))
+                                 v.exclusion_radius_m, v.cruise_speed_mps, sysid))
     terrain = mission.resolved_terrain(path)
     return specs, None if terrain is None else str(terrain)
 

@@ -50,6 +50,7 @@ class VehicleSpec:
     vehicle_class: str = "fixed-wing-small"
     radius: float = 2.0
     cruise: float | None = None
+    sysid: int | None = None  # MAVLink system id; None = position in the list + 1
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,24 @@ class _Sink:
 
     def write(self, data: bytes) -> None:  # pragma: no cover - never used for sending
         pass
+
+
+class SigningParser(mav.MAVLink):
+    """pymavlink's parser, except that a frame with a bad signature leaves its stream's
+    timestamp alone: pymavlink records the timestamp before it checks the signature, so one
+    forged frame stamped in the future would lock the real sender out."""
+
+    def check_signature(self, msgbuf, src_system, src_component) -> bool:
+        streams = self.signing.stream_timestamps
+        key = (msgbuf[-13], src_system, src_component)
+        before = streams.get(key)
+        if super().check_signature(msgbuf, src_system, src_component):
+            return True
+        if before is None:
+            streams.pop(key, None)
+        else:
+            streams[key] = before
+        return False
 
 
 @dataclass
@@ -132,9 +151,13 @@ class SimulatorServer:
         for i, s in enumerate(specs):
             cls = classes[s.vehicle_class]
             cruise = s.cruise or float(np.clip(1.3 * cls.v_min, cls.v_min, cls.v_max))
-            self.pilots.append(Autopilot(i, i + 1, self.air, self.geo,
-                                         default_params(i + 1, cls, cruise), homes[i]))
+            sysid = s.sysid if s.sysid is not None else i + 1
+            self.pilots.append(Autopilot(i, sysid, self.air, self.geo,
+                                         default_params(sysid, cls, cruise), homes[i]))
         self.sel = selectors.DefaultSelector()
+        #: sysid -> signing stream timestamps, shared by all links of the vehicle (as
+        #: ArduPilot's): a signed frame captured on one link cannot be replayed on another
+        self.signing_streams: dict[int, dict] = {}
         self.links: list[Link] = []
         self.queue: list[tuple[float, int, int, int]] = []  # (due, link id, msg id, generation)
         self.t = 0.0
@@ -148,9 +171,10 @@ class SimulatorServer:
     # -- endpoints -----------------------------------------------------------------------------
 
     def _parser(self, sysid: int) -> mav.MAVLink:
-        p = mav.MAVLink(_Sink(), srcSystem=sysid, srcComponent=1)
+        p = SigningParser(_Sink(), srcSystem=sysid, srcComponent=1)
         p.robust_parsing = True
         if self.config.signing_key is not None:
+            p.signing.stream_timestamps = self.signing_streams.setdefault(sysid, {})
             p.signing.secret_key = self.config.signing_key
             p.signing.sign_outgoing = True
             p.signing.link_id = 0
@@ -295,7 +319,7 @@ class SimulatorServer:
         link = self.links[lid]
         pilot = self.pilots[link.vehicle]
         if msg.get_type() == "REQUEST_DATA_STREAM":
-            if msg.target_system in (0, pilot.sysid):
+            if msg.target_system in (0, pilot.sysid) and msg.target_component in (0, 1):
                 group = STREAM_GROUPS.get(msg.req_stream_id, ())
                 hz = float(msg.req_message_rate) if msg.start_stop else 0.0
                 for msg_id in group:
@@ -333,10 +357,11 @@ class SimulatorServer:
             if not self.pilots[i].crashed:
                 self.pilots[i].crash(where)
                 self._truth({"t": round(self.t, 3), "event": "terrain_collision",
-                             "sysid": i + 1, "position": np.round(where, 3).tolist()})
+                             "sysid": self.pilots[i].sysid,
+                             "position": np.round(where, 3).tolist()})
         for a, b in sorted(ev.overlaps - self.overlaps):
             self._truth({"t": round(self.t, 3), "event": "loss_of_separation",
-                         "sysids": [a + 1, b + 1]})
+                         "sysids": [self.pilots[a].sysid, self.pilots[b].sysid]})
         self.overlaps = ev.overlaps
         for i in ev.route_done:
             self._broadcast(int(i), self.pilots[int(i)].route_done(self.t))
