@@ -58,16 +58,25 @@ def column_clear(collider: TerrainCollider | None, xy: np.ndarray, top: float, g
 
 
 def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: float,
-                   exclusion: float, taken: list[tuple[Hold, float]]) -> Hold | None:
-    """The nearest holding circle to ``here`` (3,) [m] at its altitude.
+                   exclusion: float, taken: list[tuple[Hold, float]],
+                   heading: float | None = None, turn: float = 0.0) -> Hold | None:
+    """The holding circle to fly from ``here`` (3,) [m], at its altitude.
 
-    A centre qualifies when the terrain is at least ``radius + exclusion + MARGIN_M`` from it
-    (so the whole circle keeps the exclusion sphere plus margin clear), the straight path from
-    ``here`` to it is clear for a sphere of ``exclusion + MARGIN_M``, and its circle keeps
-    ``exclusion`` plus margin from every circle in ``taken`` (pairs of hold and the exclusion
-    radius of its vehicle) at a similar altitude. None if no centre within SEARCH_RADIUS_M does.
+    First choice: the clockwise circle the vehicle is already on, tangent to its ``heading``
+    (compass [rad]), so no transition is flown. Otherwise the nearest centre on a grid: it
+    qualifies when the terrain is at least ``radius + exclusion + MARGIN_M`` from it (the whole
+    circle keeps the exclusion sphere plus margin clear) plus ``2 turn`` [m] (the joining turn
+    may swing that far outside the circle), the straight path from ``here`` to it is clear for
+    a sphere of ``exclusion + MARGIN_M``, and its circle keeps ``exclusion`` plus margin from
+    every circle in ``taken`` (pairs of hold and its vehicle's exclusion radius) at a similar
+    altitude. None if no centre within SEARCH_RADIUS_M does.
     """
     here = np.asarray(here, float)
+    if heading is not None:
+        right = np.array([np.cos(heading), -np.sin(heading)])  # compass heading: x east
+        tangent = np.r_[here[:2] + radius * right, here[2]]
+        if _fits(collider, tangent, radius, exclusion, taken, 0.0):
+            return Hold(tangent, float(radius))
     n = int(SEARCH_RADIUS_M // GRID_STEP_M)
     g = np.arange(-n, n + 1) * GRID_STEP_M
     gx, gy = np.meshgrid(g, g)
@@ -75,7 +84,7 @@ def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: f
     offs = offs[np.hypot(offs[:, 0], offs[:, 1]) <= SEARCH_RADIUS_M]
     offs = offs[np.argsort(np.hypot(offs[:, 0], offs[:, 1]), kind="stable")]
     centres = np.column_stack([here[:2] + offs, np.full(len(offs), here[2])])
-    need = radius + exclusion + MARGIN_M
+    need = radius + exclusion + MARGIN_M + 2.0 * turn
     ok = np.ones(len(centres), dtype=bool)
     for hold, other in taken:
         vertical = abs(hold.centre[2] - here[2]) >= exclusion + other + MARGIN_M
@@ -92,6 +101,21 @@ def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: f
                 here[None], centres[k][None], np.array([exclusion + MARGIN_M]))[0]:
             return Hold(centres[k], float(radius))
     return None
+
+
+def _fits(collider, centre: np.ndarray, radius: float, exclusion: float,
+          taken: list[tuple[Hold, float]], extra: float) -> bool:
+    for hold, other in taken:
+        if abs(hold.centre[2] - centre[2]) >= exclusion + other + MARGIN_M:
+            continue
+        if np.hypot(*(centre[:2] - hold.centre[:2])) < \
+                radius + hold.radius + exclusion + other + MARGIN_M:
+            return False
+    if collider is None:
+        return True
+    need = radius + exclusion + MARGIN_M + extra
+    dist, _ = collider.clearance(centre[None], max_distance=need + 1.0)
+    return bool(dist[0] >= need)
 
 
 __all__ = ["Hold", "column_clear", "holding_circle", "landing_spiral_radius",

@@ -365,6 +365,12 @@ def _companion(args: argparse.Namespace) -> int:
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
     if not (timeout > 0 and math.isfinite(timeout)):
         raise UserError(f"--timeout: must be a positive number of seconds, got {timeout}")
+    import signal
+
+    def _stop(signum, frame):  # run() leaves the vehicles loitering on the way out
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, _stop)
     result = runtime.run(timeout, mission.companion.link_timeout_s)
     emit({k: v for k, v in result.items() if k != "events"}, args.json,
          [f"{result['arrived']}/{result['uavs']} arrived, {result['activations']} activations, "

@@ -302,7 +302,9 @@ class CompanionRuntime:
             return
         radius = max(1.5 * arrival.turn_radius(float(r.cruise_speed[i]),
                                                self.params[i, model.PHI_MAX]), 10.0)
-        hold = arrival.holding_circle(self.collider, here, radius, exclusion, self.holds)
+        turn = arrival.turn_radius(float(r.cruise_speed[i]), self.params[i, model.PHI_MAX])
+        hold = arrival.holding_circle(self.collider, here, radius, exclusion, self.holds,
+                                      float(state[model.PSI]), turn)
         if hold is None:
             self._set_mode(c, codec.PlaneMode.LOITER)
             self.events.append({"t": self.t, "sysid": c.sysid,

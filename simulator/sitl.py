@@ -10,6 +10,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -30,6 +31,10 @@ def free_base_port(n: int, start: int = 23000) -> int:
         if ok:
             return base
     raise UserError("no free TCP ports on 127.0.0.1 for the simulated vehicles")
+
+
+def _terminated(signum, frame) -> None:
+    raise UserError("skylane sitl: terminated (simulator and companion stopped)")
 
 
 def _cpu_s(proc: subprocess.Popen) -> float:
@@ -55,6 +60,10 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
                             *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                            text=True)
     wall0 = time.monotonic()
+    comp = None
+    previous = signal.getsignal(signal.SIGTERM)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminated)  # stop both children, never orphan them
     try:
         deadline = time.monotonic() + 120
         while True:  # wait until the last vehicle's port accepts connections
@@ -78,6 +87,14 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
             raise UserError(f"companion failed: {err.strip().splitlines()[-1:]}")
         summary = json.loads(out.strip().splitlines()[-1])
     finally:
+        if comp is not None and comp.poll() is None:
+            comp.send_signal(signal.SIGTERM)  # it leaves the vehicles loitering
+            try:
+                comp.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                comp.kill()
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, previous)
         if sim.poll() is None:
             sim.send_signal(signal.SIGTERM)
         try:

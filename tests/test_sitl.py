@@ -101,3 +101,21 @@ def test_companion_bad_input():
                               text=True, timeout=120)
         assert proc.returncode == 2, (args, proc.stderr)
         assert len(proc.stderr.strip().splitlines()) == 1 and needle in proc.stderr
+
+
+RUSH_HOUR = REPO / "missions" / "rush-hour-20.yaml"
+
+
+def test_sitl_rush_hour_20_uavs_arrive_without_collisions(tmp_path):
+    """20 UAVs over the default city, two processes on loopback: every one arrives, the
+    ground truth has no terrain contact and no loss of separation, avoidance acted, and each
+    vehicle left the airspace at its goal (landed or holding clear)."""
+    proc = subprocess.run([*CLI, "sitl", str(RUSH_HOUR), "--log-dir", str(tmp_path), "--json"],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["arrived"] == 20 and r["vehicles_lost"] == 0
+    assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0
+    assert r["activations"] >= 1 and r["resolution_failures"] == 0
+    assert r["landed_at_goal"] + r["holding_at_goal"] == 20
+    assert len(r["tlogs"]) == 20
