@@ -24,6 +24,10 @@ A = mav  # enum namespace
 FORCE_DISARM = 21196
 UPLOAD_RETRY_S = 1.5
 GUIDED_VELOCITY_TIMEOUT_S = 3.0
+#: What the simulator can send on REQUEST_MESSAGE / at a SET_MESSAGE_INTERVAL rate (the
+#: server's telemetry); ArduPilot answers FAILED for anything else.
+STREAMABLE = frozenset(getattr(mav, f"MAVLINK_MSG_ID_{n}") for n in
+                       (*codec.DEFAULT_RATES_HZ, "HOME_POSITION", "AUTOPILOT_VERSION"))
 FLYING_MODES = (PlaneMode.AUTO, PlaneMode.GUIDED, PlaneMode.LOITER, PlaneMode.RTL,
                 PlaneMode.TAKEOFF, PlaneMode.CIRCLE, PlaneMode.CRUISE, PlaneMode.FBWA,
                 PlaneMode.FBWB, PlaneMode.STABILIZE, PlaneMode.MANUAL, PlaneMode.QLAND)
@@ -207,8 +211,12 @@ class Autopilot:
         self.vtol_takeoff = False
         self.guided_target = target
         spd = self.cruise() if speed is None or speed <= 0 else speed
-        if target.position_enu is not None and target.loiter_radius is not None:
-            # DO_REPOSITION with a radius: join that circle round the target and hold it
+        near = target.position_enu is not None and target.loiter_radius is not None and \
+            np.linalg.norm(self.position[:2] - target.position_enu[:2]) <= \
+            1.2 * target.loiter_radius
+        if near:
+            # DO_REPOSITION with a radius, already by its circle: join it and hold it (from
+            # farther away the vehicle flies to the centre first, see route_done)
             self.air.loiter(self.i, target.position_enu, target.loiter_radius,
                             float(target.position_enu[2]), spd)
             self.velocity_deadline = math.inf
@@ -375,10 +383,14 @@ class Autopilot:
             if wanted == mav.MAVLINK_MSG_ID_HOME_POSITION:
                 return [self.ack(msg, A.MAV_RESULT_ACCEPTED),
                         codec.home_position(self.geo, self.home)]
+            if wanted not in STREAMABLE:
+                return [self.ack(msg, A.MAV_RESULT_FAILED)]
             return [self.ack(msg, A.MAV_RESULT_ACCEPTED), ("request", wanted)]
         if c == A.MAV_CMD_SET_MESSAGE_INTERVAL:
             if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)):
                 return [self.ack(msg, A.MAV_RESULT_DENIED)]
+            if int(msg.param1) not in STREAMABLE:  # (each id would grow the link's schedule)
+                return [self.ack(msg, A.MAV_RESULT_FAILED)]
             return [self.ack(msg, A.MAV_RESULT_ACCEPTED),
                     ("interval", int(msg.param1), float(msg.param2))]
         return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]
@@ -508,7 +520,8 @@ class Autopilot:
     _on_mission_request = _on_mission_request_int  # legacy request: answered with ITEM_INT
 
     def _on_mission_clear_all(self, msg, now):
-        self.mission = []
+        if getattr(msg, "mission_type", 0) in (0, A.MAV_MISSION_TYPE_ALL):  # not fence/rally
+            self.mission = []
         return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
 
     def _on_mission_set_current(self, msg, now):
@@ -601,7 +614,9 @@ class Autopilot:
         if self.mode == PlaneMode.RTL:
             self.loiter_here(self.home, self.home[2] + self.p("RTL_ALTITUDE"))
         elif self.mode == PlaneMode.GUIDED and self.guided_target is not None:
-            self.loiter_here(radius=self.guided_target.loiter_radius)
+            g = self.guided_target
+            self.loiter_here(g.position_enu if g.loiter_radius is not None else None,
+                             radius=g.loiter_radius)
         else:
             self.loiter_here()
         return []
