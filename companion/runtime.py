@@ -63,6 +63,13 @@ class Craft:
     mode_asked: float = -math.inf  # vehicle time of the last mode request
     params_asked: float = -math.inf  # wall clock of the parameter requests
     armed_seen: bool = False  # armed since take-off was commanded
+    armed: bool = False  # as the last heartbeat says
+    params_again: float = -math.inf  # wall clock of the last repeated parameter request
+    takeoff: tuple = ()  # (command, altitude) of the take-off
+    started_at: float = math.inf  # vehicle time take-off was commanded [s]
+    exit_command: object = None  # how it leaves the airspace at the goal (re-sent)
+    exit_sent: float = -math.inf  # vehicle time it was last sent
+    exit_tries: int = 0
     handoff: float = 0.0  # height above home at which the route takes over [m]
 
 
@@ -161,6 +168,7 @@ class CompanionRuntime:
         if kind == "HEARTBEAT":
             c.mode = msg.custom_mode
             armed = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+            c.armed = armed
             if armed and c.phase in ("climbing", "enroute"):
                 c.armed_seen = True
             elif c.armed_seen and not armed and c.phase in ("climbing", "enroute"):
@@ -209,6 +217,11 @@ class CompanionRuntime:
 
         c = self.crafts[i]
         if "Q_ENABLE" not in c.params and time.monotonic() - c.params_asked < PARAM_WAIT_S:
+            if time.monotonic() - c.params_again > 1.0:  # a lossy link: ask again
+                c.params_again = time.monotonic()
+                for name in PARAMS_READ:
+                    if name not in c.params:
+                        c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
             return  # decide how to take off once the vehicle said what it is
         self._set_mode(c, codec.PlaneMode.GUIDED)
         self._command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -221,11 +234,13 @@ class CompanionRuntime:
                 spiral + float(self.routes.radius[i]) + arrival.MARGIN_M):
             # straight up over the start, clear of the buildings the route's first leg
             # passes below the mission altitude
-            self._command(c, mav.MAV_CMD_NAV_VTOL_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)
+            c.takeoff = (mav.MAV_CMD_NAV_VTOL_TAKEOFF, alt)
             c.handoff = alt
         else:
             c.handoff = min(HANDOFF_HEIGHT_M, alt)
-            self._command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, c.handoff)
+            c.takeoff = (mav.MAV_CMD_NAV_TAKEOFF, c.handoff)
+        self._command(c, c.takeoff[0], 0, 0, 0, 0, 0, 0, c.takeoff[1])
+        c.started_at = self.t
         c.phase = "climbing"
         self.events.append({"t": self.t, "sysid": c.sysid, "event": "takeoff"})
 
@@ -283,6 +298,31 @@ class CompanionRuntime:
                 self._command(c, mav.MAV_CMD_DO_CHANGE_SPEED, 0, float(refs.speed[i]), -1)
                 c.speed_sent = float(refs.speed[i])
 
+    def _resend_exit(self, c: Craft) -> None:
+        if c.exit_command == "qland":
+            self._set_mode(c, codec.PlaneMode.QLAND)
+        else:
+            c.link.mav.command_int_send(c.sysid, 1, *c.exit_command)
+        c.exit_sent = self.t
+        c.exit_tries += 1
+
+    def _retry(self, c: Craft) -> None:
+        """Commands a lossy link may have eaten: take-off and the way out at the goal."""
+        if c.phase == "climbing" and self.t - c.started_at > 2.0 and c.rel_alt < 1.0 and \
+                self.t - c.exit_sent > 2.0:
+            if not c.armed:
+                self._command(c, 400, 1)  # MAV_CMD_COMPONENT_ARM_DISARM
+            if c.mode != codec.PlaneMode.TAKEOFF:
+                self._command(c, c.takeoff[0], 0, 0, 0, 0, 0, 0, c.takeoff[1])
+            c.exit_sent = self.t  # (reused as this retry's clock while climbing)
+        if c.phase == "arrived" and c.exit_command is not None and \
+                self.t - c.exit_sent > RESEND_S:
+            if c.exit_command == "qland":
+                if c.mode != codec.PlaneMode.QLAND and c.exit_tries < 20:
+                    self._resend_exit(c)
+            elif c.exit_tries < 4:  # DO_REPOSITION is idempotent: a few copies suffice
+                self._resend_exit(c)
+
     def _leave_airspace(self, i: int, state: np.ndarray) -> None:
         """At the goal: land vertically if the vehicle can and the column is clear, else hold
         on a clear circle (the autonomy no longer protects an arrived vehicle)."""
@@ -297,7 +337,8 @@ class CompanionRuntime:
         if c.params.get("Q_ENABLE", 0.0) >= 1 and arrival.column_clear(
                 self.collider, here[:2], here[2], ground,
                 spiral + exclusion + arrival.MARGIN_M):
-            self._set_mode(c, codec.PlaneMode.QLAND)
+            c.exit_command = "qland"
+            self._resend_exit(c)
             self.events.append({"t": self.t, "sysid": c.sysid, "event": "landing"})
             return
         radius = max(1.5 * arrival.turn_radius(float(r.cruise_speed[i]),
@@ -312,10 +353,10 @@ class CompanionRuntime:
             return
         self.holds.append((hold, exclusion))
         lat, lon, alt = self.geo.enu_to_geodetic(*hold.centre)
-        c.link.mav.command_int_send(
-            c.sysid, 1, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_DO_REPOSITION, 0, 0,
-            float(r.cruise_speed[i]), mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, hold.radius,
-            math.nan, deg_to_e7(lat), deg_to_e7(lon), float(alt))
+        c.exit_command = (mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_DO_REPOSITION, 0, 0,
+                          float(r.cruise_speed[i]), mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE,
+                          hold.radius, math.nan, deg_to_e7(lat), deg_to_e7(lon), float(alt))
+        self._resend_exit(c)
         self.events.append({"t": self.t, "sysid": c.sysid, "event": "holding",
                             "centre": np.round(hold.centre, 1).tolist(),
                             "radius": round(hold.radius, 1)})
@@ -334,6 +375,7 @@ class CompanionRuntime:
                 for i, c in enumerate(self.crafts):
                     if c.phase == "ready" and self.t >= self.routes.departure[i]:
                         self._start(i)
+                    self._retry(c)
                     if c.last_heard > -math.inf and now - c.last_heard > link_timeout_s \
                             and not c.lost:
                         c.lost = True

@@ -24,8 +24,25 @@ def register(groups: dict) -> None:
     sim.add_argument("--t-max", type=float, default=None, help="stop time [s]")
     sim.add_argument("--no-avoidance", action="store_true",
                      help="fly the routes without collision avoidance (for comparison)")
+    sim.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",
+                     help="record a Rerun view of the flight (written whole at the end)")
+    sim.add_argument("--view", action="store_true",
+                     help="spawn the Rerun viewer and watch the flight live")
+    sim.add_argument("--connect", default=None, metavar="URL",
+                     help="stream to a running Rerun viewer, e.g. "
+                          "rerun+http://127.0.0.1:9876/proxy")
     add_json_flag(sim)
     sim.set_defaults(handler=_sim)
+
+    view = groups["root"].add_parser(
+        "view", help="open a Rerun recording (.rrd), or a campaign database's metrics per band, "
+                     "in the Rerun viewer")
+    view.add_argument("file", type=Path, help="a .rrd recording, or a campaign database "
+                                              "(.sqlite, .sqlite3, .db)")
+    view.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",
+                      help="campaign database: write its recording here instead of viewing")
+    add_json_flag(view)
+    view.set_defaults(handler=_view)
 
     bench = groups["bench"].add_parser("sim", help="fleet simulation throughput over a terrain")
     bench.add_argument("--terrain", type=Path, default=None,
@@ -35,6 +52,11 @@ def register(groups: dict) -> None:
     bench.add_argument("--seed", type=int, default=0)
     bench.add_argument("--no-avoidance", action="store_true",
                        help="pure flight: straight routes at 50-160 m, no avoidance")
+    bench.add_argument("--record", nargs="?", const=True, default=False, metavar="OUT.rrd",
+                       help="also fly it while recording a Rerun view every step and report "
+                            "record_overhead (the recording is kept only if OUT.rrd is given)")
+    bench.add_argument("--repeats", type=positive_int, default=3,
+                       help="with --record: runs with and without recording, alternated")
     add_json_flag(bench)
     bench.set_defaults(handler=_bench_sim)
     _register_campaign(groups)
@@ -79,6 +101,13 @@ def _register_simulator(groups: dict) -> None:
     run.add_argument("--terrain", type=Path, default=None)
     run.add_argument("--speedup", type=float, default=4.0)
     run.add_argument("--log-dir", type=Path, default=None)
+    link = run.add_argument_group("degraded companion-vehicle links (a loopback proxy)")
+    link.add_argument("--link-loss", type=float, default=0.0, help="frame loss probability")
+    link.add_argument("--link-latency", type=float, default=0.0, help="one-way delay [s]")
+    link.add_argument("--link-jitter", type=float, default=0.0, help="extra random delay [s]")
+    link.add_argument("--link-duplicate", type=float, default=0.0, help="duplication prob.")
+    link.add_argument("--link-reorder", type=float, default=0.0, help="reordering prob.")
+    link.add_argument("--link-seed", type=int, default=0)
     add_json_flag(run)
     run.set_defaults(handler=_sitl)
 
@@ -118,10 +147,16 @@ def _simulator(args: argparse.Namespace) -> int:
 
 
 def _sitl(args: argparse.Namespace) -> int:
+    from simulator.netem import Impairment
     from simulator.sitl import run_sitl
 
+    if not (0 < args.speedup <= 50):
+        raise UserError(f"--speedup: must be in (0, 50], got {args.speedup}")
+    impair = Impairment(args.link_loss, args.link_latency, args.link_jitter,
+                        args.link_duplicate, args.link_reorder, args.link_seed)
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
-                 speedup=args.speedup, log_dir=args.log_dir)
+                 speedup=args.speedup, log_dir=args.log_dir,
+                 impair=impair if impair.active else None)
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "
         f"{r['resolution_failures']} failures; ground truth {r['terrain_collisions']} terrain "
@@ -214,9 +249,27 @@ def _report(args: argparse.Namespace) -> int:
 def _sim(args: argparse.Namespace) -> int:
     from simulator.run import run_mission_file
 
+    view = None
+    if args.record is not None or args.view or args.connect is not None:
+        import functools
+
+        from companion.telemetry.rerun_view import (
+            FleetView,
+            check_connect_url,
+            check_record_path,
+        )
+
+        if args.record is not None:  # checked before the (long) planning
+            check_record_path(args.record)
+        if args.connect is not None:
+            check_connect_url(args.connect)
+        view = functools.partial(FleetView.open, record=args.record, spawn=args.view,
+                                 connect=args.connect)
     run = run_mission_file(args.mission, terrain_override=args.terrain, dt=args.dt,
-                           t_max=args.t_max, avoidance=not args.no_avoidance)
+                           t_max=args.t_max, avoidance=not args.no_avoidance, view=view)
     summary = run.summary()
+    if run.recording is not None:
+        summary["recording"] = str(run.recording)
     lines = [f"planned {summary['planned']} routes: {summary['plan_failures']} failed, "
              f"{summary['plan_replans']} replans"]
     lines += [f"  plan failed: {why}" for why in (p.reason for p in run.plans if p.failed)]
@@ -231,16 +284,71 @@ def _sim(args: argparse.Namespace) -> int:
                   for e in run.flight.terrain_collisions[:20]]
         lines += [f"  conflict: t={e['t']} s {e['ids'][0]}-{e['ids'][1]} d={e['distance']} m"
                   for e in run.flight.uav_conflicts[:20]]
+    if run.recording is not None:
+        lines.append(f"recording: {run.recording} (skylane view {run.recording})")
     emit(summary, args.json, lines)
+    return 0
+
+
+CAMPAIGN_SUFFIXES = (".sqlite", ".sqlite3", ".db")
+
+
+def _view(args: argparse.Namespace) -> int:
+    path: Path = args.file
+    if not path.exists():
+        raise UserError(f"{path}: no such file")
+    if path.is_dir():
+        raise UserError(f"{path}: is a directory, not a .rrd recording or campaign database")
+    suffix = path.suffix.lower()
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(16)
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read ({exc.strerror})") from None
+    if suffix == ".rrd":
+        if not head.startswith(b"RRF"):
+            raise UserError(f"{path}: not a Rerun recording (no RRF header)")
+        if args.record is not None:
+            raise UserError(f"--record: {path} is already a recording (--record is for "
+                            "campaign databases)")
+        from companion.telemetry.rerun_view import spawn_viewer
+
+        pid = spawn_viewer(path)
+        emit({"file": str(path), "viewer_pid": pid}, args.json,
+             [f"opened {path} in the Rerun viewer (pid {pid})"])
+        return 0
+    if suffix not in CAMPAIGN_SUFFIXES:
+        raise UserError(f"{path}: unknown file type {suffix or '(no extension)'}; expected a "
+                        f".rrd recording or a campaign database ({', '.join(CAMPAIGN_SUFFIXES)})")
+    if not head.startswith(b"SQLite format 3\0"):
+        raise UserError(f"{path}: not an SQLite campaign database")
+    from simulator.campaign_view import view_campaign
+
+    result = view_campaign(path, record=args.record, spawn=args.record is None)
+    where = result["recording"] or "the Rerun viewer"
+    emit(result, args.json, [f"{path}: {result['rows']} band/mode rows "
+                             f"({', '.join(result['bands'])} m; {', '.join(result['modes'])}), "
+                             f"{result['snapshots']} snapshots -> {where}"])
     return 0
 
 
 def _bench_sim(args: argparse.Namespace) -> int:
     from simulator.bench import sim_benchmark
 
+    if args.record is not False and args.record is not True:
+        from companion.telemetry.rerun_view import check_record_path
+
+        check_record_path(args.record)  # before the (long) planning
     result = sim_benchmark(args.terrain, uavs=args.uavs, sim_seconds=args.sim_seconds,
-                           seed=args.seed, avoidance=not args.no_avoidance)
-    emit(result, args.json, [
-        f"{result['uavs']} UAVs x {result['sim_s']} s on {result['terrain']}: "
-        f"{result['realtime_factor']}x real time, {result['uav_steps_per_s']:,} UAV-steps/s"])
+                           seed=args.seed, avoidance=not args.no_avoidance, record=args.record,
+                           repeats=args.repeats)
+    lines = [f"{result['uavs']} UAVs x {result['sim_s']} s on {result['terrain']}: "
+             f"{result['realtime_factor']}x real time, {result['uav_steps_per_s']:,} UAV-steps/s"]
+    if "record_overhead" in result:
+        lines.append(f"recording every step: x{result['record_overhead']} simulation wall time "
+                     f"(median x{result['record_overhead_median']}; CPU "
+                     f"x{result['record_overhead_cpu']}), {result['record_bytes'] / 1e6:.1f} MB"
+                     f"; scene {result['record_static_s']} s, closing "
+                     f"{result['record_close_s']} s")
+    emit(result, args.json, lines)
     return 0

@@ -45,8 +45,12 @@ def _cpu_s(proc: subprocess.Popen) -> float:
 
 
 def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup: float = 4.0,
-             log_dir: str | os.PathLike | None = None, timeout_s: float = 1800.0) -> dict:
-    """Start the simulator and the companion, fly ``mission``, stop both, summarise."""
+             log_dir: str | os.PathLike | None = None, timeout_s: float = 1800.0,
+             impair=None) -> dict:
+    """Start the simulator and the companion, fly ``mission``, stop both, summarise.
+
+    ``impair`` (:class:`simulator.netem.Impairment`) puts a degraded-link proxy between them.
+    """
     from companion.mission import load_mission
 
     n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
@@ -61,6 +65,7 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
                            text=True)
     wall0 = time.monotonic()
     comp = None
+    proxy = None
     previous = signal.getsignal(signal.SIGTERM)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminated)  # stop both children, never orphan them
@@ -73,7 +78,15 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
             if sim.poll() is not None or time.monotonic() > deadline:
                 raise UserError(f"simulator did not start: {sim.stderr.read().strip()[-300:]}")
             time.sleep(0.2)
-        urls = [a for i in range(n) for a in ("--connect", f"tcp:127.0.0.1:{base + 10 * i}")]
+        ports = [base + 10 * i for i in range(n)]
+        if impair is not None:
+            from simulator.netem import LinkProxy
+
+            front = free_base_port(n, start=base + 10 * n + 7)
+            proxy = LinkProxy([front + 10 * i for i in range(n)], ports, impair,
+                              speedup).start()
+            ports = [front + 10 * i for i in range(n)]
+        urls = [a for i in range(n) for a in ("--connect", f"tcp:127.0.0.1:{ports[i]}")]
         comp = subprocess.Popen([*cli, "companion", str(mission), *urls, *extra, "--json",
                                  "--timeout", str(timeout_s)], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
@@ -95,6 +108,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
                 comp.kill()
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, previous)
+        if proxy is not None:
+            proxy.close()
         if sim.poll() is None:
             sim.send_signal(signal.SIGTERM)
         try:
@@ -110,4 +125,6 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
         "simulator_cpu_s": round(sim_cpu, 2), "companion_cpu_s": round(comp_cpu, 2),
         "log_dir": str(logs), "tlogs": sorted(p.name for p in logs.glob("*.tlog")),
     })
+    if proxy is not None:
+        summary["link"] = dict(proxy.stats)
     return summary
