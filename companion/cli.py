@@ -361,7 +361,8 @@ def _companion(args: argparse.Namespace) -> int:
     routes = routes_from_mission(mission_arrays(mission, classes), plans)
     runtime = CompanionRuntime(routes, args.connect, GeoFrame.from_frame(terrain.mesh.frame),
                                terrain.collider, mission.avoidance.config(), gcs,
-                               mission.sysids)
+                               mission.sysids,
+                               [classes[v.vehicle_class].vtol for v in mission.vehicles])
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
     if not (timeout > 0 and math.isfinite(timeout)):
         raise UserError(f"--timeout: must be a positive number of seconds, got {timeout}")

@@ -41,7 +41,7 @@ PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TA
 PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE")
 LOOKAHEAD_S = 3.0  # carrot lead time [s] ...
 LOOKAHEAD_MIN_M = 25.0  # ... and minimum distance [m]
-PARAM_WAIT_S = 3.0  # wall time to wait for the parameters before taking off anyway
+PARAM_WAIT_S = 10.0  # wall time to wait for the parameters before taking off anyway
 
 
 @dataclass
@@ -103,13 +103,15 @@ class CompanionRuntime:
 
     def __init__(self, routes: Routes, urls: list[str], geo: codec.GeoFrame, collider=None,
                  avoidance: AvoidanceConfig | None = None, gcs: tuple[str, int] | None = None,
-                 sysids: list[int] | None = None) -> None:
+                 sysids: list[int] | None = None, vtol: list[bool] | None = None) -> None:
         n = len(routes)
         links = [open_link(u) for u in urls]
         sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
         self.crafts = [Craft(sysids[i], links[i] if len(links) == n else links[0])
                        for i in range(n)]
         self.index = {s: i for i, s in enumerate(sysids)}  # sysid -> vehicle row
+        # what the mission's vehicle classes say, until the vehicle's Q_ENABLE says otherwise
+        self.vtol_class = [False] * n if vtol is None else list(vtol)
         self.links = links
         self.routes = routes
         self.geo = geo
@@ -223,13 +225,14 @@ class CompanionRuntime:
                     if name not in c.params:
                         c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
             return  # decide how to take off once the vehicle said what it is
-        self._set_mode(c, codec.PlaneMode.GUIDED)
+        # no mode change before the take-off: a reordered GUIDED arriving after the take-off
+        # command would end the climb at ground level (GUIDED is asked at the hand-over)
         self._command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         spiral = arrival.landing_spiral_radius(self.params[i, model.V_MIN],
                                                self.params[i, model.PHI_MAX])
         alt = float(self.routes.altitude[i])
         start = self.routes.waypoints[i, 0]
-        if c.params.get("Q_ENABLE", 0.0) >= 1 and arrival.column_clear(
+        if self._vtol(i) and arrival.column_clear(
                 self.collider, start[:2], alt, 0.0,
                 spiral + float(self.routes.radius[i]) + arrival.MARGIN_M):
             # straight up over the start, clear of the buildings the route's first leg
@@ -298,9 +301,14 @@ class CompanionRuntime:
                 self._command(c, mav.MAV_CMD_DO_CHANGE_SPEED, 0, float(refs.speed[i]), -1)
                 c.speed_sent = float(refs.speed[i])
 
+    def _vtol(self, i: int) -> bool:
+        q = self.crafts[i].params.get("Q_ENABLE")
+        return self.vtol_class[i] if q is None else q >= 1
+
     def _resend_exit(self, c: Craft) -> None:
-        if c.exit_command == "qland":
-            self._set_mode(c, codec.PlaneMode.QLAND)
+        if c.exit_command[0] == "qland":
+            _, lat, lon = c.exit_command
+            self._command(c, 85, 0, 0, 0, math.nan, lat, lon, math.nan)  # NAV_VTOL_LAND
         else:
             c.link.mav.command_int_send(c.sysid, 1, *c.exit_command)
         c.exit_sent = self.t
@@ -317,7 +325,7 @@ class CompanionRuntime:
             c.exit_sent = self.t  # (reused as this retry's clock while climbing)
         if c.phase == "arrived" and c.exit_command is not None and \
                 self.t - c.exit_sent > RESEND_S:
-            if c.exit_command == "qland":
+            if c.exit_command[0] == "qland":
                 if c.mode != codec.PlaneMode.QLAND and c.exit_tries < 20:
                     self._resend_exit(c)
             elif c.exit_tries < 4:  # DO_REPOSITION is idempotent: a few copies suffice
@@ -334,10 +342,11 @@ class CompanionRuntime:
         ground = here[2] - c.rel_alt
         spiral = arrival.landing_spiral_radius(self.params[i, model.V_MIN],
                                                self.params[i, model.PHI_MAX])
-        if c.params.get("Q_ENABLE", 0.0) >= 1 and arrival.column_clear(
+        if self._vtol(i) and arrival.column_clear(
                 self.collider, here[:2], here[2], ground,
                 spiral + exclusion + arrival.MARGIN_M):
-            c.exit_command = "qland"
+            lat, lon, _ = self.geo.enu_to_geodetic(*here)
+            c.exit_command = ("qland", lat, lon)  # spiral down exactly over the checked column
             self._resend_exit(c)
             self.events.append({"t": self.t, "sysid": c.sysid, "event": "landing"})
             return

@@ -119,3 +119,20 @@ def test_sitl_rush_hour_20_uavs_arrive_without_collisions(tmp_path):
     assert r["activations"] >= 1 and r["resolution_failures"] == 0
     assert r["landed_at_goal"] + r["holding_at_goal"] == 20
     assert len(r["tlogs"]) == 20
+
+
+def test_sitl_rush_hour_over_degraded_links(tmp_path):
+    """The same 20 UAVs with 30 % frame loss, 200 ms latency (+50 ms jitter), 5 % duplicated
+    and 5 % reordered frames between companion and vehicles: still no ground-truth collision,
+    every vehicle arrives, and every resolution is found or counted as a failure."""
+    proc = subprocess.run([*CLI, "sitl", str(RUSH_HOUR), "--log-dir", str(tmp_path), "--json",
+                           "--link-loss", "0.3", "--link-latency", "0.2", "--link-jitter",
+                           "0.05", "--link-duplicate", "0.05", "--link-reorder", "0.05"],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    link = r["link"]
+    assert 0.25 < link["dropped"] / link["frames"] < 0.35 and link["duplicated"] > 0
+    assert r["arrived"] == 20 and r["vehicles_lost"] == 0
+    assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0
+    assert r["activations"] >= 1

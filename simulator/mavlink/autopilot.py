@@ -107,8 +107,9 @@ class Autopilot:
         """Enter ``mode``; False if it cannot be entered now."""
         if mode == PlaneMode.QLAND and (self.p("Q_ENABLE") < 1 or not self.flying):
             return False  # not a QuadPlane, or nothing to land
-        self.vtol_regime(False)
-        self.vtol_takeoff = False
+        low_vtol = self.vtol_takeoff and mode in (PlaneMode.GUIDED, PlaneMode.LOITER)
+        self.vtol_regime(low_vtol)  # a QuadPlane in VTOL flight stays in VTOL flight
+        self.vtol_takeoff = low_vtol
         self.mode = mode
         self.failsafe_from = None if mode != PlaneMode.LOITER else self.failsafe_from
         self.landing = False
@@ -119,7 +120,11 @@ class Autopilot:
                 self.air.launch(self.i)
                 self.fly_mission(1)
             return True
-        if mode == PlaneMode.LOITER or mode == PlaneMode.CIRCLE:
+        if low_vtol:  # hover-like: a tight circle at minimum speed where it is
+            self.takeoff_alt = None
+            self.loiter_here(radius=self.qland_radius(),
+                             speed=float(self.air.params[self.i, model.V_MIN]))
+        elif mode == PlaneMode.LOITER or mode == PlaneMode.CIRCLE:
             self.loiter_here()
         elif mode == PlaneMode.RTL:
             home = self.home.copy()
@@ -179,11 +184,13 @@ class Autopilot:
         return landing_spiral_radius(self.air.params[self.i, model.V_MIN],
                                      self.air.params[self.i, model.PHI_MAX])
 
-    def start_vertical_landing(self) -> None:
-        """QLAND: spiral down over the current position at minimum speed to touch-down."""
+    def start_vertical_landing(self, centre: np.ndarray | None = None) -> None:
+        """QLAND: spiral down at minimum speed to touch-down, over ``centre`` (ENU [m]) or the
+        current position."""
         v = float(self.air.params[self.i, model.V_MIN])
         self.vtol_regime(True)
-        self.air.loiter(self.i, self.position, self.qland_radius(), self.home[2] - 20.0, v)
+        c = self.position if centre is None else np.asarray(centre, float)
+        self.air.loiter(self.i, c, self.qland_radius(), self.home[2] - 20.0, v)
         self.landing = True
         self.say(A.MAV_SEVERITY_INFO, "QLAND: descending")
 
@@ -321,6 +328,24 @@ class Autopilot:
                 return [self.ack(msg, A.MAV_RESULT_DENIED if self.flying else
                                  A.MAV_RESULT_FAILED)]
             self.start_takeoff(alt)
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+        if c == A.MAV_CMD_NAV_VTOL_LAND:
+            if self.p("Q_ENABLE") < 1:
+                return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]
+            if not self.flying:
+                return [self.ack(msg, A.MAV_RESULT_DENIED)]
+            lat = float(msg.x / 1e7 if as_int is not None else msg.param5)
+            lon = float(msg.y / 1e7 if as_int is not None else msg.param6)
+            centre = None
+            if math.isfinite(lat) and math.isfinite(lon) and (lat, lon) != (0.0, 0.0):
+                if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                    return [self.ack(msg, A.MAV_RESULT_DENIED)]
+                centre = np.array(self.geo.geodetic_to_enu(lat, lon, self.home_alt))
+                if np.linalg.norm(centre[:2] - self.position[:2]) > 200.0:
+                    return [self.ack(msg, A.MAV_RESULT_DENIED)]  # a landing, not a transit
+            self.set_mode(PlaneMode.QLAND, now)
+            if centre is not None:
+                self.start_vertical_landing(centre)
             return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
         if c == A.MAV_CMD_NAV_VTOL_TAKEOFF:
             alt = float(msg.z if as_int is not None else msg.param7)
