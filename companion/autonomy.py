@@ -7,6 +7,9 @@ detects UAV-UAV and UAV-terrain conflicts, groups them into clusters and resolve
 (decoupled priority order, with reordering in "reorder" mode). Between cycles it reports the
 references of the current intents: each vehicle's altitude, speed and lateral-offset
 references; the vehicle's route follower turns them into attitude and speed commands.
+
+After each cycle :attr:`Autonomy.last_cycle` holds a :class:`CycleRecord` of what it saw and
+did, for telemetry (the autonomy never reads it back, so recording changes no decision).
 """
 
 from __future__ import annotations
@@ -59,6 +62,54 @@ class References:
     altitude: np.ndarray
     speed: np.ndarray
     lateral_offset: np.ndarray
+
+
+@dataclass(frozen=True)
+class CycleRecord:
+    """What one prediction/detection/resolution cycle saw and did (read-only, for telemetry).
+
+    Vehicle indices are global (rows of the routes). Predicted sample k is at t + k dt.
+
+    Attributes
+    ----------
+    t : float
+        Cycle time [s].
+    dt : float
+        Prediction step [s].
+    vehicles : (n,) int64
+        Airborne vehicles the cycle predicted.
+    predicted : (n, K + 1, 3) float64
+        Their predicted trajectories before resolution (current intents) [m]; NaN where a
+        vehicle has left the airspace (arrived). Do not modify.
+    conflicts : (M, 2) int64
+        Predicted UAV-UAV conflict pairs (i < j).
+    conflict_step : (M,) int64
+        First predicted sample interval of each conflict (time t + step dt).
+    terrain : (L,) int64
+        Vehicles with a predicted terrain conflict; ``terrain_step`` (L,) its first interval.
+    terrain_step : (L,) int64
+    replanned : (m,) int64
+        Vehicles whose intent (manoeuvre segments) the resolution changed this cycle.
+    replanned_traj : (m, K + 1, 3) float64
+        Their trajectories under the new intent [m].
+    failed : (f,) int64
+        Vehicles left without a conflict-free sequence this cycle.
+    events : tuple of (t, kind, vehicles, text)
+        ``kind`` in "activation", "failure", "reorder"; ``vehicles`` a tuple of global indices.
+    """
+
+    t: float
+    dt: float
+    vehicles: np.ndarray
+    predicted: np.ndarray
+    conflicts: np.ndarray
+    conflict_step: np.ndarray
+    terrain: np.ndarray
+    terrain_step: np.ndarray
+    replanned: np.ndarray
+    replanned_traj: np.ndarray
+    failed: np.ndarray
+    events: tuple[tuple[float, str, tuple[int, ...], str], ...] = ()
 
 
 @dataclass
@@ -117,6 +168,25 @@ class Autonomy:
         self._pred_end[:, 6] = 1.0  # a valid (positive) speed for never-used rows
         self._pred_end_leg = np.zeros(n, dtype=np.int64)
         self._pred_valid = np.zeros(n, dtype=bool)
+        #: The latest cycle's record (None before the first cycle with airborne vehicles).
+        self.last_cycle: CycleRecord | None = None
+
+    def manoeuvring(self, t: float) -> np.ndarray:
+        """(N,) bool: vehicles with an avoidance manoeuvre in force at time t or later."""
+        if t >= self._intents_end:
+            return np.zeros(len(self.routes), dtype=bool)
+        return self.intent.active(t)
+
+    def next_manoeuvre_change(self, t: float) -> float:
+        """Time [s] after t of the next start or end of a manoeuvre segment (inf if none):
+        :meth:`manoeuvring` stays the same until then, or until the next cycle."""
+        if t >= self._intents_end:
+            return np.inf
+        it = self.intent
+        used = (it.dh != 0) | (it.dlat != 0) | (it.dv != 0)
+        edges = np.concatenate([it.t0[used], it.t1[used]])
+        later = edges[edges > t + 1e-9]
+        return float(later.min()) if len(later) else np.inf
 
     def references(self, t: float) -> References:
         """References of the current intents at time t."""
@@ -218,12 +288,19 @@ class Autonomy:
         traj, check_from = self._predict(est, idx)
         clock = self._tick("prediction", clock)
         radius = np.ascontiguousarray(r.radius[idx])
-        pairs, _ = trajectory_conflicts(traj, radius, cfg.separation_margin_m)
+        pairs, first = trajectory_conflicts(traj, radius, cfg.separation_margin_m)
         hits = self._terrain(traj, radius, check_from)
         groups = clusters(len(idx), pairs, np.flatnonzero(hits >= 0))
         clock = self._tick("detection", clock)
+        hit_rows = np.flatnonzero(hits >= 0)
+        record = dict(t=est.t, dt=cfg.dt_s, vehicles=idx, conflicts=idx[pairs],
+                      conflict_step=first, terrain=idx[hit_rows], terrain_step=hits[hit_rows])
         if not groups:
+            self.last_cycle = CycleRecord(predicted=traj, replanned=_NO_INDEX,
+                                          replanned_traj=np.zeros((0, *traj.shape[1:])),
+                                          failed=_NO_INDEX, **record)
             return
+        predicted = traj.copy()  # resolution rewrites rows of traj below
 
         def take(a):
             return np.ascontiguousarray(a[idx])
@@ -234,6 +311,9 @@ class Autonomy:
                         self.collider, cfg)
         table = cfg.actions()
         seg = cfg.horizon_s / cfg.segments
+        replanned: list[int] = []
+        failed: list[int] = []
+        events: list[tuple[float, str, tuple[int, ...], str]] = []
         for group in groups:
             res = resolve_cluster(sit, group)
             self.stats.activations += 1
@@ -245,12 +325,44 @@ class Autonomy:
                 g = idx[u]
                 if not choice.ok:
                     self.stats.failed_vehicles.add(int(g))
+                before = (it.t0[g].copy(), it.t1[g].copy(), it.dh[g].copy(), it.dlat[g].copy(),
+                          it.dv[g].copy())
                 it.t0[g] = it.t1[g] = it.dh[g] = it.dlat[g] = it.dv[g] = 0.0
                 for j, a in enumerate(choice.actions):
                     it.t0[g, j] = est.t + j * seg
                     it.t1[g, j] = est.t + (j + 1) * seg
                     it.dh[g, j], it.dlat[g, j], it.dv[g, j] = table[a]
+                after = (it.t0[g], it.t1[g], it.dh[g], it.dlat[g], it.dv[g])
+                if any(not np.array_equal(b, a) for b, a in zip(before, after, strict=True)):
+                    replanned.append(int(g))
                 self._intents_end = max(self._intents_end, float(it.t1[g].max()))
                 traj[u] = choice.traj  # later clusters plan around the new intent
                 self._pred_valid[g] = False  # new intent: predict afresh next cycle
+            events += _cycle_events(est.t, idx, group, res)
+            failed += [int(idx[u]) for u in sorted(res.choices) if not res.choices[u].ok]
         self._tick("resolution", clock)
+        replanned.sort()
+        rows = np.searchsorted(idx, replanned)
+        self.last_cycle = CycleRecord(predicted=predicted, replanned=np.array(replanned, np.int64),
+                                      replanned_traj=traj[rows], failed=np.array(failed, np.int64),
+                                      events=tuple(events), **record)
+
+
+_NO_INDEX = np.zeros(0, dtype=np.int64)
+_NO_INDEX.flags.writeable = False
+
+
+def _cycle_events(t: float, idx: np.ndarray, group: list[int], res) -> list:
+    """Telemetry events of one cluster's resolution: activation, then failure / reorder."""
+    members = tuple(int(idx[u]) for u in group)
+    out = [(t, "activation", members, f"cluster of {len(members)} resolved "
+            f"({sum(bool(c.actions) for c in res.choices.values())} manoeuvring)")]
+    if res.orders_tried > 1:
+        out.append((t, "reorder", members, f"fixed priority order left {res.decoupled_failures} "
+                    f"without a conflict-free sequence; {res.orders_tried} orders tried, "
+                    f"chosen leaves {res.failures}"))
+    if res.failures:
+        bad = tuple(int(idx[u]) for u in sorted(res.choices) if not res.choices[u].ok)
+        out.append((t, "failure", bad, f"{len(bad)} of {len(members)} without a "
+                    "conflict-free sequence"))
+    return out

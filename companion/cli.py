@@ -309,6 +309,11 @@ def _add_companion(sub) -> None:
     comp.add_argument("--terrain", type=Path, default=None)
     comp.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
                       help="forward vehicle traffic to a ground station")
+    comp.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",
+                      help="save a Rerun recording of the flight (estimates, autonomy)")
+    comp.add_argument("--view", action="store_true", help="spawn a Rerun viewer")
+    comp.add_argument("--viewer", default=None, metavar="URL",
+                      help="stream to a running Rerun viewer (rerun+http://HOST:PORT/proxy)")
     comp.add_argument("--timeout", type=float, default=None,
                       help="wall seconds (default: the mission's companion.timeout_s)")
     add_json_flag(comp)
@@ -354,15 +359,26 @@ def _companion(args: argparse.Namespace) -> int:
         mission.resolved_terrain(args.mission)
     terrain = load_terrain(terrain_path, seed=mission.seed)
     check_against_terrain(mission, terrain, str(args.mission))
-    plans = plan_mission(RoutePlanner(terrain), mission, classes)
+    planner = RoutePlanner(terrain)
+    plans = plan_mission(planner, mission, classes)
     failed = [v.id for v, p in zip(mission.vehicles, plans, strict=True) if p.failed]
     if failed:
         raise UserError(f"{args.mission}: no flyable route for {', '.join(failed)}")
     routes = routes_from_mission(mission_arrays(mission, classes), plans)
+    view = None
+    if args.record is not None or args.view or args.viewer is not None:
+        from companion.telemetry.rerun_view import FleetView
+        from companion.telemetry.static import log_scene
+
+        view = FleetView.open(routes.ids, record=args.record, spawn=args.view,
+                              connect=args.viewer)
+        log_scene(view, routes, terrain, planner,
+                  [(v.altitude_m, v.exclusion_radius_m) for v in mission.vehicles])
     runtime = CompanionRuntime(routes, args.connect, GeoFrame.from_frame(terrain.mesh.frame),
                                terrain.collider, mission.avoidance.config(), gcs,
                                mission.sysids,
-                               [classes[v.vehicle_class].vtol for v in mission.vehicles])
+                               [classes[v.vehicle_class].vtol for v in mission.vehicles],
+                               view)
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
     if not (timeout > 0 and math.isfinite(timeout)):
         raise UserError(f"--timeout: must be a positive number of seconds, got {timeout}")

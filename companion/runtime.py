@@ -24,6 +24,7 @@ import numpy as np
 from companion import arrival, guidance, model
 from companion.autonomy import Autonomy, FleetEstimate
 from companion.avoidance.config import AvoidanceConfig
+from companion.avoidance.prediction import predict
 from companion.estimation import FleetEstimator
 from companion.mavlink import codec
 from companion.mavlink.geo import deg_to_e7
@@ -39,8 +40,9 @@ PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TA
                     "TECS_TIME_CONST": model.TAU_V, "AIRSPEED_MIN": model.V_MIN,
                     "AIRSPEED_MAX": model.V_MAX}
 PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE")
-LOOKAHEAD_S = 3.0  # carrot lead time [s] ...
-LOOKAHEAD_MIN_M = 25.0  # ... and minimum distance [m]
+LOOKAHEAD_S = 2.0  # guided target lead time [s] ...
+LOOKAHEAD_MIN_M = 20.0  # ... and minimum distance [m]
+AHEAD_DT_S = 0.1  # step of the look-ahead prediction [s]
 PARAM_WAIT_S = 10.0  # wall time to wait for the parameters before taking off anyway
 
 
@@ -103,7 +105,8 @@ class CompanionRuntime:
 
     def __init__(self, routes: Routes, urls: list[str], geo: codec.GeoFrame, collider=None,
                  avoidance: AvoidanceConfig | None = None, gcs: tuple[str, int] | None = None,
-                 sysids: list[int] | None = None, vtol: list[bool] | None = None) -> None:
+                 sysids: list[int] | None = None, vtol: list[bool] | None = None,
+                 view=None) -> None:
         n = len(routes)
         links = [open_link(u) for u in urls]
         sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
@@ -129,6 +132,11 @@ class CompanionRuntime:
             self.gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.gcs_addr = gcs
         self.events: list[dict] = []
+        # optional fleet view (companion.telemetry.rerun_view.FleetView): the estimates,
+        # the autonomy's cycles and the events, on vehicle time
+        self.view = view
+        self._viewed_cycle = None
+        self._viewed_events = 0
 
     # -- wire ----------------------------------------------------------------------------------
 
@@ -271,6 +279,8 @@ class CompanionRuntime:
                 c.mode_asked = self.t
             airborne[i] = c.phase == "enroute" and not stale
         refs = self.autonomy.step(FleetEstimate(self.t, state, self.legs, airborne))
+        if self.view is not None:
+            self._log_view(state)
         idx = np.flatnonzero(airborne)
         if not len(idx):
             return
@@ -280,6 +290,7 @@ class CompanionRuntime:
             self.legs[idx], refs.altitude[idx], refs.speed[idx], refs.lateral_offset[idx],
             self.gains[idx], self.params[idx], np.full(len(idx), ARRIVE_M))
         self.legs[idx] = new_leg
+        ahead = self._ahead(state, idx, refs)
         for k, i in enumerate(idx):
             c = self.crafts[i]
             if done[k]:
@@ -287,10 +298,13 @@ class CompanionRuntime:
                 self.events.append({"t": self.t, "sysid": c.sysid, "event": "arrived"})
                 self._leave_airspace(i, state[i])
                 continue
-            target = np.r_[carrot(r.waypoints[i, new_leg[k], :2],
-                                  r.waypoints[i, new_leg[k] + 1, :2], state[i, :2],
-                                  refs.lateral_offset[i], lookahead(refs.speed[i])),
-                           refs.altitude[i]]
+            if np.isfinite(ahead[k, 0]):
+                target = np.r_[ahead[k, :2], refs.altitude[i]]
+            else:  # predicted to arrive within the look-ahead: chase the route's end
+                target = np.r_[carrot(r.waypoints[i, new_leg[k], :2],
+                                      r.waypoints[i, new_leg[k] + 1, :2], state[i, :2],
+                                      refs.lateral_offset[i], lookahead(refs.speed[i])),
+                               refs.altitude[i]]
             if c.target is None or np.linalg.norm(target - c.target) > 0.5 or \
                     self.t - c.sent_at >= RESEND_S:
                 self._goto(c, target)
@@ -304,6 +318,57 @@ class CompanionRuntime:
     def _vtol(self, i: int) -> bool:
         q = self.crafts[i].params.get("Q_ENABLE")
         return self.vtol_class[i] if q is None else q >= 1
+
+    def _log_view(self, state: np.ndarray) -> None:
+        from companion.telemetry import scene
+
+        view, a = self.view, self.autonomy
+        if a.last_cycle is not None and a.last_cycle is not self._viewed_cycle:
+            self._viewed_cycle = a.last_cycle
+            view.log_autonomy_cycle(a.last_cycle)
+        for e in self.events[self._viewed_events:]:
+            i = self.index.get(e["sysid"])
+            view.log_event(e["t"], e["event"].split(":")[0].replace(" ", "_"),
+                           f"sysid {e['sysid']}: {e['event']}", () if i is None else (i,))
+        self._viewed_events = len(self.events)
+        if not view.due(self.t):
+            return
+        phase = np.array([c.phase for c in self.crafts])
+        lost = np.array([c.lost for c in self.crafts])
+        status = scene.fleet_status(
+            len(self.crafts), waiting=np.isin(phase, ("connecting", "ready")),
+            resolving=a.manoeuvring(self.t), failsafe=lost, collided=phase == "failed",
+            arrived=phase == "arrived")
+        view.log_fleet(self.t, state[:, :3], state[:, model.PSI], status, self.routes.radius)
+        if view.stats_due(self.t):
+            view.log_stats(self.t, {
+                "active_uavs": int(np.isin(phase, ("climbing", "enroute")).sum()),
+                "predicted_conflicts": len(a.last_cycle.conflicts) if a.last_cycle else 0,
+                "activations": a.stats.activations, "resolution_failures": a.stats.failures,
+                "links_lost": int(lost.sum())})
+
+    def _ahead(self, state: np.ndarray, idx: np.ndarray, refs) -> np.ndarray:
+        """(len(idx), 3) where the autonomy's own model puts each vehicle one look-ahead from
+        now, flying its route and current intent (NaN if it arrives before).
+
+        The guided target is that point: the autopilot flying straight at a point that runs
+        ahead on the predicted path follows the path the autonomy checked (corners included),
+        not a chord of it."""
+        r, a, it = self.routes, self.autonomy, self.autonomy.intent
+        look = np.array([lookahead(v) for v in refs.speed[idx]]) / np.maximum(
+            refs.speed[idx], 1.0)  # [s]
+        steps = int(np.ceil(look.max() / AHEAD_DT_S))
+
+        def take(x):
+            return np.ascontiguousarray(x[idx])
+
+        traj, _, _ = predict(take(state), take(r.waypoints), take(r.n_waypoints),
+                             take(self.legs), take(r.altitude), take(r.cruise_speed),
+                             take(self.gains), take(self.params), take(a.accept), take(it.t0),
+                             take(it.t1), take(it.dh), take(it.dlat), take(it.dv), self.t,
+                             AHEAD_DT_S, steps)
+        k = np.minimum(np.ceil(look / AHEAD_DT_S).astype(np.int64), steps)
+        return traj[np.arange(len(idx)), k]
 
     def _resend_exit(self, c: Craft) -> None:
         if c.exit_command[0] == "qland":
@@ -397,6 +462,8 @@ class CompanionRuntime:
                     break
         finally:
             self.shutdown()
+            if self.view is not None:
+                self.view.close()
         s = self.autonomy.stats
         return {"uavs": len(self.crafts), "cpu_s": round(time.process_time(), 2),
                 "arrived": sum(c.phase == "arrived" for c in self.crafts),

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +26,9 @@ def sim_benchmark(
     sim_seconds: float = 300.0,
     seed: int = 0,
     avoidance: bool = True,
+    record: str | os.PathLike | bool = False,
+    repeats: int = 3,
+    record_every_s: float = 0.0,
 ) -> dict:
     """Time the fleet simulation over a terrain.
 
@@ -32,6 +37,11 @@ def sim_benchmark(
     avoidance counters and the share of time spent in prediction, detection and resolution.
     Without: the pure-flight figure: straight routes at 50-160 m; vehicles keep flying through
     terrain contacts (``stop_on_collision=False``) so the load stays at ``uavs``.
+
+    With ``record`` (True: temporary files, or a ``.rrd`` path to keep) the same simulation is
+    also flown, alternately, without and while recording a Rerun view every step
+    (:mod:`companion.telemetry.rerun_view`): ``record_overhead`` = fastest recorded / fastest
+    unrecorded wall time of the simulation loop (see :func:`_record_overhead`).
     """
     if not (np.isfinite(sim_seconds) and sim_seconds > 0):
         raise UserError(f"sim_seconds: must be > 0, got {sim_seconds}")
@@ -52,7 +62,72 @@ def sim_benchmark(
     out.update(result.summary())
     out["dt"] = config.dt
     out["threads"] = 1
+    if record is not False:
+        out.update(_record_overhead(routes, terrain, config, result, record, avoidance,
+                                    repeats=repeats, every_s=record_every_s))
     return out
+
+
+def _record_overhead(routes: Routes, terrain: Terrain, config: SimConfig, base, record,
+                     profile: bool, repeats: int = 3, every_s: float = 0.0) -> dict:
+    """Fly ``config`` ``repeats`` times without and with a recording, alternating, and compare
+    the fastest of each (the machine may be shared: the minimum is the least disturbed).
+    ``every_s``: the view's tick period (0 = every step).
+
+    Also compared: process CPU time (the main thread plus rerun's encoder and writer
+    threads) and the main thread's own CPU time. The static scene (terrain mesh, routes) and
+    closing the file are timed apart.
+    """
+    from companion.telemetry.rerun_view import FleetView, check_record_path
+    from companion.telemetry.static import log_scene
+
+    keep = check_record_path(record) if record is not True else None
+    plain: list[tuple[float, float, float]] = []
+    recorded: list[tuple[float, float, float]] = []
+    static_s = close_s = 0.0
+    size = 0
+    same = True
+    with tempfile.TemporaryDirectory(prefix="skylane-bench-") as tmp:
+        for k in range(repeats):
+            plain.append(_timed(lambda: simulate(routes, terrain, config, profile=profile))[1])
+            path = keep if keep is not None and k == repeats - 1 else Path(tmp) / f"{k}.rrd"
+            t0 = time.perf_counter()
+            view = FleetView.open(routes.ids, record=path, every_s=every_s)
+            try:
+                log_scene(view, routes, terrain)
+                t1 = time.perf_counter()
+                result, times = _timed(lambda v=view: simulate(routes, terrain, config,
+                                                                profile=profile, view=v))
+                t2 = time.perf_counter()
+            except BaseException:
+                view.abort()
+                raise
+            view.close()
+            static_s, close_s = max(static_s, t1 - t0), max(close_s, time.perf_counter() - t2)
+            recorded.append(times)
+            size = path.stat().st_size
+            same &= bool((result.arrived == base.arrived).all()
+                         and result.avoidance.activations == base.avoidance.activations
+                         and len(result.uav_conflicts) == len(base.uav_conflicts))
+    p, r = np.array(plain), np.array(recorded)
+    best_p, best_r = p.min(axis=0), r.min(axis=0)
+    return {"record_overhead": round(float(best_r[0] / best_p[0]), 4),
+            "record_overhead_median": round(float(np.median(r[:, 0] / p[:, 0])), 4),
+            "record_overhead_cpu": round(float(best_r[1] / best_p[1]), 4),
+            "record_overhead_main_thread": round(float(best_r[2] / best_p[2]), 4),
+            "recorded_wall_s": np.round(r[:, 0], 4).tolist(),
+            "unrecorded_wall_s": np.round(p[:, 0], 4).tolist(),
+            "record_static_s": round(static_s, 4), "record_close_s": round(close_s, 4),
+            "record_every_s": every_s, "record_bytes": size,
+            "record_path": None if keep is None else str(keep),
+            "record_same_flight": same}
+
+
+def _timed(run):
+    """(result, (wall [s] of the simulation loop, process CPU [s], main-thread CPU [s]))."""
+    c0, m0 = time.process_time(), time.thread_time()
+    result = run()
+    return result, (result.wall_s, time.process_time() - c0, time.thread_time() - m0)
 
 
 def planned_routes(terrain: Terrain, n: int, rng: np.random.Generator,

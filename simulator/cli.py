@@ -57,6 +57,9 @@ def register(groups: dict) -> None:
                             "record_overhead (the recording is kept only if OUT.rrd is given)")
     bench.add_argument("--repeats", type=positive_int, default=3,
                        help="with --record: runs with and without recording, alternated")
+    bench.add_argument("--record-every", type=float, default=0.0, metavar="S",
+                       help="with --record: log the fleet every S simulated seconds "
+                            "(default 0: every step)")
     add_json_flag(bench)
     bench.set_defaults(handler=_bench_sim)
     _register_campaign(groups)
@@ -101,6 +104,8 @@ def _register_simulator(groups: dict) -> None:
     run.add_argument("--terrain", type=Path, default=None)
     run.add_argument("--speedup", type=float, default=4.0)
     run.add_argument("--log-dir", type=Path, default=None)
+    run.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",
+                     help="Rerun recording of the companion's view of the flight")
     link = run.add_argument_group("degraded companion-vehicle links (a loopback proxy)")
     link.add_argument("--link-loss", type=float, default=0.0, help="frame loss probability")
     link.add_argument("--link-latency", type=float, default=0.0, help="one-way delay [s]")
@@ -152,11 +157,14 @@ def _sitl(args: argparse.Namespace) -> int:
 
     if not (0 < args.speedup <= 50):
         raise UserError(f"--speedup: must be in (0, 50], got {args.speedup}")
+    if args.record is not None and (args.record.suffix != ".rrd" or
+                                    not args.record.resolve().parent.is_dir()):
+        raise UserError(f"--record: {args.record}: expected a .rrd file in an existing folder")
     impair = Impairment(args.link_loss, args.link_latency, args.link_jitter,
                         args.link_duplicate, args.link_reorder, args.link_seed)
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
                  speedup=args.speedup, log_dir=args.log_dir,
-                 impair=impair if impair.active else None)
+                 impair=impair if impair.active else None, record=args.record)
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "
         f"{r['resolution_failures']} failures; ground truth {r['terrain_collisions']} terrain "
@@ -262,7 +270,7 @@ def _sim(args: argparse.Namespace) -> int:
         if args.record is not None:  # checked before the (long) planning
             check_record_path(args.record)
         if args.connect is not None:
-            check_connect_url(args.connect)
+            check_connect_url(args.connect, reachable=True)
         view = functools.partial(FleetView.open, record=args.record, spawn=args.view,
                                  connect=args.connect)
     run = run_mission_file(args.mission, terrain_override=args.terrain, dt=args.dt,
@@ -341,7 +349,7 @@ def _bench_sim(args: argparse.Namespace) -> int:
         check_record_path(args.record)  # before the (long) planning
     result = sim_benchmark(args.terrain, uavs=args.uavs, sim_seconds=args.sim_seconds,
                            seed=args.seed, avoidance=not args.no_avoidance, record=args.record,
-                           repeats=args.repeats)
+                           repeats=args.repeats, record_every_s=args.record_every)
     lines = [f"{result['uavs']} UAVs x {result['sim_s']} s on {result['terrain']}: "
              f"{result['realtime_factor']}x real time, {result['uav_steps_per_s']:,} UAV-steps/s"]
     if "record_overhead" in result:

@@ -22,6 +22,7 @@ from companion.avoidance.conflicts import overlap_pairs
 from companion.errors import UserError
 from companion.routes import Routes, straight_routes
 from companion.terrain.terrain import Terrain
+from simulator.fleet_view import SimView
 from simulator.truth import Disturbances, TruthConfig
 
 __all__ = ["Routes", "SimConfig", "SimResult", "overlap_pairs", "simulate", "straight_routes"]
@@ -70,7 +71,8 @@ class SimResult:
     """Outcome of :func:`simulate` (times in simulated seconds).
 
     ``terrain_collisions`` and ``uav_conflicts`` (ground-truth losses of separation) are event
-    lists (dicts with t, ids, position / distance).
+    lists (dicts with t, ids, position / distance); ``avoidance_events`` the autonomy's
+    activations, failures and reorders (dicts with t, kind, ids, text).
     """
 
     ids: tuple[str, ...]
@@ -85,6 +87,7 @@ class SimResult:
     avoidance: AvoidanceStats
     avoidance_enabled: bool
     track: np.ndarray | None = None  # (steps + 1, N, 3) true positions [m] if recorded
+    avoidance_events: list[dict] = field(default_factory=list)
 
     def summary(self) -> dict:
         """JSON-ready summary (the ``skylane sim --json`` object)."""
@@ -114,11 +117,15 @@ class SimResult:
 
 
 def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
-             profile: bool = False) -> SimResult:
+             profile: bool = False, view=None) -> SimResult:
     """Fly every route to its end (or until ``t_max``), recording ground-truth events.
 
     With ``profile`` the autonomy is given a clock to time its phases (simulated behaviour is
-    unchanged: the autonomy never uses the clock to decide anything).
+    unchanged: the autonomy never uses the clock to decide anything). With ``view`` (a
+    :class:`companion.telemetry.rerun_view.FleetView` for ``routes.ids``) every step's truth,
+    each autonomy cycle and every event are logged on the simulation clock, at the view's own
+    rate (``every_s``; default every step); the view is flushed, not closed, at the end.
+    Flying is the same with or without a view.
     """
     n = len(routes)
     rng = np.random.default_rng(config.seed)
@@ -146,6 +153,11 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
     t = 0.0
     wind_now = dist.wind(0.0)  # (N, 3) wind over the coming step [m/s]
     track = [state[:, :3].copy()] if config.record_track else None
+    avoidance_events: list[dict] = []
+    cycle = None  # the last autonomy cycle seen
+    hook = SimView(view, routes, autonomy) if view is not None else None
+    if hook is not None:
+        hook.step(t, state, arrived, crashed, collisions, conflicts)
     wall0 = time.perf_counter()
     while t < t_max - 1e-9:
         active = (routes.departure <= t + 1e-9) & ~arrived & ~crashed
@@ -160,6 +172,13 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
         observed = state.copy()
         observed[sel, :3] = dist.observe(observed[sel, :3])
         refs = autonomy.step(FleetEstimate(t, observed, leg, active))
+        if autonomy.last_cycle is not cycle:
+            cycle = autonomy.last_cycle
+            avoidance_events += [{"t": round(te, 4), "kind": kind,
+                                  "ids": [routes.ids[i] for i in who], "text": text}
+                                 for te, kind, who, text in cycle.events]
+            if hook is not None:
+                hook.cycle(cycle)
         ground_vel = dist.observe_velocity(model.velocity(state[sel]) + wind_now[sel])
         cmd, new_leg, done, _ = guidance.follow_routes(
             observed[sel], ground_vel, routes.waypoints[sel], routes.n_waypoints[sel],
@@ -192,9 +211,13 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
         just = idx[done]
         arrived[just] = True
         arrival_time[just] = t
+        if hook is not None:
+            hook.step(t, state, arrived, crashed, collisions, conflicts)
+    if hook is not None:
+        hook.finish()
     return SimResult(routes.ids, t, steps, time.perf_counter() - wall0, arrived, arrival_time,
                      state, collisions, conflicts, autonomy.stats, config.avoidance.enabled,
-                     np.array(track) if track is not None else None)
+                     np.array(track) if track is not None else None, avoidance_events)
 
 
 def _record_conflicts(state, routes: Routes, idx, t, in_conflict: set, events) -> None:

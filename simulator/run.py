@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from companion.mission import check_against_terrain, load_mission, mission_arrays
 from companion.planner.planner import PlannerConfig, PlanResult, RoutePlanner, plan_mission
 from companion.routes import routes_from_mission
+from companion.telemetry.static import log_scene
 from companion.terrain.terrain import load_terrain
 from companion.vehicles import load_vehicle_classes
 from simulator.fleet import SimConfig, SimResult, simulate
@@ -21,6 +24,7 @@ class MissionRun:
 
     plans: list[PlanResult]
     flight: SimResult | None
+    recording: Path | None = None  # the .rrd written, if a view recorded one
 
     def summary(self) -> dict:
         """JSON-ready summary: the flight's figures plus planning counts."""
@@ -42,10 +46,15 @@ def run_mission_file(
     t_max: float | None = None,
     planner: PlannerConfig | None = None,
     avoidance: bool = True,
+    view: Callable[[Sequence[str]], object] | None = None,
 ) -> MissionRun:
     """Load, check, plan (vehicles with a goal) and fly a mission file's vehicles.
 
     ``avoidance=False`` flies without collision avoidance whatever the mission says.
+    ``view``: a factory of a :class:`companion.telemetry.rerun_view.FleetView` for the flown
+    vehicles' ids (e.g. ``functools.partial(FleetView.open, record="out.rrd")``); the scene
+    (terrain, obstacle maps and roadmaps at the mission altitudes, routes) and the flight are
+    logged, and the view is closed at the end (a recording appears only when all went well).
 
     Raises
     ------
@@ -63,7 +72,17 @@ def run_mission_file(
     if not avoidance:
         avoid = dataclasses.replace(avoid, enabled=False)
     config = SimConfig(dt=dt, t_max=t_max, seed=mission.seed, avoidance=avoid)
-    plans = plan_mission(RoutePlanner(terrain, planner or PlannerConfig()), mission, classes)
+    route_planner = RoutePlanner(terrain, planner or PlannerConfig())
+    plans = plan_mission(route_planner, mission, classes)
     routes = routes_from_mission(mission_arrays(mission, classes), plans)
-    flight = simulate(routes, terrain, config) if len(routes) else None
-    return MissionRun(plans, flight)
+    if view is None:
+        return MissionRun(plans, simulate(routes, terrain, config) if len(routes) else None)
+    fleet_view = view(routes.ids)
+    try:
+        log_scene(fleet_view, routes, terrain, route_planner,
+                  [(v.altitude_m, v.exclusion_radius_m) for v in mission.vehicles])
+        flight = simulate(routes, terrain, config, view=fleet_view) if len(routes) else None
+    except BaseException:
+        fleet_view.abort()
+        raise
+    return MissionRun(plans, flight, fleet_view.close())

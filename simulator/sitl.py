@@ -46,10 +46,11 @@ def _cpu_s(proc: subprocess.Popen) -> float:
 
 def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup: float = 4.0,
              log_dir: str | os.PathLike | None = None, timeout_s: float = 1800.0,
-             impair=None) -> dict:
+             impair=None, record: str | os.PathLike | None = None) -> dict:
     """Start the simulator and the companion, fly ``mission``, stop both, summarise.
 
-    ``impair`` (:class:`simulator.netem.Impairment`) puts a degraded-link proxy between them.
+    ``impair`` (:class:`simulator.netem.Impairment`) puts a degraded-link proxy between them;
+    ``record`` has the companion save a Rerun recording (its estimates and decisions).
     """
     from companion.mission import load_mission
 
@@ -87,6 +88,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
                               speedup).start()
             ports = [front + 10 * i for i in range(n)]
         urls = [a for i in range(n) for a in ("--connect", f"tcp:127.0.0.1:{ports[i]}")]
+        if record is not None:
+            extra = [*extra, "--record", str(record)]
         comp = subprocess.Popen([*cli, "companion", str(mission), *urls, *extra, "--json",
                                  "--timeout", str(timeout_s)], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)

@@ -29,12 +29,23 @@ def max_relative_alt(tlog) -> float:
 
 
 def test_sitl_head_on_matches_the_in_process_decision(tmp_path):
-    proc = subprocess.run([*CLI, "sitl", str(HEAD_ON), "--log-dir", str(tmp_path), "--json"],
-                          capture_output=True, text=True, timeout=600)
+    rrd = tmp_path / "head-on.rrd"
+    proc = subprocess.run([*CLI, "sitl", str(HEAD_ON), "--log-dir", str(tmp_path), "--json",
+                           "--record", str(rrd)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     assert r["arrived"] == 2 and r["terrain_collisions"] == 0
     assert r["losses_of_separation"] == 0 and r["activations"] >= 1
+    # the companion's Rerun recording: its estimates, its activations, on vehicle time
+    from tests.test_rerun import read_rrd
+
+    rec = read_rrd(rrd)
+    acts = rec["/events/activation"]["TextLog:text"]
+    assert len(acts.times) == r["activations"] and acts.values[0][0].startswith(
+        "activation: uav1, uav2")
+    uavs = rec["/world/uavs"]["Points3D:positions"]
+    assert len(uavs.times) > 100 and uavs.times[-1] <= r["vehicle_time_s"] + 1.0
+    assert "/world/terrain" in rec and "/world/planner/60m/roadmap" in rec
     # same autonomy as in-process: uav1 (priority) keeps 60 m, uav2 climbs over it
     inproc = subprocess.run([*CLI, "sim", str(HEAD_ON), "--json"], capture_output=True,
                             text=True, timeout=300)
@@ -74,6 +85,7 @@ def test_companion_killed_then_restarted_completes_the_mission(tmp_path):
         else:
             raise AssertionError("vehicle never went GUIDED")
         comp.send_signal(signal.SIGKILL)
+        killed = time.time()
         comp.wait(timeout=10)
         text = None
         deadline = time.time() + 30
@@ -82,6 +94,8 @@ def test_companion_killed_then_restarted_completes_the_mission(tmp_path):
             if m is not None and "failsafe" in m.text.lower():
                 text = m.text
         assert text is not None, "no failsafe after the companion died"
+        # FS_GCS_TIMEOUT is 3 vehicle seconds; at 4x that is 0.75 s of wall time
+        assert time.time() - killed < 3.0
         again = subprocess.run([*CLI, "companion", str(HEAD_ON), *urls, "--json"],
                                capture_output=True, text=True, timeout=300)
         assert again.returncode == 0, again.stderr
@@ -136,3 +150,27 @@ def test_sitl_rush_hour_over_degraded_links(tmp_path):
     assert r["arrived"] == 20 and r["vehicles_lost"] == 0
     assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0
     assert r["activations"] >= 1
+
+
+def test_simulator_killed_mid_flight_companion_reports_lost_links(tmp_path):
+    base = free_base_port(2)
+    sim = subprocess.Popen([*CLI, "simulator", "--mission", str(HEAD_ON), "--base-port",
+                            str(base), "--speedup", "4", "--log-dir", str(tmp_path)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    urls = ["--connect", f"tcp:127.0.0.1:{base}", "--connect", f"tcp:127.0.0.1:{base + 10}"]
+    try:
+        time.sleep(3)
+        comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json",
+                                 "--timeout", "25"], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        time.sleep(10)  # airborne by now (departures at 0 s, 4x)
+        sim.send_signal(signal.SIGKILL)
+        sim.wait(timeout=10)
+        out, err = comp.communicate(timeout=60)
+        assert comp.returncode == 1, err  # not all arrived: exit 1, no traceback
+        assert "Traceback" not in err
+        r = json.loads(out.strip().splitlines()[-1])
+        assert r["links_lost"] == 2 and r["arrived"] < 2
+    finally:
+        if sim.poll() is None:
+            sim.kill()

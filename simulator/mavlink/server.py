@@ -29,6 +29,12 @@ from simulator.mavlink.params import default_params
 
 PHYSICS_DT_S = 0.05
 TICK_S = 0.1
+#: Simulated time may lag the (sped-up) wall clock by this much before it is slowed down [s].
+MAX_LAG_S = 0.25
+MAX_STEPS_PER_LOOP = 4  # physics steps between two rounds of I/O
+#: Bytes read from one TCP client per loop turn: a client flooding requests (each a burst of
+#: replies) must not hold up the other links' telemetry and replies for long
+READ_CHUNK = 8192
 
 
 def _msg_id(name: str) -> int:
@@ -147,6 +153,12 @@ class SimulatorServer:
         self.air = Airframe(homes, np.array([s.heading for s in specs]), params,
                             np.array([s.radius for s in specs]),
                             terrain.collider if terrain is not None else None)
+        # load (or compile) the numba physics now: lazily, at the first take-off, it stalled
+        # every endpoint of the process for one to three seconds
+        warm = Airframe(homes[:1] + [0.0, 0.0, 1000.0], np.zeros(1), params[:1], np.ones(1),
+                        self.air.collider)
+        warm.launch(0)
+        warm.step(PHYSICS_DT_S)
         self.pilots = []
         for i, s in enumerate(specs):
             cls = classes[s.vehicle_class]
@@ -161,6 +173,7 @@ class SimulatorServer:
         self.links: list[Link] = []
         self.queue: list[tuple[float, int, int, int]] = []  # (due, link id, msg id, generation)
         self.t = 0.0
+        self.time_slipped = 0.0  # simulated seconds given up to CPU starvation
         self.messages_sent = 0
         self.overlaps: set[tuple[int, int]] = set()
         self.tlogs = []
@@ -301,7 +314,7 @@ class SimulatorServer:
             if link.kind == "udp":
                 data, _ = link.sock.recvfrom(65535)
             else:
-                data = link.sock.recv(65536)
+                data = link.sock.recv(READ_CHUNK)
         except (BlockingIOError, InterruptedError):
             return
         except OSError:
@@ -374,7 +387,7 @@ class SimulatorServer:
 
     def run(self, duration: float | None = None) -> dict:
         """Serve until ``duration`` simulated seconds (forever if None); returns statistics."""
-        wall0 = time.monotonic()
+        wall0 = wall_start = time.monotonic()
         cpu0 = time.process_time()
         next_physics = PHYSICS_DT_S
         next_tick = 0.0
@@ -383,9 +396,18 @@ class SimulatorServer:
         try:
             while duration is None or self.t < duration:
                 sim_now = (time.monotonic() - wall0) * speed
-                while next_physics <= sim_now:
+                if sim_now - next_physics > MAX_LAG_S:
+                    # CPU-starved: slow simulated time down (as SITL does under load) rather
+                    # than run seconds of flight in one burst with no telemetry or commands
+                    slip = sim_now - next_physics - MAX_LAG_S
+                    wall0 += slip / speed
+                    sim_now -= slip
+                    self.time_slipped += slip
+                steps = 0
+                while next_physics <= sim_now and steps < MAX_STEPS_PER_LOOP:
                     self._physics()
                     next_physics += PHYSICS_DT_S
+                    steps += 1
                 if self.t >= next_tick:
                     next_tick = self.t + TICK_S
                     for i, p in enumerate(self.pilots):
@@ -410,8 +432,9 @@ class SimulatorServer:
                         self._read(arg)
         except KeyboardInterrupt:
             pass
-        wall = time.monotonic() - wall0
+        wall = time.monotonic() - wall_start
         return {"vehicles": len(self.pilots), "sim_s": round(self.t, 3),
+                "time_slipped_s": round(self.time_slipped, 3),
                 "wall_s": round(wall, 3),
                 "realtime_factor": round(self.t / wall / speed, 3) if wall > 0 else 0.0,
                 "cpu_percent": round(100 * (time.process_time() - cpu0) / wall, 1)
