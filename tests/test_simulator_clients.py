@@ -56,7 +56,11 @@ def test_mavproxy_connects_downloads_parameters_and_changes_mode(one_vehicle):
         except subprocess.TimeoutExpired:
             proc.kill()
     assert "Detected vehicle 1:1" in text
-    assert "Received 26 parameters" in text
+    from companion.vehicles import load_vehicle_classes
+    from simulator.mavlink.params import default_params
+
+    count = len(default_params(1, load_vehicle_classes()["fixed-wing-small"], 12.0))
+    assert f"Received {count} parameters" in text
     assert "DO_SET_MODE: ACCEPTED" in text and "GUIDED>" in text
     m = connect(base)  # and the vehicle itself says GUIDED
     assert wait(m, "HEARTBEAT", lambda h: h.custom_mode == 15, 10) is not None

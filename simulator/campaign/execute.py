@@ -3,20 +3,52 @@
 Workers only compute; the coordinating process is the single writer of the SQLite file, saving
 each simulation as it finishes. Results are independent of worker count and backend because
 every simulation derives its randomness from its own seed.
+
+Process faults:
+
+* the coordinator is killed (any signal, any moment, even mid-commit): the database holds
+  exactly the simulations committed so far and ``--resume`` runs the rest; pool workers notice
+  their coordinator is gone and exit (no orphans); a Dask scheduler drops the dead client's work.
+* a local worker process dies (OOM killer, SIGKILL): the pool is rebuilt and the unfinished
+  simulations resubmitted; those that were in flight are rerun one at a time at the end, so a
+  simulation that kills its worker every time is found and given up after
+  :data:`MAX_TASK_DEATHS` tries while all the others are run and saved; the campaign then ends
+  with a :class:`UserError` naming it (``--resume`` retries it). Pools that die
+  :data:`MAX_BARREN_BREAKS` times in a row before any simulation finishes stop the campaign
+  (same error, how much is saved, ``--resume``).
+* a Dask worker dies: the scheduler reruns its tasks elsewhere; a task that killed
+  ``distributed.scheduler.allowed-failures`` workers is given up, the others are still run and
+  saved, then the campaign ends with a :class:`UserError` naming it (``--resume`` retries it).
+* the Dask scheduler goes away: the campaign stops with a :class:`UserError` (``--resume``).
+* Ctrl-C: the coordinator stops its workers at once; everything saved stays saved.
 """
 
 from __future__ import annotations
 
+import logging
 import os
+import signal
 import sys
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections import Counter
+from concurrent.futures import CancelledError, ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from companion.errors import UserError
 from simulator.campaign import store
 from simulator.campaign.runner import run_simulation
 from simulator.campaign.spec import CampaignConfig, SimTask
+
+log = logging.getLogger("skylane.campaign")
+
+MAX_TASK_DEATHS = 3  # a simulation whose worker died this often, running alone, is given up
+MAX_BARREN_BREAKS = 10  # worker deaths in a row with no simulation finished: stop the campaign
+
+
+class WorkersFailed(Exception):
+    """Workers died too often to go on (raised by the result stream, becomes a UserError)."""
 
 
 def tasks(config: CampaignConfig, terrain: str | None) -> list[SimTask]:
@@ -44,60 +76,233 @@ def run_campaign(config: CampaignConfig, db: str | os.PathLike, *, terrain: str 
     Raises
     ------
     UserError
-        Bad configuration or database, a database with results but no ``resume``, or an
-        unreachable Dask scheduler. Nothing is written before these checks pass.
+        Bad configuration or database, a database with results but no ``resume``, another
+        coordinator running on ``db``, or an unreachable Dask scheduler: nothing is written
+        before these checks pass. Also, after saving every simulation it could: workers that
+        kept dying (see the module docstring); ``resume`` then continues the campaign.
     """
     if workers < 1:
         raise UserError(f"--workers: must be >= 1, got {workers}")
     terrain = None if terrain is None else str(Path(terrain))
     check_bands(config, terrain)
     client = _dask_client(dask_address) if dask_address else None
-    con = store.open_store(db, config, allow_mixed)
     try:
-        done = store.finished(con)
-        if done and not resume:
-            raise UserError(f"{db}: already holds {len(done)} simulations; pass --resume to "
-                            "continue the campaign (or use another --db)")
-        todo = [t for t in tasks(config, terrain) if t.sim_id not in done]
-        t0 = time.perf_counter()
-        records = []
-        bar = _Progress(len(todo), enabled=progress)
-        for rec in _results(todo, workers, client):
-            store.save(con, config, rec)
-            records.append(rec)
-            bar.advance()
-        bar.close()
-        wall = time.perf_counter() - t0
-        uav_s = sum(r.uavs_flown * r.sim_s for r in records)
-        return {"bands": store.band_metrics(con), "simulations_run": len(records),
-                "simulations_skipped": len(done), "wall_s": round(wall, 3),
-                "sims_per_s": round(len(records) / wall, 4) if wall > 0 else 0.0,
-                "uav_s_per_wall_s": round(uav_s / wall, 1) if wall > 0 else 0.0,
-                "workers": workers if client is None else f"dask:{dask_address}",
-                "campaign": config.key()}
+        with store.CampaignLock(db):
+            con = store.open_store(db, config, allow_mixed, check=resume)
+            try:
+                return _run(config, db, con, terrain, workers, client, dask_address, resume,
+                            progress)
+            finally:
+                con.close()
     finally:
-        con.close()
         if client is not None:
             client.close()
 
 
-def _results(todo: list[SimTask], workers: int, client):
+def _run(config, db, con, terrain, workers, client, dask_address, resume, progress) -> dict:
+    done = store.finished(con)
+    if done and not resume:
+        raise UserError(f"{db}: already holds {len(done)} simulations; pass --resume to "
+                        "continue the campaign (or use another --db)")
+    todo = [t for t in tasks(config, terrain) if t.sim_id not in done]
+    t0 = time.perf_counter()
+    records = []
+    given_up: list[str] = []
+    bar = _Progress(len(todo), enabled=progress)
+    try:
+        for rec in _results(todo, workers, client, given_up):
+            store.save(con, config, rec)
+            records.append(rec)
+            bar.advance()
+    except WorkersFailed as exc:
+        raise UserError(f"{exc}; {len(done) + len(records)} of {len(done) + len(todo)} "
+                        f"simulations are saved in {db}: run again with --resume to finish"
+                        ) from None
+    finally:
+        bar.close()
+    if given_up:
+        n = len(given_up)
+        who = f"{n} simulations killed their" if n > 1 else "1 simulation killed its"
+        raise UserError(f"{who} worker every time (out of memory?): {', '.join(given_up[:5])}"
+                        f"{' ...' if len(given_up) > 5 else ''}; the other "
+                        f"{len(done) + len(records)} are saved in {db}: run again with "
+                        "--resume to retry them")
+    wall = time.perf_counter() - t0
+    uav_s = sum(r.uavs_flown * r.sim_s for r in records)
+    return {"bands": store.band_metrics(con), "simulations_run": len(records),
+            "simulations_skipped": len(done), "wall_s": round(wall, 3),
+            "sims_per_s": round(len(records) / wall, 4) if wall > 0 else 0.0,
+            "uav_s_per_wall_s": round(uav_s / wall, 1) if wall > 0 else 0.0,
+            "workers": workers if client is None else f"dask:{dask_address}",
+            "campaign": config.key()}
+
+
+def _results(todo: list[SimTask], workers: int, client, given_up: list[str]):
+    """Records of ``todo`` as they finish (each exactly once), whatever the backend."""
     if not todo:
         return
     if client is not None:
-        from distributed import as_completed as dask_completed
-
-        futures = [client.submit(run_simulation, t, pure=False) for t in todo]
-        for fut in dask_completed(futures):
-            yield fut.result()
+        yield from _dask_results(todo, client, given_up)
     elif workers == 1:
         for t in todo:
             yield run_simulation(t)
     else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(run_simulation, t) for t in todo]
+        yield from _pool_results(todo, workers, given_up)
+
+
+def _pool_results(todo: list[SimTask], workers: int, given_up: list[str]):
+    """Run ``todo`` on local worker processes, rebuilding the pool whenever a worker dies.
+
+    The simulations in flight when a pool broke become suspects; they are run one at a time
+    on a single worker once everything else is done, so a simulation that kills its worker
+    is identified (and given up after :data:`MAX_TASK_DEATHS` deaths) while the rest of the
+    campaign still finishes. Pools that keep dying before any simulation finishes stop the
+    campaign (:data:`MAX_BARREN_BREAKS`).
+    """
+    queue = {t.sim_id: t for t in todo}  # unfinished, in submission order
+    strikes: Counter[str] = Counter()  # pool deaths while the simulation was in flight
+    deaths: Counter[str] = Counter()  # ... while it ran alone
+    barren = 0
+    while queue:
+        batch = [t for s, t in queue.items() if not strikes[s]]
+        alone = not batch  # only suspects left
+        batch = batch or list(queue.values())
+        width = 1 if alone else min(workers, len(batch))
+        finished, how = yield from _pool_batch(batch, width, alone)
+        for s in finished:
+            del queue[s]
+        if how is None:
+            continue
+        barren = 0 if finished else barren + 1
+        left = [t for t in batch if t.sim_id in queue]
+        if alone:  # exactly one was running: the culprit
+            culprit = left[0].sim_id
+            deaths[culprit] += 1
+            if deaths[culprit] >= MAX_TASK_DEATHS:
+                given_up.append(culprit)
+                del queue[culprit]
+        else:  # the running ones are the oldest unfinished (FIFO), give or take one
+            strikes.update(t.sim_id for t in left[:width + 1])
+        if barren >= MAX_BARREN_BREAKS:
+            raise WorkersFailed(f"worker processes died {barren} times in a row without "
+                                f"finishing a simulation ({how}; out of memory? try fewer "
+                                "--workers)")
+        log.warning("montecarlo: a worker process died (%s); %d simulations left, %d of them "
+                    "to be run one at a time", how, len(queue), sum(strikes[s] > 0 for s in queue))
+
+
+def _pool_batch(batch: list[SimTask], width: int, alone: bool):
+    """Run ``batch`` on a new pool of ``width`` workers (``alone``: one task at a time).
+
+    Yields records as they finish; returns (ids finished, None) or, when a worker died,
+    (ids finished before, how it died).
+    """
+    pool = ProcessPoolExecutor(max_workers=width, initializer=_worker_init)
+    finished: set[str] = set()
+    clean = False
+    try:
+        if alone:
+            for t in batch:
+                try:
+                    rec = pool.submit(run_simulation, t).result()
+                except BrokenProcessPool:
+                    return finished, _deaths(pool)
+                finished.add(t.sim_id)
+                yield rec
+        else:
+            futures = {pool.submit(run_simulation, t): t for t in batch}
             for fut in as_completed(futures):
-                yield fut.result()
+                try:
+                    rec = fut.result()
+                except BrokenProcessPool:
+                    break
+                finished.add(rec.sim_id)
+                yield rec
+            else:
+                clean = True
+                return finished, None
+            for fut, t in futures.items():  # results that came in before it broke are good
+                if t.sim_id not in finished and fut.done() and fut.exception() is None:
+                    finished.add(t.sim_id)
+                    yield fut.result()
+            return finished, _deaths(pool)
+        clean = True
+        return finished, None
+    finally:
+        _stop(pool, clean)
+
+
+def _deaths(pool: ProcessPoolExecutor) -> str:
+    """How the pool's workers ended, e.g. "killed by SIGKILL" (best effort)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:  # the pool may see its pipe close before the dead worker can be reaped
+        p.join(timeout=2.0)
+    codes = [p.exitcode for p in procs]
+    codes = [c for c in codes if c not in (None, 0, -signal.SIGTERM)]  # SIGTERM: the pool's own
+    if not codes:
+        return "terminated abruptly"
+    if codes[0] > 0:
+        return f"exit status {codes[0]}"
+    try:
+        return f"killed by {signal.Signals(-codes[0]).name}"
+    except ValueError:
+        return f"killed by signal {-codes[0]}"
+
+
+def _stop(pool: ProcessPoolExecutor, clean: bool) -> None:
+    """Shut a pool down: wait for it when its work is done, else stop its workers now."""
+    if clean:
+        pool.shutdown(wait=True)
+        return
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=5.0)
+
+
+def _worker_init() -> None:
+    """In each pool worker: leave Ctrl-C to the coordinator, and exit when it dies."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()  # the coordinator (with forkserver: the server, which dies with it)
+    if parent == 1:
+        os._exit(1)
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True,
+                     name="skylane-parent-watch").start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)  # orphaned: nobody is left to read the result
+
+
+def _dask_results(todo: list[SimTask], client, given_up: list[str]):
+    """Run ``todo`` on a Dask cluster; tasks that keep killing workers are given up."""
+    from distributed import as_completed as dask_completed
+    from distributed.scheduler import KilledWorker
+
+    futures = {client.submit(run_simulation, t, pure=False): t for t in todo}
+    pending = set(futures)
+    try:
+        for fut in dask_completed(list(futures)):
+            pending.discard(fut)
+            try:
+                rec = fut.result()
+            except KilledWorker:
+                given_up.append(futures[fut].sim_id)
+                continue
+            except CancelledError as exc:  # e.g. the scheduler died
+                why = (str(exc).strip().splitlines() or ["cancelled"])[0]
+                raise WorkersFailed(f"the Dask cluster dropped the campaign ({why})") from None
+            finally:
+                fut.release()  # the record is here now: free the cluster's copy
+            yield rec
+    finally:
+        if pending:  # stopped early (error, Ctrl-C): the cluster need not finish them
+            client.cancel(list(pending))
 
 
 def _dask_client(address: str):

@@ -53,8 +53,14 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
     if not p.is_file():
         raise UserError(f"{p}: no such file")
     try:
-        con = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
-        metrics = store.band_metrics(con)
+        try:  # read-only; a WAL left by a killed or running campaign is read as it is
+            con = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
+            metrics = store.band_metrics(con)
+        except sqlite3.OperationalError:
+            # a rollback journal left by a campaign killed while committing (databases made
+            # before WAL mode) must be rolled back first, which read-only cannot do
+            con = sqlite3.connect(p)
+            metrics = store.band_metrics(con)
     except sqlite3.DatabaseError as exc:
         raise UserError(f"{p}: not a Skylane campaign database ({exc})") from None
     if not metrics:

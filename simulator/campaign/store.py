@@ -4,12 +4,26 @@ Each finished simulation is inserted in a single transaction (its row and all it
 campaign killed at any moment holds only whole simulations; ``--resume`` skips the ids already
 present. The campaign's configuration key is stored once; a database of another configuration is
 refused unless mixing is explicitly allowed.
+
+Durability: the database is in WAL mode with ``synchronous=FULL`` (a commit is on disk before
+the next simulation is saved; a SIGKILL, even in the middle of a commit, leaves the last
+committed state, and readers such as ``skylane report`` never block the writer). While a
+campaign runs, or after it was killed, committed results may still sit in ``DB-wal``: keep that
+file with the database (opening the database, e.g. by ``--resume``, folds it back in). One
+coordinator at a time writes a database: :class:`CampaignLock` (``DB.lock``) refuses a second.
 """
 
 from __future__ import annotations
 
+import os
 import sqlite3
 from pathlib import Path
+from typing import ClassVar
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: no cross-process lock
+    fcntl = None
 
 import numpy as np
 
@@ -42,21 +56,31 @@ SIM_COLUMNS = ("attempts", "replans", "failures", "discarded", "uavs_flown", "ac
                "terrain_collisions", "arrived", "sim_s", "wall_s")
 
 
-def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = False
-               ) -> sqlite3.Connection:
-    """Open (or create) a campaign database for ``config``.
+def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = False,
+               check: bool = False) -> sqlite3.Connection:
+    """Open (or create) a campaign database for ``config`` (WAL mode, synchronous commits).
+
+    ``check``: verify the file first (``PRAGMA quick_check``), as before resuming a campaign.
 
     Raises
     ------
     UserError
-        The file is not a SQLite database, or it belongs to another campaign configuration
-        (and ``allow_mixed`` is False).
+        The file is not a SQLite database or is damaged, or it belongs to another campaign
+        configuration (and ``allow_mixed`` is False).
     """
     p = Path(path)
     if p.parent and not p.parent.exists():
         raise UserError(f"--db: directory {p.parent} does not exist")
     try:
         con = sqlite3.connect(p, timeout=30.0)
+        con.execute("PRAGMA journal_mode=WAL")  # stays DELETE where WAL is unavailable
+        con.execute("PRAGMA synchronous=FULL")
+        if check:
+            problems = [r for (r,) in con.execute("PRAGMA quick_check")]
+            if problems != ["ok"]:
+                con.close()
+                raise UserError(f"{p}: the database is damaged ({problems[0]}); restore it from "
+                                "a copy or start the campaign in another --db")
         con.executescript(SCHEMA)
         keys = [k for (k,) in con.execute("SELECT key FROM campaign")]
     except sqlite3.DatabaseError as exc:
@@ -69,6 +93,66 @@ def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = Fal
     with con:
         con.execute("INSERT OR IGNORE INTO campaign VALUES (?, ?)", (key, config.as_json()))
     return con
+
+
+class CampaignLock:
+    """Exclusive right to write a campaign database, held by its coordinator while it runs.
+
+    A POSIX record lock on ``DB.lock`` (holding the owner's pid): the kernel drops it when the
+    owner dies, even by SIGKILL, and it is not inherited by worker processes, so a killed
+    campaign can be resumed at once while a running one cannot be written by a second
+    coordinator (which would run the same simulations again and collide on saving them).
+    """
+
+    _held: ClassVar[set[str]] = set()  # this process's locks (POSIX locks do not exclude the owner)
+
+    def __init__(self, db: str | os.PathLike) -> None:
+        self.db = Path(db)
+        self.path = Path(f"{db}.lock")
+        self._fd: int | None = None
+
+    def __enter__(self) -> CampaignLock:
+        if not self.path.parent.is_dir():
+            raise UserError(f"--db: directory {self.path.parent} does not exist")
+        key = str(self.path.resolve())
+        if key in self._held:
+            raise UserError(f"{self.db}: this process is already running a campaign on it")
+        if fcntl is not None:
+            self._fd = self._acquire()
+        self._held.add(key)
+        self._key = key
+        return self
+
+    def _acquire(self) -> int:
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                owner = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                raise UserError(f"{self.db}: another campaign (pid {owner}) is writing this "
+                                "database; wait for it to finish or stop it, then --resume"
+                                ) from None
+            try:  # the previous owner may have removed the file between our open and lock
+                if os.stat(self.path).st_ino == os.fstat(fd).st_ino:
+                    break
+            except FileNotFoundError:
+                pass
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        return fd
+
+    def __exit__(self, *exc) -> None:
+        self._held.discard(self._key)
+        if self._fd is not None:
+            try:
+                self.path.unlink()  # while still locked: a waiting opener then retries
+            except FileNotFoundError:
+                pass
+            os.close(self._fd)
+            self._fd = None
 
 
 def finished(con: sqlite3.Connection) -> set[str]:

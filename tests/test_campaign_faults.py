@@ -1,0 +1,304 @@
+"""Process faults in Monte Carlo campaigns (issue 10): SIGKILL of the coordinator (at random
+points and in the middle of a save) and of workers (local pool, Dask LocalCluster), Ctrl-C, a
+second coordinator. Every interrupted campaign must resume to exactly the database of an
+uninterrupted run, the SQLite file must never be damaged, and no process may be orphaned.
+
+The long randomised version is ``python tools/fault_campaign.py --kills 20 --seed 1``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+
+from companion.errors import UserError
+from simulator.campaign import execute
+from simulator.campaign.execute import run_campaign
+from simulator.campaign.runner import run_simulation
+from simulator.campaign.spec import CampaignConfig
+from tests.test_montecarlo import contents
+
+REPO = Path(__file__).resolve().parents[1]
+TOOL = REPO / "tools" / "fault_campaign.py"
+ARGS = ["--band", "40-50", "--sims", "6", "--uavs", "10", "--seed", "5", "--mode", "both",
+        "--json"]
+CONFIG = CampaignConfig(bands=((40.0, 50.0),), sims=6, uavs=10, seed=5,
+                        modes=("paper", "improved"))
+TOTAL = 12
+
+pytestmark = pytest.mark.timeout(300)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted campaign (same configuration as the CLI's ``ARGS``)."""
+    db = tmp_path_factory.mktemp("faults") / "reference.sqlite"
+    run_campaign(CONFIG, db, workers=1)
+    return contents(db)
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "companion.cli", "montecarlo", *ARGS, *args]
+
+
+def _count(db: Path) -> int:
+    try:
+        con = sqlite3.connect(db, timeout=30)
+        try:
+            return con.execute("SELECT COUNT(*) FROM simulations").fetchone()[0]
+        finally:
+            con.close()
+    except sqlite3.OperationalError:  # not created yet
+        return 0
+
+
+def _wait(predicate, timeout: float = 180.0, what: str = "condition") -> None:
+    deadline = time.time() + timeout
+    while not predicate():
+        if time.time() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def _integrity(db: Path) -> str:
+    con = sqlite3.connect(db)
+    try:
+        return con.execute("PRAGMA integrity_check").fetchone()[0]
+    finally:
+        con.close()
+
+
+def _sigkill(proc: subprocess.Popen) -> list[psutil.Process]:
+    """SIGKILL a coordinator; returns the worker processes it had."""
+    kids = psutil.Process(proc.pid).children(recursive=True)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    return kids
+
+
+def _gone(procs: list[psutil.Process], timeout: float = 10.0) -> None:
+    def dead(p):
+        try:
+            return not p.is_running() or p.status() == psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return True
+
+    _wait(lambda: all(dead(p) for p in procs), timeout, "orphaned workers to exit")
+
+
+def _resume(db: Path, *extra: str) -> dict:
+    done = subprocess.run(_cli("--db", str(db), "--resume", *extra), capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_coordinator_killed_mid_write_and_at_random_points_resumes_exactly(reference, tmp_path):
+    db = tmp_path / "killed.sqlite"
+    marker = tmp_path / "paused.json"
+    env = {**os.environ, "SKYLANE_FAULT_PAUSE_AT": "3", "SKYLANE_FAULT_MARKER": str(marker)}
+    # 1. stopped inside the 3rd save, uncommitted pages already written to the WAL file
+    proc = subprocess.Popen([sys.executable, str(TOOL), "child", *ARGS, "--db", str(db),
+                             "--workers", "2"], env=env, cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    _wait(lambda: marker.exists() or proc.poll() is not None, what="the paused save")
+    assert proc.poll() is None
+    spill = json.loads(marker.read_text())
+    assert spill["wal_after"] > spill["wal_before"]  # a torn transaction is on disk
+    # meanwhile a second coordinator on the same database is refused at once
+    with pytest.raises(UserError, match=rf"another campaign \(pid {proc.pid}\) is writing"):
+        run_campaign(CONFIG, db, resume=True)
+    workers = _sigkill(proc)
+    assert len(workers) >= 2
+    _gone(workers)  # the pool's workers noticed and exited by themselves
+    from simulator.campaign.report import write_report
+
+    assert Path(f"{db}-wal").exists()  # results and the torn transaction, not yet folded in
+    report = write_report(db, tmp_path / "partial")  # read-only: reads through the WAL
+    assert sum(m["sims"] for m in report["bands"]) == 2
+    assert _integrity(db) == "ok"
+    assert _count(db) == 2  # the two committed saves, not the torn one
+    assert Path(f"{db}.lock").exists()  # stale: the kernel dropped the lock with its owner
+
+    # 2. resumed, then killed again at a random moment after a few more results
+    rng = np.random.default_rng(10)
+    proc = subprocess.Popen(_cli("--db", str(db), "--resume", "--workers", "2"),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _wait(lambda: _count(db) >= 4 or proc.poll() is not None, what="4 results")
+    time.sleep(float(rng.uniform(0.0, 0.15)))
+    assert proc.poll() is None
+    _gone(_sigkill(proc))
+    assert _integrity(db) == "ok"
+    partial = _count(db)
+    assert 4 <= partial < TOTAL
+
+    # 3. resumed to the end (in the coordinator this time): exactly the uninterrupted database
+    summary = _resume(db)
+    assert summary["simulations_run"] == TOTAL - partial
+    assert summary["simulations_skipped"] == partial
+    assert _integrity(db) == "ok" and contents(db) == reference
+    assert not Path(f"{db}-wal").exists()  # folded back: the file alone is the whole result
+    assert not Path(f"{db}.lock").exists()
+
+
+def test_killed_pool_worker_is_replaced_and_nothing_is_lost(reference, tmp_path):
+    db = tmp_path / "worker.sqlite"
+    err = tmp_path / "stderr.txt"
+    with err.open("w") as fh:
+        proc = subprocess.Popen(_cli("--db", str(db), "--workers", "2"),
+                                stdout=subprocess.DEVNULL, stderr=fh)
+    _wait(lambda: _count(db) >= 2 or proc.poll() is not None, what="2 results")
+    workers = [p for p in psutil.Process(proc.pid).children()
+               if "resource_tracker" not in " ".join(p.cmdline())]
+    assert proc.poll() is None and workers
+    os.kill(workers[0].pid, signal.SIGKILL)
+    assert proc.wait(timeout=300) == 0, err.read_text()  # no hang, no error: it carried on
+    assert "a worker process died (killed by SIGKILL)" in err.read_text()
+    assert _integrity(db) == "ok" and contents(db) == reference
+
+
+def _dies_on_paper_1(task):
+    """A simulation whose worker is killed every time it runs it (as by the OOM killer)."""
+    if task.mode == "paper" and task.index == 1:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return run_simulation(task)
+
+
+def _always_dies(task):
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _stored(db: Path) -> set[str]:
+    con = sqlite3.connect(db)
+    try:
+        return {s for (s,) in con.execute("SELECT sim_id FROM simulations")}
+    finally:
+        con.close()
+
+
+def test_simulation_that_kills_its_worker_is_isolated_and_the_rest_saved(reference, tmp_path,
+                                                                         monkeypatch):
+    db = tmp_path / "oom.sqlite"
+    monkeypatch.setattr(execute, "run_simulation", _dies_on_paper_1)
+    with pytest.raises(UserError, match=r"^1 simulation killed its worker every time .*"
+                                        r"40-50/paper/00001; the other 11 are saved .*--resume"):
+        run_campaign(CONFIG, db, workers=2)
+    assert _stored(db) == {s for (s, *_) in reference["simulations"]} - {"40-50/paper/00001"}
+    monkeypatch.undo()  # the cause is fixed: resume finishes the campaign
+    assert run_campaign(CONFIG, db, workers=2, resume=True)["simulations_run"] == 1
+    assert contents(db) == reference
+
+
+def test_workers_that_always_die_stop_the_campaign(tmp_path, monkeypatch):
+    db = tmp_path / "dead.sqlite"
+    monkeypatch.setattr(execute, "run_simulation", _always_dies)
+    with pytest.raises(UserError, match=rf"died {execute.MAX_BARREN_BREAKS} times in a row "
+                                        r".*killed by SIGKILL.*0 of 12 simulations are saved "
+                                        r".*--resume"):
+        run_campaign(CONFIG, db, workers=2)
+    assert _integrity(db) == "ok" and not _stored(db)
+
+
+def test_ctrl_c_stops_coordinator_and_workers_promptly(tmp_path):
+    db = tmp_path / "int.sqlite"
+    proc = subprocess.Popen(_cli("--db", str(db), "--workers", "2"), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    _wait(lambda: _count(db) >= 1 or proc.poll() is not None, what="a result")
+    workers = psutil.Process(proc.pid).children(recursive=True)
+    t0 = time.time()
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=30) == 130
+    assert time.time() - t0 < 10
+    assert "skylane: interrupted" in proc.stderr.read()
+    _gone(workers, timeout=5)
+    assert _integrity(db) == "ok" and 1 <= _count(db) < TOTAL
+
+
+def _first(reference: dict, sims: int) -> dict:
+    """The reference restricted to simulation indices < ``sims`` (results do not depend on the
+    number of simulations; only the stored configuration, which records it, differs)."""
+    keep = {row[0] for row in reference["simulations"] if int(row[0].rsplit("/", 1)[1]) < sims}
+    out = {t: [r for r in rows if r[0] in keep] for t, rows in reference.items()
+           if t != "campaign"}
+    out["campaign"] = [key for key, _ in reference["campaign"]]
+    return out
+
+
+def _as_first(db: Path) -> dict:
+    got = contents(db)
+    got["campaign"] = [key for key, _ in got["campaign"]]
+    return got
+
+
+def test_dask_worker_and_coordinator_kills(reference, tmp_path):
+    from distributed import Client, LocalCluster
+
+    small = CampaignConfig(bands=CONFIG.bands, sims=4, uavs=CONFIG.uavs, seed=CONFIG.seed,
+                           modes=CONFIG.modes)
+    expected = _first(reference, 4)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        address = cluster.scheduler_address
+        # a Dask worker SIGKILLed mid-campaign: its tasks are rerun elsewhere
+        db = tmp_path / "dask-worker.sqlite"
+        out: dict = {}
+        run = threading.Thread(target=lambda: out.update(
+            run_campaign(small, db, dask_address=address)))
+        run.start()
+        _wait(lambda: _count(db) >= 2 or not run.is_alive(), what="2 results")
+        assert run.is_alive()
+        victim = sorted(client.run(os.getpid).values())[0]
+        os.kill(victim, signal.SIGKILL)
+        run.join(timeout=300)
+        assert out["simulations_run"] == 8
+        assert _integrity(db) == "ok" and _as_first(db) == expected
+
+        # the coordinator (a Dask client) SIGKILLed with tasks in flight, then resumed
+        db = tmp_path / "dask-coordinator.sqlite"
+        args = ["--db", str(db), "--dask", address, "--sims", "4"]
+        proc = subprocess.Popen(_cli(*args), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        _wait(lambda: _count(db) >= 2 or proc.poll() is not None, what="2 results")
+        assert proc.poll() is None
+        _sigkill(proc)
+        assert _integrity(db) == "ok"
+        partial = _count(db)
+        assert partial < 8
+        summary = _resume(db, "--dask", address, "--sims", "4")
+        assert summary["simulations_run"] == 8 - partial
+        assert _as_first(db) == expected
+
+
+def test_report_reads_a_database_killed_while_committing_in_rollback_journal_mode(tmp_path):
+    """A database from before WAL mode, killed mid-commit: its hot journal is rolled back."""
+    from simulator.campaign.report import write_report
+    from simulator.campaign.store import SIM_COLUMNS, open_store
+
+    db = tmp_path / "old.sqlite"
+    con = open_store(db, CONFIG)
+    with con:
+        con.execute("INSERT INTO simulations VALUES (?, ?, 40, 50, 0, 0, 'paper', "
+                    f"{', '.join(['1'] * len(SIM_COLUMNS))})", ("40-50/paper/00000", "k"))
+    con.execute("PRAGMA journal_mode=DELETE")
+    con.close()
+    torn = (f"import os, sqlite3\ncon = sqlite3.connect({str(db)!r})\n"
+            "con.execute('PRAGMA cache_size=1')\n"
+            "con.execute(\"INSERT INTO simulations (sim_id, campaign) VALUES ('x', 'y')\")\n"
+            "con.execute(\"INSERT INTO los_events VALUES ('x', 1, 2, 3, zeroblob(900000))\")\n"
+            "os._exit(9)\n")
+    subprocess.run([sys.executable, "-c", torn], check=False, timeout=60)
+    assert Path(f"{db}-journal").exists()  # hot: pages of the torn transaction are in the file
+    report = write_report(db, tmp_path / "r")
+    assert [m["sims"] for m in report["bands"]] == [1]
+    assert _integrity(db) == "ok"

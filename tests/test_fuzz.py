@@ -1,0 +1,245 @@
+"""MAVLink fuzzing of the simulator (issue 10): the seeded CI fuzz, 50,000 frames in all, with
+``tools/fuzz_mavlink.py`` (on every endpoint of a simulator process, and in-process with
+full state checks, with and without signing), and a regression test for each bug it found."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.mavlink import codec
+
+REPO = Path(__file__).resolve().parents[1]
+NAN, INF = math.nan, math.inf
+ENDPOINT_FRAMES, IN_PROCESS_FRAMES, SIGNED_FRAMES = 30_000, 10_000, 10_000  # 50,000 in all
+KEY = bytes(range(32))
+
+
+def _load_fuzzer():
+    spec = importlib.util.spec_from_file_location("fuzz_mavlink",
+                                                  REPO / "tools" / "fuzz_mavlink.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["fuzz_mavlink"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+fuzz = _load_fuzzer()
+
+
+def _clean(s: dict) -> None:
+    assert s["crashes"] == 0, s["crash_details"]
+    assert s["hangs"] == 0, s["hang_details"]
+    assert s["state_changes"] == 0, s["state_change_details"]
+    assert s["unexpected_replies"] == 0, s["unexpected_reply_details"]
+    assert s["sanity_failures"] == 0, s["sanity_details"]
+    assert s["ok"]
+
+
+# -- the CI fuzz ------------------------------------------------------------------------------
+
+
+def test_fuzz_every_endpoint_of_a_simulator_process():
+    s = fuzz.run_endpoints(ENDPOINT_FRAMES, seed=1, vehicles=2, udp=True)
+    _clean(s)
+    assert s["frames"] >= ENDPOINT_FRAMES
+    assert s["endpoints"]["udp"] == 2  # both vehicles' UDP links as well as their TCP ports
+    assert set(s["categories"]) >= {*fuzz.INVALID, "extreme", "mavlink1", "flood"}
+    # valid traffic served during (both phases) and after the fuzz
+    assert s["param_reads"] > 10 and s["mode_changes"] > 4 and s["after_fuzz_ok"]
+    assert s["max_latency_s"]["param_read"] < 2.5 and s["max_latency_s"]["mode_change"] < 2.5
+    assert s["simulator_exit"] in (0, -15)
+
+
+def test_fuzz_in_process_changes_nothing_and_breaks_nothing():
+    s = fuzz.run_in_process(IN_PROCESS_FRAMES, seed=2)
+    _clean(s)
+    assert s["frames"] >= IN_PROCESS_FRAMES
+    assert s["categories"]["nonfinite"] > 500 and s["categories"]["wrong_target"] > 500
+
+
+def test_fuzz_in_process_with_signing():
+    s = fuzz.run_in_process(SIGNED_FRAMES, seed=3, signing_key=KEY)
+    _clean(s)
+    assert set(s["categories"]) >= set(fuzz.SIGNED_INVALID)
+
+
+def test_fuzzer_is_deterministic_and_its_invalid_units_never_decode():
+    import random
+
+    def units(seed):
+        r = random.Random(seed)
+        st = fuzz.Stream(r, 1, None, link_id=1)
+        out = []
+        for _ in range(300):
+            for cat in ("truncated", "bitflip", "random", "junk", "header", "bad_crc"):
+                out.append(st.unit(cat)[0])
+        return out
+
+    a, b = units(7), units(7)
+    assert a == b
+    replica = fuzz.parser()
+    assert codec.parse_frames(replica, b"".join(a)) == []  # the simulator's parser: nothing
+
+
+# -- regression tests for what the fuzz found --------------------------------------------------
+
+
+class Wire:
+    """One client link of an in-process server, through the real read path."""
+
+    def __init__(self, server, vehicle: int = 0, key: bytes | None = None, comp: int = 190):
+        self.server = server
+        self.sock, self.peer = socket.socketpair()
+        self.lid = server._add_link(vehicle, self.sock, "tcp", None)
+        self.enc = fuzz.Encoder(key, link_id=7, src=(255, comp))
+        self.parser = fuzz.parser()
+
+    def send(self, *msgs) -> list:
+        """Deliver messages; the decoded replies."""
+        link = self.server.links[self.lid]
+        link.outbuf.clear()
+        self.peer.sendall(b"".join(self.enc.pack(m) for m in msgs))
+        self.server._read(self.lid)
+        return codec.parse_frames(self.parser, bytes(link.outbuf))
+
+    def close(self) -> None:
+        self.sock.close()
+        self.peer.close()
+
+
+@pytest.fixture()
+def server():
+    from simulator import sitl
+    from simulator.mavlink.launch import default_specs
+    from simulator.mavlink.server import ServerConfig, SimulatorServer
+
+    s = SimulatorServer(default_specs(2, None),
+                        ServerConfig(base_port=sitl.free_base_port(2, start=36000)))
+    yield s
+    s.close()
+
+
+def _cmd(target, command, *params, comp=1):
+    p = [*params, *([0.0] * (7 - len(params)))]
+    return mav.MAVLink_command_long_message(target, comp, command, 0, *p)
+
+
+def _acks(replies) -> list[int]:
+    return [m.result for m in replies if m.get_type() == "COMMAND_ACK"]
+
+
+def test_arm_disarm_with_nonfinite_params_is_refused_and_no_crash(server):
+    p, w = server.pilots[0], Wire(server)
+    p.armed = True
+    for value in (NAN, INF, -INF, 0.5):  # found: NaN param1 disarmed the vehicle
+        assert _acks(w.send(_cmd(1, 400, value))) == [mav.MAV_RESULT_UNSUPPORTED]
+        assert p.armed
+    server.air.launch(0)  # flying: found: int(NaN param2) raised and stopped the simulator
+    for value in (NAN, INF, -INF):
+        assert _acks(w.send(_cmd(1, 400, 0.0, value))) == [mav.MAV_RESULT_FAILED]
+        assert p.armed
+    assert _acks(w.send(_cmd(1, 400, 0.0, 21196.0))) == [mav.MAV_RESULT_ACCEPTED]
+    assert not p.armed
+    w.close()
+
+
+def test_messages_for_another_component_are_ignored(server):
+    p, w = server.pilots[0], Wire(server)
+    mission = list(p.mission) + [object()]
+    p.mission = mission
+    rates = dict(server.links[w.lid].rates)
+    for comp in (2, 154, 190, 191, 255):  # found: every handler ignored target_component
+        assert w.send(_cmd(1, 400, 1.0, comp=comp)) == []
+        assert w.send(mav.MAVLink_param_set_message(1, comp, b"WP_LOITER_RAD", 99.0, 4)) == []
+        assert w.send(mav.MAVLink_mission_clear_all_message(1, comp, 0)) == []
+        assert w.send(mav.MAVLink_request_data_stream_message(1, comp, 0, 0, 0)) == []
+    assert not p.armed and p.params["WP_LOITER_RAD"].value != 99.0 and p.mission is mission
+    assert server.links[w.lid].rates == rates
+    for target, comp in ((1, 0), (0, 0), (0, 1)):  # the autopilot itself, or broadcast
+        assert _acks(w.send(_cmd(target, 400, 1.0, comp=comp))) == [mav.MAV_RESULT_ACCEPTED]
+    w.send(mav.MAVLink_request_data_stream_message(1, 0, 0, 0, 0))
+    assert server.links[w.lid].rates == {mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0}
+    w.close()
+
+
+def test_change_speed_keeps_cruise_within_its_parameter_bounds(server):
+    p, w = server.pilots[0], Wire(server)
+    cruise = p.params["AIRSPEED_CRUISE"]
+    w.send(mav.MAVLink_param_set_message(1, 1, b"AIRSPEED_MIN", 1.0, 4),
+           mav.MAVLink_param_set_message(1, 1, b"AIRSPEED_MAX", 100.0, 4))
+    # found: DO_CHANGE_SPEED clipped to the (re-set) model limits only
+    for asked, expected in ((1.5, cruise.lo), (99.0, cruise.hi)):
+        assert _acks(w.send(_cmd(1, 178, 0.0, asked))) == [mav.MAV_RESULT_ACCEPTED]
+        assert cruise.value == expected
+    w.close()
+
+
+def test_unknown_message_intervals_and_requests_fail(server):
+    w = Wire(server)
+    link = server.links[w.lid]
+    before = dict(link.rates)
+    for msg_id in range(1000, 1400):  # found: each id joined the link's schedule (50 Hz)
+        assert _acks(w.send(_cmd(1, 511, msg_id, 20000.0))) == [mav.MAV_RESULT_FAILED]
+    assert link.rates == before
+    assert _acks(w.send(_cmd(1, 511, 9.9e37, 1.0))) == [mav.MAV_RESULT_FAILED]
+    assert _acks(w.send(_cmd(1, 511, mav.MAVLINK_MSG_ID_ATTITUDE, 1e5))) == \
+        [mav.MAV_RESULT_ACCEPTED]
+    assert link.rates[mav.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(10.0)
+    assert _acks(w.send(_cmd(1, 512, 9999))) == [mav.MAV_RESULT_FAILED]
+    got = w.send(_cmd(1, 512, mav.MAVLINK_MSG_ID_HOME_POSITION))
+    assert [m.get_type() for m in got] == ["COMMAND_ACK", "HOME_POSITION"]
+    w.close()
+
+
+def test_clearing_the_fence_or_rally_points_keeps_the_mission(server):
+    p, w = server.pilots[0], Wire(server)
+    p.mission = mission = ["item"]
+    for kind in (mav.MAV_MISSION_TYPE_FENCE, mav.MAV_MISSION_TYPE_RALLY):
+        got = w.send(mav.MAVLink_mission_clear_all_message(1, 1, kind))
+        assert [m.type for m in got] == [mav.MAV_MISSION_ACCEPTED]
+        assert p.mission is mission  # found: any MISSION_CLEAR_ALL wiped the mission
+    w.send(mav.MAVLink_mission_clear_all_message(1, 1, mav.MAV_MISSION_TYPE_ALL))
+    assert p.mission == []
+    w.close()
+
+
+def test_one_read_serves_a_bounded_chunk_of_a_flood(server):
+    from simulator.mavlink.server import READ_CHUNK
+
+    w = Wire(server)
+    frame = w.enc.pack(mav.MAVLink_param_request_list_message(1, 1))
+    flood = frame * (200_000 // len(frame))
+    w.peer.setblocking(False)
+    sent = w.peer.send(flood)
+    w.server._read(w.lid)
+    n_params = len(server.pilots[0].params)
+    replies = len(codec.parse_frames(w.parser, bytes(server.links[w.lid].outbuf)))
+    # found: one 64 kB read of such a flood held every other link up for 0.1-1 s
+    assert replies <= (READ_CHUNK // len(frame) + 1) * n_params
+    assert w.sock.recv(1, socket.MSG_PEEK) and sent > READ_CHUNK  # the rest waits its turn
+    w.close()
+
+
+def test_physics_is_loaded_before_the_endpoints_open():
+    # found: the first take-off loaded the numba physics and stalled every link 1-3 s
+    code = ("from simulator.mavlink.launch import build_server\n"
+            "from simulator import sitl\n"
+            "from companion import guidance\n"
+            "s = build_server(vehicles=1, base_port=sitl.free_base_port(1, 37000), "
+            "no_terrain=True)\n"
+            "print(len(guidance.follow_routes.signatures))\n"
+            "s.close()\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True, cwd=REPO)
+    assert int(out.stdout.strip().splitlines()[-1]) >= 1
