@@ -309,6 +309,8 @@ def _add_companion(sub) -> None:
     comp.add_argument("--terrain", type=Path, default=None)
     comp.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
                       help="forward vehicle traffic to a ground station")
+    comp.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                      help="MAVLink 2 signing: 32-byte key file or passphrase (as the vehicles)")
     comp.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",
                       help="save a Rerun recording of the flight (estimates, autonomy)")
     comp.add_argument("--view", action="store_true", help="spawn a Rerun viewer")
@@ -365,6 +367,9 @@ def _companion(args: argparse.Namespace) -> int:
     if failed:
         raise UserError(f"{args.mission}: no flyable route for {', '.join(failed)}")
     routes = routes_from_mission(mission_arrays(mission, classes), plans)
+    from companion.mavlink.link import read_signing_key
+
+    key = read_signing_key(args.signing_key) if args.signing_key is not None else None
     view = None
     if args.record is not None or args.view or args.viewer is not None:
         from companion.telemetry.rerun_view import FleetView
@@ -378,7 +383,7 @@ def _companion(args: argparse.Namespace) -> int:
                                terrain.collider, mission.avoidance.config(), gcs,
                                mission.sysids,
                                [classes[v.vehicle_class].vtol for v in mission.vehicles],
-                               view)
+                               view, key)
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
     if not (timeout > 0 and math.isfinite(timeout)):
         raise UserError(f"--timeout: must be a positive number of seconds, got {timeout}")

@@ -106,9 +106,9 @@ class CompanionRuntime:
     def __init__(self, routes: Routes, urls: list[str], geo: codec.GeoFrame, collider=None,
                  avoidance: AvoidanceConfig | None = None, gcs: tuple[str, int] | None = None,
                  sysids: list[int] | None = None, vtol: list[bool] | None = None,
-                 view=None) -> None:
+                 view=None, signing_key: bytes | None = None) -> None:
         n = len(routes)
-        links = [open_link(u) for u in urls]
+        links = [open_link(u, signing_key, k) for k, u in enumerate(urls)]
         sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
         self.crafts = [Craft(sysids[i], links[i] if len(links) == n else links[0])
                        for i in range(n)]
@@ -148,9 +148,17 @@ class CompanionRuntime:
                                     0, 0, mav.MAV_STATE_ACTIVE)
 
     def _poll(self, timeout: float) -> None:
-        fds = [link.port.fileno() for link in self.links if hasattr(link, "port")]
+        fds = []
+        for link in self.links:
+            try:
+                fds.append(link.port.fileno())
+            except (AttributeError, OSError, ValueError):  # reconnecting
+                continue
+        fds = [fd for fd in fds if fd >= 0]
         if fds:
             select.select(fds, [], [], timeout)
+        else:  # every link down: wait instead of spinning
+            time.sleep(timeout)
         for link in self.links:
             while True:
                 try:

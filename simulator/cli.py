@@ -104,6 +104,8 @@ def _register_simulator(groups: dict) -> None:
     run.add_argument("--terrain", type=Path, default=None)
     run.add_argument("--speedup", type=float, default=4.0)
     run.add_argument("--log-dir", type=Path, default=None)
+    run.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                     help="MAVLink 2 signing on every link (32-byte key file or passphrase)")
     run.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",
                      help="Rerun recording of the companion's view of the flight")
     link = run.add_argument_group("degraded companion-vehicle links (a loopback proxy)")
@@ -125,7 +127,8 @@ def _register_simulator(groups: dict) -> None:
 
 
 def _simulator(args: argparse.Namespace) -> int:
-    from simulator.mavlink.launch import build_server, read_signing_key
+    from companion.mavlink.link import read_signing_key
+    from simulator.mavlink.launch import build_server
 
     if not (np.isfinite(args.speedup) and args.speedup > 0):
         raise UserError(f"--speedup: must be > 0, got {args.speedup}")
@@ -164,7 +167,8 @@ def _sitl(args: argparse.Namespace) -> int:
                         args.link_duplicate, args.link_reorder, args.link_seed)
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
                  speedup=args.speedup, log_dir=args.log_dir,
-                 impair=impair if impair.active else None, record=args.record)
+                 impair=impair if impair.active else None, record=args.record,
+                 signing_key=args.signing_key)
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "
         f"{r['resolution_failures']} failures; ground truth {r['terrain_collisions']} terrain "

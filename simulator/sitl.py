@@ -46,11 +46,13 @@ def _cpu_s(proc: subprocess.Popen) -> float:
 
 def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup: float = 4.0,
              log_dir: str | os.PathLike | None = None, timeout_s: float = 1800.0,
-             impair=None, record: str | os.PathLike | None = None) -> dict:
+             impair=None, record: str | os.PathLike | None = None,
+             signing_key: str | os.PathLike | None = None) -> dict:
     """Start the simulator and the companion, fly ``mission``, stop both, summarise.
 
     ``impair`` (:class:`simulator.netem.Impairment`) puts a degraded-link proxy between them;
-    ``record`` has the companion save a Rerun recording (its estimates and decisions).
+    ``record`` has the companion save a Rerun recording (its estimates and decisions);
+    ``signing_key`` (a key file) turns on MAVLink 2 signing on both sides.
     """
     from companion.mission import load_mission
 
@@ -60,6 +62,11 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     base = free_base_port(n)
     cli = [sys.executable, "-m", "companion.cli"]
     extra = ["--terrain", str(terrain)] if terrain else []
+    if signing_key is not None:
+        from companion.mavlink.link import read_signing_key
+
+        read_signing_key(signing_key)  # a bad key file fails here, before any process starts
+        extra += ["--signing-key", str(signing_key)]
     sim = subprocess.Popen([*cli, "simulator", "--mission", str(mission), "--base-port",
                             str(base), "--speedup", str(speedup), "--log-dir", str(logs),
                             *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,

@@ -20,6 +20,19 @@ CROSSING = REPO / "missions" / "crossing.yaml"
 CLI = [sys.executable, "-m", "companion.cli"]
 
 
+def wait_port(port: int, timeout: float = 60.0) -> None:
+    """Until the simulator accepts connections on ``port`` (its last vehicle)."""
+    import socket
+
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.2)
+    raise AssertionError(f"nothing listens on {port}")
+
+
 def max_relative_alt(tlog) -> float:
     log = mavutil.mavlink_connection(str(tlog))
     best = 0.0
@@ -71,7 +84,7 @@ def test_companion_killed_then_restarted_completes_the_mission(tmp_path):
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     urls = ["--connect", f"tcp:127.0.0.1:{base}", "--connect", f"tcp:127.0.0.1:{base + 10}"]
     try:
-        time.sleep(3)
+        wait_port(base + 10)
         # a silent observer: it sends no heartbeats, so it is no control link
         watch = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=200)
         assert watch.wait_heartbeat(timeout=20)
@@ -159,7 +172,7 @@ def test_simulator_killed_mid_flight_companion_reports_lost_links(tmp_path):
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     urls = ["--connect", f"tcp:127.0.0.1:{base}", "--connect", f"tcp:127.0.0.1:{base + 10}"]
     try:
-        time.sleep(3)
+        wait_port(base + 10)
         comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json",
                                  "--timeout", "25"], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
@@ -174,3 +187,37 @@ def test_simulator_killed_mid_flight_companion_reports_lost_links(tmp_path):
     finally:
         if sim.poll() is None:
             sim.kill()
+
+
+def test_signed_links_end_to_end_and_an_unsigned_companion_is_ignored(tmp_path):
+    key = tmp_path / "key.txt"
+    key.write_text("correct horse battery staple\n")
+    proc = subprocess.run([*CLI, "sitl", str(HEAD_ON), "--log-dir", str(tmp_path / "signed"),
+                           "--signing-key", str(key), "--json"], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["arrived"] == 2 and r["terrain_collisions"] == 0
+    # the same vehicles, but a companion without the key: every command it sends is dropped
+    base = free_base_port(2)
+    sim = subprocess.Popen([*CLI, "simulator", "--mission", str(HEAD_ON), "--base-port",
+                            str(base), "--speedup", "4", "--signing-key", str(key)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_port(base + 10)
+        comp = subprocess.run([*CLI, "companion", str(HEAD_ON), "--connect",
+                               f"tcp:127.0.0.1:{base}", "--connect",
+                               f"tcp:127.0.0.1:{base + 10}", "--timeout", "12", "--json"],
+                              capture_output=True, text=True, timeout=120)
+        assert comp.returncode == 1 and "Traceback" not in comp.stderr
+        assert json.loads(comp.stdout.strip().splitlines()[-1])["arrived"] == 0
+        from companion.mavlink.link import read_signing_key
+
+        watch = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=201)
+        watch.setup_signing(read_signing_key(key), sign_outgoing=True)
+        hb = watch.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+        assert hb is not None and not hb.base_mode & 128  # never armed
+        watch.close()
+    finally:
+        sim.terminate()
+        sim.wait(timeout=10)

@@ -1468,7 +1468,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     key = None
     if args.signing_key is not None:
-        from simulator.mavlink.launch import read_signing_key
+        from companion.mavlink.link import read_signing_key
 
         key = read_signing_key(args.signing_key)
 

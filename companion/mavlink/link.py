@@ -2,17 +2,25 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
+import time
+from pathlib import Path
 
 from companion.errors import UserError
 
 #: The companion's own identity on the network (one companion flies many vehicles).
 COMPANION_SYSID = 250
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+RECONNECT_S = 2.0  # wall time between reconnection attempts to a lost TCP peer [s]
 
 
-def open_link(url: str):
-    """A pymavlink connection (``tcp:H:P``, ``udpin:H:P``, ``udpout:H:P``) speaking MAVLink 2."""
+def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0):
+    """A pymavlink connection (``tcp:H:P``, ``udpin:H:P``, ``udpout:H:P``) speaking MAVLink 2.
+
+    With ``signing_key`` (32 bytes) everything sent is signed and incoming frames that are
+    unsigned or badly signed are dropped by the parser (a spoofed vehicle is not heard).
+    """
     os.environ.setdefault("MAVLINK20", "1")  # the link layer's choice, made before first use
     from pymavlink import mavutil
 
@@ -20,7 +28,59 @@ def open_link(url: str):
     if kind not in ("tcp", "udpin", "udpout", "udp"):
         raise UserError(f"--connect: unsupported URL {url!r} (tcp:, udpin:, udpout:)")
     try:
-        return mavutil.mavlink_connection(url, source_system=COMPANION_SYSID,
+        conn = mavutil.mavlink_connection(url, source_system=COMPANION_SYSID,
                                           source_component=COMPANION_COMPID, autoreconnect=True)
     except OSError as exc:
         raise UserError(f"--connect: cannot open {url} ({exc})") from None
+    # A lost TCP peer: one reconnect attempt every RECONNECT_S, never pymavlink's blocking
+    # retry-and-sleep (one silent vehicle must not stall the loop that flies the others).
+    conn.retries = 0
+    next_try = [0.0]
+    raw_write, raw_recv = conn.write, conn.recv
+
+    def write(buf: bytes) -> None:
+        if getattr(conn, "port", True) is None and time.monotonic() < next_try[0]:
+            return
+        try:
+            raw_write(buf)
+        except OSError:  # the vehicle is gone: its silence marks the link lost
+            pass
+        if getattr(conn, "port", True) is None:
+            next_try[0] = time.monotonic() + RECONNECT_S
+
+    def recv(n=None) -> bytes:
+        if getattr(conn, "port", True) is None and time.monotonic() < next_try[0]:
+            return b""
+        try:
+            return raw_recv(n)
+        except OSError:
+            next_try[0] = time.monotonic() + RECONNECT_S
+            return b""
+
+    conn.write, conn.recv = write, recv
+    if signing_key is not None:
+        # timestamp: 10 us units since 2015-01-01 (MAVLink 2 signing)
+        conn.setup_signing(signing_key, sign_outgoing=True, link_id=link_id & 0xFF,
+                           initial_timestamp=int((time.time() - 1420070400) * 1e5))
+    return conn
+
+
+def read_signing_key(path: str | os.PathLike) -> bytes:
+    """32-byte key from a file: raw 32 bytes, 64 hex digits, or a passphrase (SHA-256 of it,
+    MAVProxy's ``signing setup`` convention)."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{p}: no such file")
+    data = p.read_bytes()
+    if len(data) == 32:
+        return data
+    text = data.decode("utf-8", "replace").strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    if not text:
+        raise UserError(f"{p}: empty signing key file")
+    return hashlib.sha256(text.encode()).digest()
+

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -14,26 +12,6 @@ from simulator.mavlink.server import ServerConfig, SimulatorServer, VehicleSpec
 
 #: Spacing of default homes along the street axis [m].
 HOME_SPACING_M = 15.0
-
-
-def read_signing_key(path: str | os.PathLike) -> bytes:
-    """32-byte key from a file: raw 32 bytes, 64 hex digits, or a passphrase (SHA-256 of it,
-    MAVProxy's ``signing setup`` convention)."""
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{p}: no such file")
-    data = p.read_bytes()
-    if len(data) == 32:
-        return data
-    text = data.decode("utf-8", "replace").strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    if not text:
-        raise UserError(f"{p}: empty signing key file")
-    return hashlib.sha256(text.encode()).digest()
 
 
 def default_specs(n: int, terrain) -> list[VehicleSpec]:
