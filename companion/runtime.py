@@ -40,6 +40,10 @@ PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TA
                     "TECS_TIME_CONST": model.TAU_V, "AIRSPEED_MIN": model.V_MIN,
                     "AIRSPEED_MAX": model.V_MAX}
 PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE")
+#: Values the companion believes of those parameters (anything else is a corrupt reply).
+PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
+                "TECS_TIME_CONST": (0.05, 60.0), "AIRSPEED_MIN": (0.1, 200.0),
+                "AIRSPEED_MAX": (0.1, 300.0), "Q_ENABLE": (0.0, 2.0)}
 LOOKAHEAD_S = 2.0  # guided target lead time [s] ...
 LOOKAHEAD_MIN_M = 20.0  # ... and minimum distance [m]
 AHEAD_DT_S = 0.1  # step of the look-ahead prediction [s]
@@ -66,6 +70,8 @@ class Craft:
     params_asked: float = -math.inf  # wall clock of the parameter requests
     armed_seen: bool = False  # armed since take-off was commanded
     armed: bool = False  # as the last heartbeat says
+    clock: float = -math.inf  # latest accepted time_boot_ms of its position reports [s]
+    rejected: int = 0  # implausible messages ignored
     params_again: float = -math.inf  # wall clock of the last repeated parameter request
     takeoff: tuple = ()  # (command, altitude) of the take-off
     started_at: float = math.inf  # vehicle time take-off was commanded [s]
@@ -73,6 +79,13 @@ class Craft:
     exit_sent: float = -math.inf  # vehicle time it was last sent
     exit_tries: int = 0
     handoff: float = 0.0  # height above home at which the route takes over [m]
+
+
+def plausible_position(msg) -> bool:
+    """A GLOBAL_POSITION_INT on the globe, within 10 km of sea level and home, below 300 m/s."""
+    return (abs(msg.lat) <= 900_000_000 and abs(msg.lon) <= 1_800_000_000
+            and abs(msg.alt) <= 10_000_000 and abs(msg.relative_alt) <= 10_000_000
+            and max(abs(msg.vx), abs(msg.vy), abs(msg.vz)) <= 30_000)
 
 
 def lookahead(speed: float) -> float:
@@ -200,6 +213,11 @@ class CompanionRuntime:
                 c.params_asked = time.monotonic()
         elif kind == "GLOBAL_POSITION_INT":
             t = msg.time_boot_ms / 1000.0
+            if not plausible_position(msg) or (c.clock > -math.inf and
+                                               not c.clock - 1.0 <= t <= c.clock + 30.0):
+                c.rejected += 1  # off the globe, or a clock leap: not this vehicle's truth
+                return
+            c.clock = max(c.clock, t)
             self.t = max(self.t, t)
             p = self.geo.geodetic_to_enu(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
             v = codec.ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]) / 100.0)
@@ -209,7 +227,11 @@ class CompanionRuntime:
         elif kind == "ATTITUDE":
             self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
         elif kind == "PARAM_VALUE" and msg.param_id in PARAMS_READ:
-            c.params[msg.param_id] = float(msg.param_value)
+            lo, hi = PARAM_RANGES[msg.param_id]
+            if lo <= msg.param_value <= hi:  # NaN fails too
+                c.params[msg.param_id] = float(msg.param_value)
+            else:
+                c.rejected += 1
 
     def _command(self, c: Craft, command: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))
@@ -480,6 +502,7 @@ class CompanionRuntime:
                 "activations": s.activations, "resolution_failures": s.failures,
                 "links_lost": sum(e["event"] == "link lost" for e in self.events),
                 "vehicles_lost": sum(c.phase == "failed" for c in self.crafts),
+                "messages_rejected": sum(c.rejected for c in self.crafts),
                 "landed_at_goal": sum(e["event"] == "landing" for e in self.events),
                 "holding_at_goal": sum(e["event"] == "holding" for e in self.events),
                 "events": self.events}
