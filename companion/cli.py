@@ -148,6 +148,9 @@ def _terrain_info(args: argparse.Namespace) -> None:
     from companion.terrain.terrain import load_terrain
 
     tol = WELD_TOLERANCE_M if args.weld_tolerance is None else args.weld_tolerance
+    if not (math.isfinite(tol) and tol >= 0):
+        raise UserError(f"--weld-tolerance: weld_tolerance must be a finite value >= 0, "
+                        f"got {tol}")
     terrain = load_terrain(args.terrain, seed=args.seed, weld_tolerance=tol)
     info = terrain.info()
     clean = ", ".join(f"{k}={v}" for k, v in info["cleaning"].items())
@@ -230,6 +233,13 @@ def _plan(args: argparse.Namespace) -> int:
     from companion.terrain.terrain import load_terrain
     from companion.vehicles import load_vehicle_classes
 
+    if args.export_plan is not None and not args.export_plan.is_dir():
+        raise UserError(f"--export-plan: {args.export_plan} is not a directory")
+    if args.plot is not None:  # checked before planning: no half-written outputs
+        if args.plot.suffix.lower() != ".png":
+            raise UserError(f"--plot: {args.plot}: expected a .png file")
+        if args.plot.is_dir() or not args.plot.resolve().parent.is_dir():
+            raise UserError(f"--plot: {args.plot}: expected a .png file in an existing folder")
     classes = load_vehicle_classes()
     mission = load_mission(args.mission, classes)
     terrain_path = args.terrain if args.terrain is not None else \
@@ -249,8 +259,6 @@ def _plan(args: argparse.Namespace) -> int:
         from companion.mavlink.geo import GeoFrame
         from companion.qgc_plan import export_plan
 
-        if not args.export_plan.is_dir():
-            raise UserError(f"--export-plan: {args.export_plan} is not a directory")
         geo = GeoFrame.from_frame(terrain.mesh.frame)
         for spec, r in zip(mission.vehicles, results, strict=True):
             if r.waypoints is not None:
@@ -281,8 +289,11 @@ def _bench_planner(args: argparse.Namespace) -> int:
     if args.vehicle_class not in load_vehicle_classes():
         raise UserError(f"--vehicle-class: unknown class {args.vehicle_class!r}")
     lo, hi = args.band
-    if not (0 <= lo < hi):
-        raise UserError(f"--band: need 0 <= LO < HI, got {lo} {hi}")
+    if not (0 <= lo < hi < math.inf):
+        raise UserError(f"--band: need finite 0 <= LO < HI, got {lo} {hi}")
+    for flag, value in (("--speed", args.speed), ("--radius", args.radius)):
+        if not (math.isfinite(value) and value > 0):
+            raise UserError(f"{flag}: must be a positive number, got {value}")
     terrain = load_terrain(args.terrain, seed=args.seed)
     r = planner_benchmark(terrain, missions=args.missions, seed=args.seed, band=(lo, hi),
                           vehicle_class=args.vehicle_class, speed=args.speed, radius=args.radius)
@@ -342,9 +353,10 @@ def _companion(args: argparse.Namespace) -> int:
     for url in args.connect:
         kind, _, rest = url.partition(":")
         host, _, port = rest.rpartition(":")
-        if kind not in ("tcp", "udpin", "udpout", "udp") or not host or not port.isdigit():
+        if kind not in ("tcp", "udpin", "udpout", "udp") or not host or not port.isdigit() \
+                or not 0 < int(port) < 65536:
             raise UserError(f"--connect: expected tcp:HOST:PORT, udpin:HOST:PORT or "
-                            f"udpout:HOST:PORT, got {url!r}")
+                            f"udpout:HOST:PORT (port 1-65535), got {url!r}")
     if len(args.connect) not in (1, len(mission.vehicles)):
         raise UserError(f"--connect: give one URL per vehicle ({len(mission.vehicles)}) or one "
                         f"shared URL, got {len(args.connect)}")
@@ -354,9 +366,16 @@ def _companion(args: argparse.Namespace) -> int:
     if args.gcs is not None:
         kind, _, rest = args.gcs.partition(":")
         host, _, port = rest.rpartition(":")
-        if kind != "udp" or not port.isdigit():
-            raise UserError(f"--gcs: expected udp:HOST:PORT, got {args.gcs!r}")
+        if kind != "udp" or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise UserError(f"--gcs: expected udp:HOST:PORT (port 1-65535), got {args.gcs!r}")
         gcs = (host, int(port))
+    timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
+    if not (timeout > 0 and math.isfinite(timeout)):
+        raise UserError(f"--timeout: must be a positive number of seconds, got {timeout}")
+    if args.record is not None:
+        from companion.telemetry.rerun_view import check_record_path
+
+        check_record_path(args.record)  # before the planning
     terrain_path = args.terrain if args.terrain is not None else \
         mission.resolved_terrain(args.mission)
     terrain = load_terrain(terrain_path, seed=mission.seed)
@@ -371,22 +390,24 @@ def _companion(args: argparse.Namespace) -> int:
 
     key = read_signing_key(args.signing_key) if args.signing_key is not None else None
     view = None
-    if args.record is not None or args.view or args.viewer is not None:
-        from companion.telemetry.rerun_view import FleetView
-        from companion.telemetry.static import log_scene
+    try:
+        if args.record is not None or args.view or args.viewer is not None:
+            from companion.telemetry.rerun_view import FleetView
+            from companion.telemetry.static import log_scene
 
-        view = FleetView.open(routes.ids, record=args.record, spawn=args.view,
-                              connect=args.viewer)
-        log_scene(view, routes, terrain, planner,
-                  [(v.altitude_m, v.exclusion_radius_m) for v in mission.vehicles])
-    runtime = CompanionRuntime(routes, args.connect, GeoFrame.from_frame(terrain.mesh.frame),
-                               terrain.collider, mission.avoidance.config(), gcs,
-                               mission.sysids,
-                               [classes[v.vehicle_class].vtol for v in mission.vehicles],
-                               view, key)
-    timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
-    if not (timeout > 0 and math.isfinite(timeout)):
-        raise UserError(f"--timeout: must be a positive number of seconds, got {timeout}")
+            view = FleetView.open(routes.ids, record=args.record, spawn=args.view,
+                                  connect=args.viewer)
+            log_scene(view, routes, terrain, planner,
+                      [(v.altitude_m, v.exclusion_radius_m) for v in mission.vehicles])
+        runtime = CompanionRuntime(routes, args.connect,
+                                   GeoFrame.from_frame(terrain.mesh.frame), terrain.collider,
+                                   mission.avoidance.config(), gcs, mission.sysids,
+                                   [classes[v.vehicle_class].vtol for v in mission.vehicles],
+                                   view, key)
+    except BaseException:
+        if view is not None:  # e.g. a vehicle link that cannot be opened: no partial .rrd
+            view.abort()
+        raise
     import signal
 
     def _stop(signum, frame):  # run() leaves the vehicles loitering on the way out

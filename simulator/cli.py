@@ -70,9 +70,26 @@ def _endpoint(text: str) -> tuple[str, int]:
     """argparse type: "udp:HOST:PORT"."""
     kind, _, rest = text.partition(":")
     host, _, port = rest.rpartition(":")
-    if kind != "udp" or not host or not port.isdigit():
-        raise argparse.ArgumentTypeError(f"expected udp:HOST:PORT, got {text!r}")
+    if kind != "udp" or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"expected udp:HOST:PORT (port 1-65535), got {text!r}")
     return host, int(port)
+
+
+def _check_log_dir(path: Path | None) -> None:
+    """``--log-dir`` must be (or be creatable as) a directory: no file in the way."""
+    if path is None:
+        return
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                where = f"{path}" if p == path else f"{path}: {p}"
+                raise UserError(f"--log-dir: {where} is not a directory")
+            return
+
+
+def _positive_seconds(flag: str, value: float | None) -> None:
+    if value is not None and not (np.isfinite(value) and value > 0):
+        raise UserError(f"{flag}: must be a positive number of seconds, got {value}")
 
 
 def _register_simulator(groups: dict) -> None:
@@ -132,6 +149,8 @@ def _simulator(args: argparse.Namespace) -> int:
 
     if not (np.isfinite(args.speedup) and args.speedup > 0):
         raise UserError(f"--speedup: must be > 0, got {args.speedup}")
+    _positive_seconds("--duration", args.duration)
+    _check_log_dir(args.log_dir)
     key = read_signing_key(args.signing_key) if args.signing_key else None
     server = build_server(vehicles=args.vehicles, mission=args.mission, host=args.host,
                           base_port=args.base_port, gcs=args.gcs, companion=args.companion,
@@ -163,6 +182,7 @@ def _sitl(args: argparse.Namespace) -> int:
     if args.record is not None and (args.record.suffix != ".rrd" or
                                     not args.record.resolve().parent.is_dir()):
         raise UserError(f"--record: {args.record}: expected a .rrd file in an existing folder")
+    _check_log_dir(args.log_dir)
     impair = Impairment(args.link_loss, args.link_latency, args.link_jitter,
                         args.link_duplicate, args.link_reorder, args.link_seed)
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
@@ -181,6 +201,7 @@ def _sitl(args: argparse.Namespace) -> int:
 def _bench_sitl(args: argparse.Namespace) -> int:
     from simulator.mavlink.launch import sitl_benchmark
 
+    _positive_seconds("--duration", args.duration)
     result = sitl_benchmark(args.vehicles, args.duration, args.base_port)
     emit(result, args.json, [f"{result['vehicles']} vehicles: {result['realtime_factor']}x real "
                              f"time, {result['cpu_percent']} % CPU, "
@@ -235,7 +256,13 @@ def _montecarlo(args: argparse.Namespace) -> int:
                             manoeuvres=tuple(m.strip() for m in args.manoeuvres.split(",")))
     from companion.avoidance.config import AvoidanceConfig
 
-    AvoidanceConfig(manoeuvres=config.manoeuvres)  # validates the flag before any work
+    try:
+        AvoidanceConfig(manoeuvres=config.manoeuvres)  # validates the flag before any work
+    except UserError as exc:
+        raise UserError(f"--manoeuvres: {exc}") from None
+    if args.resume and not args.db.is_file():
+        raise UserError(f"--resume: {args.db}: no such campaign database (drop --resume to "
+                        "start a new campaign)")
     result = run_campaign(config, args.db,
                           terrain=None if args.terrain is None else str(args.terrain),
                           workers=args.workers, dask_address=args.dask, resume=args.resume,
@@ -261,6 +288,9 @@ def _report(args: argparse.Namespace) -> int:
 def _sim(args: argparse.Namespace) -> int:
     from simulator.run import run_mission_file
 
+    if not (np.isfinite(args.dt) and 0 < args.dt <= 1.0):
+        raise UserError(f"--dt: sim.dt must be in (0, 1] s, got {args.dt}")
+    _positive_seconds("--t-max", args.t_max)
     view = None
     if args.record is not None or args.view or args.connect is not None:
         import functools
@@ -347,6 +377,10 @@ def _view(args: argparse.Namespace) -> int:
 def _bench_sim(args: argparse.Namespace) -> int:
     from simulator.bench import sim_benchmark
 
+    _positive_seconds("--sim-seconds", args.sim_seconds)
+    if not (np.isfinite(args.record_every) and args.record_every >= 0):
+        raise UserError(f"--record-every: must be a number of seconds >= 0, "
+                        f"got {args.record_every}")
     if args.record is not False and args.record is not True:
         from companion.telemetry.rerun_view import check_record_path
 

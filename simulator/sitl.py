@@ -57,16 +57,16 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     from companion.mission import load_mission
 
     n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
-    logs = Path(log_dir) if log_dir is not None else Path(tempfile.mkdtemp(prefix="skylane-"))
-    logs.mkdir(parents=True, exist_ok=True)
-    base = free_base_port(n)
-    cli = [sys.executable, "-m", "companion.cli"]
     extra = ["--terrain", str(terrain)] if terrain else []
     if signing_key is not None:
         from companion.mavlink.link import read_signing_key
 
-        read_signing_key(signing_key)  # a bad key file fails here, before any process starts
+        read_signing_key(signing_key)  # a bad key file fails here, before anything is made
         extra += ["--signing-key", str(signing_key)]
+    logs = Path(log_dir) if log_dir is not None else Path(tempfile.mkdtemp(prefix="skylane-"))
+    logs.mkdir(parents=True, exist_ok=True)
+    base = free_base_port(n)
+    cli = [sys.executable, "-m", "companion.cli"]
     sim = subprocess.Popen([*cli, "simulator", "--mission", str(mission), "--base-port",
                             str(base), "--speedup", str(speedup), "--log-dir", str(logs),
                             *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,

@@ -69,6 +69,8 @@ def read_signing_key(path: str | os.PathLike) -> bytes:
     """32-byte key from a file: raw 32 bytes, 64 hex digits, or a passphrase (SHA-256 of it,
     MAVProxy's ``signing setup`` convention)."""
     p = Path(path)
+    if p.is_dir():
+        raise UserError(f"{p}: is a directory, not a signing key file")
     if not p.is_file():
         raise UserError(f"{p}: no such file")
     data = p.read_bytes()

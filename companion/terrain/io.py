@@ -39,8 +39,12 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
         Missing/unreadable file, not a mesh, empty, non-triangular faces, NaN/inf vertices.
     """
     p = Path(path)
+    if p.is_dir():
+        raise UserError(f"{p}: is a directory, not a mesh file")
     if not p.is_file():
         raise UserError(f"{p}: no such file")
+    if p.stat().st_size == 0:
+        raise UserError(f"{p}: file is empty (no mesh)")
     try:
         loaded = trimesh.load(str(p), process=False)
     except Exception as exc:  # trimesh raises many types for garbage input
@@ -64,7 +68,11 @@ def save_ply(path: str | os.PathLike, mesh: Mesh) -> Path:
     The local frame (PROJ string and origin) is stored in a ``comment skylane-frame`` line.
     """
     p = Path(path)
-    if p.parent and not p.parent.exists():
+    if p.suffix.lower() != ".ply":
+        raise UserError(f"{p}: output must be a .ply file (got {p.suffix or 'no extension'})")
+    if p.is_dir():
+        raise UserError(f"{p}: is a directory")
+    if p.parent and not p.parent.is_dir():
         raise UserError(f"{p}: directory {p.parent} does not exist")
     nv, nf = len(mesh.vertices), len(mesh.faces)
     frame = mesh.frame

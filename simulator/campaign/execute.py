@@ -310,7 +310,7 @@ def _dask_client(address: str):
         from distributed import Client
 
         return Client(address, timeout="10s")
-    except (OSError, TimeoutError) as exc:
+    except (OSError, TimeoutError, ValueError) as exc:  # ValueError: a malformed address
         raise UserError(f"--dask: cannot reach the Dask scheduler at {address} ({exc})") \
             from None
 

@@ -50,8 +50,12 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
         Missing or foreign database, or one without simulations.
     """
     p = Path(db)
+    if p.is_dir():
+        raise UserError(f"{p}: is a directory, not a campaign database")
     if not p.is_file():
         raise UserError(f"{p}: no such file")
+    if Path(out).exists() and not Path(out).is_dir():
+        raise UserError(f"--out: {out} is not a directory")
     try:
         try:  # read-only; a WAL left by a killed or running campaign is read as it is
             con = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
@@ -66,7 +70,10 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
     if not metrics:
         raise UserError(f"{p}: holds no simulations")
     out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out: cannot create {out_dir} ({exc.strerror})") from None
     h1, t1 = _side_by_side(metrics, TABLE1, lambda m: (
         m["attempts"], m["replans"], m["failures"], _rate(m["replan_rate"]),
         _rate(m["failure_rate"])))

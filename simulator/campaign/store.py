@@ -65,7 +65,8 @@ def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = Fal
     Raises
     ------
     UserError
-        The file is not a SQLite database or is damaged, or it belongs to another campaign
+        The file is not a SQLite database, is another program's database or is damaged,
+        or it belongs to another campaign
         configuration (and ``allow_mixed`` is False).
     """
     p = Path(path)
@@ -73,6 +74,11 @@ def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = Fal
         raise UserError(f"--db: directory {p.parent} does not exist")
     try:
         con = sqlite3.connect(p, timeout=30.0)
+        tables = {n for (n,) in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        if tables and "campaign" not in tables:  # someone else's database: leave it untouched
+            con.close()
+            raise UserError(f"{p}: not a Skylane campaign database (it holds other tables: "
+                            f"{', '.join(sorted(tables)[:3])})")
         con.execute("PRAGMA journal_mode=WAL")  # stays DELETE where WAL is unavailable
         con.execute("PRAGMA synchronous=FULL")
         if check:
