@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.errors import UserError
+from companion.files import publish
 
 NAV_WAYPOINT, NAV_TAKEOFF, DO_CHANGE_SPEED = 16, 22, 178
 FRAME_GLOBAL_RELATIVE_ALT = 3
@@ -76,7 +77,7 @@ def export_plan(path: str | os.PathLike, waypoints_enu: np.ndarray, geo, speed: 
     fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
     with os.fdopen(fd, "w") as fh:
         json.dump(doc, fh, indent=2)
-    os.replace(tmp, p)
+    publish(tmp, p)
     return p
 
 

@@ -33,6 +33,18 @@ def wait_port(port: int, timeout: float = 60.0) -> None:
     raise AssertionError(f"nothing listens on {port}")
 
 
+def start_head_on_simulator(log_dir, *extra: str):
+    """The head-on mission's simulator process at 4x, listening: (process, base port, the
+    companion's --connect arguments)."""
+    base = free_base_port(2)
+    sim = subprocess.Popen([*CLI, "simulator", "--mission", str(HEAD_ON), "--base-port",
+                            str(base), "--speedup", "4", "--log-dir", str(log_dir), *extra],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_port(base + 10)
+    urls = ["--connect", f"tcp:127.0.0.1:{base}", "--connect", f"tcp:127.0.0.1:{base + 10}"]
+    return sim, base, urls
+
+
 def max_relative_alt(tlog) -> float:
     log = mavutil.mavlink_connection(str(tlog))
     best = 0.0
@@ -78,13 +90,8 @@ def test_sitl_crossing_mission_arrives_without_collisions(tmp_path):
 
 
 def test_companion_killed_then_restarted_completes_the_mission(tmp_path):
-    base = free_base_port(2)
-    sim = subprocess.Popen([*CLI, "simulator", "--mission", str(HEAD_ON), "--base-port",
-                            str(base), "--speedup", "4", "--log-dir", str(tmp_path)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    urls = ["--connect", f"tcp:127.0.0.1:{base}", "--connect", f"tcp:127.0.0.1:{base + 10}"]
+    sim, base, urls = start_head_on_simulator(tmp_path)
     try:
-        wait_port(base + 10)
         # a silent observer: it sends no heartbeats, so it is no control link
         watch = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=200)
         assert watch.wait_heartbeat(timeout=20)
@@ -166,13 +173,8 @@ def test_sitl_rush_hour_over_degraded_links(tmp_path):
 
 
 def test_simulator_killed_mid_flight_companion_reports_lost_links(tmp_path):
-    base = free_base_port(2)
-    sim = subprocess.Popen([*CLI, "simulator", "--mission", str(HEAD_ON), "--base-port",
-                            str(base), "--speedup", "4", "--log-dir", str(tmp_path)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    urls = ["--connect", f"tcp:127.0.0.1:{base}", "--connect", f"tcp:127.0.0.1:{base + 10}"]
+    sim, _, urls = start_head_on_simulator(tmp_path)
     try:
-        wait_port(base + 10)
         comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json",
                                  "--timeout", "25"], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)

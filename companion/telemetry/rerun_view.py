@@ -124,7 +124,20 @@ class _AtomicFile:
             self.tmp.unlink()
 
 
-class Recording:
+class _ClosedOnExit:
+    """``with``: close() on success, abort() (no recording left) on an exception."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class Recording(_ClosedOnExit):
     """An explicit recording stream and the ``.rrd`` it is writing, if any.
 
     ``close`` sends everything, ends the stream and moves the complete file into place;
@@ -180,14 +193,6 @@ class Recording:
         if self._target is not None:
             self._target.discard()
 
-    def __enter__(self) -> Recording:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
 
 def spawn_viewer(path: str | os.PathLike, wait_s: float = 1.0) -> int:
@@ -327,7 +332,7 @@ def _concat(parts: list):
     return [x for p in parts for x in p]
 
 
-class FleetView:
+class FleetView(_ClosedOnExit):
     """Telemetry of N vehicles (fixed order: ``ids``) into one Rerun recording stream.
 
     Parameters
@@ -718,14 +723,6 @@ class FleetView:
         """End the stream without producing a recording (the temporary file is removed)."""
         self.recording.abort()
 
-    def __enter__(self) -> FleetView:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
 
 _STRIP_TYPE = rr.components.LineStrip3DBatch._ARROW_DATATYPE

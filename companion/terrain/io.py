@@ -15,6 +15,7 @@ import numpy as np
 import trimesh
 
 from companion.errors import UserError
+from companion.files import publish
 from companion.terrain.mesh import Frame, Mesh, make_mesh
 
 _FRAME_TAG = "skylane-frame"
@@ -98,7 +99,7 @@ def save_ply(path: str | os.PathLike, mesh: Mesh) -> Path:
             fh.write(("\n".join(header) + "\n").encode("ascii"))
             fh.write(np.ascontiguousarray(mesh.vertices, dtype="<f8").tobytes())
             fh.write(face_rec.tobytes())
-        os.replace(tmp, p)
+        publish(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
