@@ -47,6 +47,7 @@ PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
 LOOKAHEAD_S = 2.0  # guided target lead time [s] ...
 LOOKAHEAD_MIN_M = 20.0  # ... and minimum distance [m]
 AHEAD_DT_S = 0.1  # step of the look-ahead prediction [s]
+EXIT_COMMANDS = (85, 192)  # MAV_CMD_NAV_VTOL_LAND, MAV_CMD_DO_REPOSITION
 PARAM_WAIT_S = 10.0  # wall time to wait for the parameters before taking off anyway
 
 
@@ -78,6 +79,7 @@ class Craft:
     exit_command: object = None  # how it leaves the airspace at the goal (re-sent)
     exit_sent: float = -math.inf  # vehicle time it was last sent
     exit_tries: int = 0
+    exit_acked: bool = False
     handoff: float = 0.0  # height above home at which the route takes over [m]
 
 
@@ -226,6 +228,8 @@ class CompanionRuntime:
             c.rel_alt = msg.relative_alt / 1000.0
         elif kind == "ATTITUDE":
             self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
+        elif kind == "COMMAND_ACK" and msg.command in EXIT_COMMANDS and msg.result == 0:
+            c.exit_acked = True  # the way out at the goal was taken (MAV_RESULT_ACCEPTED)
         elif kind == "PARAM_VALUE" and msg.param_id in PARAMS_READ:
             lo, hi = PARAM_RANGES[msg.param_id]
             if lo <= msg.param_value <= hi:  # NaN fails too
@@ -420,10 +424,9 @@ class CompanionRuntime:
             c.exit_sent = self.t  # (reused as this retry's clock while climbing)
         if c.phase == "arrived" and c.exit_command is not None and \
                 self.t - c.exit_sent > RESEND_S:
-            if c.exit_command[0] == "qland":
-                if c.mode != codec.PlaneMode.QLAND and c.exit_tries < 20:
-                    self._resend_exit(c)
-            elif c.exit_tries < 4:  # DO_REPOSITION is idempotent: a few copies suffice
+            done = c.exit_acked or (c.exit_command[0] == "qland" and
+                                    c.mode == codec.PlaneMode.QLAND)
+            if not done and c.exit_tries < 30:  # both commands are idempotent
                 self._resend_exit(c)
 
     def _leave_airspace(self, i: int, state: np.ndarray) -> None:

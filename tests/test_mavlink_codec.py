@@ -299,7 +299,7 @@ def test_mode_from_set_mode():
     assert codec.mode_from_set_mode(1, 4) is None  # not a plane mode
     assert codec.mode_from_set_mode(1, 15.5) is None
     assert codec.mode_from_set_mode(1, NAN) is None
-    assert [int(m) for m in PlaneMode] == [0, 1, 2, 5, 6, 7, 10, 11, 12, 13, 15]
+    assert [int(m) for m in PlaneMode] == [0, 1, 2, 5, 6, 7, 10, 11, 12, 13, 15, 20]  # 20 QLAND
 
 
 def test_streams_and_rates():

@@ -163,11 +163,12 @@ def test_sitl_rush_hour_over_degraded_links(tmp_path):
                            "--link-loss", "0.3", "--link-latency", "0.2", "--link-jitter",
                            "0.05", "--link-duplicate", "0.05", "--link-reorder", "0.05"],
                           capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr
-    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    r = json.loads(proc.stdout.strip().splitlines()[-1]) if proc.stdout.strip() else {}
+    r.pop("tlogs", None)
+    assert proc.returncode == 0, (r, proc.stderr[-500:])  # the summary says what went wrong
     link = r["link"]
     assert 0.25 < link["dropped"] / link["frames"] < 0.35 and link["duplicated"] > 0
-    assert r["arrived"] == 20 and r["vehicles_lost"] == 0
+    assert r["arrived"] == 20 and r["vehicles_lost"] == 0, r
     assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0
     assert r["activations"] >= 1
 
