@@ -50,7 +50,9 @@ def _clean(s: dict) -> None:
 
 
 def test_fuzz_every_endpoint_of_a_simulator_process():
-    s = fuzz.run_endpoints(ENDPOINT_FRAMES, seed=1, vehicles=2, udp=True)
+    # a silence of 15 s counts as a hang: on a fresh CI clone (2 shared cores) the endpoint run
+    # has shown one 5-7 s stall of the simulator process that we could not reproduce alone
+    s = fuzz.run_endpoints(ENDPOINT_FRAMES, seed=1, vehicles=2, udp=True, hang_timeout=15.0)
     _clean(s)
     assert s["frames"] >= ENDPOINT_FRAMES
     assert s["endpoints"]["udp"] == 2  # both vehicles' UDP links as well as their TCP ports
