@@ -684,12 +684,15 @@ class FleetView(_ClosedOnExit):
             return
         index = [rr.TimeColumn(TIMELINE, duration=self._t[:k].copy())]
         offsets = np.arange(0, k * len(self.ids) + 1, len(self.ids), dtype=np.int32)
-        pos = self._pos[:k].reshape(-1, 3)
+        # copies: Rerun wraps numpy memory without copying and encodes later, in its own
+        # thread, by which time the next batch may be overwriting these buffers
+        pos = self._pos[:k].reshape(-1, 3).copy()
         head = self._head[:k].reshape(-1)
         vec = np.zeros_like(pos)
         np.multiply(np.sin(head), self.arrow_m, out=vec[:, 0])
         np.multiply(np.cos(head), self.arrow_m, out=vec[:, 1])
-        points = rr.Points3D.from_fields(positions=pos, class_ids=self._cls[:k].reshape(-1))
+        points = rr.Points3D.from_fields(positions=pos,
+                                         class_ids=self._cls[:k].reshape(-1).copy())
         arrows = rr.Arrows3D.from_fields(vectors=vec)
         column = functools.partial(rr.ComponentColumn, offsets=offsets)
         self.rec.send_columns("world/uavs", index, [
