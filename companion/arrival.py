@@ -16,12 +16,13 @@ import numpy as np
 from companion.terrain.collision import TerrainCollider
 
 G = 9.80665
-#: Extra clearance around a holding circle or landing spiral beyond the exclusion radius [m].
+#: Extra clearance around a holding circle beyond the exclusion radius [m] (wing-borne
+#: tracking error in wind, the joining turn).
 MARGIN_M = 5.0
-#: A VTOL's landing spiral (the kinematic model cannot hover): this many minimum turn radii at
-#: minimum speed, and at least QLAND_MIN_RADIUS_M.
-QLAND_TURN_RADII = 2.0
-QLAND_MIN_RADIUS_M = 4.0
+#: Extra clearance around a VTOL's vertical take-off or landing column beyond the exclusion
+#: radius [m]: a hovering QuadPlane holds position to about a metre, and it starts down only
+#: within 1 m of its landing point.
+VTOL_MARGIN_M = 2.0
 #: Holding centres are searched on a grid of this spacing around the goal [m] ...
 GRID_STEP_M = 10.0
 #: ... up to this far from it [m].
@@ -30,20 +31,40 @@ SEARCH_RADIUS_M = 400.0
 
 @dataclass(frozen=True)
 class Hold:
-    """A holding circle: centre (3,) ENU [m] (z = altitude), radius [m]."""
+    """Airspace taken by an arrived vehicle: a holding circle (centre (3,) ENU [m], z = its
+    altitude; radius [m]) or, with ``floor`` [m], a vertical landing column (radius 0) from the
+    centre's altitude down to ``floor``."""
 
     centre: np.ndarray
     radius: float
+    floor: float | None = None
+
+    def vertical_gap(self, z: float) -> float:
+        """Height [m] between altitude ``z`` and the band this hold occupies (0 inside it)."""
+        top = float(self.centre[2])
+        bottom = top if self.floor is None else float(self.floor)
+        return max(bottom - z, z - top, 0.0)
+
+
+def column_free(xy: np.ndarray, top: float, floor: float, exclusion: float,
+                taken: list[tuple[Hold, float]]) -> bool:
+    """True if a vertical descent over ``xy`` from ``top`` to ``floor`` [m] keeps
+    ``exclusion`` + the other vehicle's exclusion + MARGIN_M from every circle and column in
+    ``taken`` whose band it crosses."""
+    for hold, other in taken:
+        hold_top = float(hold.centre[2])
+        hold_bottom = hold_top if hold.floor is None else float(hold.floor)
+        if max(floor - hold_top, hold_bottom - top) >= exclusion + other + MARGIN_M:
+            continue  # far enough above or below
+        d = float(np.hypot(*(np.asarray(xy[:2], float) - hold.centre[:2])))
+        if abs(d - hold.radius) < exclusion + other + MARGIN_M:
+            return False
+    return True
 
 
 def turn_radius(speed: float, bank_max: float) -> float:
     """Minimum turn radius [m] at ``speed`` [m/s] and bank limit ``bank_max`` [rad]."""
     return speed * speed / (G * np.tan(bank_max))
-
-
-def landing_spiral_radius(v_min: float, bank_max: float) -> float:
-    """Radius [m] of the descent spiral a VTOL flies in QLAND (see the simulator's autopilot)."""
-    return max(QLAND_TURN_RADII * turn_radius(v_min, bank_max), QLAND_MIN_RADIUS_M)
 
 
 def column_clear(collider: TerrainCollider | None, xy: np.ndarray, top: float, ground: float,
@@ -87,8 +108,7 @@ def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: f
     need = radius + exclusion + MARGIN_M + 2.0 * turn
     ok = np.ones(len(centres), dtype=bool)
     for hold, other in taken:
-        vertical = abs(hold.centre[2] - here[2]) >= exclusion + other + MARGIN_M
-        if vertical:
+        if hold.vertical_gap(float(here[2])) >= exclusion + other + MARGIN_M:
             continue
         d = np.hypot(*(centres[:, :2] - hold.centre[:2]).T)
         ok &= d >= radius + hold.radius + exclusion + other + MARGIN_M
@@ -106,7 +126,7 @@ def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: f
 def _fits(collider, centre: np.ndarray, radius: float, exclusion: float,
           taken: list[tuple[Hold, float]], extra: float) -> bool:
     for hold, other in taken:
-        if abs(hold.centre[2] - centre[2]) >= exclusion + other + MARGIN_M:
+        if hold.vertical_gap(float(centre[2])) >= exclusion + other + MARGIN_M:
             continue
         if np.hypot(*(centre[:2] - hold.centre[:2])) < \
                 radius + hold.radius + exclusion + other + MARGIN_M:
@@ -118,5 +138,5 @@ def _fits(collider, centre: np.ndarray, radius: float, exclusion: float,
     return bool(dist[0] >= need)
 
 
-__all__ = ["Hold", "column_clear", "holding_circle", "landing_spiral_radius",
+__all__ = ["Hold", "column_clear", "column_free", "holding_circle",
            "turn_radius"]

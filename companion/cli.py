@@ -392,10 +392,10 @@ def _companion(args: argparse.Namespace) -> int:
     view = None
     try:
         if args.record is not None or args.view or args.viewer is not None:
-            from companion.telemetry.rerun_view import FleetView
             from companion.telemetry.static import log_scene
+            from companion.telemetry.view_process import ViewProcess
 
-            view = FleetView.open(routes.ids, record=args.record, spawn=args.view,
+            view = ViewProcess.open(routes.ids, record=args.record, spawn=args.view,
                                   connect=args.viewer)
             log_scene(view, routes, terrain, planner,
                       [(v.altitude_m, v.exclusion_radius_m) for v in mission.vehicles])

@@ -270,13 +270,11 @@ class CompanionRuntime:
         # no mode change before the take-off: a reordered GUIDED arriving after the take-off
         # command would end the climb at ground level (GUIDED is asked at the hand-over)
         self._command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        spiral = arrival.landing_spiral_radius(self.params[i, model.V_MIN],
-                                               self.params[i, model.PHI_MAX])
         alt = float(self.routes.altitude[i])
         start = self.routes.waypoints[i, 0]
         if self._vtol(i) and arrival.column_clear(
                 self.collider, start[:2], alt, 0.0,
-                spiral + float(self.routes.radius[i]) + arrival.MARGIN_M):
+                float(self.routes.radius[i]) + arrival.VTOL_MARGIN_M):
             # straight up over the start, clear of the buildings the route's first leg
             # passes below the mission altitude
             c.takeoff = (mav.MAV_CMD_NAV_VTOL_TAKEOFF, alt)
@@ -438,13 +436,14 @@ class CompanionRuntime:
         here = state[:3].copy()
         exclusion = float(r.radius[i])
         ground = here[2] - c.rel_alt
-        spiral = arrival.landing_spiral_radius(self.params[i, model.V_MIN],
-                                               self.params[i, model.PHI_MAX])
         if self._vtol(i) and arrival.column_clear(
-                self.collider, here[:2], here[2], ground,
-                spiral + exclusion + arrival.MARGIN_M):
+                self.collider, here[:2], here[2], ground, exclusion + arrival.VTOL_MARGIN_M
+        ) and arrival.column_free(here[:2], here[2], ground, exclusion, self.holds):
+            # clear of the buildings and of the vehicles holding or landing nearby; the column
+            # is then taken (a holding circle chosen later keeps clear of it)
+            self.holds.append((arrival.Hold(here, 0.0, floor=ground), exclusion))
             lat, lon, _ = self.geo.enu_to_geodetic(*here)
-            c.exit_command = ("qland", lat, lon)  # spiral down exactly over the checked column
+            c.exit_command = ("qland", lat, lon)  # straight down the checked column
             self._resend_exit(c)
             self.events.append({"t": self.t, "sysid": c.sysid, "event": "landing"})
             return

@@ -74,17 +74,21 @@ def _record_overhead(routes: Routes, terrain: Terrain, config: SimConfig, base, 
     the fastest of each (the machine may be shared: the minimum is the least disturbed).
     ``every_s``: the view's tick period (0 = every step).
 
-    Also compared: process CPU time (the main thread plus rerun's encoder and writer
-    threads) and the main thread's own CPU time. The static scene (terrain mesh, routes) and
-    closing the file are timed apart.
+    The view runs in a child process (:class:`ViewProcess`): also compared are this
+    process's CPU time (the main thread plus the view's sender thread) and the main thread's
+    own; the child's CPU time (Arrow building, Rerun's encoding and writing, on the other core)
+    is reported per recorded run. The static scene (terrain mesh, routes) and closing the file
+    are timed apart.
     """
-    from companion.telemetry.rerun_view import FleetView, check_record_path
+    from companion.telemetry.rerun_view import check_record_path
     from companion.telemetry.static import log_scene
+    from companion.telemetry.view_process import ViewProcess
 
     keep = check_record_path(record) if record is not True else None
     plain: list[tuple[float, float, float]] = []
     recorded: list[tuple[float, float, float]] = []
     static_s = close_s = 0.0
+    child_cpu: list[float] = []
     size = 0
     same = True
     with tempfile.TemporaryDirectory(prefix="skylane-bench-") as tmp:
@@ -92,7 +96,8 @@ def _record_overhead(routes: Routes, terrain: Terrain, config: SimConfig, base, 
             plain.append(_timed(lambda: simulate(routes, terrain, config, profile=profile))[1])
             path = keep if keep is not None and k == repeats - 1 else Path(tmp) / f"{k}.rrd"
             t0 = time.perf_counter()
-            view = FleetView.open(routes.ids, record=path, every_s=every_s)
+            child0 = _children_cpu()
+            view = ViewProcess.open(routes.ids, record=path, every_s=every_s)
             try:
                 log_scene(view, routes, terrain)
                 t1 = time.perf_counter()
@@ -103,6 +108,7 @@ def _record_overhead(routes: Routes, terrain: Terrain, config: SimConfig, base, 
                 view.abort()
                 raise
             view.close()
+            child_cpu.append(_children_cpu() - child0)
             static_s, close_s = max(static_s, t1 - t0), max(close_s, time.perf_counter() - t2)
             recorded.append(times)
             size = path.stat().st_size
@@ -117,10 +123,19 @@ def _record_overhead(routes: Routes, terrain: Terrain, config: SimConfig, base, 
             "record_overhead_main_thread": round(float(best_r[2] / best_p[2]), 4),
             "recorded_wall_s": np.round(r[:, 0], 4).tolist(),
             "unrecorded_wall_s": np.round(p[:, 0], 4).tolist(),
+            "record_view_process_cpu_s": np.round(child_cpu, 3).tolist(),
             "record_static_s": round(static_s, 4), "record_close_s": round(close_s, 4),
             "record_every_s": every_s, "record_bytes": size,
             "record_path": None if keep is None else str(keep),
             "record_same_flight": same}
+
+
+def _children_cpu() -> float:
+    """CPU time [s] of this process's finished (waited-for) child processes."""
+    import resource
+
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return use.ru_utime + use.ru_stime
 
 
 def _timed(run):

@@ -295,17 +295,14 @@ def _sim(args: argparse.Namespace) -> int:
     if args.record is not None or args.view or args.connect is not None:
         import functools
 
-        from companion.telemetry.rerun_view import (
-            FleetView,
-            check_connect_url,
-            check_record_path,
-        )
+        from companion.telemetry.rerun_view import check_connect_url, check_record_path
+        from companion.telemetry.view_process import ViewProcess
 
         if args.record is not None:  # checked before the (long) planning
             check_record_path(args.record)
         if args.connect is not None:
             check_connect_url(args.connect, reachable=True)
-        view = functools.partial(FleetView.open, record=args.record, spawn=args.view,
+        view = functools.partial(ViewProcess.open, record=args.record, spawn=args.view,
                                  connect=args.connect)
     run = run_mission_file(args.mission, terrain_override=args.terrain, dt=args.dt,
                            t_max=args.t_max, avoidance=not args.no_avoidance, view=view)

@@ -13,7 +13,6 @@ from companion.arrival import (
     Hold,
     column_clear,
     holding_circle,
-    landing_spiral_radius,
     turn_radius,
 )
 from tests.test_planner import boxes_terrain
@@ -21,10 +20,8 @@ from tests.test_planner import boxes_terrain
 TOWER = boxes_terrain([(0, 0, 20, 20, 80)])
 
 
-def test_turn_and_spiral_radii():
+def test_turn_radius():
     assert math.isclose(turn_radius(10.0, math.radians(45)), 100 / 9.80665)
-    assert landing_spiral_radius(3.0, math.radians(30)) == 4.0  # the floor
-    assert landing_spiral_radius(9.0, math.radians(45)) > 2 * 8.0
 
 
 def test_column_over_a_tower_is_blocked_beside_it_clear():
@@ -63,3 +60,24 @@ def test_hold_next_to_a_tower_keeps_clear_of_it_and_of_other_holds():
     high = Hold(np.r_[hold.centre[:2], 100.0], 20.0)
     same = holding_circle(TOWER.collider, here, 20.0, 3.0, [(high, 3.0)], heading, 10.0)
     assert np.allclose(same.centre, hold.centre)
+
+
+def test_landing_columns_and_holding_circles_keep_clear_of_each_other():
+    from companion.arrival import column_free
+
+    ring = Hold(np.array([0.0, 0.0, 60.0]), 30.0)
+    taken = [(ring, 3.0)]
+    # a descent from 60 m through the ring's altitude: clear only well inside or outside it
+    assert not column_free(np.array([30.0, 0.0]), 60.0, 0.0, 3.0, taken)
+    assert not column_free(np.array([20.0, 0.0]), 60.0, 0.0, 3.0, taken)  # 10 m from the ring
+    assert column_free(np.array([0.0, 0.0]), 60.0, 0.0, 3.0, taken)  # its centre: 30 m away
+    assert column_free(np.array([50.0, 0.0]), 60.0, 0.0, 3.0, taken)
+    assert column_free(np.array([30.0, 0.0]), 40.0, 0.0, 3.0, taken)  # wholly below it
+    # a landing column is airspace taken: a later holding circle at its altitudes avoids it
+    column = Hold(np.array([100.0, 0.0, 60.0]), 0.0, floor=0.0)
+    here = np.array([100.0, 0.0, 45.0])
+    hold = holding_circle(None, here, 20.0, 3.0, [(column, 3.0)])
+    assert np.hypot(*(hold.centre[:2] - column.centre[:2])) >= 20.0 + 3 + 3 + MARGIN_M
+    assert column.vertical_gap(45.0) == 0.0 and column.vertical_gap(70.0) == 10.0
+    free = holding_circle(None, np.array([100.0, 0.0, 90.0]), 20.0, 3.0, [(column, 3.0)])
+    assert np.allclose(free.centre, [100.0, 0.0, 90.0])  # 30 m above the column's top

@@ -194,10 +194,14 @@ def test_segment_triangle_distance_kernel_matches_reference(a, b, c, p, q):
 @settings(max_examples=60, deadline=None)
 @given(p=point, q=point, r=st.floats(0, 8))
 def test_sweep_is_symmetric_and_monotone_in_radius(cube, p, q, r):
-    _, col = cube
+    mesh, col = cube
     p0, p1 = np.array(p, float), np.array(q, float)
     hit = col.sweep_hits(p0, p1, r)
-    assert col.sweep_hits(p1, p0, r) == hit
+    tris = mesh.vertices[mesh.faces]
+    gap = segment_triangle_distance(np.repeat(p0[None], len(tris), 0),
+                                    np.repeat(p1[None], len(tris), 0), tris).min()
+    if abs(gap - r) > 1e-9:  # a contact at exactly the radius may round either way
+        assert col.sweep_hits(p1, p0, r) == hit
     if hit:
         assert col.sweep_hits(p0, p1, r + 0.5)
 

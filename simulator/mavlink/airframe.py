@@ -42,6 +42,10 @@ class Airframe:
     waypoints : (N, W, 3) route [m]; n_waypoints (N,); leg (N,); loop (N,) bool (loiter circles)
     alt_ref, speed_ref : (N,) references [m], [m/s]
     radius : (N,) exclusion radius [m]
+    hover : (N,) bool, in VTOL (rotor) flight: holds ``hover_xy`` and climbs or descends to
+        ``alt_ref`` vertically, outside the fixed-wing point-mass equations
+    hover_xy : (N, 2) the point held in VTOL flight [m]; vz_limits (N, 2) climb and descent
+        rates [m/s]; hover_speed (N,) horizontal repositioning speed [m/s]
     """
 
     def __init__(self, homes: np.ndarray, headings: np.ndarray, params: np.ndarray,
@@ -61,11 +65,21 @@ class Airframe:
         self.collider = collider
         self.gains = guidance.design_gains(params, params[:, model.V_MIN] * 1.3).array
         self.velocity = np.zeros((n, 3))
+        self.hover = np.zeros(n, dtype=bool)
+        self.hover_xy = homes[:, :2].copy()
+        self.vz_limits = np.ones((n, 2))
+        self.hover_speed = np.ones(n)
 
     def set_route(self, i: int, points: np.ndarray, altitude: float, speed: float,
                   loop: bool = False) -> None:
-        """Vehicle i follows ``points`` (K, 2 or 3) from its first leg (loop: repeat forever)."""
+        """Vehicle i follows ``points`` (K, 2 or 3) from its first leg (loop: repeat forever);
+        from VTOL flight it transitions towards the first point that is not where it is."""
         k = min(len(points), MAX_WAYPOINTS)
+        if self.hover[i]:
+            away = np.asarray(points)[:k, :2] - self.state[i, :2]
+            far = np.flatnonzero(np.hypot(away[:, 0], away[:, 1]) > 1.0)
+            self.transition(i, float(np.arctan2(*away[far[0]])) if len(far) else
+                            float(self.state[i, model.PSI]))
         self.waypoints[i, :k, :2] = points[:k, :2]
         self.waypoints[i, k:, :2] = points[k - 1, :2]
         self.waypoints[i, :, 2] = altitude
@@ -96,6 +110,27 @@ class Airframe:
         if heading is not None:
             s[model.PSI] = heading
 
+    def hover_at(self, i: int, xy: np.ndarray, altitude: float, climb: float, descent: float,
+                 speed: float) -> None:
+        """Vehicle i flies as a multirotor: to ``xy`` (ENU [m]) at up to ``speed`` [m/s], then
+        vertically to ``altitude`` at up to ``climb`` / ``descent`` [m/s]."""
+        self.hover[i] = True
+        self.hover_xy[i] = np.asarray(xy, float)[:2]
+        self.alt_ref[i] = altitude
+        self.vz_limits[i] = climb, descent
+        self.hover_speed[i] = speed
+
+    def transition(self, i: int, heading: float) -> None:
+        """Vehicle i leaves VTOL flight: wing-borne at its minimum speed along ``heading``
+        [rad, compass], level, from where it hovers (an instant forward transition)."""
+        if not self.hover[i]:
+            return
+        self.hover[i] = False
+        s = self.state[i]
+        s[model.V] = self.params[i, model.V_MIN]
+        s[model.PSI] = heading
+        s[model.GAMMA] = s[model.PHI] = 0.0
+
     def land(self, i: int, ground: float) -> None:
         """Vehicle i is on the ground (no longer integrated)."""
         self.flying[i] = False
@@ -103,6 +138,7 @@ class Airframe:
         self.state[i, model.GAMMA] = 0.0
         self.state[i, model.PHI] = 0.0
         self.velocity[i] = 0.0
+        self.hover[i] = False
 
     def step(self, dt: float) -> StepEvents:
         """Advance every airborne vehicle by ``dt`` [s]."""
@@ -111,12 +147,26 @@ class Airframe:
             self.velocity[:] = 0.0
             return StepEvents(np.zeros(0, dtype=np.int64), [], set())
         s = self.state[fly]
-        vel = model.velocity(s)
-        refs, leg, done, _ = guidance.follow_routes(
-            s, vel, self.waypoints[fly], self.n_waypoints[fly], self.leg[fly],
-            self.alt_ref[fly], self.speed_ref[fly], np.zeros(len(fly)), self.gains[fly],
-            self.params[fly], self.accept[fly])
-        new = model.step(s, refs, self.params[fly], dt)
+        wing = ~self.hover[fly]
+        new = s.copy()
+        done = np.zeros(len(fly), dtype=bool)
+        leg = self.leg[fly]
+        velocity = np.zeros((len(fly), 3))
+        if wing.any():
+            w = fly[wing]
+            sw = s[wing]
+            refs, leg_w, done_w, _ = guidance.follow_routes(
+                sw, model.velocity(sw), self.waypoints[w], self.n_waypoints[w], self.leg[w],
+                self.alt_ref[w], self.speed_ref[w], np.zeros(len(w)), self.gains[w],
+                self.params[w], self.accept[w])
+            new[wing] = model.step(sw, refs, self.params[w], dt)
+            velocity[wing] = model.velocity(new[wing])
+            leg[wing], done[wing] = leg_w, done_w
+        if not wing.all():
+            h = fly[~wing]
+            new[~wing, :3], velocity[~wing] = hover_step(
+                s[~wing, :3], self.velocity[h], self.hover_xy[h], self.alt_ref[h],
+                self.vz_limits[h], self.hover_speed[h], dt)
         hits = []
         if self.collider is not None:
             hit = self.collider.sweep_hits(np.ascontiguousarray(s[:, :3]),
@@ -124,7 +174,7 @@ class Airframe:
                                            self.radius[fly], check=False)
             hits = [(int(fly[j]), new[j, :3].copy()) for j in np.flatnonzero(hit)]
         self.state[fly] = new
-        self.velocity[fly] = model.velocity(new)
+        self.velocity[fly] = velocity
         loops = done & self.loop[fly]
         leg[loops] = 0  # loiter circles go round again
         self.leg[fly] = leg
@@ -132,3 +182,35 @@ class Airframe:
         pairs = overlap_pairs(new[:, :3], self.radius[fly])
         overlaps = {(int(fly[a]), int(fly[b])) for a, b in pairs}
         return StepEvents(finished, hits, overlaps)
+
+
+#: Time constant of a hovering vehicle's velocity response [s], and the position and altitude
+#: error giving the full horizontal / vertical rate (a proportional hold below that) [m].
+HOVER_TAU_S = 0.5
+HOVER_POS_GAIN_M = 5.0
+HOVER_ALT_GAIN_M = 2.0
+
+
+def hover_step(p: np.ndarray, v: np.ndarray, xy: np.ndarray, alt: np.ndarray,
+               vz_limits: np.ndarray, speed: np.ndarray, dt: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Multirotor flight of n vehicles for ``dt`` [s]: horizontal position hold on ``xy``,
+    then vertical moves to ``alt``; velocity follows its command with a first-order lag.
+
+    p (n, 3) positions [m]; v (n, 3) velocities [m/s]; xy (n, 2) held points [m]; alt (n,)
+    target altitudes [m]; vz_limits (n, 2) climb and descent rates [m/s]; speed (n,)
+    horizontal speed limit [m/s]. Returns the new positions and velocities. The vertical move
+    waits until the vehicle is within 1 m of its point (climb/land straight up and down).
+    """
+    err = xy - p[:, :2]
+    dist = np.linalg.norm(err, axis=1)
+    scale = np.minimum(1.0, dist / HOVER_POS_GAIN_M) * speed / np.maximum(dist, 1e-9)
+    cmd = np.zeros_like(v)
+    cmd[:, :2] = err * scale[:, None]
+    there = dist < 1.0
+    dz = alt - p[:, 2]
+    rate = np.where(dz > 0, vz_limits[:, 0], vz_limits[:, 1])
+    cmd[:, 2] = np.where(there, np.clip(dz / HOVER_ALT_GAIN_M, -1.0, 1.0) * rate, 0.0)
+    a = 1.0 - np.exp(-dt / HOVER_TAU_S)
+    v_new = v + a * (cmd - v)
+    return p + 0.5 * (v + v_new) * dt, v_new

@@ -14,7 +14,6 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion import model
-from companion.arrival import landing_spiral_radius
 from companion.mavlink import codec
 from companion.mavlink.codec import PlaneMode
 from simulator.mavlink.airframe import Airframe
@@ -61,7 +60,6 @@ class Autopilot:
         self.guided_target: codec.Target | None = None
         self.velocity_deadline = math.inf
         self.outbox: list = []
-        self.fixed_wing_limits = air.params[index, [model.GAMMA_MIN, model.GAMMA_MAX]].copy()
         self.vtol_takeoff = False
 
     # -- helpers -------------------------------------------------------------------------------
@@ -107,9 +105,7 @@ class Autopilot:
         """Enter ``mode``; False if it cannot be entered now."""
         if mode == PlaneMode.QLAND and (self.p("Q_ENABLE") < 1 or not self.flying):
             return False  # not a QuadPlane, or nothing to land
-        low_vtol = self.vtol_takeoff and mode in (PlaneMode.GUIDED, PlaneMode.LOITER)
-        self.vtol_regime(low_vtol)  # a QuadPlane in VTOL flight stays in VTOL flight
-        self.vtol_takeoff = low_vtol
+        self.vtol_takeoff = False
         self.mode = mode
         self.failsafe_from = None if mode != PlaneMode.LOITER else self.failsafe_from
         self.landing = False
@@ -120,11 +116,8 @@ class Autopilot:
                 self.air.launch(self.i)
                 self.fly_mission(1)
             return True
-        if low_vtol:  # hover-like: a tight circle at minimum speed where it is
-            self.takeoff_alt = None
-            self.loiter_here(radius=self.qland_radius(),
-                             speed=float(self.air.params[self.i, model.V_MIN]))
-        elif mode == PlaneMode.LOITER or mode == PlaneMode.CIRCLE:
+        self.takeoff_alt = None if self.hovering else self.takeoff_alt
+        if mode == PlaneMode.LOITER or mode == PlaneMode.CIRCLE:
             self.loiter_here()
         elif mode == PlaneMode.RTL:
             home = self.home.copy()
@@ -142,30 +135,33 @@ class Autopilot:
 
     def loiter_here(self, centre: np.ndarray | None = None, altitude: float | None = None,
                     radius: float | None = None, speed: float | None = None) -> None:
+        """Circle ``centre`` (default: here); in VTOL flight, hover where it is instead (a
+        QuadPlane hovering in GUIDED or LOITER holds position on its rotors)."""
+        if self.hovering:
+            self.hover(self.position, self.position[2] if altitude is None else altitude)
+            return
         c = self.position if centre is None else centre
         alt = self.position[2] if altitude is None else altitude
         r = self.p("WP_LOITER_RAD") if radius is None else radius
         self.air.loiter(self.i, c, r, alt, self.cruise() if speed is None else speed)
 
-    def vtol_regime(self, on: bool) -> None:
-        """QuadPlane VTOL flight: the vertical path limits follow the VTOL climb and descent
-        rates at minimum speed (the point-mass model cannot hover); off = the wing's limits."""
-        lo, hi = self.fixed_wing_limits
-        if on:
-            v = float(self.air.params[self.i, model.V_MIN])
-            hi = max(hi, math.atan2(self.p("Q_WP_SPEED_UP") / 100.0, v))
-            lo = min(lo, -math.atan2(self.p("Q_WP_SPEED_DN") / 100.0, v))
-        self.air.params[self.i, model.GAMMA_MIN] = lo
-        self.air.params[self.i, model.GAMMA_MAX] = hi
+    @property
+    def hovering(self) -> bool:
+        """In VTOL (rotor) flight."""
+        return bool(self.air.hover[self.i]) and self.flying
+
+    def hover(self, xy: np.ndarray, altitude: float) -> None:
+        """VTOL flight to ``xy`` (ENU [m]) at ``Q_WP_SPEED``, then straight up or down to
+        ``altitude`` [m] at ``Q_WP_SPEED_UP`` / ``Q_WP_SPEED_DN``."""
+        self.air.hover_at(self.i, xy, altitude, self.p("Q_WP_SPEED_UP") / 100.0,
+                          self.p("Q_WP_SPEED_DN") / 100.0, self.p("Q_WP_SPEED") / 100.0)
 
     def start_vtol_takeoff(self, rel_alt: float) -> None:
-        """NAV_VTOL_TAKEOFF: spiral straight up over home at minimum speed to ``rel_alt``."""
+        """NAV_VTOL_TAKEOFF: straight up over home on the rotors to ``rel_alt``."""
         self.air.launch(self.i)
-        self.vtol_regime(True)
         self.takeoff_alt = self.home[2] + rel_alt
+        self.hover(self.position, self.takeoff_alt)
         self.vtol_takeoff = True
-        self.loiter_here(self.position, self.takeoff_alt, self.qland_radius(),
-                         float(self.air.params[self.i, model.V_MIN]))
         self.mode = PlaneMode.TAKEOFF
 
     def hold_guided_circle(self) -> None:
@@ -178,19 +174,12 @@ class Autopilot:
         else:
             self.loiter_here()
 
-    def qland_radius(self) -> float:
-        """Radius of the QLAND descent spiral [m]: a few minimum turn radii at minimum speed
-        (the kinematic model cannot hover)."""
-        return landing_spiral_radius(self.air.params[self.i, model.V_MIN],
-                                     self.air.params[self.i, model.PHI_MAX])
-
     def start_vertical_landing(self, centre: np.ndarray | None = None) -> None:
-        """QLAND: spiral down at minimum speed to touch-down, over ``centre`` (ENU [m]) or the
-        current position."""
-        v = float(self.air.params[self.i, model.V_MIN])
-        self.vtol_regime(True)
+        """QLAND: stop on the rotors over ``centre`` (ENU [m]) or where it is, then descend
+        vertically to touch-down."""
         c = self.position if centre is None else np.asarray(centre, float)
-        self.air.loiter(self.i, c, self.qland_radius(), self.home[2] - 20.0, v)
+        self.air.hover_at(self.i, c, self.home[2] - 1.0, self.p("Q_WP_SPEED_UP") / 100.0,
+                          self.p("Q_WP_SPEED_DN") / 100.0, self.p("Q_WP_SPEED") / 100.0)
         self.landing = True
         self.say(A.MAV_SEVERITY_INFO, "QLAND: descending")
 
@@ -214,7 +203,6 @@ class Autopilot:
 
     def go_to(self, target: codec.Target, speed: float | None = None) -> None:
         """Fly to a guided target (position or velocity), then loiter there."""
-        self.vtol_regime(False)
         self.vtol_takeoff = False
         self.guided_target = target
         spd = self.cruise() if speed is None or speed <= 0 else speed
@@ -579,14 +567,11 @@ class Autopilot:
         z = self.air.state[self.i, model.Z]
         if self.mode == PlaneMode.TAKEOFF and self.takeoff_alt is not None and \
                 z >= self.takeoff_alt - 1.0:
-            self.takeoff_alt = None
+            top, self.takeoff_alt = self.takeoff_alt, None
             self.say(A.MAV_SEVERITY_INFO, "Takeoff complete")
             self.mode = PlaneMode.LOITER
-            if self.vtol_takeoff:  # keep circling tightly over home, as a hover would
-                self.loiter_here(radius=self.qland_radius(),
-                                 speed=float(self.air.params[self.i, model.V_MIN]))
-            else:
-                self.loiter_here()
+            self.vtol_takeoff = False
+            self.loiter_here(altitude=top)  # a VTOL hovers there
         if self.landing and z <= self.home[2] + 0.3:
             self.air.land(self.i, self.home[2])
             self.landing = False

@@ -42,6 +42,7 @@ def default_params(sysid: int, cls: VehicleClass, cruise: float) -> dict[str, Pa
         "TECS_TIME_CONST": Param(cls.tau_v, REAL32, 0.2, 30),
         "TKOFF_ALT": Param(50.0, REAL32, 5, 1000),
         "Q_ENABLE": Param(1 if cls.vtol else 0, INT8, 0, 2),
+        "Q_WP_SPEED": Param(500, INT16, 20, 2000),  # VTOL horizontal speed [cm/s]
         "Q_WP_SPEED_UP": Param(250, INT16, 10, 1000),  # VTOL climb rate [cm/s]
         "Q_WP_SPEED_DN": Param(150, INT16, 10, 500),  # VTOL descent rate [cm/s]
         "RTL_ALTITUDE": Param(100.0, REAL32, 5, 1000),

@@ -1,0 +1,313 @@
+"""A :class:`~companion.telemetry.rerun_view.FleetView` in its own process.
+
+Building Arrow arrays and feeding Rerun's encoder costs the flying process about 10 % of a
+250-UAV simulation step. :class:`ViewProcess` has the view's methods but only copies the
+arrays and queues the calls; a thread ships them in batches over a pipe to a child process
+that owns the real view, so the encoding runs on another core. The calls reach the view in
+order and unchanged, so the recording is the one an in-process view would write.
+
+Failure behaviour: a bad path or URL is a :class:`UserError` before the child starts; an
+error in the child is raised by the next call here; if this process dies, the child sees the
+pipe close and removes its partial recording (no half-written ``.rrd``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import queue
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from companion.errors import UserError
+
+#: Calls queued before a batch is shipped, and the wall time a live viewer may wait [s].
+BATCH_CALLS = 256
+LIVE_LATENCY_S = 0.2
+_START_TIMEOUT_S = 120.0
+
+
+class ViewProcess:
+    """The :class:`FleetView` interface, served by a child process.
+
+    Parameters
+    ----------
+    ids : sequence of str, (N,)
+        Vehicle names (row order of every per-tick array).
+    record, spawn, connect, recording_id
+        The sinks, as for :func:`companion.telemetry.rerun_view.open_recording`.
+    **options
+        :class:`FleetView` constructor options (``every_s``, ``stats_every_s`` ...).
+    """
+
+    def __init__(self, ids: Sequence[str], *, record=None, spawn: bool = False,
+                 connect: str | None = None, recording_id: str | None = None,
+                 **options) -> None:
+        from companion.telemetry.rerun_view import check_connect_url, check_record_path
+
+        if record is None and not spawn and connect is None:
+            raise UserError("rerun view: choose a recording file, a spawned viewer or a URL")
+        self._path = check_record_path(record) if record is not None else None
+        if connect is not None:
+            check_connect_url(connect, reachable=True)
+        self.ids = tuple(ids)
+        self.every_s = float(options.get("every_s", 0.0))
+        self.stats_every_s = float(options.get("stats_every_s", 1.0))
+        self._latency = LIVE_LATENCY_S if spawn or connect is not None else np.inf
+        self._next_tick = self._next_stats = -np.inf
+        self._radius_seen = None
+        self._calls: list[tuple] = []
+        self._first = np.inf  # wall time of the oldest queued call
+        self._error: str | None = None
+        self._done = False
+        ctx = multiprocessing.get_context("spawn")  # no inherited threads or sockets
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, name="skylane-view", daemon=True,
+                                 args=(child, self.ids, dict(record=record, spawn=spawn,
+                                                             connect=connect,
+                                                             recording_id=recording_id),
+                                       options))
+        self._proc.start()
+        child.close()  # ours closed: the child sees EOF when we die
+        self._reply("ready", _START_TIMEOUT_S)
+        self._outbox: queue.Queue = queue.Queue(maxsize=16)  # bounded: the child paces us
+        self._sender = threading.Thread(target=self._ship, name="skylane-view-sender",
+                                        daemon=True)
+        self._sender.start()
+
+    @classmethod
+    def open(cls, ids: Sequence[str], **kwargs) -> ViewProcess:
+        """The same as the constructor (the name :meth:`FleetView.open` has)."""
+        return cls(ids, **kwargs)
+
+    @property
+    def path(self) -> Path | None:
+        """Where the recording goes (None when not recording to a file)."""
+        return self._path
+
+    # -- rates, answered here (the child applies the same rule to the same times) -----------
+
+    def due(self, t: float) -> bool:
+        """Whether a tick at time t [s] would be logged (the ``every_s`` rate)."""
+        return t >= self._next_tick - 1e-9
+
+    def stats_due(self, t: float) -> bool:
+        """Whether counters at time t [s] would be kept (the ``stats_every_s`` rate)."""
+        return t >= self._next_stats - 1e-9
+
+    # -- the view's logging methods: copy, queue --------------------------------------------
+
+    def log_fleet(self, t: float, positions: np.ndarray, heading: np.ndarray,
+                  status: np.ndarray, radius: np.ndarray | None = None) -> bool:
+        """:meth:`FleetView.log_fleet` (arrays copied: callers reuse their buffers)."""
+        if not self.due(t):
+            return False
+        self._next_tick = t + self.every_s
+        if radius is not None:
+            if radius is self._radius_seen:
+                radius = None  # the view logs radii only when they change
+            else:
+                self._radius_seen = radius
+                radius = np.array(radius)
+        self._queue("log_fleet", t, np.array(positions, np.float32),
+                    np.array(heading, np.float32), np.array(status), radius)
+        return True
+
+    def log_stats(self, t: float, values: Mapping[str, float]) -> bool:
+        """:meth:`FleetView.log_stats`."""
+        if not self.stats_due(t):
+            return False
+        self._next_stats = t + self.stats_every_s
+        self._queue("log_stats", t, dict(values))
+        return True
+
+    def log_cycle(self, t: float, **arrays) -> None:
+        """:meth:`FleetView.log_cycle` (arrays copied)."""
+        self._queue("log_cycle", t, **{k: _copy(v) for k, v in arrays.items()})
+
+    def log_autonomy_cycle(self, record) -> None:
+        """:meth:`FleetView.log_autonomy_cycle` (a cycle record is never modified)."""
+        self._queue("log_autonomy_cycle", record)
+
+    def log_event(self, t: float, kind: str, text: str, vehicles: Sequence[int] = (),
+                  position: np.ndarray | None = None) -> None:
+        """:meth:`FleetView.log_event`."""
+        self._queue("log_event", t, kind, text, tuple(int(i) for i in vehicles),
+                    _copy(position))
+
+    def log_terrain(self, vertices: np.ndarray, faces: np.ndarray, **kw) -> None:
+        """:meth:`FleetView.log_terrain`."""
+        self._queue("log_terrain", np.array(vertices), np.array(faces), **kw)
+
+    def log_routes(self, waypoints: np.ndarray, n_waypoints: np.ndarray) -> None:
+        """:meth:`FleetView.log_routes`."""
+        self._queue("log_routes", np.array(waypoints), np.array(n_waypoints))
+
+    def log_planner_map(self, altitude: float, obstacles, roadmap_edges, footprints=None
+                        ) -> None:
+        """:meth:`FleetView.log_planner_map`."""
+        self._queue("log_planner_map", float(altitude), [np.array(r) for r in obstacles],
+                    np.array(roadmap_edges),
+                    None if footprints is None else [np.array(r) for r in footprints])
+
+    # -- shipping, closing ------------------------------------------------------------------
+
+    def flush(self) -> None:
+        """Everything queued so far reaches the view and is sent to its sinks."""
+        self._queue("flush")
+        self._ship_calls()
+        self._outbox.join()
+
+    def close(self) -> Path | None:
+        """Send everything, close the view (its ``.rrd`` moved into place) and end the child.
+        Returns the recording's path (None without one)."""
+        if self._done:
+            return self._path
+        try:
+            self._ship_calls()
+            self._outbox.put(None)
+            self._sender.join()
+            self._check()
+            self._conn.send([("close", (), {})])
+            self._reply("closed", None)
+        except BaseException:
+            self.abort()
+            raise
+        self._end()
+        return self._path
+
+    def abort(self) -> None:
+        """End the child without producing a recording (its temporary file removed)."""
+        if self._done:
+            return
+        if self._sender.is_alive():
+            self._drain()
+            self._outbox.put(None)
+            self._sender.join(timeout=10)
+        try:
+            self._conn.send([("abort", (), {})])
+            self._conn.poll(30) and self._conn.recv()
+        except (OSError, EOFError):
+            pass  # the child is gone; its own EOF handling removed the partial file
+        self._end()
+
+    def __enter__(self) -> ViewProcess:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def _queue(self, name: str, *args, **kwargs) -> None:
+        self._check()
+        if not self._calls:
+            self._first = time.monotonic()
+        self._calls.append((name, args, kwargs))
+        if len(self._calls) >= BATCH_CALLS or time.monotonic() - self._first > self._latency:
+            self._ship_calls()
+
+    def _ship_calls(self) -> None:
+        if self._calls:
+            self._outbox.put(self._calls)
+            self._calls = []
+
+    def _ship(self) -> None:
+        """The sender thread: pickling and the pipe write happen here, not in the caller."""
+        while (batch := self._outbox.get()) is not None:
+            try:
+                if self._error is None:
+                    self._conn.send(batch)
+            except (OSError, EOFError) as exc:
+                self._error = f"rerun view process: lost ({exc})"
+            finally:
+                self._outbox.task_done()
+            if self._error is None and self._conn.poll():
+                self._take_error()
+        self._outbox.task_done()
+
+    def _take_error(self) -> None:
+        try:
+            kind, message = self._conn.recv()
+        except (OSError, EOFError):
+            kind, message = "error", "rerun view process: ended unexpectedly"
+        if kind == "error":
+            self._error = message
+
+    def _check(self) -> None:
+        if self._error is not None:
+            raise UserError(self._error)
+        if self._done:
+            raise UserError("rerun view: already closed")
+
+    def _reply(self, expected: str, timeout: float | None) -> None:
+        if not self._conn.poll(timeout):
+            self._end()
+            raise UserError("rerun view process: no answer")
+        try:
+            kind, message = self._conn.recv()
+        except (OSError, EOFError):
+            kind, message = "error", "rerun view process: ended unexpectedly"
+        if kind != expected:
+            self._end()
+            raise UserError(message)
+
+    def _drain(self) -> None:
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self._outbox.get_nowait()
+                self._outbox.task_done()
+
+    def _end(self) -> None:
+        self._done = True
+        self._conn.close()
+        self._proc.join(timeout=30)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+
+
+def _copy(value):
+    return np.array(value) if isinstance(value, np.ndarray) else value
+
+
+def _serve(conn, ids: tuple[str, ...], sinks: dict, options: dict) -> None:
+    """The child: open the view, apply the batches of calls in order, close or abort."""
+    from companion.telemetry.rerun_view import FleetView
+
+    try:
+        view = FleetView.open(ids, **sinks, **options)
+    except Exception as exc:  # reported to the parent, which raises it
+        conn.send(("error", _first_line(exc)))
+        return
+    conn.send(("ready", None))
+    try:
+        while True:
+            for name, args, kwargs in conn.recv():
+                if name == "close":
+                    view.close()
+                    conn.send(("closed", None))
+                    return
+                if name == "abort":
+                    view.abort()
+                    conn.send(("aborted", None))
+                    return
+                getattr(view, name)(*args, **kwargs)
+    except EOFError:  # the parent died: no half-written recording
+        view.abort()
+    except Exception as exc:  # reported to the parent, which raises it
+        view.abort()
+        try:
+            conn.send(("error", f"rerun view: {_first_line(exc)}"))
+        except OSError:
+            pass
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc)
+    return text.splitlines()[0] if text else repr(exc)
