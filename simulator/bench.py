@@ -100,6 +100,7 @@ def _record_overhead(routes: Routes, terrain: Terrain, config: SimConfig, base, 
             view = ViewProcess.open(routes.ids, record=path, every_s=every_s)
             try:
                 log_scene(view, routes, terrain)
+                view.flush()  # the static scene written before the timed flight
                 t1 = time.perf_counter()
                 result, times = _timed(lambda v=view: simulate(routes, terrain, config,
                                                                 profile=profile, view=v))

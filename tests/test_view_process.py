@@ -85,9 +85,14 @@ def test_bad_paths_fail_in_the_caller_before_a_child_starts(tmp_path):
 def test_an_error_in_the_child_is_raised_here_and_leaves_no_file(tmp_path):
     out = tmp_path / "r.rrd"
     view = ViewProcess(["a", "b"], record=out)
-    view.log_fleet(0.0, np.zeros((3, 3)), np.zeros(3), np.zeros(3, np.uint8))  # 3 rows, not 2
+    with pytest.raises(ValueError):  # 3 rows for 2 vehicles: refused here, at once
+        view.log_fleet(0.0, np.zeros((3, 3)), np.zeros(3), np.zeros(3, np.uint8))
+    view.log_terrain(np.zeros((3, 3)), np.array([[0, 1, 7]]))  # no vertex 7: fails there
     with pytest.raises(UserError, match="rerun view"):
-        view.close()
+        view.flush()
+    with pytest.raises(UserError, match="rerun view"):
+        view.log_stats(1.0, {"x": 1.0})  # and every later call
+    view.abort()
     assert list(tmp_path.iterdir()) == []
 
 

@@ -45,6 +45,7 @@ import rerun.blueprint as rrb
 
 from companion.errors import UserError
 from companion.telemetry import scene
+from companion.telemetry.scene import CycleRows, autonomy_cycle_rows, cycle_rows
 
 TIMELINE = "sim_time"
 DEFAULT_PORT = 9876
@@ -591,41 +592,38 @@ class FleetView(_ClosedOnExit):
         terrain : (L,) int, terrain_step : (L,) int
             Vehicles with a predicted terrain conflict and its first sample index.
         """
-        rows = self._rows
-        vehicles = np.asarray(vehicles, np.int64)
-        stride = self.predicted_stride
-        points, offsets, _ = scene.strip_arrays(_strided(predicted, stride))
-        rows["world/predicted"].add(t, len(offsets) - 1, strips=_strips(points, offsets))
-        if conflicts is not None and len(conflicts):
-            seg = scene.conflict_segments(vehicles, predicted, conflicts, conflict_step)
-            labels = [f"{self.ids[a]}-{self.ids[b]} at +{k * dt:.1f} s"
-                      for (a, b), k in zip(np.asarray(conflicts), conflict_step, strict=True)]
+        self.log_cycle_rows(cycle_rows(
+            self.ids, t, vehicles=vehicles, predicted=predicted, conflicts=conflicts,
+            conflict_step=conflict_step, dt=dt, replanned=replanned,
+            replanned_traj=replanned_traj, terrain=terrain, terrain_step=terrain_step,
+            stride=self.predicted_stride))
+
+    def log_cycle_rows(self, rows: CycleRows) -> None:
+        """One avoidance cycle already reduced to what is drawn (:func:`cycle_rows`)."""
+        t, buf = rows.t, self._rows
+        points, offsets, _ = scene.strip_arrays(rows.predicted)
+        buf["world/predicted"].add(t, len(offsets) - 1, strips=_strips(points, offsets))
+        if rows.conflicts is not None:
+            seg, labels = rows.conflicts
             self._show(t, "world/conflicts", len(seg), strips=_strips(*scene.packed(seg)),
                        labels=labels)
         else:
             self._hide(t, "world/conflicts", strips=_strips(*_EMPTY), labels=[])
-        if replanned is not None and len(replanned):
-            points, offsets, got = scene.strip_arrays(_strided(replanned_traj, stride))
+        if rows.replanned is not None:
+            points, offsets, got = scene.strip_arrays(rows.replanned)
             self._show(t, "world/replanned", len(got), strips=_strips(points, offsets),
-                       labels=[self.ids[int(i)] for i in np.asarray(replanned)[got]])
+                       labels=[rows.replanned_ids[int(k)] for k in got])
         else:
             self._hide(t, "world/replanned", strips=_strips(*_EMPTY), labels=[])
-        if terrain is not None and len(terrain):
-            at = np.searchsorted(vehicles, terrain)
-            k = np.clip(np.asarray(terrain_step), 0, predicted.shape[1] - 1)
-            self._show(t, "world/terrain_conflicts", len(at),
-                       positions=predicted[at, k].astype(np.float32))
+        if rows.terrain is not None:
+            self._show(t, "world/terrain_conflicts", len(rows.terrain), positions=rows.terrain)
         else:
             self._hide(t, "world/terrain_conflicts", positions=np.zeros((0, 3), np.float32))
 
     def log_autonomy_cycle(self, record) -> None:
         """:meth:`log_cycle` and :meth:`log_event` of a
         :class:`companion.autonomy.CycleRecord`."""
-        self.log_cycle(record.t, vehicles=record.vehicles, predicted=record.predicted,
-                       conflicts=record.conflicts, conflict_step=record.conflict_step,
-                       dt=record.dt, replanned=record.replanned,
-                       replanned_traj=record.replanned_traj, terrain=record.terrain,
-                       terrain_step=record.terrain_step)
+        self.log_cycle_rows(autonomy_cycle_rows(self.ids, record, self.predicted_stride))
         for t, kind, vehicles, text in record.events:
             self.log_event(t, kind, text, vehicles)
 
@@ -738,12 +736,3 @@ def _strips(points: np.ndarray, offsets: np.ndarray) -> pa.Array:
     inner = pa.FixedSizeListArray.from_arrays(
         np.ascontiguousarray(points, np.float32).reshape(-1), type=_STRIP_TYPE.value_type)
     return pa.ListArray.from_arrays(pa.array(offsets, pa.int32()), inner, type=_STRIP_TYPE)
-
-
-def _strided(traj: np.ndarray, stride: int) -> np.ndarray:
-    """Every ``stride``-th sample of (n, K + 1, 3) trajectories, the last sample kept."""
-    if stride == 1 or traj.shape[1] <= 2:
-        return traj
-    if (traj.shape[1] - 1) % stride == 0:
-        return traj[:, ::stride]
-    return np.concatenate([traj[:, ::stride], traj[:, -1:]], axis=1)

@@ -6,6 +6,9 @@ arrays into Rerun entities. Frame: local ENU, metres; headings are compass headi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
+
 import numpy as np
 import shapely
 
@@ -196,3 +199,68 @@ class TrailBuffer:
         length = len(self._buf)
         order = (np.arange(self._count) + (self._next - self._count)) % length
         return np.ascontiguousarray(self._buf[order].transpose(1, 0, 2))
+
+
+@dataclass(frozen=True)
+class CycleRows:
+    """What :meth:`FleetView.log_cycle` draws of one cycle, reduced from the full
+    trajectories (small, and cheap to make: it is what crosses to a
+    :class:`companion.telemetry.view_process.ViewProcess` child).
+
+    predicted, replanned : (n, k, 3) float32 every ``stride``-th sample of the trajectories
+        [m] (NaN tails kept; :func:`strip_arrays` makes the strips); ``replanned_ids`` (m,)
+        the names of the replanned rows
+    conflicts : ((M, 2, 3) float32 segments [m], M labels) or None
+    terrain : (L, 3) float32 predicted terrain-conflict points [m], or None
+    """
+
+    t: float
+    predicted: np.ndarray
+    conflicts: tuple[np.ndarray, list[str]] | None
+    replanned: np.ndarray | None
+    replanned_ids: list[str]
+    terrain: np.ndarray | None
+
+
+def cycle_rows(ids: Sequence[str], t: float, *, vehicles, predicted, conflicts=None,
+               conflict_step=None, dt: float = 0.25, replanned=None, replanned_traj=None,
+               terrain=None, terrain_step=None, stride: int = 4) -> CycleRows:
+    """Reduce one cycle (arguments as :meth:`FleetView.log_cycle`) to its drawn rows: every
+    ``stride``-th predicted sample, the conflict segments and terrain points at their
+    predicted times, the names."""
+    vehicles = np.asarray(vehicles, np.int64)
+    pairs = None
+    if conflicts is not None and len(conflicts):
+        seg = conflict_segments(vehicles, predicted, conflicts, conflict_step)
+        labels = [f"{ids[a]}-{ids[b]} at +{k * dt:.1f} s"
+                  for (a, b), k in zip(np.asarray(conflicts), conflict_step, strict=True)]
+        pairs = (seg, labels)
+    new, names = None, []
+    if replanned is not None and len(replanned):
+        new = strided(np.asarray(replanned_traj), stride).astype(np.float32)
+        names = [ids[int(i)] for i in np.asarray(replanned)]
+    hits = None
+    if terrain is not None and len(terrain):
+        at = np.searchsorted(vehicles, terrain)
+        k = np.clip(np.asarray(terrain_step), 0, predicted.shape[1] - 1)
+        hits = predicted[at, k].astype(np.float32)
+    return CycleRows(float(t), strided(np.asarray(predicted), stride).astype(np.float32),
+                     pairs, new, names, hits)
+
+
+def autonomy_cycle_rows(ids: Sequence[str], record, stride: int = 4) -> CycleRows:
+    """:func:`cycle_rows` of a :class:`companion.autonomy.CycleRecord`."""
+    return cycle_rows(ids, record.t, vehicles=record.vehicles, predicted=record.predicted,
+                      conflicts=record.conflicts, conflict_step=record.conflict_step,
+                      dt=record.dt, replanned=record.replanned,
+                      replanned_traj=record.replanned_traj, terrain=record.terrain,
+                      terrain_step=record.terrain_step, stride=stride)
+
+
+def strided(traj: np.ndarray, stride: int) -> np.ndarray:
+    """Every ``stride``-th sample of (n, K + 1, 3) trajectories, the last sample kept."""
+    if stride == 1 or traj.ndim != 3 or traj.shape[1] <= 2:
+        return traj
+    if (traj.shape[1] - 1) % stride == 0:
+        return traj[:, ::stride]
+    return np.concatenate([traj[:, ::stride], traj[:, -1:]], axis=1)

@@ -14,16 +14,20 @@ pipe close and removes its partial recording (no half-written ``.rrd``).
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 import queue
+import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
+from multiprocessing.connection import Connection
 from pathlib import Path
 
 import numpy as np
 
 from companion.errors import UserError
+from companion.telemetry.scene import autonomy_cycle_rows, cycle_rows
 
 #: Calls queued before a batch is shipped, and the wall time a live viewer may wait [s].
 BATCH_CALLS = 256
@@ -57,22 +61,26 @@ class ViewProcess:
         self.ids = tuple(ids)
         self.every_s = float(options.get("every_s", 0.0))
         self.stats_every_s = float(options.get("stats_every_s", 1.0))
+        self._stride = int(options.get("predicted_stride", 4))
         self._latency = LIVE_LATENCY_S if spawn or connect is not None else np.inf
         self._next_tick = self._next_stats = -np.inf
         self._radius_seen = None
+        self._block: _TickBlock | None = None  # ticks since the last other call
         self._calls: list[tuple] = []
         self._first = np.inf  # wall time of the oldest queued call
         self._error: str | None = None
         self._done = False
-        ctx = multiprocessing.get_context("spawn")  # no inherited threads or sockets
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, name="skylane-view", daemon=True,
-                                 args=(child, self.ids, dict(record=record, spawn=spawn,
-                                                             connect=connect,
-                                                             recording_id=recording_id),
-                                       options))
-        self._proc.start()
-        child.close()  # ours closed: the child sees EOF when we die
+        # a fresh interpreter, not multiprocessing: no re-import of the caller's main module,
+        # no inherited threads, and a socket pair whose far end closes when we die
+        ours, theirs = socket.socketpair()
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "companion.telemetry.view_process", str(theirs.fileno())],
+            pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL)
+        theirs.close()
+        self._conn = Connection(ours.detach())
+        self._conn.send((self.ids, dict(record=record, spawn=spawn, connect=connect,
+                                        recording_id=recording_id), options))
         self._reply("ready", _START_TIMEOUT_S)
         self._outbox: queue.Queue = queue.Queue(maxsize=16)  # bounded: the child paces us
         self._sender = threading.Thread(target=self._ship, name="skylane-view-sender",
@@ -113,8 +121,17 @@ class ViewProcess:
             else:
                 self._radius_seen = radius
                 radius = np.array(radius)
-        self._queue("log_fleet", t, np.array(positions, np.float32),
-                    np.array(heading, np.float32), np.array(status), radius)
+        block = self._block  # not None: queued, not yet shipped, nothing queued after it
+        if block is not None and not block.full:
+            block.add(t, positions, heading, status, radius)
+            if block.full or time.monotonic() - self._first > self._latency:
+                self._ship_calls()
+            return True
+        block = _TickBlock(len(self.ids))
+        block.add(t, positions, heading, status, radius)
+        self._queue("_ticks", block)  # may ship it at once
+        if self._calls:
+            self._block = block  # later ticks are added to it in place
         return True
 
     def log_stats(self, t: float, values: Mapping[str, float]) -> bool:
@@ -126,12 +143,15 @@ class ViewProcess:
         return True
 
     def log_cycle(self, t: float, **arrays) -> None:
-        """:meth:`FleetView.log_cycle` (arrays copied)."""
-        self._queue("log_cycle", t, **{k: _copy(v) for k, v in arrays.items()})
+        """:meth:`FleetView.log_cycle`, reduced here to what is drawn (a few percent of the
+        trajectories' bytes cross to the child)."""
+        self._queue("log_cycle_rows", cycle_rows(self.ids, t, stride=self._stride, **arrays))
 
     def log_autonomy_cycle(self, record) -> None:
-        """:meth:`FleetView.log_autonomy_cycle` (a cycle record is never modified)."""
-        self._queue("log_autonomy_cycle", record)
+        """:meth:`FleetView.log_autonomy_cycle`, reduced here like :meth:`log_cycle`."""
+        self._queue("log_cycle_rows", autonomy_cycle_rows(self.ids, record, self._stride))
+        for t, kind, vehicles, text in record.events:
+            self.log_event(t, kind, text, vehicles)
 
     def log_event(self, t: float, kind: str, text: str, vehicles: Sequence[int] = (),
                   position: np.ndarray | None = None) -> None:
@@ -157,10 +177,12 @@ class ViewProcess:
     # -- shipping, closing ------------------------------------------------------------------
 
     def flush(self) -> None:
-        """Everything queued so far reaches the view and is sent to its sinks."""
+        """Everything queued so far reaches the view and is sent to its sinks (returns when
+        the child has done so)."""
         self._queue("flush")
         self._ship_calls()
         self._outbox.join()
+        self._check()
 
     def close(self) -> Path | None:
         """Send everything, close the view (its ``.rrd`` moved into place) and end the child.
@@ -206,6 +228,7 @@ class ViewProcess:
 
     def _queue(self, name: str, *args, **kwargs) -> None:
         self._check()
+        self._block = None  # later ticks go after this call
         if not self._calls:
             self._first = time.monotonic()
         self._calls.append((name, args, kwargs))
@@ -216,19 +239,23 @@ class ViewProcess:
         if self._calls:
             self._outbox.put(self._calls)
             self._calls = []
+            self._block = None  # shipped: no longer filled
 
     def _ship(self) -> None:
         """The sender thread: pickling and the pipe write happen here, not in the caller."""
         while (batch := self._outbox.get()) is not None:
             try:
                 if self._error is None:
-                    self._conn.send(batch)
+                    self._conn.send([c if c[0] != "_ticks" else ("_ticks", c[1][0].arrays(), {})
+                                     for c in batch])
+                    if batch[-1][0] == "flush":
+                        self._take_error()  # the child's answer: flushed, or an error
+                    elif self._conn.poll():
+                        self._take_error()
             except (OSError, EOFError) as exc:
                 self._error = f"rerun view process: lost ({exc})"
             finally:
                 self._outbox.task_done()
-            if self._error is None and self._conn.poll():
-                self._take_error()
         self._outbox.task_done()
 
     def _take_error(self) -> None:
@@ -266,10 +293,45 @@ class ViewProcess:
     def _end(self) -> None:
         self._done = True
         self._conn.close()
-        self._proc.join(timeout=30)
-        if self._proc.is_alive():
+        try:
+            self._proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
             self._proc.kill()
-            self._proc.join()
+            self._proc.wait()
+
+
+class _TickBlock:
+    """Consecutive ticks of the fleet in preallocated arrays (one pickle per block, not per
+    tick): times (B,), positions (B, N, 3) float32, headings (B, N) float32, status (B, N),
+    and the radii given at some of them."""
+
+    SIZE = 64
+
+    def __init__(self, n: int) -> None:
+        self.t = np.empty(self.SIZE)
+        self.pos = np.empty((self.SIZE, n, 3), np.float32)
+        self.head = np.empty((self.SIZE, n), np.float32)
+        self.status = np.empty((self.SIZE, n), np.uint8)  # scene status codes
+        self.radius: dict[int, np.ndarray] = {}
+        self.k = 0
+
+    @property
+    def full(self) -> bool:
+        return self.k == self.SIZE
+
+    def add(self, t, positions, heading, status, radius) -> None:
+        k = self.k
+        self.t[k] = t
+        self.pos[k] = positions
+        self.head[k] = heading
+        self.status[k] = status
+        if radius is not None:
+            self.radius[k] = radius
+        self.k = k + 1
+
+    def arrays(self) -> tuple:
+        k = self.k
+        return self.t[:k], self.pos[:k], self.head[:k], self.status[:k], self.radius
 
 
 def _copy(value):
@@ -297,7 +359,15 @@ def _serve(conn, ids: tuple[str, ...], sinks: dict, options: dict) -> None:
                     view.abort()
                     conn.send(("aborted", None))
                     return
-                getattr(view, name)(*args, **kwargs)
+                if name == "_ticks":
+                    t, pos, head, status, radius = args
+                    for k in range(len(t)):
+                        view.log_fleet(float(t[k]), pos[k], head[k], status[k], radius.get(k))
+                elif name == "flush":
+                    view.flush()
+                    conn.send(("flushed", None))
+                else:
+                    getattr(view, name)(*args, **kwargs)
     except EOFError:  # the parent died: no half-written recording
         view.abort()
     except Exception as exc:  # reported to the parent, which raises it
@@ -311,3 +381,15 @@ def _serve(conn, ids: tuple[str, ...], sinks: dict, options: dict) -> None:
 def _first_line(exc: BaseException) -> str:
     text = str(exc)
     return text.splitlines()[0] if text else repr(exc)
+
+
+if __name__ == "__main__":  # the child: python -m companion.telemetry.view_process FD
+    import os
+
+    os.nice(5)  # the flight comes first when the cores are busy; the view catches up
+    _channel = Connection(int(sys.argv[1]))
+    try:
+        _ids, _sinks, _options = _channel.recv()
+    except EOFError:
+        sys.exit(0)
+    _serve(_channel, _ids, _sinks, _options)
