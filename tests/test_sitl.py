@@ -108,14 +108,21 @@ def test_companion_killed_then_restarted_completes_the_mission(tmp_path):
         killed = time.time()
         comp.wait(timeout=10)
         text = None
+        boot_ms = []  # vehicle clock (time_boot_ms) of the position reports read since
         deadline = time.time() + 30
         while time.time() < deadline and text is None:
-            m = watch.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
-            if m is not None and "failsafe" in m.text.lower():
+            m = watch.recv_match(type=["STATUSTEXT", "GLOBAL_POSITION_INT"], blocking=True,
+                                 timeout=1)
+            if m is not None and m.get_type() == "GLOBAL_POSITION_INT":
+                boot_ms.append(m.time_boot_ms)
+            elif m is not None and "failsafe" in m.text.lower():
                 text = m.text
         assert text is not None, "no failsafe after the companion died"
-        # FS_GCS_TIMEOUT is 3 vehicle seconds; at 4x that is 0.75 s of wall time
-        assert time.time() - killed < 3.0
+        # FS_GCS_TIMEOUT is 3 s of vehicle time (0.75 s of wall time at 4x; more when the
+        # simulator slows its clock on starved CPUs). The first report read was sent at or
+        # before the kill and the last within a report period (0.25 s) of the failsafe.
+        assert len(boot_ms) >= 2 and (boot_ms[-1] - boot_ms[0]) / 1000.0 < 3.0 + 0.5, boot_ms
+        assert time.time() - killed < 15.0
         again = subprocess.run([*CLI, "companion", str(HEAD_ON), *urls, "--json"],
                                capture_output=True, text=True, timeout=300)
         assert again.returncode == 0, again.stderr
@@ -156,18 +163,20 @@ def test_sitl_rush_hour_20_uavs_arrive_without_collisions(tmp_path):
 
 
 def test_sitl_rush_hour_over_degraded_links(tmp_path):
-    """The same 20 UAVs with 10 % frame loss, 100 ms latency (+25 ms jitter), 2 % duplicated
-    and 2 % reordered frames between companion and vehicles: still no ground-truth collision
-    and every vehicle arrives. (At 30 % / 200 ms most runs lose one vehicle: see the README.)"""
+    """The same 20 UAVs at the worst link the issue names: 30 % frame loss, 200 ms latency
+    (+50 ms jitter), 5 % duplicated and 5 % reordered frames between companion and vehicles:
+    every vehicle arrives, no ground-truth collision or loss of separation, and each
+    resolution is found or reported as a failure."""
     proc = subprocess.run([*CLI, "sitl", str(RUSH_HOUR), "--log-dir", str(tmp_path), "--json",
-                           "--link-loss", "0.1", "--link-latency", "0.1", "--link-jitter",
-                           "0.025", "--link-duplicate", "0.02", "--link-reorder", "0.02"],
+                           "--link-loss", "0.3", "--link-latency", "0.2", "--link-jitter",
+                           "0.05", "--link-duplicate", "0.05", "--link-reorder", "0.05"],
                           capture_output=True, text=True, timeout=900)
     r = json.loads(proc.stdout.strip().splitlines()[-1]) if proc.stdout.strip() else {}
     r.pop("tlogs", None)
     assert proc.returncode == 0, (r, proc.stderr[-500:])  # the summary says what went wrong
     link = r["link"]
-    assert 0.08 < link["dropped"] / link["frames"] < 0.12 and link["duplicated"] > 0
+    assert 0.27 < link["dropped"] / link["frames"] < 0.33 and link["duplicated"] > 0
+    assert link["reordered"] > 0
     assert r["arrived"] == 20 and r["vehicles_lost"] == 0, r
     assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0
     assert r["activations"] >= 1

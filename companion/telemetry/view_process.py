@@ -124,7 +124,8 @@ class ViewProcess:
         block = self._block  # not None: queued, not yet shipped, nothing queued after it
         if block is not None and not block.full:
             block.add(t, positions, heading, status, radius)
-            if block.full or time.monotonic() - self._first > self._latency:
+            if block.full or (self._latency < np.inf and
+                              time.monotonic() - self._first > self._latency):
                 self._ship_calls()
             return True
         block = _TickBlock(len(self.ids))
