@@ -78,6 +78,7 @@ class Craft:
     started_at: float = math.inf  # vehicle time take-off was commanded [s]
     exit_command: object = None  # how it leaves the airspace at the goal (re-sent)
     exit_sent: float = -math.inf  # vehicle time it was last sent
+    takeoff_sent: float = -math.inf  # vehicle time the take-off was last (re)sent
     exit_tries: int = 0
     exit_acked: bool = False
     handoff: float = 0.0  # height above home at which the route takes over [m]
@@ -403,9 +404,11 @@ class CompanionRuntime:
         return traj[np.arange(len(idx)), k]
 
     def _resend_exit(self, c: Craft) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
         if c.exit_command[0] == "qland":
             _, lat, lon = c.exit_command
-            self._command(c, 85, 0, 0, 0, math.nan, lat, lon, math.nan)  # NAV_VTOL_LAND
+            self._command(c, mav.MAV_CMD_NAV_VTOL_LAND, 0, 0, 0, math.nan, lat, lon, math.nan)
         else:
             c.link.mav.command_int_send(c.sysid, 1, *c.exit_command)
         c.exit_sent = self.t
@@ -413,13 +416,15 @@ class CompanionRuntime:
 
     def _retry(self, c: Craft) -> None:
         """Commands a lossy link may have eaten: take-off and the way out at the goal."""
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
         if c.phase == "climbing" and self.t - c.started_at > 2.0 and c.rel_alt < 1.0 and \
-                self.t - c.exit_sent > 2.0:
+                self.t - c.takeoff_sent > 2.0:
             if not c.armed:
-                self._command(c, 400, 1)  # MAV_CMD_COMPONENT_ARM_DISARM
+                self._command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             if c.mode != codec.PlaneMode.TAKEOFF:
                 self._command(c, c.takeoff[0], 0, 0, 0, 0, 0, 0, c.takeoff[1])
-            c.exit_sent = self.t  # (reused as this retry's clock while climbing)
+            c.takeoff_sent = self.t
         if c.phase == "arrived" and c.exit_command is not None and \
                 self.t - c.exit_sent > RESEND_S:
             done = c.exit_acked or (c.exit_command[0] == "qland" and

@@ -1,19 +1,21 @@
 """A :class:`~companion.telemetry.rerun_view.FleetView` in its own process.
 
-Building Arrow arrays and feeding Rerun's encoder costs the flying process about 10 % of a
-250-UAV simulation step. :class:`ViewProcess` has the view's methods but only copies the
-arrays and queues the calls; a thread ships them in batches over a pipe to a child process
-that owns the real view, so the encoding runs on another core. The calls reach the view in
-order and unchanged, so the recording is the one an in-process view would write.
+Building Arrow arrays and feeding Rerun's encoder cost the flying process about 17 % of a
+250-UAV simulation step. :class:`ViewProcess` has the view's methods, but here it only copies
+each tick into a block of arrays and reduces each avoidance cycle to what is drawn; batches of
+calls cross a socket pair to a fresh interpreter that owns the real view, so the encoding runs
+on another core. The calls reach the view in order, so the recording is the one an in-process
+view would write.
 
 Failure behaviour: a bad path or URL is a :class:`UserError` before the child starts; an
 error in the child is raised by the next call here; if this process dies, the child sees the
-pipe close and removes its partial recording (no half-written ``.rrd``).
+socket close and removes its partial recording (no half-written ``.rrd``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import queue
 import socket
 import subprocess
@@ -73,19 +75,18 @@ class ViewProcess:
         # a fresh interpreter, not multiprocessing: no re-import of the caller's main module,
         # no inherited threads, and a socket pair whose far end closes when we die
         ours, theirs = socket.socketpair()
+        root = str(Path(__file__).resolve().parents[2])  # where this package is imported from
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+            [root, *filter(None, [os.environ.get("PYTHONPATH")])])}
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "companion.telemetry.view_process", str(theirs.fileno())],
             pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL)
+            stderr=subprocess.DEVNULL, env=env)
         theirs.close()
         self._conn = Connection(ours.detach())
         self._conn.send((self.ids, dict(record=record, spawn=spawn, connect=connect,
                                         recording_id=recording_id), options))
         self._reply("ready", _START_TIMEOUT_S)
-        self._outbox: queue.Queue = queue.Queue(maxsize=16)  # bounded: the child paces us
-        self._sender = threading.Thread(target=self._ship, name="skylane-view-sender",
-                                        daemon=True)
-        self._sender.start()
 
     @classmethod
     def open(cls, ids: Sequence[str], **kwargs) -> ViewProcess:
@@ -182,8 +183,7 @@ class ViewProcess:
         the child has done so)."""
         self._queue("flush")
         self._ship_calls()
-        self._outbox.join()
-        self._check()
+        self._await("flushed")
 
     def close(self) -> Path | None:
         """Send everything, close the view (its ``.rrd`` moved into place) and end the child.
@@ -191,12 +191,10 @@ class ViewProcess:
         if self._done:
             return self._path
         try:
-            self._ship_calls()
-            self._outbox.put(None)
-            self._sender.join()
             self._check()
-            self._conn.send([("close", (), {})])
-            self._reply("closed", None)
+            self._ship_calls()
+            self._send([("close", (), {})])
+            self._await("closed")
         except BaseException:
             self.abort()
             raise
@@ -207,13 +205,11 @@ class ViewProcess:
         """End the child without producing a recording (its temporary file removed)."""
         if self._done:
             return
-        if self._sender.is_alive():
-            self._drain()
-            self._outbox.put(None)
-            self._sender.join(timeout=10)
+        self._calls, self._block = [], None
         try:
             self._conn.send([("abort", (), {})])
-            self._conn.poll(30) and self._conn.recv()
+            if self._conn.poll(30):
+                self._conn.recv()
         except (OSError, EOFError):
             pass  # the child is gone; its own EOF handling removed the partial file
         self._end()
@@ -238,34 +234,37 @@ class ViewProcess:
 
     def _ship_calls(self) -> None:
         if self._calls:
-            self._outbox.put(self._calls)
-            self._calls = []
-            self._block = None  # shipped: no longer filled
+            batch, self._calls, self._block = self._calls, [], None
+            self._send([c if c[0] != "_ticks" else ("_ticks", c[1][0].arrays(), {})
+                        for c in batch])
 
-    def _ship(self) -> None:
-        """The sender thread: pickling and the pipe write happen here, not in the caller."""
-        while (batch := self._outbox.get()) is not None:
-            try:
-                if self._error is None:
-                    self._conn.send([c if c[0] != "_ticks" else ("_ticks", c[1][0].arrays(), {})
-                                     for c in batch])
-                    if batch[-1][0] == "flush":
-                        self._take_error()  # the child's answer: flushed, or an error
-                    elif self._conn.poll():
-                        self._take_error()
-            except (OSError, EOFError) as exc:
-                self._error = f"rerun view process: lost ({exc})"
-            finally:
-                self._outbox.task_done()
-        self._outbox.task_done()
-
-    def _take_error(self) -> None:
+    def _send(self, batch: list) -> None:
+        """Pickle and write (the child's reader thread drains the socket at once, so this
+        costs a copy, not a wait); pick up an error the child has reported meanwhile."""
         try:
-            kind, message = self._conn.recv()
+            self._conn.send(batch)
+        except OSError as exc:
+            self._error = self._error or f"rerun view process: lost ({exc})"
+            raise UserError(self._error) from None
+        if self._conn.poll():
+            kind, message = self._recv()
+            if kind == "error":
+                self._error = message
+
+    def _await(self, expected: str) -> None:
+        while True:
+            kind, message = self._recv()
+            if kind == expected:
+                return
+            if kind == "error":
+                self._error = message
+                raise UserError(message)
+
+    def _recv(self) -> tuple[str, object]:
+        try:
+            return self._conn.recv()
         except (OSError, EOFError):
-            kind, message = "error", "rerun view process: ended unexpectedly"
-        if kind == "error":
-            self._error = message
+            return "error", "rerun view process: ended unexpectedly"
 
     def _check(self) -> None:
         if self._error is not None:
@@ -273,23 +272,14 @@ class ViewProcess:
         if self._done:
             raise UserError("rerun view: already closed")
 
-    def _reply(self, expected: str, timeout: float | None) -> None:
+    def _reply(self, expected: str, timeout: float) -> None:
         if not self._conn.poll(timeout):
             self._end()
             raise UserError("rerun view process: no answer")
-        try:
-            kind, message = self._conn.recv()
-        except (OSError, EOFError):
-            kind, message = "error", "rerun view process: ended unexpectedly"
+        kind, message = self._recv()
         if kind != expected:
             self._end()
             raise UserError(message)
-
-    def _drain(self) -> None:
-        with contextlib.suppress(queue.Empty):
-            while True:
-                self._outbox.get_nowait()
-                self._outbox.task_done()
 
     def _end(self) -> None:
         self._done = True
@@ -340,7 +330,10 @@ def _copy(value):
 
 
 def _serve(conn, ids: tuple[str, ...], sinks: dict, options: dict) -> None:
-    """The child: open the view, apply the batches of calls in order, close or abort."""
+    """The child: open the view, apply the batches of calls in order, close or abort.
+
+    A reader thread empties the socket into a bounded queue as batches arrive, so the parent's
+    writes do not wait for the view (and wait only when the view falls far behind)."""
     from companion.telemetry.rerun_view import FleetView
 
     try:
@@ -349,9 +342,19 @@ def _serve(conn, ids: tuple[str, ...], sinks: dict, options: dict) -> None:
         conn.send(("error", _first_line(exc)))
         return
     conn.send(("ready", None))
+    inbox: queue.Queue = queue.Queue(maxsize=256)
+
+    def read() -> None:
+        try:
+            while True:
+                inbox.put(conn.recv())
+        except (EOFError, OSError):
+            inbox.put(None)  # the parent closed its end (or died)
+
+    threading.Thread(target=read, name="skylane-view-reader", daemon=True).start()
     try:
-        while True:
-            for name, args, kwargs in conn.recv():
+        while (batch := inbox.get()) is not None:
+            for name, args, kwargs in batch:
                 if name == "close":
                     view.close()
                     conn.send(("closed", None))
@@ -369,14 +372,11 @@ def _serve(conn, ids: tuple[str, ...], sinks: dict, options: dict) -> None:
                     conn.send(("flushed", None))
                 else:
                     getattr(view, name)(*args, **kwargs)
-    except EOFError:  # the parent died: no half-written recording
-        view.abort()
+        view.abort()  # the parent died: no half-written recording
     except Exception as exc:  # reported to the parent, which raises it
         view.abort()
-        try:
+        with contextlib.suppress(OSError):
             conn.send(("error", f"rerun view: {_first_line(exc)}"))
-        except OSError:
-            pass
 
 
 def _first_line(exc: BaseException) -> str:
@@ -385,8 +385,6 @@ def _first_line(exc: BaseException) -> str:
 
 
 if __name__ == "__main__":  # the child: python -m companion.telemetry.view_process FD
-    import os
-
     os.nice(5)  # the flight comes first when the cores are busy; the view catches up
     _channel = Connection(int(sys.argv[1]))
     try:
