@@ -335,7 +335,13 @@ def _add_companion(sub) -> None:
 
 def _companion(args: argparse.Namespace) -> int:
     from companion.mavlink.geo import GeoFrame
-    from companion.mission import check_against_terrain, load_mission, mission_arrays
+    from companion.mission import (
+        check_against_terrain,
+        check_endpoint,
+        check_gcs,
+        load_mission,
+        mission_arrays,
+    )
     from companion.planner.planner import RoutePlanner, plan_mission
     from companion.routes import routes_from_mission
     from companion.runtime import CompanionRuntime
@@ -351,12 +357,10 @@ def _companion(args: argparse.Namespace) -> int:
                             f"{', '.join(missing[:3])}{'...' if len(missing) > 3 else ''})")
         args.connect = [v.connect for v in mission.vehicles]
     for url in args.connect:
-        kind, _, rest = url.partition(":")
-        host, _, port = rest.rpartition(":")
-        if kind not in ("tcp", "udpin", "udpout", "udp") or not host or not port.isdigit() \
-                or not 0 < int(port) < 65536:
-            raise UserError(f"--connect: expected tcp:HOST:PORT, udpin:HOST:PORT or "
-                            f"udpout:HOST:PORT (port 1-65535), got {url!r}")
+        try:
+            check_endpoint(url)
+        except ValueError as exc:
+            raise UserError(f"--connect: {exc}") from None
     if len(args.connect) not in (1, len(mission.vehicles)):
         raise UserError(f"--connect: give one URL per vehicle ({len(mission.vehicles)}) or one "
                         f"shared URL, got {len(args.connect)}")
@@ -364,10 +368,11 @@ def _companion(args: argparse.Namespace) -> int:
     if args.gcs is None:
         args.gcs = mission.companion.gcs
     if args.gcs is not None:
-        kind, _, rest = args.gcs.partition(":")
-        host, _, port = rest.rpartition(":")
-        if kind != "udp" or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise UserError(f"--gcs: expected udp:HOST:PORT (port 1-65535), got {args.gcs!r}")
+        try:
+            check_gcs(args.gcs)
+        except ValueError as exc:
+            raise UserError(f"--gcs: {exc}") from None
+        host, _, port = args.gcs.partition(":")[2].rpartition(":")
         gcs = (host, int(port))
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
     if not (timeout > 0 and math.isfinite(timeout)):

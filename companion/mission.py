@@ -51,31 +51,35 @@ def _as_xy(value: Any) -> tuple[float, float]:
     return float(value[0]), float(value[1])
 
 
-_URL_KINDS = ("tcp", "udpin", "udpout", "udp")
+#: pymavlink endpoint kinds a vehicle link may use.
+ENDPOINT_KINDS = ("tcp", "udpin", "udpout", "udp")
 
 
-def _as_url(value: Any) -> str:
-    """Check a pymavlink connection URL ``tcp|udpin|udpout|udp:HOST:PORT``."""
+def check_endpoint(value: Any) -> str:
+    """A pymavlink connection URL ``tcp|udpin|udpout|udp:HOST:PORT`` (the one check, used by
+    mission files, the companion's ``--connect`` and the link layer); ValueError otherwise."""
     if not isinstance(value, str):
         raise ValueError(f"must be a URL like tcp:127.0.0.1:5760 (got {_show(value)})")
     kind, _, rest = value.partition(":")
     host, _, port = rest.rpartition(":")
-    if kind not in _URL_KINDS or not host or not port.isdigit() or not 0 < int(port) < 65536:
+    if kind not in ENDPOINT_KINDS or not host or not port.isdigit() or \
+            not 0 < int(port) < 65536:
         raise ValueError(f"must be tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT with a "
                          f"port in 1-65535 (got {_show(value)})")
     return value
 
 
-def _as_gcs(value: Any) -> str:
+
+def check_gcs(value: Any) -> str:
     """Check a ground-station endpoint ``udp:HOST:PORT``."""
-    url = _as_url(value)
+    url = check_endpoint(value)
     if not url.startswith("udp:"):
         raise ValueError(f"must be udp:HOST:PORT (got {_show(value)})")
     return url
 
 
 #: A MAVLink endpoint as pymavlink spells it.
-URL = Annotated[str, BeforeValidator(_as_url)]
+URL = Annotated[str, BeforeValidator(check_endpoint)]
 
 #: A horizontal position (x, y) in the local ENU frame [m].
 XY = Annotated[tuple[float, float], BeforeValidator(_as_xy)]
@@ -222,7 +226,7 @@ class CompanionSpec(_Model):
         Wall-clock limit of the whole flight [s].
     """
 
-    gcs: Annotated[str, BeforeValidator(_as_gcs)] | None = None
+    gcs: Annotated[str, BeforeValidator(check_gcs)] | None = None
     link_timeout_s: _Positive = 3.0
     timeout_s: _Positive = 3600.0
 

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from companion.errors import UserError
+from companion.mission import check_endpoint
 
 #: The companion's own identity on the network (one companion flies many vehicles).
 COMPANION_SYSID = 250
@@ -24,9 +25,10 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0):
     os.environ.setdefault("MAVLINK20", "1")  # the link layer's choice, made before first use
     from pymavlink import mavutil
 
-    kind = url.split(":", 1)[0]
-    if kind not in ("tcp", "udpin", "udpout", "udp"):
-        raise UserError(f"--connect: unsupported URL {url!r} (tcp:, udpin:, udpout:)")
+    try:
+        check_endpoint(url)
+    except ValueError as exc:
+        raise UserError(f"--connect: {exc}") from None
     try:
         conn = mavutil.mavlink_connection(url, source_system=COMPANION_SYSID,
                                           source_component=COMPANION_COMPID, autoreconnect=True)
