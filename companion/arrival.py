@@ -23,6 +23,9 @@ MARGIN_M = 5.0
 #: radius [m]: a hovering QuadPlane holds position to about a metre, and it starts down only
 #: within 1 m of its landing point.
 VTOL_MARGIN_M = 2.0
+#: A holding circle's radius: this many turn radii at cruise speed, and at least HOLD_MIN_M.
+HOLD_TURN_RADII = 1.5
+HOLD_MIN_M = 10.0
 #: Holding centres are searched on a grid of this spacing around the goal [m] ...
 GRID_STEP_M = 10.0
 #: ... up to this far from it [m].
@@ -138,5 +141,41 @@ def _fits(collider, centre: np.ndarray, radius: float, exclusion: float,
     return bool(dist[0] >= need)
 
 
-__all__ = ["Hold", "column_clear", "column_free", "holding_circle",
-           "turn_radius"]
+def vertical_departure(collider: TerrainCollider | None, start_xy: np.ndarray,
+                       altitude: float, ground: float, exclusion: float, vtol: bool) -> bool:
+    """Whether a vehicle takes off straight up over ``start_xy`` to ``altitude`` [m]: a VTOL
+    whose column (exclusion radius + VTOL_MARGIN_M) is clear of the terrain down to ``ground``
+    (otherwise it climbs a little and then along its route, under the autonomy)."""
+    return vtol and column_clear(collider, start_xy, altitude, ground,
+                                 exclusion + VTOL_MARGIN_M)
+
+
+def way_out(collider: TerrainCollider | None, here: np.ndarray, ground: float,
+            exclusion: float, vtol: bool, taken: list[tuple[Hold, float]], cruise: float,
+            bank_max: float, heading: float) -> Hold | None:
+    """Where a vehicle at its goal ``here`` (3,) [m] leaves the airspace.
+
+    A VTOL lands straight down (a :class:`Hold` with ``floor`` = ``ground``, radius 0) when the
+    column is clear of the terrain and of the circles and columns already ``taken``; otherwise
+    the vehicle holds on a circle of HOLD_TURN_RADII turn radii at ``cruise`` [m/s] and bank
+    limit ``bank_max`` [rad] (:func:`holding_circle`, tangent to ``heading`` first). None if
+    no circle fits. The caller adds the result to ``taken``.
+    """
+    here = np.asarray(here, float)
+    if vtol and column_clear(collider, here[:2], here[2], ground, exclusion + VTOL_MARGIN_M) \
+            and column_free(here[:2], here[2], ground, exclusion, taken):
+        return Hold(here.copy(), 0.0, floor=ground)
+    turn = turn_radius(cruise, bank_max)
+    radius = max(HOLD_TURN_RADII * turn, HOLD_MIN_M)
+    return holding_circle(collider, here, radius, exclusion, taken, heading, turn)
+
+
+__all__ = [
+    "Hold",
+    "column_clear",
+    "column_free",
+    "holding_circle",
+    "turn_radius",
+    "vertical_departure",
+    "way_out",
+]

@@ -273,9 +273,8 @@ class CompanionRuntime:
         self._command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         alt = float(self.routes.altitude[i])
         start = self.routes.waypoints[i, 0]
-        if self._vtol(i) and arrival.column_clear(
-                self.collider, start[:2], alt, 0.0,
-                float(self.routes.radius[i]) + arrival.VTOL_MARGIN_M):
+        if arrival.vertical_departure(self.collider, start[:2], alt, 0.0,
+                                      float(self.routes.radius[i]), self._vtol(i)):
             # straight up over the start, clear of the buildings the route's first leg
             # passes below the mission altitude
             c.takeoff = (mav.MAV_CMD_NAV_VTOL_TAKEOFF, alt)
@@ -440,23 +439,18 @@ class CompanionRuntime:
         c, r = self.crafts[i], self.routes
         here = state[:3].copy()
         exclusion = float(r.radius[i])
-        ground = here[2] - c.rel_alt
-        if self._vtol(i) and arrival.column_clear(
-                self.collider, here[:2], here[2], ground, exclusion + arrival.VTOL_MARGIN_M
-        ) and arrival.column_free(here[:2], here[2], ground, exclusion, self.holds):
-            # clear of the buildings and of the vehicles holding or landing nearby; the column
-            # is then taken (a holding circle chosen later keeps clear of it)
-            self.holds.append((arrival.Hold(here, 0.0, floor=ground), exclusion))
-            lat, lon, _ = self.geo.enu_to_geodetic(*here)
+        hold = arrival.way_out(self.collider, here, here[2] - c.rel_alt, exclusion,
+                               self._vtol(i), self.holds, float(r.cruise_speed[i]),
+                               float(self.params[i, model.PHI_MAX]), float(state[model.PSI]))
+        if hold is not None and hold.floor is not None:
+            # a landing column clear of the buildings and of the vehicles holding or landing
+            # nearby; it is then taken (a holding circle chosen later keeps clear of it)
+            self.holds.append((hold, exclusion))
+            lat, lon, _ = self.geo.enu_to_geodetic(*hold.centre)
             c.exit_command = ("qland", lat, lon)  # straight down the checked column
             self._resend_exit(c)
             self.events.append({"t": self.t, "sysid": c.sysid, "event": "landing"})
             return
-        radius = max(1.5 * arrival.turn_radius(float(r.cruise_speed[i]),
-                                               self.params[i, model.PHI_MAX]), 10.0)
-        turn = arrival.turn_radius(float(r.cruise_speed[i]), self.params[i, model.PHI_MAX])
-        hold = arrival.holding_circle(self.collider, here, radius, exclusion, self.holds,
-                                      float(state[model.PSI]), turn)
         if hold is None:
             self._set_mode(c, codec.PlaneMode.LOITER)
             self.events.append({"t": self.t, "sysid": c.sysid,

@@ -81,3 +81,27 @@ def test_landing_columns_and_holding_circles_keep_clear_of_each_other():
     assert column.vertical_gap(45.0) == 0.0 and column.vertical_gap(70.0) == 10.0
     free = holding_circle(None, np.array([100.0, 0.0, 90.0]), 20.0, 3.0, [(column, 3.0)])
     assert np.allclose(free.centre, [100.0, 0.0, 90.0])  # 30 m above the column's top
+
+
+def test_way_out_lands_a_vtol_over_a_clear_column_else_holds():
+    from companion.arrival import VTOL_MARGIN_M, vertical_departure, way_out
+
+    c = TOWER.collider
+    bank = math.radians(30)
+    # in the open beside the tower: a VTOL lands straight down, a fixed wing holds
+    land = way_out(c, np.array([60.0, 10.0, 50.0]), 0.0, 3.0, True, [], 12.0, bank, 0.0)
+    assert land.floor == 0.0 and land.radius == 0.0 and np.allclose(land.centre[:2], [60, 10])
+    hold = way_out(c, np.array([60.0, 10.0, 50.0]), 0.0, 3.0, False, [], 12.0, bank, 0.0)
+    assert hold.floor is None and hold.radius >= 10.0
+    # over the roof's edge the column is blocked: the VTOL holds instead
+    edge = way_out(c, np.array([21.0, 10.0, 100.0]), 0.0, 3.0, True, [], 12.0, bank, 0.0)
+    assert edge.floor is None
+    # a second VTOL landing right next to the first keeps clear of its column
+    near = way_out(c, np.array([64.0, 10.0, 50.0]), 0.0, 3.0, True, [(land, 3.0)], 12.0,
+                   bank, 0.0)
+    assert near.floor is None
+    # departures: straight up only for a VTOL with exclusion + margin of clear column
+    gap = 20.0 + 3.0 + VTOL_MARGIN_M  # the wall is at x = 20
+    assert vertical_departure(c, np.array([gap + 0.1, 10.0]), 60.0, 0.0, 3.0, True)
+    assert not vertical_departure(c, np.array([gap - 0.5, 10.0]), 60.0, 0.0, 3.0, True)
+    assert not vertical_departure(c, np.array([60.0, 10.0]), 60.0, 0.0, 3.0, False)
