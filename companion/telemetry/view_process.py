@@ -31,9 +31,14 @@ import numpy as np
 from companion.errors import UserError
 from companion.telemetry.scene import autonomy_cycle_rows, cycle_rows
 
-#: Calls queued before a batch is shipped, and the wall time a live viewer may wait [s].
+#: A batch is shipped after this many ticks or calls (few large writes cost the caller less
+#: than many small ones), or when a live viewer has waited LIVE_LATENCY_S.
+SHIP_TICKS = 512
 BATCH_CALLS = 256
 LIVE_LATENCY_S = 0.2
+#: Socket send buffer asked for [bytes], room for a batch so the write need not wait for the
+#: child (the kernel may give less).
+SEND_BUFFER = 8 << 20
 _START_TIMEOUT_S = 120.0
 
 
@@ -69,12 +74,15 @@ class ViewProcess:
         self._radius_seen = None
         self._block: _TickBlock | None = None  # ticks since the last other call
         self._calls: list[tuple] = []
+        self._ticks = 0  # ticks queued since the last shipment
         self._first = np.inf  # wall time of the oldest queued call
         self._error: str | None = None
         self._done = False
         # a fresh interpreter, not multiprocessing: no re-import of the caller's main module,
         # no inherited threads, and a socket pair whose far end closes when we die
         ours, theirs = socket.socketpair()
+        with contextlib.suppress(OSError):
+            ours.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
         root = str(Path(__file__).resolve().parents[2])  # where this package is imported from
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(
             [root, *filter(None, [os.environ.get("PYTHONPATH")])])}
@@ -122,11 +130,12 @@ class ViewProcess:
             else:
                 self._radius_seen = radius
                 radius = np.array(radius)
+        self._ticks += 1
         block = self._block  # not None: queued, not yet shipped, nothing queued after it
         if block is not None and not block.full:
             block.add(t, positions, heading, status, radius)
-            if block.full or (self._latency < np.inf and
-                              time.monotonic() - self._first > self._latency):
+            if self._ticks >= SHIP_TICKS or (self._latency < np.inf and
+                                             time.monotonic() - self._first > self._latency):
                 self._ship_calls()
             return True
         block = _TickBlock(len(self.ids))
@@ -229,12 +238,13 @@ class ViewProcess:
         if not self._calls:
             self._first = time.monotonic()
         self._calls.append((name, args, kwargs))
-        if len(self._calls) >= BATCH_CALLS or time.monotonic() - self._first > self._latency:
+        if len(self._calls) >= BATCH_CALLS or self._ticks >= SHIP_TICKS or \
+                time.monotonic() - self._first > self._latency:
             self._ship_calls()
 
     def _ship_calls(self) -> None:
         if self._calls:
-            batch, self._calls, self._block = self._calls, [], None
+            batch, self._calls, self._block, self._ticks = self._calls, [], None, 0
             self._send([c if c[0] != "_ticks" else ("_ticks", c[1][0].arrays(), {})
                         for c in batch])
 
