@@ -150,6 +150,29 @@ def vertical_departure(collider: TerrainCollider | None, start_xy: np.ndarray,
                                  exclusion + VTOL_MARGIN_M)
 
 
+def climb_clear(xy: np.ndarray, ground: float, top: float, climb_rate: float,
+                exclusion: float, predicted: np.ndarray, radii: np.ndarray, dt: float,
+                delay: float = 0.0, margin: float = MARGIN_M) -> bool:
+    """Whether a vertical climb over ``xy`` from ``ground`` to ``top`` [m] at ``climb_rate``
+    [m/s] keeps clear of the airborne vehicles' predicted trajectories.
+
+    ``predicted`` (n, K, 3) [m] samples every ``dt`` [s] from a cycle ``delay`` [s] ago (NaN
+    where absent), ``radii`` (n,) their exclusion radii [m]. The climbing vehicle (exclusion
+    ``exclusion``) is where it would be at each sample's time, and hovers at ``top`` after the
+    climb; a pair closer than both radii plus ``margin`` horizontally and vertically at once
+    is a conflict. Cheap, pure; the caller waits (a ground hold) while it is False.
+    """
+    traj = np.asarray(predicted, float)
+    if traj.ndim != 3 or not traj.shape[0]:
+        return True
+    t = np.arange(traj.shape[1]) * dt - delay  # sample times from now [s]
+    z = np.clip(ground + climb_rate * np.maximum(t, 0.0), ground, top)  # (K,)
+    reach = np.asarray(radii, float)[:, None] + exclusion + margin  # (n, 1)
+    horizontal = np.hypot(traj[:, :, 0] - xy[0], traj[:, :, 1] - xy[1])
+    near = (horizontal < reach) & (np.abs(traj[:, :, 2] - z[None]) < reach) & (t >= 0)[None]
+    return not bool(near.any())
+
+
 def way_out(collider: TerrainCollider | None, here: np.ndarray, ground: float,
             exclusion: float, vtol: bool, taken: list[tuple[Hold, float]], cruise: float,
             bank_max: float, heading: float) -> Hold | None:
@@ -172,6 +195,7 @@ def way_out(collider: TerrainCollider | None, here: np.ndarray, ground: float,
 
 __all__ = [
     "Hold",
+    "climb_clear",
     "column_clear",
     "column_free",
     "holding_circle",

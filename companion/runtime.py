@@ -39,11 +39,14 @@ HANDOFF_HEIGHT_M = 10.0
 PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TAU_GAMMA,
                     "TECS_TIME_CONST": model.TAU_V, "AIRSPEED_MIN": model.V_MIN,
                     "AIRSPEED_MAX": model.V_MAX}
-PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE")
+PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE", "Q_WP_SPEED_UP")
 #: Values the companion believes of those parameters (anything else is a corrupt reply).
 PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
                 "TECS_TIME_CONST": (0.05, 60.0), "AIRSPEED_MIN": (0.1, 200.0),
-                "AIRSPEED_MAX": (0.1, 300.0), "Q_ENABLE": (0.0, 2.0)}
+                "AIRSPEED_MAX": (0.1, 300.0), "Q_ENABLE": (0.0, 2.0),
+                "Q_WP_SPEED_UP": (10.0, 2000.0)}
+#: VTOL climb rate assumed when the vehicle does not say (ArduPlane's Q_WP_SPEED_UP) [m/s].
+DEFAULT_CLIMB_MPS = 2.5
 LOOKAHEAD_S = 2.0  # guided target lead time [s] ...
 LOOKAHEAD_MIN_M = 20.0  # ... and minimum distance [m]
 AHEAD_DT_S = 0.1  # step of the look-ahead prediction [s]
@@ -80,6 +83,7 @@ class Craft:
     exit_sent: float = -math.inf  # vehicle time it was last sent
     takeoff_sent: float = -math.inf  # vehicle time the take-off was last (re)sent
     exit_tries: int = 0
+    ground_hold: bool = False  # its departure waits for traffic over its column
     exit_acked: bool = False
     handoff: float = 0.0  # height above home at which the route takes over [m]
 
@@ -268,13 +272,20 @@ class CompanionRuntime:
                     if name not in c.params:
                         c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
             return  # decide how to take off once the vehicle said what it is
+        alt = float(self.routes.altitude[i])
+        start = self.routes.waypoints[i, 0]
+        vertical = arrival.vertical_departure(self.collider, start[:2], alt, 0.0,
+                                              float(self.routes.radius[i]), self._vtol(i))
+        if vertical and not self._climb_clear(i, start[:2], alt):
+            if not c.ground_hold:  # a ground hold: take off once the column is free
+                c.ground_hold = True
+                self.events.append({"t": self.t, "sysid": c.sysid,
+                                    "event": "departure held: traffic over its column"})
+            return
         # no mode change before the take-off: a reordered GUIDED arriving after the take-off
         # command would end the climb at ground level (GUIDED is asked at the hand-over)
         self._command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        alt = float(self.routes.altitude[i])
-        start = self.routes.waypoints[i, 0]
-        if arrival.vertical_departure(self.collider, start[:2], alt, 0.0,
-                                      float(self.routes.radius[i]), self._vtol(i)):
+        if vertical:
             # straight up over the start, clear of the buildings the route's first leg
             # passes below the mission altitude
             c.takeoff = (mav.MAV_CMD_NAV_VTOL_TAKEOFF, alt)
@@ -286,6 +297,20 @@ class CompanionRuntime:
         c.started_at = self.t
         c.phase = "climbing"
         self.events.append({"t": self.t, "sysid": c.sysid, "event": "takeoff"})
+
+    def _climb_clear(self, i: int, xy: np.ndarray, top: float) -> bool:
+        """A vertical climb over ``xy`` to ``top`` keeps clear of the airborne vehicles (as the
+        autonomy last predicted them) and of the holding circles and landing columns."""
+        exclusion = float(self.routes.radius[i])
+        if not arrival.column_free(xy, top, 0.0, exclusion, self.holds):
+            return False
+        rec = self.autonomy.last_cycle
+        if rec is None or not len(rec.vehicles):
+            return True
+        rate = self.crafts[i].params.get("Q_WP_SPEED_UP", DEFAULT_CLIMB_MPS * 100.0) / 100.0
+        return arrival.climb_clear(xy, 0.0, top, rate, exclusion, rec.predicted,
+                                   self.routes.radius[rec.vehicles], rec.dt,
+                                   delay=self.t - rec.t)
 
     def _apply_params(self, i: int) -> None:
         for name, col in PARAMS_FOR_MODEL.items():

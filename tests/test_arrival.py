@@ -105,3 +105,25 @@ def test_way_out_lands_a_vtol_over_a_clear_column_else_holds():
     assert vertical_departure(c, np.array([gap + 0.1, 10.0]), 60.0, 0.0, 3.0, True)
     assert not vertical_departure(c, np.array([gap - 0.5, 10.0]), 60.0, 0.0, 3.0, True)
     assert not vertical_departure(c, np.array([60.0, 10.0]), 60.0, 0.0, 3.0, False)
+
+
+def test_a_vertical_climb_waits_for_traffic_crossing_its_column():
+    from companion.arrival import climb_clear
+
+    dt, k = 0.25, np.arange(81)
+    # one vehicle crossing over the start (0, 0) at 40 m, eastbound at 10 m/s, there at 10 s
+    cross = np.stack([-100.0 + 10.0 * k * dt, np.zeros(81), np.full(81, 40.0)], axis=1)
+    traj, radii = cross[None], np.array([3.0])
+    # climbing at 2.5 m/s from the ground, the vehicle is at 25 m when the other passes:
+    # 15 m apart vertically, clear; at 4 m/s it would be at 40 m: a conflict
+    assert climb_clear(np.zeros(2), 0.0, 60.0, 2.5, 3.0, traj, radii, dt)
+    assert not climb_clear(np.zeros(2), 0.0, 60.0, 4.0, 3.0, traj, radii, dt)
+    # hovering at the top (40 m) by the time the other passes: a conflict
+    assert not climb_clear(np.zeros(2), 0.0, 40.0, 10.0, 3.0, traj, radii, dt)
+    # the same crossing 30 m to the north is clear; and one already past (an old cycle) too
+    assert climb_clear(np.zeros(2), 0.0, 40.0, 10.0, 3.0, traj + [0, 30.0, 0], radii, dt)
+    assert climb_clear(np.zeros(2), 0.0, 40.0, 10.0, 3.0, traj, radii, dt, delay=12.0)
+    # vehicles that left the airspace (NaN) and an empty fleet never block
+    assert climb_clear(np.zeros(2), 0.0, 40.0, 10.0, 3.0, np.full((1, 81, 3), np.nan), radii,
+                       dt)
+    assert climb_clear(np.zeros(2), 0.0, 40.0, 10.0, 3.0, np.zeros((0, 81, 3)), radii[:0], dt)
