@@ -178,14 +178,15 @@ class Autonomy:
         return self.intent.active(t)
 
     def next_manoeuvre_change(self, t: float) -> float:
-        """Time [s] after t of the next start or end of a manoeuvre segment (inf if none):
-        :meth:`manoeuvring` stays the same until then, or until the next cycle."""
+        """Time [s] after t at which :meth:`manoeuvring` next changes (inf if never): the end
+        of a vehicle's last manoeuvre segment; it stays the same until then, or until the next
+        cycle (which may give new intents)."""
         if t >= self._intents_end:
             return np.inf
         it = self.intent
-        used = (it.dh != 0) | (it.dlat != 0) | (it.dv != 0)
-        edges = np.concatenate([it.t0[used], it.t1[used]])
-        later = edges[edges > t + 1e-9]
+        used = ((it.dh != 0) | (it.dlat != 0) | (it.dv != 0)).any(axis=1)
+        ends = it.t1.max(axis=1)[used]
+        later = ends[ends > t + 1e-9]
         return float(later.min()) if len(later) else np.inf
 
     def references(self, t: float) -> References:

@@ -363,3 +363,25 @@ def test_bench_sim_reports_the_recording_overhead(tmp_path):
     assert d["record_bytes"] == out.stat().st_size > 0
     rec = read_rrd(out)
     assert len(rec["/world/uavs"]["Points3D:positions"].times) == d["steps"] + 1 == 201
+
+
+def test_manoeuvring_changes_only_at_the_times_the_autonomy_announces():
+    """The view recomputes statuses only at next_manoeuvre_change: between two announced
+    times manoeuvring() must not change, and it must change at each."""
+    from companion.autonomy import Autonomy
+
+    a = Autonomy(three_routes(), None, AvoidanceConfig())
+    it = a.intent
+    it.t0[0, :2], it.t1[0, :2], it.dh[0, :2] = [10, 15], [15, 20], [5.0, 0.0]  # ends at 20
+    it.t0[1, :2], it.t1[1, :2], it.dv[1, 1] = [10, 13], [13, 19], -2.0  # ends at 19
+    it.t0[2, :2], it.t1[2, :2] = [10, 15], [15, 20]  # all zero offsets: never manoeuvring
+    a._intents_end = 20.0
+    t, seen = 9.0, []
+    while np.isfinite(nxt := a.next_manoeuvre_change(t)):
+        seen.append(nxt)
+        before = a.manoeuvring(t)
+        for s in np.linspace(t, nxt - 1e-6, 7):
+            assert (a.manoeuvring(s) == before).all()
+        assert (a.manoeuvring(nxt + 1e-6) != before).any()
+        t = nxt
+    assert seen == [19.0, 20.0] and not a.manoeuvring(t).any()
