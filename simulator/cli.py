@@ -227,6 +227,9 @@ def _register_campaign(groups: dict) -> None:
     mc.add_argument("--seed", type=int, default=0)
     mc.add_argument("--workers", type=positive_int, default=1)
     mc.add_argument("--dask", default=None, metavar="ADDRESS", help="Dask scheduler address")
+    mc.add_argument("--sim-timeout", type=float, default=None, metavar="S",
+                    help="wall seconds after which a simulation on a local worker counts as "
+                         "hung: its worker is stopped, it is retried alone, then given up")
     mc.add_argument("--mode", choices=("paper", "improved", "both"), default="improved")
     mc.add_argument("--manoeuvres", default="vertical",
                     help="comma-separated: vertical,horizontal,speed (default vertical)")
@@ -266,7 +269,8 @@ def _montecarlo(args: argparse.Namespace) -> int:
     result = run_campaign(config, args.db,
                           terrain=None if args.terrain is None else str(args.terrain),
                           workers=args.workers, dask_address=args.dask, resume=args.resume,
-                          allow_mixed=args.allow_mixed, progress=not args.json)
+                          allow_mixed=args.allow_mixed, progress=not args.json,
+                          sim_timeout_s=args.sim_timeout)
     lines = [f"{m['band']} m [{m['mode']}]: {m['sims']} sims, RR_RP {m['replan_rate']:.3g} %, "
              f"FR_RP {m['failure_rate']:.3g} %, FR_CR {m['resolution_failure_rate']:.3g} % "
              f"({m['activations']} activations), {m['losses_of_separation']} losses of "

@@ -164,7 +164,7 @@ def test_killed_pool_worker_is_replaced_and_nothing_is_lost(reference, tmp_path)
     assert proc.poll() is None and workers
     os.kill(workers[0].pid, signal.SIGKILL)
     assert proc.wait(timeout=300) == 0, err.read_text()  # no hang, no error: it carried on
-    assert "a worker process died (killed by SIGKILL)" in err.read_text()
+    assert "a worker process was lost (killed by SIGKILL)" in err.read_text()
     assert _integrity(db) == "ok" and contents(db) == reference
 
 
@@ -172,6 +172,13 @@ def _dies_on_paper_1(task):
     """A simulation whose worker is killed every time it runs it (as by the OOM killer)."""
     if task.mode == "paper" and task.index == 1:
         os.kill(os.getpid(), signal.SIGKILL)
+    return run_simulation(task)
+
+
+def _hangs_on_paper_1(task):
+    """A simulation that never finishes (a livelock, a stuck solver)."""
+    if task.mode == "paper" and task.index == 1:
+        time.sleep(3600)
     return run_simulation(task)
 
 
@@ -191,12 +198,31 @@ def test_simulation_that_kills_its_worker_is_isolated_and_the_rest_saved(referen
                                                                          monkeypatch):
     db = tmp_path / "oom.sqlite"
     monkeypatch.setattr(execute, "run_simulation", _dies_on_paper_1)
-    with pytest.raises(UserError, match=r"^1 simulation killed its worker every time .*"
+    with pytest.raises(UserError, match=r"^1 simulation killed its worker or hung every time .*"
                                         r"40-50/paper/00001; the other 11 are saved .*--resume"):
         run_campaign(CONFIG, db, workers=2)
     assert _stored(db) == {s for (s, *_) in reference["simulations"]} - {"40-50/paper/00001"}
     monkeypatch.undo()  # the cause is fixed: resume finishes the campaign
     assert run_campaign(CONFIG, db, workers=2, resume=True)["simulations_run"] == 1
+    assert contents(db) == reference
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_hung_simulation_is_stopped_and_given_up_and_the_rest_saved(reference, tmp_path,
+                                                                       monkeypatch, workers):
+    db = tmp_path / "hung.sqlite"
+    monkeypatch.setattr(execute, "run_simulation", _hangs_on_paper_1)
+    t0 = time.time()
+    with pytest.raises(UserError, match=r"^1 simulation killed its worker or hung every time"
+                                        r".*40-50/paper/00001; the other 11 are saved"):
+        run_campaign(CONFIG, db, workers=workers, sim_timeout_s=2.0)
+    # one stop in the pool, then MAX_TASK_DEATHS tries alone: about 4 limits, not an hour
+    assert time.time() - t0 < 120
+    assert _stored(db) == {s for (s, *_) in reference["simulations"]} - {"40-50/paper/00001"}
+    assert _integrity(db) == "ok"
+    monkeypatch.undo()
+    assert run_campaign(CONFIG, db, workers=workers, resume=True, sim_timeout_s=60.0)[
+        "simulations_run"] == 1
     assert contents(db) == reference
 
 

@@ -16,6 +16,9 @@ Process faults:
   with a :class:`UserError` naming it (``--resume`` retries it). Pools that die
   :data:`MAX_BARREN_BREAKS` times in a row before any simulation finishes stop the campaign
   (same error, how much is saved, ``--resume``).
+* a simulation hangs (runs longer than ``sim_timeout_s`` on a local worker): its worker is
+  stopped and it is treated like a worker death (rerun alone, given up after
+  :data:`MAX_TASK_DEATHS` tries), so a campaign never waits forever on one simulation.
 * a Dask worker dies: the scheduler reruns its tasks elsewhere; a task that killed
   ``distributed.scheduler.allowed-failures`` workers is given up, the others are still run and
   saved, then the campaign ends with a :class:`UserError` naming it (``--resume`` retries it).
@@ -32,7 +35,12 @@ import sys
 import threading
 import time
 from collections import Counter
-from concurrent.futures import CancelledError, ProcessPoolExecutor, as_completed
+from concurrent.futures import (
+    FIRST_COMPLETED,
+    CancelledError,
+    ProcessPoolExecutor,
+    wait,
+)
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
@@ -70,8 +78,13 @@ def check_bands(config: CampaignConfig, terrain: str | None) -> None:
 
 def run_campaign(config: CampaignConfig, db: str | os.PathLike, *, terrain: str | None = None,
                  workers: int = 1, dask_address: str | None = None, resume: bool = False,
-                 allow_mixed: bool = False, progress: bool = False) -> dict:
+                 allow_mixed: bool = False, progress: bool = False,
+                 sim_timeout_s: float | None = None) -> dict:
     """Run (or resume) a campaign into ``db``; returns metrics per band and run timing.
+
+    ``sim_timeout_s``: wall time after which a simulation on a local worker counts as hung
+    (None: no limit; with ``workers`` = 1 the simulations still run on one worker process
+    when a limit is given, so a hung one can be stopped).
 
     Raises
     ------
@@ -83,6 +96,12 @@ def run_campaign(config: CampaignConfig, db: str | os.PathLike, *, terrain: str 
     """
     if workers < 1:
         raise UserError(f"--workers: must be >= 1, got {workers}")
+    if sim_timeout_s is not None and not (sim_timeout_s > 0 and sim_timeout_s < float("inf")):
+        raise UserError(f"--sim-timeout: must be a positive number of seconds, "
+                        f"got {sim_timeout_s}")
+    if sim_timeout_s is not None and dask_address:
+        raise UserError("--sim-timeout: applies to local workers; a Dask cluster keeps its own "
+                        "(distributed's task timeouts)")
     terrain = None if terrain is None else str(Path(terrain))
     check_bands(config, terrain)
     client = _dask_client(dask_address) if dask_address else None
@@ -91,7 +110,7 @@ def run_campaign(config: CampaignConfig, db: str | os.PathLike, *, terrain: str 
             con = store.open_store(db, config, allow_mixed, check=resume)
             try:
                 return _run(config, db, con, terrain, workers, client, dask_address, resume,
-                            progress)
+                            progress, sim_timeout_s)
             finally:
                 con.close()
     finally:
@@ -99,7 +118,8 @@ def run_campaign(config: CampaignConfig, db: str | os.PathLike, *, terrain: str 
             client.close()
 
 
-def _run(config, db, con, terrain, workers, client, dask_address, resume, progress) -> dict:
+def _run(config, db, con, terrain, workers, client, dask_address, resume, progress,
+         sim_timeout_s) -> dict:
     done = store.finished(con)
     if done and not resume:
         raise UserError(f"{db}: already holds {len(done)} simulations; pass --resume to "
@@ -110,7 +130,7 @@ def _run(config, db, con, terrain, workers, client, dask_address, resume, progre
     given_up: list[str] = []
     bar = _Progress(len(todo), enabled=progress)
     try:
-        for rec in _results(todo, workers, client, given_up):
+        for rec in _results(todo, workers, client, given_up, sim_timeout_s):
             store.save(con, config, rec)
             records.append(rec)
             bar.advance()
@@ -123,7 +143,8 @@ def _run(config, db, con, terrain, workers, client, dask_address, resume, progre
     if given_up:
         n = len(given_up)
         who = f"{n} simulations killed their" if n > 1 else "1 simulation killed its"
-        raise UserError(f"{who} worker every time (out of memory?): {', '.join(given_up[:5])}"
+        raise UserError(f"{who} worker or hung every time (out of memory?): "
+                        f"{', '.join(given_up[:5])}"
                         f"{' ...' if len(given_up) > 5 else ''}; the other "
                         f"{len(done) + len(records)} are saved in {db}: run again with "
                         "--resume to retry them")
@@ -137,20 +158,22 @@ def _run(config, db, con, terrain, workers, client, dask_address, resume, progre
             "campaign": config.key()}
 
 
-def _results(todo: list[SimTask], workers: int, client, given_up: list[str]):
+def _results(todo: list[SimTask], workers: int, client, given_up: list[str],
+             sim_timeout_s: float | None = None):
     """Records of ``todo`` as they finish (each exactly once), whatever the backend."""
     if not todo:
         return
     if client is not None:
         yield from _dask_results(todo, client, given_up)
-    elif workers == 1:
+    elif workers == 1 and sim_timeout_s is None:
         for t in todo:
             yield run_simulation(t)
     else:
-        yield from _pool_results(todo, workers, given_up)
+        yield from _pool_results(todo, workers, given_up, sim_timeout_s)
 
 
-def _pool_results(todo: list[SimTask], workers: int, given_up: list[str]):
+def _pool_results(todo: list[SimTask], workers: int, given_up: list[str],
+                  sim_timeout_s: float | None = None):
     """Run ``todo`` on local worker processes, rebuilding the pool whenever a worker dies.
 
     The simulations in flight when a pool broke become suspects; they are run one at a time
@@ -168,7 +191,7 @@ def _pool_results(todo: list[SimTask], workers: int, given_up: list[str]):
         alone = not batch  # only suspects left
         batch = batch or list(queue.values())
         width = 1 if alone else min(workers, len(batch))
-        finished, how = yield from _pool_batch(batch, width, alone)
+        finished, how = yield from _pool_batch(batch, width, alone, sim_timeout_s)
         for s in finished:
             del queue[s]
         if how is None:
@@ -187,15 +210,17 @@ def _pool_results(todo: list[SimTask], workers: int, given_up: list[str]):
             raise WorkersFailed(f"worker processes died {barren} times in a row without "
                                 f"finishing a simulation ({how}; out of memory? try fewer "
                                 "--workers)")
-        log.warning("montecarlo: a worker process died (%s); %d simulations left, %d of them "
+        log.warning("montecarlo: a worker process was lost (%s); %d simulations left, %d of them "
                     "to be run one at a time", how, len(queue), sum(strikes[s] > 0 for s in queue))
 
 
-def _pool_batch(batch: list[SimTask], width: int, alone: bool):
+def _pool_batch(batch: list[SimTask], width: int, alone: bool,
+                sim_timeout_s: float | None = None):
     """Run ``batch`` on a new pool of ``width`` workers (``alone``: one task at a time).
 
-    Yields records as they finish; returns (ids finished, None) or, when a worker died,
-    (ids finished before, how it died).
+    Yields records as they finish; returns (ids finished, None) or, when a worker died or a
+    simulation ran longer than ``sim_timeout_s`` (its pool is then stopped), (ids finished
+    before, what happened).
     """
     pool = ProcessPoolExecutor(max_workers=width, initializer=_worker_init)
     finished: set[str] = set()
@@ -204,32 +229,52 @@ def _pool_batch(batch: list[SimTask], width: int, alone: bool):
         if alone:
             for t in batch:
                 try:
-                    rec = pool.submit(run_simulation, t).result()
+                    rec = pool.submit(run_simulation, t).result(timeout=sim_timeout_s)
                 except BrokenProcessPool:
                     return finished, _deaths(pool)
+                except TimeoutError:
+                    return finished, _hung(sim_timeout_s)
                 finished.add(t.sim_id)
                 yield rec
         else:
             futures = {pool.submit(run_simulation, t): t for t in batch}
-            for fut in as_completed(futures):
-                try:
-                    rec = fut.result()
-                except BrokenProcessPool:
-                    break
-                finished.add(rec.sim_id)
-                yield rec
-            else:
+            pending, started = set(futures), {}
+            broken = None
+            while pending and broken is None:
+                done, pending = wait(pending, timeout=None if sim_timeout_s is None else 0.5,
+                                     return_when=FIRST_COMPLETED)
+                for fut in done:
+                    try:
+                        rec = fut.result()
+                    except BrokenProcessPool:
+                        broken = _deaths(pool)
+                        break
+                    finished.add(rec.sim_id)
+                    yield rec
+                if broken is None and sim_timeout_s is not None:
+                    now = time.monotonic()
+                    for fut in pending:
+                        if fut.running():
+                            started.setdefault(fut, now)
+                    if any(now - started.get(f, now) > sim_timeout_s for f in pending):
+                        broken = _hung(sim_timeout_s)
+            if broken is None:
                 clean = True
                 return finished, None
             for fut, t in futures.items():  # results that came in before it broke are good
-                if t.sim_id not in finished and fut.done() and fut.exception() is None:
+                if t.sim_id not in finished and fut.done() and not fut.cancelled() and \
+                        fut.exception() is None:
                     finished.add(t.sim_id)
                     yield fut.result()
-            return finished, _deaths(pool)
+            return finished, broken
         clean = True
         return finished, None
     finally:
         _stop(pool, clean)
+
+
+def _hung(sim_timeout_s: float) -> str:
+    return f"a simulation ran longer than --sim-timeout {sim_timeout_s:g} s"
 
 
 def _deaths(pool: ProcessPoolExecutor) -> str:
