@@ -44,6 +44,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from companion.errors import UserError
+from companion.files import ClosedOnExit
 from companion.telemetry import scene
 from companion.telemetry.scene import CycleRows, autonomy_cycle_rows, cycle_rows
 
@@ -125,20 +126,7 @@ class _AtomicFile:
             self.tmp.unlink()
 
 
-class _ClosedOnExit:
-    """``with``: close() on success, abort() (no recording left) on an exception."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-
-
-class Recording(_ClosedOnExit):
+class Recording(ClosedOnExit):
     """An explicit recording stream and the ``.rrd`` it is writing, if any.
 
     ``close`` sends everything, ends the stream and moves the complete file into place;
@@ -333,7 +321,7 @@ def _concat(parts: list):
     return [x for p in parts for x in p]
 
 
-class FleetView(_ClosedOnExit):
+class FleetView(ClosedOnExit):
     """Telemetry of N vehicles (fixed order: ``ids``) into one Rerun recording stream.
 
     Parameters

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.errors import UserError
+from companion.files import ClosedOnExit
 from companion.telemetry.scene import autonomy_cycle_rows, cycle_rows
 
 #: A batch is shipped after this many ticks or calls (few large writes cost the caller less
@@ -42,7 +43,7 @@ SEND_BUFFER = 8 << 20
 _START_TIMEOUT_S = 120.0
 
 
-class ViewProcess:
+class ViewProcess(ClosedOnExit):
     """The :class:`FleetView` interface, served by a child process.
 
     Parameters
@@ -222,15 +223,6 @@ class ViewProcess:
         except (OSError, EOFError):
             pass  # the child is gone; its own EOF handling removed the partial file
         self._end()
-
-    def __enter__(self) -> ViewProcess:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     def _queue(self, name: str, *args, **kwargs) -> None:
         self._check()
