@@ -112,6 +112,27 @@ class CycleRecord:
     events: tuple[tuple[float, str, tuple[int, ...], str], ...] = ()
 
 
+@dataclass(frozen=True)
+class IntentSnapshot:
+    """The fleet's intents (routes + manoeuvre segments) as of one cycle; ``end`` [s] is the
+    latest end of any manoeuvre segment."""
+
+    routes: Routes
+    intent: Intent
+    end: float
+
+    def manoeuvring(self, t: float) -> np.ndarray:
+        """(N,) bool: vehicles with an avoidance manoeuvre in force at time t or later."""
+        if t >= self.end:
+            return np.zeros(len(self.routes), dtype=bool)
+        return self.intent.active(t)
+
+    def references(self, t: float) -> References:
+        """(N,) altitude, speed and lateral-offset references in force at time t [s]."""
+        dh, dl, dv = self.intent.offsets(t)
+        return References(self.routes.altitude + dh, self.routes.cruise_speed + dv, dl)
+
+
 @dataclass
 class AvoidanceStats:
     """Counters of the paper's eq 13 and more.
@@ -173,9 +194,7 @@ class Autonomy:
 
     def manoeuvring(self, t: float) -> np.ndarray:
         """(N,) bool: vehicles with an avoidance manoeuvre in force at time t or later."""
-        if t >= self._intents_end:
-            return np.zeros(len(self.routes), dtype=bool)
-        return self.intent.active(t)
+        return IntentSnapshot(self.routes, self.intent, self._intents_end).manoeuvring(t)
 
     def next_manoeuvre_change(self, t: float) -> float:
         """Time [s] after t at which :meth:`manoeuvring` next changes (inf if never): the end
@@ -193,8 +212,15 @@ class Autonomy:
         """References of the current intents at time t."""
         if t >= self._intents_end:  # nobody manoeuvring: the routes' own references
             return self._on_route
-        dh, dl, dv = self.intent.offsets(t)
-        return References(self.routes.altitude + dh, self.routes.cruise_speed + dv, dl)
+        return IntentSnapshot(self.routes, self.intent, self._intents_end).references(t)
+
+    def snapshot(self) -> IntentSnapshot:
+        """A copy of the current intents: another thread may read its references while the
+        next cycle rewrites this autonomy's own."""
+        it = self.intent
+        return IntentSnapshot(self.routes, Intent(it.t0.copy(), it.t1.copy(), it.dh.copy(),
+                                                  it.dlat.copy(), it.dv.copy()),
+                              self._intents_end)
 
     def step(self, estimate: FleetEstimate) -> References:
         """Run a prediction/resolution cycle when due, then return the references."""

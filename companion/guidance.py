@@ -70,7 +70,7 @@ def design_gains(params: np.ndarray, cruise_speed: np.ndarray, anticipation: flo
                                                        anticipate])))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def follow_routes(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_ref, lateral_offset,
                   gains, params, accept_radius):
     """References that fly each vehicle along its route; advances legs.

@@ -62,7 +62,7 @@ class ModelParams:
         return len(self.array)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _deriv(s, ref, p, out):
     """Time derivative of one vehicle's state (eqs 2-8 in the ENU/compass convention)."""
     v = s[V]
@@ -76,7 +76,7 @@ def _deriv(s, ref, p, out):
     out[V] = (ref[V_REF] - s[V]) / p[TAU_V]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def derivatives(state: np.ndarray, refs: np.ndarray, params: np.ndarray) -> np.ndarray:
     """State derivatives of a fleet.
 
@@ -96,7 +96,7 @@ def derivatives(state: np.ndarray, refs: np.ndarray, params: np.ndarray) -> np.n
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rk4_one(s, ref, p, dt, out, scratch):
     k1, k2, k3, k4, tmp = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
     _deriv(s, ref, p, k1)
@@ -116,7 +116,7 @@ def _rk4_one(s, ref, p, dt, out, scratch):
     out[V] = max(out[V], 1e-3)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def step(state: np.ndarray, refs: np.ndarray, params: np.ndarray, dt: float) -> np.ndarray:
     """Advance a fleet by ``dt`` seconds with classical RK4, references held over the step.
 
@@ -141,7 +141,7 @@ def step(state: np.ndarray, refs: np.ndarray, params: np.ndarray, dt: float) -> 
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def clamp_refs(refs: np.ndarray, params: np.ndarray) -> np.ndarray:
     """Saturate references to each vehicle's limits; (N, 3) in, (N, 3) out."""
     out = np.empty_like(refs)
@@ -153,7 +153,7 @@ def clamp_refs(refs: np.ndarray, params: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def velocity(state: np.ndarray) -> np.ndarray:
     """(N, 3) air-relative velocity in ENU [m/s] of (N, 7) states (eqs 2-4)."""
     out = np.empty((state.shape[0], 3))

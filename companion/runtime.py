@@ -9,6 +9,16 @@ goal a VTOL lands (QLAND) when the column below is clear; anything else holds on
 of the terrain and of other holding vehicles (:mod:`companion.arrival`). The autonomy is
 the same :class:`companion.autonomy.Autonomy` the in-process simulator runs; its clock is the
 vehicles' (time_boot_ms of their telemetry), not this process' wall clock.
+
+Real-time discipline: this module's loop owns the links (heartbeats, telemetry intake, the
+estimator, the setpoint stream, take-off and arrival commands) and never computes anything
+long. The autonomy and route following run on :class:`companion.control.ControlWorker`'s
+thread; before any vehicle is armed that thread first warms every kernel up
+(:func:`companion.readiness.warm_up`) and the loop reports ``ready``. A control step that
+misses its deadline leaves every vehicle on its last validated intent: the loop keeps
+re-sending guided targets carried along the current leg with the references in force
+(:meth:`CompanionRuntime._fallback`), counts the miss and starts the next step from fresh
+estimates as soon as the worker is free (overload shows as longer cycles, never as silence).
 """
 
 from __future__ import annotations
@@ -21,19 +31,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion import arrival, guidance, model
-from companion.autonomy import Autonomy, FleetEstimate
+from companion import arrival, guidance, model, readiness
+from companion.autonomy import Autonomy
 from companion.avoidance.config import AvoidanceConfig
-from companion.avoidance.prediction import predict
+from companion.control import ControlInput, ControlWorker, control_step, lookahead_distance
 from companion.estimation import FleetEstimator
 from companion.mavlink import codec
 from companion.mavlink.geo import deg_to_e7
 from companion.mavlink.link import COMPANION_COMPID, open_link
+from companion.progress import NoProgress
 from companion.routes import Routes
 
 CONTROL_PERIOD_S = 0.25  # vehicle time between autonomy steps
 RESEND_S = 1.0  # guided targets are re-sent this often (vehicle time)
-ARRIVE_M = 20.0
+#: Heartbeats go out this often [s, wall]: 1 Hz of vehicle time at the simulator's default 4x
+#: speed-up, and well inside every failsafe timeout at real time.
+HEARTBEAT_S = 0.25
+PROGRESS_S = 0.5  # progress snapshots this often [s, wall]
 #: Take-off climbs straight ahead to this height [m], then the route takes over.
 HANDOFF_HEIGHT_M = 10.0
 PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TAU_GAMMA,
@@ -47,9 +61,6 @@ PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
                 "Q_WP_SPEED_UP": (10.0, 2000.0)}
 #: VTOL climb rate assumed when the vehicle does not say (ArduPlane's Q_WP_SPEED_UP) [m/s].
 DEFAULT_CLIMB_MPS = 2.5
-LOOKAHEAD_S = 2.0  # guided target lead time [s] ...
-LOOKAHEAD_MIN_M = 20.0  # ... and minimum distance [m]
-AHEAD_DT_S = 0.1  # step of the look-ahead prediction [s]
 EXIT_COMMANDS = (85, 192)  # MAV_CMD_NAV_VTOL_LAND, MAV_CMD_DO_REPOSITION
 PARAM_WAIT_S = 10.0  # wall time to wait for the parameters before taking off anyway
 
@@ -86,6 +97,8 @@ class Craft:
     ground_hold: bool = False  # its departure waits for traffic over its column
     exit_acked: bool = False
     handoff: float = 0.0  # height above home at which the route takes over [m]
+    setpoint_wall: float = math.nan  # wall clock of the last guided target while en route
+    max_setpoint_gap: float = 0.0  # worst wall gap between its guided targets en route [s]
 
 
 def plausible_position(msg) -> bool:
@@ -93,11 +106,6 @@ def plausible_position(msg) -> bool:
     return (abs(msg.lat) <= 900_000_000 and abs(msg.lon) <= 1_800_000_000
             and abs(msg.alt) <= 10_000_000 and abs(msg.relative_alt) <= 10_000_000
             and max(abs(msg.vx), abs(msg.vy), abs(msg.vz)) <= 30_000)
-
-
-def lookahead(speed: float) -> float:
-    """Carrot distance [m] ahead of the vehicle's projection on its leg."""
-    return max(LOOKAHEAD_MIN_M, LOOKAHEAD_S * float(speed))
 
 
 def carrot(a: np.ndarray, b: np.ndarray, p: np.ndarray, offset: float, ahead: float
@@ -126,7 +134,8 @@ class CompanionRuntime:
     def __init__(self, routes: Routes, urls: list[str], geo: codec.GeoFrame, collider=None,
                  avoidance: AvoidanceConfig | None = None, gcs: tuple[str, int] | None = None,
                  sysids: list[int] | None = None, vtol: list[bool] | None = None,
-                 view=None, signing_key: bytes | None = None) -> None:
+                 view=None, signing_key: bytes | None = None, progress=None,
+                 started_at: float | None = None) -> None:
         n = len(routes)
         links = [open_link(u, signing_key, k) for k, u in enumerate(urls)]
         sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
@@ -157,15 +166,39 @@ class CompanionRuntime:
         self.view = view
         self._viewed_cycle = None
         self._viewed_events = 0
+        self.progress = progress or NoProgress()
+        # wall clock the preparation started (the CLI's start: terrain, planning, kernels)
+        self.started_at = time.monotonic() if started_at is None else started_at
+        self.worker = ControlWorker()
+        self.ready = False
+        self.ready_s = math.nan
+        self._stages: list[str] = []  # progress lines the worker thread leaves for the loop
+        self._kernels_at_ready: dict[str, int] = {}
+        self._intents = self.autonomy.snapshot()  # latest validated intents (fallback)
+        self._heartbeat_wall = [math.nan] * len(links)
+        self.max_heartbeat_gap = 0.0  # worst wall gap between heartbeats on a link [s]
+        self.cycle_ms: list[float] = []  # wall time of the control steps that cycled [ms]
+        self.deadline_misses = 0
+        self.fallback_targets = 0  # guided targets the loop carried on during a late step
+        self.stopped_by: str | None = None
+        self.left_safe: dict[str, str] = {}
 
     # -- wire ----------------------------------------------------------------------------------
 
     def _send_heartbeats(self) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mav
 
-        for link in self.links:
-            link.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
-                                    0, 0, mav.MAV_STATE_ACTIVE)
+        now = time.monotonic()
+        for k, link in enumerate(self.links):
+            try:
+                link.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                        mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+            except OSError:  # a link being re-established: its gap keeps growing
+                continue
+            if not math.isnan(self._heartbeat_wall[k]):
+                self.max_heartbeat_gap = max(self.max_heartbeat_gap,
+                                             now - self._heartbeat_wall[k])
+            self._heartbeat_wall[k] = now
 
     def _poll(self, timeout: float) -> None:
         fds = []
@@ -258,6 +291,11 @@ class CompanionRuntime:
         c.link.mav.set_position_target_global_int_send(
             0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT, 0x0DF8, deg_to_e7(lat), deg_to_e7(lon),
             float(alt), 0, 0, 0, 0, 0, 0, 0, 0)
+        now = time.monotonic()
+        if c.phase == "enroute":
+            if not math.isnan(c.setpoint_wall):
+                c.max_setpoint_gap = max(c.max_setpoint_gap, now - c.setpoint_wall)
+            c.setpoint_wall = now
 
     # -- behaviour -------------------------------------------------------------------------------
 
@@ -317,7 +355,9 @@ class CompanionRuntime:
             if name in self.crafts[i].params:
                 self.params[i, col] = self.crafts[i].params[name]
 
-    def _control(self) -> None:
+    def _control_input(self) -> ControlInput:
+        """The fleet now, for the next control step (copies: the worker owns them); hands
+        climbing vehicles over to their route and keeps route-flying ones in GUIDED."""
         n = len(self.crafts)
         state = np.zeros((n, 7))
         state[:, model.V] = 1.0
@@ -330,47 +370,83 @@ class CompanionRuntime:
             if c.phase == "climbing" and c.rel_alt >= c.handoff - 3.0:
                 self._apply_params(i)
                 c.phase = "enroute"
+                c.setpoint_wall = time.monotonic()  # the route's setpoint stream starts now
             if c.phase == "enroute" and c.mode != codec.PlaneMode.GUIDED and \
                     self.t - c.mode_asked > 1.0:
                 self._set_mode(c, codec.PlaneMode.GUIDED)  # setpoints only count in GUIDED
                 c.mode_asked = self.t
             airborne[i] = c.phase == "enroute" and not stale
-        refs = self.autonomy.step(FleetEstimate(self.t, state, self.legs, airborne))
+        return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy())
+
+    def _step(self, inp: ControlInput):
+        """The worker's job: one control step, then the view (the worker owns both)."""
+        out = control_step(self.autonomy, self.gains, inp)
         if self.view is not None:
-            self._log_view(state)
-        idx = np.flatnonzero(airborne)
-        if not len(idx):
-            return
-        r = self.routes
-        _, new_leg, done, _ = guidance.follow_routes(
-            state[idx], model.velocity(state[idx]), r.waypoints[idx], r.n_waypoints[idx],
-            self.legs[idx], refs.altitude[idx], refs.speed[idx], refs.lateral_offset[idx],
-            self.gains[idx], self.params[idx], np.full(len(idx), ARRIVE_M))
-        self.legs[idx] = new_leg
-        ahead = self._ahead(state, idx, refs)
-        for k, i in enumerate(idx):
+            self._log_view(inp.state)
+        return out
+
+    def _apply(self, out) -> None:
+        """A finished control step: new legs, arrivals, guided targets and speeds."""
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
+        self._intents = out.intents
+        if out.cycled:
+            self.cycle_ms.append(1000.0 * out.compute_s)
+        refs = out.refs
+        for k, i in enumerate(out.rows):
             c = self.crafts[i]
-            if done[k]:
+            if c.phase != "enroute":  # lost or taken over meanwhile
+                continue
+            self.legs[i] = out.new_leg[k]
+            if out.done[k]:
                 c.phase = "arrived"
                 self.events.append({"t": self.t, "sysid": c.sysid, "event": "arrived"})
-                self._leave_airspace(i, state[i])
+                self._leave_airspace(i, out.state[i])
                 continue
-            if np.isfinite(ahead[k, 0]):
-                target = np.r_[ahead[k, :2], refs.altitude[i]]
+            if np.isfinite(out.ahead[k, 0]):
+                target = np.r_[out.ahead[k, :2], refs.altitude[i]]
             else:  # predicted to arrive within the look-ahead: chase the route's end
-                target = np.r_[carrot(r.waypoints[i, new_leg[k], :2],
-                                      r.waypoints[i, new_leg[k] + 1, :2], state[i, :2],
-                                      refs.lateral_offset[i], lookahead(refs.speed[i])),
-                               refs.altitude[i]]
+                target = self._carrot(i, out.state[i], refs)
             if c.target is None or np.linalg.norm(target - c.target) > 0.5 or \
                     self.t - c.sent_at >= RESEND_S:
                 self._goto(c, target)
                 c.target, c.sent_at = target, self.t
             if abs(refs.speed[i] - c.speed_sent) > 0.05:
-                from pymavlink.dialects.v20 import ardupilotmega as mav
-
                 self._command(c, mav.MAV_CMD_DO_CHANGE_SPEED, 0, float(refs.speed[i]), -1)
                 c.speed_sent = float(refs.speed[i])
+
+    def _carrot(self, i: int, state: np.ndarray, refs) -> np.ndarray:
+        """(3,) guided target on vehicle i's current leg, one look-ahead past its estimate,
+        at the reference altitude (cheap: no prediction)."""
+        r, leg = self.routes, int(self.legs[i])
+        xy = carrot(r.waypoints[i, leg, :2], r.waypoints[i, leg + 1, :2], state[:2],
+                    float(refs.lateral_offset[i]),
+                    float(lookahead_distance(np.array([refs.speed[i]]))[0]))
+        return np.r_[xy, refs.altitude[i]]
+
+    def _stream_setpoints(self) -> None:
+        """Re-send each route-flying vehicle's guided target every RESEND_S. While a control
+        step is late the target is carried along the current leg (the last validated intent:
+        its route with the references in force now), the leg advanced when its end is near."""
+        late = self.worker.late
+        refs = self._intents.references(self.t) if late else None
+        for i, c in enumerate(self.crafts):
+            if c.phase != "enroute" or c.target is None or self.t - c.sent_at < RESEND_S:
+                continue
+            target = c.target
+            if late:
+                est = self.estimator.state(i, self.t)
+                if est is not None:
+                    r, leg = self.routes, int(self.legs[i])
+                    end = r.waypoints[i, leg + 1, :2]
+                    if leg + 2 < r.n_waypoints[i] and \
+                            np.hypot(*(end - est[0][:2])) < lookahead_distance(
+                                np.array([refs.speed[i]]))[0]:
+                        self.legs[i] = leg + 1
+                    target = self._carrot(i, est[0], refs)
+                    self.fallback_targets += 1
+            self._goto(c, target)
+            c.target, c.sent_at = target, self.t
 
     def _vtol(self, i: int) -> bool:
         q = self.crafts[i].params.get("Q_ENABLE")
@@ -403,29 +479,6 @@ class CompanionRuntime:
                 "predicted_conflicts": len(a.last_cycle.conflicts) if a.last_cycle else 0,
                 "activations": a.stats.activations, "resolution_failures": a.stats.failures,
                 "links_lost": int(lost.sum())})
-
-    def _ahead(self, state: np.ndarray, idx: np.ndarray, refs) -> np.ndarray:
-        """(len(idx), 3) where the autonomy's own model puts each vehicle one look-ahead from
-        now, flying its route and current intent (NaN if it arrives before).
-
-        The guided target is that point: the autopilot flying straight at a point that runs
-        ahead on the predicted path follows the path the autonomy checked (corners included),
-        not a chord of it."""
-        r, a, it = self.routes, self.autonomy, self.autonomy.intent
-        look = np.array([lookahead(v) for v in refs.speed[idx]]) / np.maximum(
-            refs.speed[idx], 1.0)  # [s]
-        steps = int(np.ceil(look.max() / AHEAD_DT_S))
-
-        def take(x):
-            return np.ascontiguousarray(x[idx])
-
-        traj, _, _ = predict(take(state), take(r.waypoints), take(r.n_waypoints),
-                             take(self.legs), take(r.altitude), take(r.cruise_speed),
-                             take(self.gains), take(self.params), take(a.accept), take(it.t0),
-                             take(it.t1), take(it.dh), take(it.dlat), take(it.dv), self.t,
-                             AHEAD_DT_S, steps)
-        k = np.minimum(np.ceil(look / AHEAD_DT_S).astype(np.int64), steps)
-        return traj[np.arange(len(idx)), k]
 
     def _resend_exit(self, c: Craft) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -491,19 +544,75 @@ class CompanionRuntime:
                             "centre": np.round(hold.centre, 1).tolist(),
                             "radius": round(hold.radius, 1)})
 
+    def _prepare(self) -> dict:
+        """The worker's first job: every kernel of the flight, loaded or compiled."""
+        return readiness.warm_up(self.routes, self.collider, self.autonomy.config,
+                                 self._stages.append)
+
+    def _become_ready(self, info: dict) -> None:
+        self.ready = True
+        self.ready_s = time.monotonic() - self.started_at
+        self._kernels_at_ready = readiness.kernel_signatures()
+        self.events.append({"t": self.t, "sysid": 0, "event": "ready",
+                            "ready_s": round(self.ready_s, 2), "kernels": info["kernels"]})
+        self.progress.stage(f"ready in {self.ready_s:.1f} s ({info['kernels']} kernel "
+                            "signatures loaded or compiled); vehicles may now be armed")
+
+    def _service_worker(self) -> None:
+        """Collect a finished job, count a late one, start the next step when due."""
+        out = self.worker.harvest()
+        if out is not None:
+            if self.ready:
+                self._apply(out)
+            else:
+                self._become_ready(out)
+        if self.worker.overdue(self.t):
+            self.deadline_misses += 1
+        if self.ready and not self.worker.busy and self.t >= self.next_control:
+            # a late step delays this one: the next starts from fresh estimates
+            self.next_control = self.t + CONTROL_PERIOD_S
+            self.worker.submit(self._step, self._control_input(),
+                               deadline=self.t + self.autonomy.config.cycle_s)
+
+    def _snapshot(self, wall0: float) -> dict:
+        phases = {p: 0 for p in ("preparing", "waiting", "climbing", "en route", "arrived",
+                                 "landed", "lost")}
+        landing = {e["sysid"] for e in self.events if e["event"] == "landing"}
+        for c in self.crafts:
+            if not self.ready:
+                phases["preparing"] += 1
+            elif c.phase == "failed" or c.lost:
+                phases["lost"] += 1
+            elif c.phase in ("connecting", "ready"):
+                phases["waiting"] += 1
+            elif c.phase == "arrived":
+                phases["landed" if c.sysid in landing and not c.armed else "arrived"] += 1
+            else:
+                phases["en route" if c.phase == "enroute" else c.phase] += 1
+        s = self.autonomy.stats
+        return {"phases": phases, "activations": s.activations,
+                "resolution_failures": s.failures, "deadline_misses": self.deadline_misses,
+                "vehicle_time_s": round(self.t, 1), "wall_s": round(time.monotonic() - wall0, 1)}
+
     def run(self, timeout_s: float = 3600.0, link_timeout_s: float = 3.0) -> dict:
-        """Fly until every vehicle has arrived (or failed) or ``timeout_s`` of wall time."""
+        """Prepare, then fly until every vehicle has arrived (or failed), ``timeout_s`` of
+        wall time, or a stop (SIGINT, or SystemExit from a SIGTERM handler): airborne vehicles
+        are then left in a safe state (:meth:`shutdown`) and the summary says which."""
         wall0 = time.monotonic()
-        next_hb = 0.0
+        next_hb = next_progress = 0.0
+        self.worker.submit(self._prepare)
         try:
             while time.monotonic() - wall0 < timeout_s:
                 now = time.monotonic()
                 if now >= next_hb:
                     self._send_heartbeats()
-                    next_hb = now + 0.5
-                self._poll(0.02)
+                    next_hb = now + HEARTBEAT_S
+                self._poll(0.01)
+                while self._stages:
+                    self.progress.stage(self._stages.pop(0))
+                self._service_worker()
                 for i, c in enumerate(self.crafts):
-                    if c.phase == "ready" and self.t >= self.routes.departure[i]:
+                    if self.ready and c.phase == "ready" and self.t >= self.routes.departure[i]:
                         self._start(i)
                     self._retry(c)
                     if c.last_heard > -math.inf and now - c.last_heard > link_timeout_s \
@@ -511,33 +620,75 @@ class CompanionRuntime:
                         c.lost = True
                         self.events.append({"t": self.t, "sysid": c.sysid,
                                             "event": "link lost"})
-                if self.t >= self.next_control:
-                    self.next_control = self.t + CONTROL_PERIOD_S
-                    self._control()
+                if self.ready:
+                    self._stream_setpoints()
+                if now >= next_progress:
+                    self.progress.update(self._snapshot(wall0))
+                    next_progress = now + PROGRESS_S
                 if all(c.phase in ("arrived", "failed") for c in self.crafts):
                     break
+        except KeyboardInterrupt:
+            self.stopped_by = "SIGINT"
+        except SystemExit as exc:
+            self.stopped_by = f"signal {exc.code - 128}" if isinstance(exc.code, int) and \
+                exc.code > 128 else "SystemExit"
         finally:
             self.shutdown()
+            self.worker.close()
             if self.view is not None:
                 self.view.close()
+            self.progress.update(self._snapshot(wall0))
+            self.progress.close()
+        return self._summary(wall0)
+
+    def _summary(self, wall0: float) -> dict:
         s = self.autonomy.stats
+        late = readiness.first_used_since(self._kernels_at_ready) if self.ready else []
+        gaps = [c.max_setpoint_gap for c in self.crafts]
+        cycles = np.array(self.cycle_ms) if self.cycle_ms else np.zeros(1)
         return {"uavs": len(self.crafts), "cpu_s": round(time.process_time(), 2),
                 "arrived": sum(c.phase == "arrived" for c in self.crafts),
                 "vehicle_time_s": round(self.t, 2),
                 "wall_s": round(time.monotonic() - wall0, 2),
+                "ready_s": round(self.ready_s, 2) if self.ready else None,
+                "max_heartbeat_gap_s": round(self.max_heartbeat_gap, 3),
+                "max_setpoint_gap_s": round(max(gaps, default=0.0), 3),
+                "autonomy_cycle_ms_p50": round(float(np.percentile(cycles, 50)), 2),
+                "autonomy_cycle_ms_p99": round(float(np.percentile(cycles, 99)), 2),
+                "autonomy_cycles": len(self.cycle_ms),
+                "deadline_misses": self.deadline_misses,
+                "fallback_targets": self.fallback_targets,
+                "kernels_first_used_in_flight": late,
                 "activations": s.activations, "resolution_failures": s.failures,
                 "links_lost": sum(e["event"] == "link lost" for e in self.events),
                 "vehicles_lost": sum(c.phase == "failed" for c in self.crafts),
                 "messages_rejected": sum(c.rejected for c in self.crafts),
                 "landed_at_goal": sum(e["event"] == "landing" for e in self.events),
                 "holding_at_goal": sum(e["event"] == "holding" for e in self.events),
+                "stopped_by": self.stopped_by, "left_safe": self.left_safe,
                 "events": self.events}
 
     def shutdown(self) -> None:
-        """Leave every airborne vehicle loitering (never falling out of the sky)."""
-        for c in self.crafts:
-            if c.phase in ("climbing", "enroute"):
-                self._set_mode(c, codec.PlaneMode.LOITER)
+        """Leave every airborne vehicle in a safe state (never falling out of the sky) and
+        record which: a VTOL still climbing vertically over its checked start column lands
+        back down it (QLAND); anything else flying loiters where it is (LOITER)."""
+        for i, c in enumerate(self.crafts):
+            if c.phase not in ("climbing", "enroute") or (self.ready and not c.armed and
+                                                         c.phase == "climbing" and
+                                                         c.rel_alt < 1.0):
+                continue
+            vertical = bool(c.takeoff) and c.takeoff[0] == 84  # MAV_CMD_NAV_VTOL_TAKEOFF
+            mode = codec.PlaneMode.QLAND if c.phase == "climbing" and vertical \
+                else codec.PlaneMode.LOITER
+            try:
+                self._set_mode(c, mode)
+            except OSError:
+                self.left_safe[self.routes.ids[i]] = "unreachable (link down)"
+                continue
+            self.left_safe[self.routes.ids[i]] = mode.name
+        if self.left_safe:
+            self.progress.stage("stopped: " + ", ".join(f"{k} {v}" for k, v in
+                                                         self.left_safe.items()))
         if self.gcs is not None:
             self.gcs.close()
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.cli import add_json_flag, emit, positive_int
+from companion.cli import add_json_flag, add_progress_flags, emit, positive_int
 from companion.errors import UserError
 
 
@@ -132,6 +132,7 @@ def _register_simulator(groups: dict) -> None:
     link.add_argument("--link-duplicate", type=float, default=0.0, help="duplication prob.")
     link.add_argument("--link-reorder", type=float, default=0.0, help="reordering prob.")
     link.add_argument("--link-seed", type=int, default=0)
+    add_progress_flags(run)
     add_json_flag(run)
     run.set_defaults(handler=_sitl)
 
@@ -174,6 +175,7 @@ def _simulator(args: argparse.Namespace) -> int:
 
 
 def _sitl(args: argparse.Namespace) -> int:
+    from companion.progress import open_progress
     from simulator.netem import Impairment
     from simulator.sitl import run_sitl
 
@@ -188,7 +190,8 @@ def _sitl(args: argparse.Namespace) -> int:
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
                  speedup=args.speedup, log_dir=args.log_dir,
                  impair=impair if impair.active else None, record=args.record,
-                 signing_key=args.signing_key)
+                 signing_key=args.signing_key,
+                 progress=open_progress("none" if args.quiet else args.progress))
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "
         f"{r['resolution_failures']} failures; ground truth {r['terrain_collisions']} terrain "
@@ -228,8 +231,11 @@ def _register_campaign(groups: dict) -> None:
     mc.add_argument("--workers", type=positive_int, default=1)
     mc.add_argument("--dask", default=None, metavar="ADDRESS", help="Dask scheduler address")
     mc.add_argument("--sim-timeout", type=float, default=None, metavar="S",
-                    help="wall seconds after which a simulation on a local worker counts as "
-                         "hung: its worker is stopped, it is retried alone, then given up")
+                    help="a simulation on a local worker counts as hung once it has used S "
+                         "CPU seconds (first-use kernel compilation included) or its worker "
+                         "has used under 0.1%% of one CPU over the last S seconds; judged by "
+                         "CPU time, not wall time, so a busy machine is no hang. A hung one is "
+                         "stopped, retried alone, then given up")
     mc.add_argument("--mode", choices=("paper", "improved", "both"), default="improved")
     mc.add_argument("--manoeuvres", default="vertical",
                     help="comma-separated: vertical,horizontal,speed (default vertical)")

@@ -44,17 +44,48 @@ def _cpu_s(proc: subprocess.Popen) -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+def _drain(stream, keep: list[str], progress) -> threading.Thread:
+    """Read a child's stderr to the end in a thread (a full pipe would stall the child):
+    progress lines are rendered, anything else kept (the last lines explain a failure)."""
+    from companion.progress import relay
+
+    def run() -> None:
+        for line in stream:
+            if progress is None or not relay(line.strip(), progress):
+                keep.append(line.rstrip())
+                del keep[:-50]
+
+    thread = threading.Thread(target=run, name="skylane-sitl-stderr", daemon=True)
+    thread.start()
+    return thread
+
+
+def _last_json(text: str) -> dict | None:
+    try:
+        value = json.loads(text.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        return None
+    return value if isinstance(value, dict) else None
+
+
 def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup: float = 4.0,
              log_dir: str | os.PathLike | None = None, timeout_s: float = 1800.0,
              impair=None, record: str | os.PathLike | None = None,
-             signing_key: str | os.PathLike | None = None) -> dict:
+             signing_key: str | os.PathLike | None = None, progress=None) -> dict:
     """Start the simulator and the companion, fly ``mission``, stop both, summarise.
 
     ``impair`` (:class:`simulator.netem.Impairment`) puts a degraded-link proxy between them;
     ``record`` has the companion save a Rerun recording (its estimates and decisions);
-    ``signing_key`` (a key file) turns on MAVLink 2 signing on both sides.
+    ``signing_key`` (a key file) turns on MAVLink 2 signing on both sides; ``progress``
+    (:mod:`companion.progress`) renders the companion's progress. Both children run in
+    their own sessions: a Ctrl-C reaches this process only, which stops the companion with
+    SIGTERM (it leaves every airborne vehicle in a safe state and says which), then the
+    simulator.
     """
     from companion.mission import load_mission
+    from companion.progress import NoProgress
+
+    progress = progress or NoProgress()
 
     n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
     extra = ["--terrain", str(terrain)] if terrain else []
@@ -67,10 +98,15 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     logs.mkdir(parents=True, exist_ok=True)
     base = free_base_port(n)
     cli = [sys.executable, "-m", "companion.cli"]
+    progress.stage(f"starting the simulator: {n} vehicles, {speedup}x real time")
     sim = subprocess.Popen([*cli, "simulator", "--mission", str(mission), "--base-port",
                             str(base), "--speedup", str(speedup), "--log-dir", str(logs),
                             *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                           text=True)
+                           text=True, start_new_session=True)
+    sim_err: list[str] = []
+    _drain(sim.stderr, sim_err, None)
+    comp_err: list[str] = []
+    summary = None
     wall0 = time.monotonic()
     comp = None
     proxy = None
@@ -84,7 +120,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
                 if s.connect_ex(("127.0.0.1", base + 10 * (n - 1))) == 0:
                     break
             if sim.poll() is not None or time.monotonic() > deadline:
-                raise UserError(f"simulator did not start: {sim.stderr.read().strip()[-300:]}")
+                time.sleep(0.2)  # its last words
+                raise UserError(f"simulator did not start: {' '.join(sim_err)[-300:]}")
             time.sleep(0.2)
         ports = [base + 10 * i for i in range(n)]
         if impair is not None:
@@ -98,24 +135,28 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
         if record is not None:
             extra = [*extra, "--record", str(record)]
         comp = subprocess.Popen([*cli, "companion", str(mission), *urls, *extra, "--json",
-                                 "--timeout", str(timeout_s)], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
-        out, err = comp.communicate(timeout=timeout_s + 120)
-        comp_cpu = 0.0
-        try:
-            comp_cpu = float(json.loads(out.strip().splitlines()[-1]).get("cpu_s", 0.0))
-        except (ValueError, IndexError):
-            pass
-        if comp.returncode not in (0, 1):
-            raise UserError(f"companion failed: {err.strip().splitlines()[-1:]}")
-        summary = json.loads(out.strip().splitlines()[-1])
+                                 "--progress", "jsonl", "--timeout", str(timeout_s)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
+        drain = _drain(comp.stderr, comp_err, progress)
+        # its summary is one line at the end: the pipe cannot fill before it exits
+        comp.wait(timeout=timeout_s + 900)  # + preparation (planning, kernels)
+        drain.join(timeout=5)
+        summary = _last_json(comp.stdout.read())
+        if comp.returncode not in (0, 1) or summary is None:
+            raise UserError(f"companion failed: {comp_err[-1:]}")
     finally:
         if comp is not None and comp.poll() is None:
-            comp.send_signal(signal.SIGTERM)  # it leaves the vehicles loitering
+            comp.send_signal(signal.SIGTERM)  # it leaves airborne vehicles in a safe state
             try:
-                comp.wait(timeout=10)
+                comp.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 comp.kill()
+            stopped = _last_json(comp.stdout.read() or "")
+            if stopped is not None and stopped.get("left_safe") is not None:
+                safe = ", ".join(f"{k} ({v})" for k, v in stopped["left_safe"].items())
+                progress.stage(f"companion stopped; left in a safe state: {safe or 'none'}")
+        progress.close()
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, previous)
         if proxy is not None:
@@ -132,7 +173,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
         "terrain_collisions": sum(e["event"] == "terrain_collision" for e in truth),
         "losses_of_separation": sum(e["event"] == "loss_of_separation" for e in truth),
         "sitl_wall_s": round(time.monotonic() - wall0, 2),
-        "simulator_cpu_s": round(sim_cpu, 2), "companion_cpu_s": round(comp_cpu, 2),
+        "simulator_cpu_s": round(sim_cpu, 2),
+        "companion_cpu_s": round(float(summary.get("cpu_s", 0.0)), 2),
         "log_dir": str(logs), "tlogs": sorted(p.name for p in logs.glob("*.tlog")),
     })
     if proxy is not None:

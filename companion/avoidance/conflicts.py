@@ -15,7 +15,7 @@ from numba import njit
 from companion.terrain.collision import TerrainCollider
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def overlap_pairs(p: np.ndarray, r: np.ndarray) -> np.ndarray:
     """(M, 2) index pairs (i < j) whose spheres overlap now: |p_i - p_j| < r_i + r_j.
 
@@ -47,7 +47,7 @@ def overlap_pairs(p: np.ndarray, r: np.ndarray) -> np.ndarray:
     return out[:m]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _boxes(traj, reach):
     n = traj.shape[0]
     lo = np.full((n, 3), np.inf)
@@ -62,7 +62,7 @@ def _boxes(traj, reach):
     return lo, hi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _first_close(a, b, reach2):
     """First sample interval k in which piecewise-linear a and b come within sqrt(reach2)."""
     for k in range(a.shape[0] - 1):
@@ -84,7 +84,7 @@ def _first_close(a, b, reach2):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def trajectory_conflicts(traj, radius, margin):
     """All pairs of predicted trajectories that come closer than r_i + r_j + margin.
 
@@ -129,7 +129,7 @@ def trajectory_conflicts(traj, radius, margin):
     return out, np.array(first, dtype=np.int64)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def first_conflict_with(own, own_radius, others, other_radius, margin):
     """First sample interval where trajectory ``own`` (K + 1, 3) meets any of ``others``
     (M, K + 1, 3), or -1."""

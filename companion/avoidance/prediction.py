@@ -45,7 +45,7 @@ class Intent:
                                             (self.dv != 0)).any(axis=1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, accept,
             seg_t0, seg_t1, seg_dh, seg_dlat, seg_dv, t0, dt, steps):
     """Predicted centre positions of N vehicles flying their intents.

@@ -130,7 +130,7 @@ def build_obstacle_map(
                        free, bounds)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def clip_to_slab(tri: np.ndarray, lo: float, hi: float):
     """Sutherland-Hodgman clip of triangles to lo <= z <= hi, projected to x/y.
 
@@ -235,7 +235,7 @@ def merge_collinear(seg: np.ndarray, angle_decimals: int = 6, offset_decimals: i
     return np.round(merged, 3)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _merge_sorted(group, t0, t1):
     """Merge intervals sorted by (group, t0); returns merged starts, ends and a member index."""
     n = len(group)

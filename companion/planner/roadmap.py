@@ -159,7 +159,7 @@ def _contract(vertices, edges, length, clearance) -> Roadmap:
                    j_chain[o].astype(np.int64), cKDTree(vertices))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _walk_chains(ptr, nbr, nbr_edge, vertex_junction, length, clearance):
     """Follow every degree-2 run from a junction to the next junction.
 

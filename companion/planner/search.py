@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def astar(adj_ptr, adj_node, adj_chain, weight, xy, src, src_cost, dst, dst_cost, goal_xy):
     """Cheapest path from any source junction to any target junction, plus entry/exit costs.
 
@@ -85,7 +85,7 @@ def astar(adj_ptr, adj_node, adj_chain, weight, xy, src, src_cost, dst, dst_cost
     return best, path, chains
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _entry_cost(u, src, src_cost):
     """Cost of entering the graph directly at junction u (inf if u is not a source)."""
     c = np.inf

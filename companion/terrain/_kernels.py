@@ -14,12 +14,12 @@ from numba import njit
 _EPS = 1e-300  # guards divisions by squared lengths of degenerate edges
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _dot(ax, ay, az, bx, by, bz):
     return ax * bx + ay * by + az * bz
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def point_triangle_dist2(px, py, pz, tri):
     """Squared distance from point p to triangle ``tri`` ((3, 3) float64 corners)."""
     ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
@@ -67,7 +67,7 @@ def point_triangle_dist2(px, py, pz, tri):
     return _dot(qx, qy, qz, qx, qy, qz)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_segment_dist2(p, d1, q, d2):
     """Squared distance and parameters between segments p + s*d1 and q + t*d2, s, t in [0, 1].
 
@@ -107,7 +107,7 @@ def segment_segment_dist2(p, d1, q, d2):
     return dx * dx + dy * dy + dz * dz, s, t
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_triangle_dist2(p0, d, tri):
     """Squared distance between segment p0 + s*d (s in [0, 1]) and a triangle, and the s of it.
 
@@ -160,7 +160,7 @@ def segment_triangle_dist2(p0, d, tri):
     return best, best_s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def first_contact(p0, d, tri, r2, s_max):
     """Earliest s in [0, s_max] with dist(p0 + s*d, tri)^2 <= r2, or -1.0 if none.
 

@@ -116,7 +116,7 @@ def _alloc(cap: int):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _build(order, cent, lo, hi, start, end, leaf_size, root, n_nodes,
            nlo, nhi, left, right, nstart, ncount):
     """Median-split build of the subtree for items ``order[start:end]`` rooted at ``root``.
@@ -170,7 +170,7 @@ def _build(order, cent, lo, hi, start, end, leaf_size, root, n_nodes,
     return n_nodes
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _expand_groups(order, cent, lo, hi, gorder, gstart, leaf_size, group_nodes, n_nodes,
                    nlo, nhi, left, right, nstart, ncount):
     """Turn every group-level leaf (one group) into the root of that group's triangle tree."""
@@ -186,7 +186,7 @@ def _expand_groups(order, cent, lo, hi, gorder, gstart, leaf_size, group_nodes, 
 # queries
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sweep_any(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, tlo, thi, p0, p1, radius, out):
     """For each query i: does the sphere of radius[i] moving p0[i] -> p1[i] touch a triangle?
 
@@ -228,7 +228,7 @@ def sweep_any(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, tlo, thi, p0, p
         out[q] = hit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sweep_first(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, tlo, thi, p0, p1, radius,
                 out_s, out_tri):
     """Earliest contact parameter s in [0, 1] along p0 -> p1 (``out_s``, NaN if none) and the
@@ -279,7 +279,7 @@ def sweep_first(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, tlo, thi, p0,
         out_tri[q] = best_t
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def nearest(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, points, max_dist, out_d, out_tri):
     """Distance from each point to the nearest triangle (capped at ``max_dist``), and which.
 
@@ -316,7 +316,7 @@ def nearest(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, points, max_dist,
         out_tri[q] = best_t
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _box_dist2(lo, hi, n, px, py, pz):
     dx = max(lo[n, 0] - px, 0.0, px - hi[n, 0])
     dy = max(lo[n, 1] - py, 0.0, py - hi[n, 1])
@@ -324,7 +324,7 @@ def _box_dist2(lo, hi, n, px, py, pz):
     return dx * dx + dy * dy + dz * dz
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def naive_any(tris, p0, p1, radius, out):
     """The paper's naive approach: test every triangle for every query (for benchmarks)."""
     d = np.empty(3)
@@ -341,7 +341,7 @@ def naive_any(tris, p0, p1, radius, out):
         out[q] = hit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def inside_up(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, points, out):
     """Vertical-ray inside test: ``out[i]`` is True when the lowest surface above points[i]
     includes an up-facing triangle (a roof seen from below, i.e. the point is inside a volume).

@@ -1,0 +1,180 @@
+"""The companion's compute, off the link loop: one control step (autonomy cycle, route
+following, guided look-ahead targets) as a function of a snapshot, and the worker thread that
+runs it against a deadline.
+
+The link loop (:mod:`companion.runtime`) owns the sockets, the heartbeats, the estimator and
+the setpoint stream; it hands this module a :class:`ControlInput` (copies, never shared
+arrays) and applies the :class:`ControlOutput` when it is ready. Planning and avoidance can
+then take as long as they take — a slow cycle is counted as a deadline miss and the vehicles
+keep their last validated intent — but they can never hold up a heartbeat. The compiled
+kernels release the GIL (``nogil=True``), so even a long kernel call does not stall the loop.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion import guidance, model
+from companion.autonomy import Autonomy, FleetEstimate, IntentSnapshot, References
+from companion.avoidance.prediction import Intent, predict
+from companion.routes import Routes
+
+#: Distance before the final waypoint at which a route counts as flown [m].
+ARRIVE_M = 20.0
+#: Lead of the guided target: at least this far ahead [m] ...
+LOOKAHEAD_MIN_M = 20.0
+#: ... or this long ahead at the reference speed [s].
+LOOKAHEAD_S = 2.0
+#: Step of the look-ahead prediction [s].
+AHEAD_DT_S = 0.1
+
+
+def lookahead_distance(speed: np.ndarray) -> np.ndarray:
+    """(N,) distance [m] of the guided target ahead of a vehicle at ``speed`` (N,) [m/s]."""
+    return np.maximum(LOOKAHEAD_MIN_M, LOOKAHEAD_S * np.asarray(speed, float))
+
+
+def lookahead_targets(state: np.ndarray, legs: np.ndarray, speed: np.ndarray, routes: Routes,
+                      gains: np.ndarray, params: np.ndarray, accept: np.ndarray,
+                      intent: Intent, t: float, rows: np.ndarray) -> np.ndarray:
+    """(m, 3) where the autonomy's model puts vehicles ``rows`` (m,) one look-ahead from time
+    ``t`` [s], flying their routes and ``intent`` (NaN if they arrive before).
+
+    Fleet arrays, N rows each: state (N, 7), legs (N,), reference speed (N,) [m/s], gains
+    (N, 6), params (N, 8), accept (N,) acceptance radii [m]. The guided target is that
+    point: an autopilot flying straight at a point that runs ahead on the predicted path
+    follows the path the autonomy checked (corners included), not a chord of it.
+    """
+    look = lookahead_distance(speed[rows]) / np.maximum(speed[rows], 1.0)  # [s]
+    steps = max(1, int(np.ceil(look.max(initial=AHEAD_DT_S) / AHEAD_DT_S)))
+
+    def c(x):
+        return np.ascontiguousarray(x[rows])
+
+    traj, _, _ = predict(c(state), c(routes.waypoints), c(routes.n_waypoints), c(legs),
+                         c(routes.altitude), c(routes.cruise_speed), c(gains), c(params),
+                         c(accept), c(intent.t0), c(intent.t1), c(intent.dh), c(intent.dlat),
+                         c(intent.dv), float(t), AHEAD_DT_S, steps)
+    k = np.minimum(np.ceil(look / AHEAD_DT_S).astype(np.int64), steps)
+    return traj[np.arange(len(rows)), k]
+
+
+@dataclass(frozen=True)
+class ControlInput:
+    """The fleet as the link loop saw it at vehicle time ``t`` [s] (arrays owned by the
+    step): state (N, 7) estimates, legs (N,) current legs, airborne (N,) vehicles flying
+    their route under the autonomy, params (N, 8) the vehicles' own model parameters."""
+
+    t: float
+    state: np.ndarray
+    legs: np.ndarray
+    airborne: np.ndarray
+    params: np.ndarray
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """What one control step decided for the airborne rows ``rows`` (m,).
+
+    refs: the references of all N vehicles at ``t``; new_leg (m,) legs after route following;
+    done (m,) bool routes flown; ahead (m, 3) guided targets [m] (NaN: arrives within the
+    look-ahead); intents: the intents as of this step; cycled: an avoidance cycle ran;
+    compute_s: wall time the step took [s].
+    """
+
+    t: float
+    state: np.ndarray
+    rows: np.ndarray
+    refs: References
+    new_leg: np.ndarray
+    done: np.ndarray
+    ahead: np.ndarray
+    intents: IntentSnapshot
+    cycled: bool
+    compute_s: float
+
+
+def control_step(autonomy: Autonomy, gains: np.ndarray, inp: ControlInput) -> ControlOutput:
+    """One step: the autonomy's cycle (when due), then route following and the look-ahead
+    targets of the airborne vehicles. ``gains`` (N, 6) route-following gains."""
+    w0 = time.perf_counter()
+    cycles = autonomy.stats.cycles
+    r = autonomy.routes
+    refs = autonomy.step(FleetEstimate(inp.t, inp.state, inp.legs, inp.airborne))
+    rows = np.flatnonzero(inp.airborne)
+    new_leg, done = inp.legs[rows], np.zeros(len(rows), dtype=bool)
+    ahead = np.zeros((len(rows), 3))
+    if len(rows):
+        s = inp.state[rows]
+        _, new_leg, done, _ = guidance.follow_routes(
+            s, model.velocity(s), r.waypoints[rows], r.n_waypoints[rows], inp.legs[rows],
+            refs.altitude[rows], refs.speed[rows], refs.lateral_offset[rows], gains[rows],
+            inp.params[rows], np.full(len(rows), ARRIVE_M))
+        legs = inp.legs.copy()
+        legs[rows] = new_leg
+        ahead = lookahead_targets(inp.state, legs, refs.speed, r, gains, inp.params,
+                                  autonomy.accept, autonomy.intent, inp.t, rows)
+    return ControlOutput(inp.t, inp.state, rows, refs, new_leg, done, ahead,
+                         autonomy.snapshot(), autonomy.stats.cycles > cycles,
+                         time.perf_counter() - w0)
+
+
+class ControlWorker:
+    """One background thread for the companion's compute; at most one job at a time.
+
+    ``submit`` gives it a job due back by ``deadline`` (vehicle time [s]); ``harvest`` returns
+    the finished job's result (re-raising its exception); ``overdue`` tells, once per job,
+    that the vehicles' clock passed the deadline while it still runs.
+    """
+
+    def __init__(self) -> None:
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="skylane-compute")
+        self._job: Future | None = None
+        self._deadline = np.inf
+        self._late = False
+
+    @property
+    def busy(self) -> bool:
+        return self._job is not None
+
+    def submit(self, fn, *args, deadline: float = np.inf) -> None:
+        if self._job is not None:
+            raise RuntimeError("ControlWorker: a job is still running")
+        self._job = self._pool.submit(fn, *args)
+        self._deadline, self._late = deadline, False
+
+    def harvest(self):
+        """The finished job's result, or None while it runs (or when there is none)."""
+        if self._job is None or not self._job.done():
+            return None
+        job, self._job = self._job, None
+        return job.result()
+
+    def overdue(self, t: float) -> bool:
+        """True once per job when vehicle time ``t`` passes its deadline while it runs."""
+        if self._job is None or self._late or t <= self._deadline:
+            return False
+        self._late = True
+        return True
+
+    @property
+    def late(self) -> bool:
+        """The running job has passed its deadline."""
+        return self._job is not None and self._late
+
+    def close(self, wait_s: float = 30.0) -> None:
+        """Stop taking jobs; wait up to ``wait_s`` for a running one (it cannot be killed)."""
+        if self._job is not None:
+            try:
+                self._job.result(timeout=wait_s)
+            except Exception:  # the flight is over: its error was or will not be reported
+                pass
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+__all__ = ["ARRIVE_M", "ControlInput", "ControlOutput", "ControlWorker", "control_step",
+           "lookahead_distance", "lookahead_targets"]
