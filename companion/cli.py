@@ -16,6 +16,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 from companion.errors import UserError
+from companion.resources import data_path, resolve_mission_path
 
 EXIT_USER_ERROR = 2
 
@@ -30,6 +31,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The full ``skylane`` parser, including entry-point commands."""
     parser = _Parser(prog="skylane", description="Autonomous navigation for UAV fleets in cities.")
+    parser.add_argument("--version", action="version", version=f"skylane {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_terrain(sub)
     groups = {"root": sub, "bench": _add_bench(sub)}
@@ -46,6 +48,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run ``skylane``; returns the process exit code."""
     try:
         args = build_parser().parse_args(argv)
+        if getattr(args, "mission", None) is not None:
+            # the one place a mission argument may name a packaged example (``crossing``)
+            args.mission = resolve_mission_path(args.mission)
         handler: Callable[[argparse.Namespace], int | None] = args.handler
         return int(handler(args) or 0)
     except UserError as exc:
@@ -54,6 +59,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("skylane: interrupted", file=sys.stderr)
         return 130
+
+
+def _version() -> str:
+    """The installed distribution's version (``importlib.metadata``)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("skylane")
+    except PackageNotFoundError:  # pragma: no cover - imported from a bare checkout
+        return "unknown"
 
 
 def emit(result: dict, as_json: bool, lines: Sequence[str] = ()) -> None:
@@ -429,7 +444,7 @@ def _companion(args: argparse.Namespace) -> int:
 # -- demo ----------------------------------------------------------------------------------------
 
 
-DEMO_MISSION = Path(__file__).resolve().parents[1] / "missions" / "crossing.yaml"
+DEMO_MISSION = data_path("missions", "crossing.yaml")  # packaged, see companion.resources
 
 
 def _add_demo(sub) -> None:

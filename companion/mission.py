@@ -307,8 +307,17 @@ class Mission(_Model):
         the embedded default city."""
         if self.terrain is None:
             return None
-        p = Path(self.terrain).expanduser()
-        return p if p.is_absolute() else Path(mission_path).parent / p
+        return _beside(mission_path, self.terrain)
+
+
+def _beside(mission_path: str | os.PathLike, ref: str) -> Path:
+    """``ref`` (a file named in a mission) as a path: absolute as given, else relative to the
+    mission file's directory. That directory is resolved, so a ``..`` in ``ref`` means the same
+    to every reader (the OS follows a symlinked directory's ``..`` physically; path-normalising
+    libraries such as trimesh would otherwise cancel it lexically): the repository's
+    ``missions/`` is a symlink into the package."""
+    p = Path(ref).expanduser()
+    return p if p.is_absolute() else Path(mission_path).parent.resolve() / p
 
 
 def _check_version(v: Any) -> int:
@@ -347,7 +356,7 @@ def load_mission(path: str | os.PathLike, classes: dict[str, VehicleClass] | Non
     path : path-like
         The YAML mission file.
     classes : dict of str to VehicleClass, optional
-        Known vehicle classes; the shipped ``data/vehicles.yaml`` if omitted.
+        Known vehicle classes; the shipped ``companion/data/vehicles.yaml`` if omitted.
 
     Raises
     ------
@@ -383,8 +392,7 @@ def _expand_plans(doc: object, path: Path) -> object:
     terrain = doc.get("terrain")
     terrain_path = None
     if isinstance(terrain, str) and terrain:
-        t = Path(terrain).expanduser()
-        terrain_path = t if t.is_absolute() else path.parent / t
+        terrain_path = _beside(path, terrain)
     seed = doc.get("seed", 0) if isinstance(doc.get("seed", 0), int) else 0
     geo = GeoFrame.from_frame(load_raw_mesh(terrain_path, seed=seed).frame)
     out = []
@@ -396,8 +404,7 @@ def _expand_plans(doc: object, path: Path) -> object:
         if not isinstance(ref, str) or not ref:
             raise UserError(f"{path}: vehicles[{i}].plan: must be a .plan file name "
                             f"(got {_show(ref)})")
-        plan_path = Path(ref).expanduser()
-        plan_path = plan_path if plan_path.is_absolute() else path.parent / plan_path
+        plan_path = _beside(path, ref)
         try:
             plan = import_plan(plan_path, geo)
         except UserError as exc:

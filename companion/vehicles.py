@@ -1,4 +1,7 @@
-"""Vehicle classes: time constants and limits of the kinematic model (data/vehicles.yaml)."""
+"""Vehicle classes: time constants and limits of the kinematic model.
+
+The shipped classes are package data: ``companion/data/vehicles.yaml``.
+"""
 
 from __future__ import annotations
 
@@ -10,9 +13,10 @@ from pathlib import Path
 import yaml
 
 from companion.errors import UserError
+from companion.resources import data_path
 
-#: The shipped parameter sets (repository ``data/`` directory).
-DEFAULT_VEHICLES_FILE = Path(__file__).resolve().parents[1] / "data" / "vehicles.yaml"
+#: The shipped parameter sets (package data, see :mod:`companion.resources`).
+DEFAULT_VEHICLES_FILE = data_path("vehicles.yaml")
 
 
 @dataclass(frozen=True)

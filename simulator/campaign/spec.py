@@ -37,7 +37,7 @@ class CampaignConfig:
         resolution; improved = turn-aware planner with priority reordering. Both modes fly the
         same sampled missions.
     vehicle_class : str
-        Class of every UAV (``data/vehicles.yaml``).
+        Class of every UAV (``companion/data/vehicles.yaml``).
     speed_mps : (lo, hi)
         Cruise airspeed, uniform [m/s].
     radius_m : (lo, hi)

@@ -3,7 +3,7 @@
 version: 1
 name: manhattan-midtown-8
 seed: 1
-terrain: ../../shared/data/manhattan_midtown_lod1.ply
+terrain: ../../../../shared/data/manhattan_midtown_lod1.ply
 defaults:
   vehicle_class: multirotor-delivery
   cruise_speed_mps: 10
