@@ -344,11 +344,24 @@ def _add_companion(sub) -> None:
                       help="stream to a running Rerun viewer (rerun+http://HOST:PORT/proxy)")
     comp.add_argument("--timeout", type=float, default=None,
                       help="wall seconds (default: the mission's companion.timeout_s)")
+    add_progress_flags(comp)
     add_json_flag(comp)
     comp.set_defaults(handler=_companion)
 
 
+def add_progress_flags(p: argparse.ArgumentParser) -> None:
+    """``--progress KIND`` and ``--quiet``: live progress on stderr (see companion.progress)."""
+    from companion.progress import KINDS
+
+    p.add_argument("--progress", choices=KINDS, default="auto",
+                   help="progress on stderr: live panel on a terminal, plain lines otherwise "
+                        "(auto), or plain / jsonl (for a parent process) / none")
+    p.add_argument("--quiet", action="store_true", help="no progress (same as --progress none)")
+
+
 def _companion(args: argparse.Namespace) -> int:
+    import time
+
     from companion.mavlink.geo import GeoFrame
     from companion.mission import (
         check_against_terrain,
@@ -358,11 +371,13 @@ def _companion(args: argparse.Namespace) -> int:
         mission_arrays,
     )
     from companion.planner.planner import RoutePlanner, plan_mission
+    from companion.progress import open_progress
     from companion.routes import routes_from_mission
     from companion.runtime import CompanionRuntime
     from companion.terrain.terrain import load_terrain
     from companion.vehicles import load_vehicle_classes
 
+    started = time.monotonic()
     classes = load_vehicle_classes()
     mission = load_mission(args.mission, classes)
     if args.connect is None:
@@ -396,16 +411,22 @@ def _companion(args: argparse.Namespace) -> int:
         from companion.telemetry.rerun_view import check_record_path
 
         check_record_path(args.record)  # before the planning
+    progress = open_progress("none" if args.quiet else args.progress)
     terrain_path = args.terrain if args.terrain is not None else \
         mission.resolved_terrain(args.mission)
+    progress.stage(f"preparing: terrain {terrain_path or 'default city'}")
     terrain = load_terrain(terrain_path, seed=mission.seed)
     check_against_terrain(mission, terrain, str(args.mission))
+    progress.stage(f"preparing: planning and validating {len(mission.vehicles)} routes "
+                   f"({time.monotonic() - started:.1f} s)")
     planner = RoutePlanner(terrain)
     plans = plan_mission(planner, mission, classes)
     failed = [v.id for v, p in zip(mission.vehicles, plans, strict=True) if p.failed]
     if failed:
         raise UserError(f"{args.mission}: no flyable route for {', '.join(failed)}")
     routes = routes_from_mission(mission_arrays(mission, classes), plans)
+    progress.stage(f"preparing: {len(routes)} routes validated "
+                   f"({time.monotonic() - started:.1f} s); loading or compiling the flight kernels")
     from companion.mavlink.link import read_signing_key
 
     key = read_signing_key(args.signing_key) if args.signing_key is not None else None
@@ -423,21 +444,31 @@ def _companion(args: argparse.Namespace) -> int:
                                    GeoFrame.from_frame(terrain.mesh.frame), terrain.collider,
                                    mission.avoidance.config(), gcs, mission.sysids,
                                    [classes[v.vehicle_class].vtol for v in mission.vehicles],
-                                   view, key)
+                                   view, key, progress, started)
     except BaseException:
         if view is not None:  # e.g. a vehicle link that cannot be opened: no partial .rrd
             view.abort()
         raise
     import signal
 
-    def _stop(signum, frame):  # run() leaves the vehicles loitering on the way out
+    def _stop(signum, frame):  # run() leaves the vehicles in a safe state on the way out
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, _stop)
     result = runtime.run(timeout, mission.companion.link_timeout_s)
-    emit({k: v for k, v in result.items() if k != "events"}, args.json,
-         [f"{result['arrived']}/{result['uavs']} arrived, {result['activations']} activations, "
-          f"{result['resolution_failures']} resolution failures"])
+    lines = [f"{result['arrived']}/{result['uavs']} arrived, {result['activations']} "
+             f"activations, {result['resolution_failures']} resolution failures; ready in "
+             f"{result['ready_s']} s, worst heartbeat gap {result['max_heartbeat_gap_s']} s, "
+             f"{result['deadline_misses']} deadline misses"]
+    if result["stopped_by"]:
+        lines.append(f"stopped by {result['stopped_by']}; left in a safe state: " +
+                     (", ".join(f"{k} ({v})" for k, v in result["left_safe"].items())
+                      or "none airborne"))
+    emit({k: v for k, v in result.items() if k != "events"}, args.json, lines)
+    if result["stopped_by"] == "SIGINT":
+        return 130
+    if result["stopped_by"]:
+        return 143
     return 0 if result["arrived"] == result["uavs"] else 1
 
 

@@ -17,6 +17,7 @@ the look-ahead targets and the arrival geometry (landing column, holding circle,
 
 from __future__ import annotations
 
+import gc
 import sys
 from collections.abc import Callable
 
@@ -137,4 +138,16 @@ def warm_up(routes: Routes, collider, config: AvoidanceConfig,
     return {"kernels": sum(kernel_signatures().values()), "stages": stages}
 
 
-__all__ = ["first_used_since", "kernel_signatures", "warm_up"]
+def prepare(routes: Routes, collider, config: AvoidanceConfig,
+            say: Callable[[str], None] | None = None) -> dict:
+    """:func:`warm_up`, then a full garbage collection and :func:`gc.freeze`: what exists now
+    (terrain, routes, modules, compiled kernels) is never scanned again, so a collection in
+    flight walks only the objects the flight made (a full collection of the compiler's
+    garbage took 0.6-1.1 s here, holding the GIL: long enough to delay a heartbeat)."""
+    info = warm_up(routes, collider, config, say)
+    gc.collect()
+    gc.freeze()
+    return info
+
+
+__all__ = ["first_used_since", "kernel_signatures", "prepare", "warm_up"]

@@ -10,11 +10,11 @@ of the terrain and of other holding vehicles (:mod:`companion.arrival`). The aut
 the same :class:`companion.autonomy.Autonomy` the in-process simulator runs; its clock is the
 vehicles' (time_boot_ms of their telemetry), not this process' wall clock.
 
-Real-time discipline: this module's loop owns the links (heartbeats, telemetry intake, the
-estimator, the setpoint stream, take-off and arrival commands) and never computes anything
-long. The autonomy and route following run on :class:`companion.control.ControlWorker`'s
-thread; before any vehicle is armed that thread first warms every kernel up
-(:func:`companion.readiness.warm_up`) and the loop reports ``ready``. A control step that
+Real-time discipline: before a link is opened every kernel of the flight is loaded or compiled
+and the heap frozen (:func:`companion.readiness.prepare`; ``ready`` is reported). This
+module's loop owns the links (heartbeats, telemetry intake, the estimator, the setpoint
+stream, take-off and arrival commands) and never computes anything long: the autonomy and
+route following run on :class:`companion.control.ControlWorker`'s thread. A control step that
 misses its deadline leaves every vehicle on its last validated intent: the loop keeps
 re-sending guided targets carried along the current leg with the references in force
 (:meth:`CompanionRuntime._fallback`), counts the miss and starts the next step from fresh
@@ -137,6 +137,14 @@ class CompanionRuntime:
                  view=None, signing_key: bytes | None = None, progress=None,
                  started_at: float | None = None) -> None:
         n = len(routes)
+        self.progress = progress or NoProgress()
+        # wall clock the preparation started (the CLI's start: terrain, planning, kernels)
+        self.started_at = time.monotonic() if started_at is None else started_at
+        config = avoidance or AvoidanceConfig()
+        # every kernel loaded or compiled before a link opens: nothing compiles in flight
+        ready = readiness.prepare(routes, collider, config, self.progress.stage)
+        self.ready_s = time.monotonic() - self.started_at
+        self._kernels_at_ready = readiness.kernel_signatures()
         links = [open_link(u, signing_key, k) for k, u in enumerate(urls)]
         sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
         self.crafts = [Craft(sysids[i], links[i] if len(links) == n else links[0])
@@ -150,7 +158,7 @@ class CompanionRuntime:
         self.params = routes.params.copy()
         self.collider = collider
         self.holds: list[tuple[arrival.Hold, float]] = []  # taken holding circles
-        self.autonomy = Autonomy(routes, collider, avoidance or AvoidanceConfig())
+        self.autonomy = Autonomy(routes, collider, config)
         self.estimator = FleetEstimator(n)
         self.legs = np.zeros(n, dtype=np.int64)
         self.gains = guidance.design_gains(routes.params, routes.cruise_speed).array
@@ -160,20 +168,16 @@ class CompanionRuntime:
         if gcs is not None:
             self.gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.gcs_addr = gcs
-        self.events: list[dict] = []
+        self.events: list[dict] = [{"t": 0.0, "sysid": 0, "event": "ready",
+                                    "ready_s": round(self.ready_s, 2), **ready}]
+        self.progress.stage(f"ready in {self.ready_s:.1f} s ({ready['kernels']} kernel "
+                            "signatures loaded or compiled); connecting to the vehicles")
         # optional fleet view (companion.telemetry.rerun_view.FleetView): the estimates,
         # the autonomy's cycles and the events, on vehicle time
         self.view = view
         self._viewed_cycle = None
         self._viewed_events = 0
-        self.progress = progress or NoProgress()
-        # wall clock the preparation started (the CLI's start: terrain, planning, kernels)
-        self.started_at = time.monotonic() if started_at is None else started_at
         self.worker = ControlWorker()
-        self.ready = False
-        self.ready_s = math.nan
-        self._stages: list[str] = []  # progress lines the worker thread leaves for the loop
-        self._kernels_at_ready: dict[str, int] = {}
         self._intents = self.autonomy.snapshot()  # latest validated intents (fallback)
         self._heartbeat_wall = [math.nan] * len(links)
         self.max_heartbeat_gap = 0.0  # worst wall gap between heartbeats on a link [s]
@@ -544,31 +548,14 @@ class CompanionRuntime:
                             "centre": np.round(hold.centre, 1).tolist(),
                             "radius": round(hold.radius, 1)})
 
-    def _prepare(self) -> dict:
-        """The worker's first job: every kernel of the flight, loaded or compiled."""
-        return readiness.warm_up(self.routes, self.collider, self.autonomy.config,
-                                 self._stages.append)
-
-    def _become_ready(self, info: dict) -> None:
-        self.ready = True
-        self.ready_s = time.monotonic() - self.started_at
-        self._kernels_at_ready = readiness.kernel_signatures()
-        self.events.append({"t": self.t, "sysid": 0, "event": "ready",
-                            "ready_s": round(self.ready_s, 2), "kernels": info["kernels"]})
-        self.progress.stage(f"ready in {self.ready_s:.1f} s ({info['kernels']} kernel "
-                            "signatures loaded or compiled); vehicles may now be armed")
-
     def _service_worker(self) -> None:
         """Collect a finished job, count a late one, start the next step when due."""
         out = self.worker.harvest()
         if out is not None:
-            if self.ready:
-                self._apply(out)
-            else:
-                self._become_ready(out)
+            self._apply(out)
         if self.worker.overdue(self.t):
             self.deadline_misses += 1
-        if self.ready and not self.worker.busy and self.t >= self.next_control:
+        if not self.worker.busy and self.t >= self.next_control:
             # a late step delays this one: the next starts from fresh estimates
             self.next_control = self.t + CONTROL_PERIOD_S
             self.worker.submit(self._step, self._control_input(),
@@ -579,11 +566,11 @@ class CompanionRuntime:
                                  "landed", "lost")}
         landing = {e["sysid"] for e in self.events if e["event"] == "landing"}
         for c in self.crafts:
-            if not self.ready:
-                phases["preparing"] += 1
-            elif c.phase == "failed" or c.lost:
+            if c.phase == "failed" or c.lost:
                 phases["lost"] += 1
-            elif c.phase in ("connecting", "ready"):
+            elif c.phase == "connecting":  # no heartbeat or parameters yet
+                phases["preparing"] += 1
+            elif c.phase == "ready":  # before its departure time, or held on the ground
                 phases["waiting"] += 1
             elif c.phase == "arrived":
                 phases["landed" if c.sysid in landing and not c.armed else "arrived"] += 1
@@ -595,12 +582,11 @@ class CompanionRuntime:
                 "vehicle_time_s": round(self.t, 1), "wall_s": round(time.monotonic() - wall0, 1)}
 
     def run(self, timeout_s: float = 3600.0, link_timeout_s: float = 3.0) -> dict:
-        """Prepare, then fly until every vehicle has arrived (or failed), ``timeout_s`` of
-        wall time, or a stop (SIGINT, or SystemExit from a SIGTERM handler): airborne vehicles
-        are then left in a safe state (:meth:`shutdown`) and the summary says which."""
+        """Fly until every vehicle has arrived (or failed), ``timeout_s`` of wall time, or a
+        stop (SIGINT, or SystemExit from a SIGTERM handler): airborne vehicles are then left
+        in a safe state (:meth:`shutdown`) and the summary says which."""
         wall0 = time.monotonic()
         next_hb = next_progress = 0.0
-        self.worker.submit(self._prepare)
         try:
             while time.monotonic() - wall0 < timeout_s:
                 now = time.monotonic()
@@ -608,11 +594,9 @@ class CompanionRuntime:
                     self._send_heartbeats()
                     next_hb = now + HEARTBEAT_S
                 self._poll(0.01)
-                while self._stages:
-                    self.progress.stage(self._stages.pop(0))
                 self._service_worker()
                 for i, c in enumerate(self.crafts):
-                    if self.ready and c.phase == "ready" and self.t >= self.routes.departure[i]:
+                    if c.phase == "ready" and self.t >= self.routes.departure[i]:
                         self._start(i)
                     self._retry(c)
                     if c.last_heard > -math.inf and now - c.last_heard > link_timeout_s \
@@ -620,8 +604,7 @@ class CompanionRuntime:
                         c.lost = True
                         self.events.append({"t": self.t, "sysid": c.sysid,
                                             "event": "link lost"})
-                if self.ready:
-                    self._stream_setpoints()
+                self._stream_setpoints()
                 if now >= next_progress:
                     self.progress.update(self._snapshot(wall0))
                     next_progress = now + PROGRESS_S
@@ -643,14 +626,14 @@ class CompanionRuntime:
 
     def _summary(self, wall0: float) -> dict:
         s = self.autonomy.stats
-        late = readiness.first_used_since(self._kernels_at_ready) if self.ready else []
+        late = readiness.first_used_since(self._kernels_at_ready)
         gaps = [c.max_setpoint_gap for c in self.crafts]
         cycles = np.array(self.cycle_ms) if self.cycle_ms else np.zeros(1)
         return {"uavs": len(self.crafts), "cpu_s": round(time.process_time(), 2),
                 "arrived": sum(c.phase == "arrived" for c in self.crafts),
                 "vehicle_time_s": round(self.t, 2),
                 "wall_s": round(time.monotonic() - wall0, 2),
-                "ready_s": round(self.ready_s, 2) if self.ready else None,
+                "ready_s": round(self.ready_s, 2),
                 "max_heartbeat_gap_s": round(self.max_heartbeat_gap, 3),
                 "max_setpoint_gap_s": round(max(gaps, default=0.0), 3),
                 "autonomy_cycle_ms_p50": round(float(np.percentile(cycles, 50)), 2),
@@ -673,9 +656,7 @@ class CompanionRuntime:
         record which: a VTOL still climbing vertically over its checked start column lands
         back down it (QLAND); anything else flying loiters where it is (LOITER)."""
         for i, c in enumerate(self.crafts):
-            if c.phase not in ("climbing", "enroute") or (self.ready and not c.armed and
-                                                         c.phase == "climbing" and
-                                                         c.rel_alt < 1.0):
+            if c.phase not in ("climbing", "enroute") or (not c.armed and c.rel_alt < 1.0):
                 continue
             vertical = bool(c.takeoff) and c.takeoff[0] == 84  # MAV_CMD_NAV_VTOL_TAKEOFF
             mode = codec.PlaneMode.QLAND if c.phase == "climbing" and vertical \

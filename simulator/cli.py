@@ -143,6 +143,35 @@ def _register_simulator(groups: dict) -> None:
     add_json_flag(bench)
     bench.set_defaults(handler=_bench_sitl)
 
+    cold = groups["bench"].add_parser(
+        "cold-start", help="the first run on a fresh machine: sitl with an empty numba cache "
+                           "while another process burns a core")
+    cold.add_argument("missions", type=Path, nargs="*", default=[Path("crossing.yaml")],
+                      help="mission files or packaged example names (default: crossing.yaml)")
+    cold.add_argument("--terrain", type=Path, default=None)
+    cold.add_argument("--no-burn", action="store_true", help="leave both cores free")
+    add_json_flag(cold)
+    cold.set_defaults(handler=_bench_cold_start)
+
+
+def _bench_cold_start(args: argparse.Namespace) -> int:
+    from companion.resources import resolve_mission_path
+    from simulator.cold_start import cold_start_benchmark
+
+    runs = [cold_start_benchmark(resolve_mission_path(m), args.terrain, burn=not args.no_burn)
+            for m in args.missions]
+    lines = [f"{r['mission']}: {r['arrived']}/{r['uavs']} arrived, {r['terrain_collisions']} "
+             f"terrain collisions, {r['losses_of_separation']} losses of separation; ready in "
+             f"{r['ready_s']} s, heartbeat gap <= {r['max_heartbeat_gap_s']} s, setpoint gap "
+             f"<= {r['max_setpoint_gap_s']} s, cycle p50/p99 {r['autonomy_cycle_ms_p50']}/"
+             f"{r['autonomy_cycle_ms_p99']} ms, {r['deadline_misses']} deadline misses, "
+             f"{len(r['kernels_first_used_in_flight'] or [])} kernels first used in flight"
+             for r in runs]
+    emit({"runs": runs}, args.json, lines)
+    clean = all(r["arrived"] == r["uavs"] and r["terrain_collisions"] == 0 and
+                r["losses_of_separation"] == 0 for r in runs)
+    return 0 if clean else 1
+
 
 def _simulator(args: argparse.Namespace) -> int:
     from companion.mavlink.link import read_signing_key
