@@ -407,6 +407,9 @@ def _companion(args: argparse.Namespace) -> int:
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
     if not (timeout > 0 and math.isfinite(timeout)):
         raise UserError(f"--timeout: must be a positive number of seconds, got {timeout}")
+    from companion.mavlink.link import read_signing_key
+
+    key = read_signing_key(args.signing_key) if args.signing_key is not None else None
     if args.record is not None:
         from companion.telemetry.rerun_view import check_record_path
 
@@ -427,9 +430,6 @@ def _companion(args: argparse.Namespace) -> int:
     routes = routes_from_mission(mission_arrays(mission, classes), plans)
     progress.stage(f"preparing: {len(routes)} routes validated "
                    f"({time.monotonic() - started:.1f} s); loading or compiling the flight kernels")
-    from companion.mavlink.link import read_signing_key
-
-    key = read_signing_key(args.signing_key) if args.signing_key is not None else None
     view = None
     try:
         if args.record is not None or args.view or args.viewer is not None:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import select
 import socket
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -183,6 +184,8 @@ class CompanionRuntime:
         self.max_heartbeat_gap = 0.0  # worst wall gap between heartbeats on a link [s]
         self.cycle_ms: list[float] = []  # wall time of the control steps that cycled [ms]
         self.deadline_misses = 0
+        self._last_cycle_t: float | None = None
+        self.max_cycle_period = 0.0  # longest vehicle time between avoidance cycles [s]
         self.fallback_targets = 0  # guided targets the loop carried on during a late step
         self.stopped_by: str | None = None
         self.left_safe: dict[str, str] = {}
@@ -205,18 +208,28 @@ class CompanionRuntime:
             self._heartbeat_wall[k] = now
 
     def _poll(self, timeout: float) -> None:
-        fds = []
+        """Wait up to ``timeout`` [s] for telemetry, then drain the links that have some.
+
+        Only readable links are read: each socket call releases the GIL, and taking it back
+        from a computing worker costs up to a switch interval, so needless reads of idle
+        links would add up to a visible stall of this loop with many vehicles."""
+        by_fd: dict[int, list] = {}
         for link in self.links:
             try:
-                fds.append(link.port.fileno())
+                fd = link.port.fileno()
             except (AttributeError, OSError, ValueError):  # reconnecting
-                continue
-        fds = [fd for fd in fds if fd >= 0]
+                fd = -1
+            by_fd.setdefault(fd, []).append(link)
+        fds = [fd for fd in by_fd if fd >= 0]
         if fds:
-            select.select(fds, [], [], timeout)
+            try:
+                ready, _, _ = select.select(fds, [], [], timeout)
+            except (OSError, ValueError):  # a socket closed under us: read them all
+                ready = fds
         else:  # every link down: wait instead of spinning
             time.sleep(timeout)
-        for link in self.links:
+            ready = []
+        for link in [link for fd in (*ready, -1) for link in by_fd.get(fd, ())]:
             while True:
                 try:
                     msg = link.recv_msg()
@@ -396,6 +409,9 @@ class CompanionRuntime:
         self._intents = out.intents
         if out.cycled:
             self.cycle_ms.append(1000.0 * out.compute_s)
+            if self._last_cycle_t is not None:  # overload shows as longer periods
+                self.max_cycle_period = max(self.max_cycle_period, out.t - self._last_cycle_t)
+            self._last_cycle_t = out.t
         refs = out.refs
         for k, i in enumerate(out.rows):
             c = self.crafts[i]
@@ -587,6 +603,9 @@ class CompanionRuntime:
         in a safe state (:meth:`shutdown`) and the summary says which."""
         wall0 = time.monotonic()
         next_hb = next_progress = 0.0
+        # the loop takes the GIL back from the computing worker within 1 ms, not 5 ms
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch, 0.001))
         try:
             while time.monotonic() - wall0 < timeout_s:
                 now = time.monotonic()
@@ -616,6 +635,7 @@ class CompanionRuntime:
             self.stopped_by = f"signal {exc.code - 128}" if isinstance(exc.code, int) and \
                 exc.code > 128 else "SystemExit"
         finally:
+            sys.setswitchinterval(switch)
             self.shutdown()
             self.worker.close()
             if self.view is not None:
@@ -640,6 +660,7 @@ class CompanionRuntime:
                 "autonomy_cycle_ms_p99": round(float(np.percentile(cycles, 99)), 2),
                 "autonomy_cycles": len(self.cycle_ms),
                 "deadline_misses": self.deadline_misses,
+                "autonomy_period_s_max": round(self.max_cycle_period, 2),
                 "fallback_targets": self.fallback_targets,
                 "kernels_first_used_in_flight": late,
                 "activations": s.activations, "resolution_failures": s.failures,

@@ -167,7 +167,7 @@ CASES = [
     ("companion-record-wrong-extension",
      "companion {M} --connect tcp:127.0.0.1:{port} --record {out}/c.log", "{out}/c.log"),
     ("companion-record-kept-only-if-flown",  # planning done, link refused: no partial .rrd
-     "companion {M} --connect tcp:127.0.0.1:{port} --record {out}/c.rrd", "--connect"),
+     "companion {M} --quiet --connect tcp:127.0.0.1:{port} --record {out}/c.rrd", "--connect"),
     ("sitl-record-missing-directory", "sitl {M} --record {out}/nodir/s.rrd", "--record"),
     ("plan-export-plan-is-file", "plan {M} --export-plan {in}/city.ply", "--export-plan"),
     ("plan-export-plan-missing", "plan {M} --export-plan {out}/plans", "--export-plan"),

@@ -1,0 +1,205 @@
+"""The companion as a real-time flight process: ready before it arms anything (no kernel first
+used in flight, proved from an empty numba cache with a core burning), a link loop that a slow
+autonomy cannot silence, progress on stderr, and a stop that leaves vehicles safe."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import tempfile
+import threading
+import time
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+from companion import progress, readiness
+from companion.control import ControlWorker
+from simulator.cold_start import burning_core
+from tests.conftest import REPO
+from tests.test_sitl import CLI, HEAD_ON, start_head_on_simulator
+
+
+def test_kernel_inventory_names_a_kernel_first_used_later():
+    from companion import model
+
+    before = readiness.kernel_signatures()
+    assert "companion.avoidance.prediction.predict" in before
+    model.velocity(np.zeros((2, 7), dtype=np.float32))  # a signature nothing else uses
+    assert "companion.model.velocity" in readiness.first_used_since(before)
+    assert readiness.first_used_since(readiness.kernel_signatures()) == []
+
+
+def test_worker_reports_a_late_job_once_and_returns_its_result():
+    worker = ControlWorker()
+    release = threading.Event()
+    worker.submit(lambda: release.wait(30) and 42, deadline=10.0)
+    assert worker.busy and worker.harvest() is None
+    assert not worker.overdue(9.9) and not worker.late
+    assert worker.overdue(10.5) and worker.late
+    assert not worker.overdue(11.0)  # counted once per job
+    with pytest.raises(RuntimeError):
+        worker.submit(lambda: None)  # one job at a time
+    release.set()
+    deadline = time.monotonic() + 30
+    while (out := worker.harvest()) is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert out == 42 and not worker.busy
+
+    def boom():
+        raise ValueError("bad cycle")
+
+    worker.submit(boom)
+    while worker.busy and worker._job is not None and not worker._job.done():
+        time.sleep(0.01)
+    with pytest.raises(ValueError, match="bad cycle"):
+        worker.harvest()
+    worker.close()
+
+
+def test_progress_lines_round_trip_through_a_parent():
+    buf = io.StringIO()
+    child = progress.open_progress("jsonl", buf)
+    child.stage("compiling kernels")
+    snap = {"phases": {"preparing": 0, "waiting": 1, "climbing": 0, "en route": 2,
+                       "arrived": 1, "landed": 0, "lost": 0},
+            "activations": 3, "resolution_failures": 0, "deadline_misses": 1,
+            "vehicle_time_s": 12.5, "wall_s": 4.0}
+    child.update(snap)
+    out = io.StringIO()
+    parent = progress.PlainProgress(out)
+    lines = buf.getvalue().splitlines()
+    assert all(progress.relay(line, parent) for line in lines)
+    assert not progress.relay("Traceback (most recent call last):", parent)
+    assert not progress.relay('{"progress": 3}', parent)
+    assert not progress.relay("{not json", parent)
+    text = out.getvalue()
+    assert "skylane: compiling kernels" in text
+    assert "2 en route" in text and "3 activations" in text and "1 deadline misses" in text
+    assert isinstance(progress.open_progress("auto", io.StringIO()), progress.PlainProgress)
+    quiet = io.StringIO()
+    progress.open_progress("none", quiet).stage("x")
+    assert quiet.getvalue() == ""
+
+
+@pytest.mark.slow
+def test_fresh_machine_main_job_with_a_busy_core(tmp_path):
+    """The README main job in a fresh process, every kernel compiled from an empty numba
+    cache, while another process burns a core: 4/4 arrive, no collision, no loss of
+    separation, and no kernel was loaded or compiled for the first time in flight."""
+    cache = tempfile.mkdtemp(prefix="numba-", dir=tmp_path)
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+    with burning_core():
+        proc = subprocess.run([*CLI, "sitl", str(REPO / "missions" / "crossing.yaml"),
+                               "--json", "--log-dir", str(tmp_path / "logs")], env=env,
+                              capture_output=True, text=True, timeout=1500, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["arrived"] == r["uavs"] == 4, r
+    assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0, r
+    assert r["kernels_first_used_in_flight"] == [], r
+    assert r["ready_s"] > 0 and r["autonomy_cycles"] > 0
+    assert os.listdir(cache), "the kernels were not compiled into the empty cache"
+    # progress went to stderr (stdout is the JSON alone), the preparation included
+    assert "ready in" in proc.stderr and "arrived" in proc.stderr
+    assert len(proc.stdout.strip().splitlines()) == 3  # two summary lines + the JSON
+
+
+def _fly_head_on(tmp_path, stall_every: int, stall_s: float) -> dict:
+    """The companion in this process against a simulator process; every ``stall_every``-th
+    control step that runs an avoidance cycle stalls ``stall_s`` wall seconds (a machine too
+    slow for its fleet)."""
+    from companion import runtime as rt
+    from companion.mavlink.geo import GeoFrame
+    from companion.mission import load_mission, mission_arrays
+    from companion.planner.planner import RoutePlanner, plan_mission
+    from companion.routes import routes_from_mission
+    from companion.terrain.terrain import load_terrain
+    from companion.vehicles import load_vehicle_classes
+
+    classes = load_vehicle_classes()
+    mission = load_mission(HEAD_ON, classes)
+    terrain = load_terrain(mission.resolved_terrain(HEAD_ON), seed=mission.seed)
+    plans = plan_mission(RoutePlanner(terrain), mission, classes)
+    routes = routes_from_mission(mission_arrays(mission, classes), plans)
+    real = rt.control_step
+    calls = {"n": 0}
+
+    def slow_step(autonomy, gains, inp):
+        out = real(autonomy, gains, inp)
+        if out.cycled:
+            calls["n"] += 1
+            if calls["n"] % stall_every == 0:
+                time.sleep(stall_s)
+        return out
+
+    sim, _, urls = start_head_on_simulator(tmp_path)
+    try:
+        rt.control_step = slow_step
+        runtime = rt.CompanionRuntime(routes, urls[1::2], GeoFrame.from_frame(
+            terrain.mesh.frame), terrain.collider, mission.avoidance.config(),
+            sysids=mission.sysids)
+        result = runtime.run(timeout_s=400, link_timeout_s=mission.companion.link_timeout_s)
+    finally:
+        rt.control_step = real
+        sim.terminate()
+        sim.wait(timeout=10)
+    truth = [json.loads(line) for line in (tmp_path / "ground_truth.jsonl").open()]
+    result["truth"] = [e["event"] for e in truth]
+    return result
+
+
+@pytest.mark.slow
+def test_a_stalled_autonomy_is_counted_and_never_silences_the_link(tmp_path):
+    """Every 4th avoidance cycle takes 3 s of wall time (12 s of vehicle time at 4x, four
+    times the vehicles' GCS failsafe timeout): each is a deadline miss, the loop keeps the
+    heartbeats and the guided targets going on the last validated intent, no vehicle goes
+    to failsafe, both arrive, and the ground truth has no collision."""
+    r = _fly_head_on(tmp_path, stall_every=4, stall_s=3.0)
+    assert r["deadline_misses"] >= 2, r
+    assert r["fallback_targets"] >= 4, r  # targets carried along the route meanwhile
+    assert r["max_heartbeat_gap_s"] < 1.5, r  # a blocked loop would show >= 3 s
+    assert r["links_lost"] == 0 and r["vehicles_lost"] == 0
+    assert r["arrived"] == 2
+    assert "terrain_collision" not in r["truth"] and "loss_of_separation" not in r["truth"]
+    assert not any(e["event"].startswith("disarmed") for e in r["events"])
+
+
+@pytest.mark.slow
+def test_sigterm_in_flight_leaves_airborne_vehicles_loitering_and_says_which(tmp_path):
+    sim, base, urls = start_head_on_simulator(tmp_path)
+    try:
+        comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json",
+                                 "--progress", "jsonl"], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 300
+        for line in comp.stderr:  # until both fly their routes
+            msg = json.loads(line) if line.startswith("{") else {}
+            if msg.get("progress", {}).get("phases", {}).get("en route") == 2:
+                break
+            assert time.time() < deadline, "never en route"
+        comp.send_signal(signal.SIGTERM)
+        out, err = comp.communicate(timeout=60)
+        assert comp.returncode == 143, err
+        r = json.loads(out.strip().splitlines()[-1])
+        assert r["stopped_by"] == "signal 15"
+        assert r["left_safe"] == {"uav1": "LOITER", "uav2": "LOITER"}
+        assert "left in a safe state: uav1 (LOITER), uav2 (LOITER)" in out
+        watch = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=203)
+        modes = set()
+        end = time.time() + 20
+        while time.time() < end and 12 not in modes:
+            hb = watch.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+            if hb is not None and hb.get_srcComponent() == 1:
+                modes.add(hb.custom_mode)
+        watch.close()
+        assert 12 in modes  # LOITER, still armed and flying
+    finally:
+        sim.terminate()
+        sim.wait(timeout=10)
