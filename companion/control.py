@@ -1,18 +1,29 @@
 """The companion's compute, off the link loop: one control step (autonomy cycle, route
-following, guided look-ahead targets) as a function of a snapshot, and the worker thread that
-runs it against a deadline.
+following, guided look-ahead targets) as a function of a snapshot, and the workers that run
+it against a deadline.
 
 The link loop (:mod:`companion.runtime`) owns the sockets, the heartbeats, the estimator and
-the setpoint stream; it hands this module a :class:`ControlInput` (copies, never shared
-arrays) and applies the :class:`ControlOutput` when it is ready. Planning and avoidance can
-then take as long as they take — a slow cycle is counted as a deadline miss and the vehicles
-keep their last validated intent — but they can never hold up a heartbeat. The compiled
-kernels release the GIL (``nogil=True``), so even a long kernel call does not stall the loop.
+the setpoint stream; it hands a worker a :class:`ControlInput` (copies, never shared arrays)
+and applies the :class:`ControlOutput` when it is ready. Planning and avoidance can then take
+as long as they take — a slow cycle is counted as a deadline miss and the vehicles keep their
+last validated intent — but they cannot hold up a heartbeat.
+
+:class:`ControlProcess` (the default where ``fork`` exists) runs the steps in a forked child
+that inherits the prepared autonomy (routes, terrain BVH, compiled kernels): the loop and the
+compute share no GIL, no allocator and no garbage collector, so not even a long numpy call or
+a collection in the compute can delay the loop. :class:`ControlWorker` is the same contract on
+a thread (the kernels release the GIL; Python code in the compute still takes turns with the
+loop), for platforms without ``fork``.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import signal
 import time
+import traceback
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -82,8 +93,9 @@ class ControlOutput:
 
     refs: the references of all N vehicles at ``t``; new_leg (m,) legs after route following;
     done (m,) bool routes flown; ahead (m, 3) guided targets [m] (NaN: arrives within the
-    look-ahead); intents: the intents as of this step; cycled: an avoidance cycle ran;
-    compute_s: wall time the step took [s].
+    look-ahead); intent, intents_end: the manoeuvre segments as of this step and the latest
+    end of any (:class:`companion.autonomy.IntentSnapshot` without the routes, which the
+    receiver has); cycled: an avoidance cycle ran; compute_s: wall time the step took [s].
     """
 
     t: float
@@ -93,9 +105,12 @@ class ControlOutput:
     new_leg: np.ndarray
     done: np.ndarray
     ahead: np.ndarray
-    intents: IntentSnapshot
+    intent: Intent
+    intents_end: float
     cycled: bool
     compute_s: float
+    cycle: object = None  # the autonomy's CycleRecord after this step (None before any)
+    stats: object = None  # the autonomy's AvoidanceStats after this step
 
 
 def control_step(autonomy: Autonomy, gains: np.ndarray, inp: ControlInput) -> ControlOutput:
@@ -103,8 +118,24 @@ def control_step(autonomy: Autonomy, gains: np.ndarray, inp: ControlInput) -> Co
     targets of the airborne vehicles. ``gains`` (N, 6) route-following gains."""
     w0 = time.perf_counter()
     cycles = autonomy.stats.cycles
-    r = autonomy.routes
     refs = autonomy.step(FleetEstimate(inp.t, inp.state, inp.legs, inp.airborne))
+    snap = autonomy.snapshot()
+    return _follow(autonomy.routes, gains, autonomy.accept, snap, refs, inp, w0,
+                   autonomy.stats.cycles > cycles, autonomy.last_cycle, autonomy.stats)
+
+
+def follow_step(routes: Routes, gains: np.ndarray, accept: np.ndarray, intents: IntentSnapshot,
+                inp: ControlInput) -> ControlOutput:
+    """Route following and look-ahead targets on the validated ``intents`` alone (no
+    avoidance cycle): what the link loop runs itself while a step is late, so each vehicle
+    keeps flying the path the autonomy last checked. ``accept`` (N,) acceptance radii [m]."""
+    return _follow(routes, gains, accept, intents, intents.references(inp.t), inp,
+                   time.perf_counter(), False, None, None)
+
+
+def _follow(routes, gains, accept, snap: IntentSnapshot, refs: References, inp: ControlInput,
+            w0: float, cycled: bool, cycle, stats) -> ControlOutput:
+    r = routes
     rows = np.flatnonzero(inp.airborne)
     new_leg, done = inp.legs[rows], np.zeros(len(rows), dtype=bool)
     ahead = np.zeros((len(rows), 3))
@@ -116,11 +147,10 @@ def control_step(autonomy: Autonomy, gains: np.ndarray, inp: ControlInput) -> Co
             inp.params[rows], np.full(len(rows), ARRIVE_M))
         legs = inp.legs.copy()
         legs[rows] = new_leg
-        ahead = lookahead_targets(inp.state, legs, refs.speed, r, gains, inp.params,
-                                  autonomy.accept, autonomy.intent, inp.t, rows)
-    return ControlOutput(inp.t, inp.state, rows, refs, new_leg, done, ahead,
-                         autonomy.snapshot(), autonomy.stats.cycles > cycles,
-                         time.perf_counter() - w0)
+        ahead = lookahead_targets(inp.state, legs, refs.speed, r, gains, inp.params, accept,
+                                  snap.intent, inp.t, rows)
+    return ControlOutput(inp.t, inp.state, rows, refs, new_leg, done, ahead, snap.intent,
+                         snap.end, cycled, time.perf_counter() - w0, cycle, stats)
 
 
 class ControlWorker:
@@ -131,7 +161,8 @@ class ControlWorker:
     that the vehicles' clock passed the deadline while it still runs.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, step: Callable | None = None) -> None:
+        self._step = step
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="skylane-compute")
         self._job: Future | None = None
         self._deadline = np.inf
@@ -141,9 +172,11 @@ class ControlWorker:
     def busy(self) -> bool:
         return self._job is not None
 
-    def submit(self, fn, *args, deadline: float = np.inf) -> None:
+    def submit(self, *args, deadline: float = np.inf) -> None:
+        """Run ``step(*args)`` (or, without a step, ``args[0](*args[1:])``)."""
         if self._job is not None:
             raise RuntimeError("ControlWorker: a job is still running")
+        fn, args = (self._step, args) if self._step is not None else (args[0], args[1:])
         self._job = self._pool.submit(fn, *args)
         self._deadline, self._late = deadline, False
 
@@ -176,5 +209,100 @@ class ControlWorker:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
 
-__all__ = ["ARRIVE_M", "ControlInput", "ControlOutput", "ControlWorker", "control_step",
-           "lookahead_distance", "lookahead_targets"]
+def _serve(conn, step: Callable[[ControlInput], ControlOutput]) -> None:
+    """The compute child: answer each input with ``step``'s output (or the error's text)
+    until the link loop closes the pipe. Ctrl-C and SIGTERM are the parent's to handle: it
+    leaves the vehicles safe, then closes the pipe."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        os.nice(5)  # the link loop (and the simulator, when beside it) come first
+    except OSError:
+        pass
+    while True:
+        try:
+            inp = conn.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            out = step(inp)
+        except Exception:
+            out = RuntimeError(f"control step failed in the compute process:\n"
+                               f"{traceback.format_exc()}")
+        try:
+            conn.send(out)
+        except (BrokenPipeError, OSError):
+            return
+
+
+class ControlProcess:
+    """:class:`ControlWorker`'s contract in a forked child running ``step`` (a callable of a
+    :class:`ControlInput`; with ``fork`` it is inherited, never pickled). Create it after
+    the autonomy is prepared and before any socket the child must not hold is opened."""
+
+    def __init__(self, step: Callable[[ControlInput], ControlOutput]) -> None:
+        ctx = multiprocessing.get_context("fork")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, step), daemon=True,
+                                 name="skylane-compute")
+        self._proc.start()
+        child.close()
+        self._busy = False
+        self._deadline = np.inf
+        self._late = False
+
+    @property
+    def busy(self) -> bool:
+        return self._busy
+
+    def submit(self, inp: ControlInput, deadline: float = np.inf) -> None:
+        if self._busy:
+            raise RuntimeError("ControlProcess: a step is still running")
+        self._conn.send(inp)
+        self._busy, self._deadline, self._late = True, deadline, False
+
+    def harvest(self):
+        """The finished step's output, or None while it runs; raises if the step failed or
+        the compute process died."""
+        if not self._busy or not self._conn.poll(0):
+            return None
+        self._busy = False
+        try:
+            out = self._conn.recv()
+        except (EOFError, OSError):
+            raise RuntimeError(f"the compute process died (exit code "
+                               f"{self._proc.exitcode})") from None
+        if isinstance(out, Exception):
+            raise out
+        return out
+
+    def overdue(self, t: float) -> bool:
+        """True once per step when vehicle time ``t`` passes its deadline while it runs."""
+        if not self._busy or self._late or t <= self._deadline:
+            return False
+        self._late = True
+        return True
+
+    @property
+    def late(self) -> bool:
+        return self._busy and self._late
+
+    def close(self, wait_s: float = 5.0) -> None:
+        """Close the pipe (the child exits when its step ends) and reap the child."""
+        self._conn.close()
+        self._proc.join(wait_s)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(5.0)
+
+
+def open_worker(step: Callable[[ControlInput], ControlOutput]):
+    """A :class:`ControlProcess` where ``fork`` exists, else a :class:`ControlWorker`
+    thread; either runs ``step``."""
+    if "fork" in multiprocessing.get_all_start_methods():
+        return ControlProcess(step)
+    return ControlWorker(step)
+
+
+__all__ = ["ARRIVE_M", "ControlInput", "ControlOutput", "ControlProcess", "ControlWorker",
+           "control_step", "follow_step", "lookahead_distance", "lookahead_targets", "open_worker"]

@@ -13,12 +13,12 @@ vehicles' (time_boot_ms of their telemetry), not this process' wall clock.
 Real-time discipline: before a link is opened every kernel of the flight is loaded or compiled
 and the heap frozen (:func:`companion.readiness.prepare`; ``ready`` is reported). This
 module's loop owns the links (heartbeats, telemetry intake, the estimator, the setpoint
-stream, take-off and arrival commands) and never computes anything long: the autonomy and
-route following run on :class:`companion.control.ControlWorker`'s thread. A control step that
-misses its deadline leaves every vehicle on its last validated intent: the loop keeps
-re-sending guided targets carried along the current leg with the references in force
-(:meth:`CompanionRuntime._fallback`), counts the miss and starts the next step from fresh
-estimates as soon as the worker is free (overload shows as longer cycles, never as silence).
+stream, take-off and arrival commands) and never computes anything long: the autonomy runs in
+a compute process forked from the prepared one (:func:`companion.control.open_worker`). A
+control step that misses its deadline is counted; meanwhile the loop runs route following and
+the look-ahead targets itself on the last validated intents (:func:`companion.control.
+follow_step`), and the next step starts from fresh estimates as soon as the compute is free
+(overload shows as longer cycles, never as silence).
 """
 
 from __future__ import annotations
@@ -33,9 +33,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion import arrival, guidance, model, readiness
-from companion.autonomy import Autonomy
+from companion.autonomy import Autonomy, AvoidanceStats, IntentSnapshot
 from companion.avoidance.config import AvoidanceConfig
-from companion.control import ControlInput, ControlWorker, control_step, lookahead_distance
+from companion.control import (
+    ControlInput,
+    control_step,
+    follow_step,
+    lookahead_distance,
+    open_worker,
+)
 from companion.estimation import FleetEstimator
 from companion.mavlink import codec
 from companion.mavlink.geo import deg_to_e7
@@ -146,6 +152,10 @@ class CompanionRuntime:
         ready = readiness.prepare(routes, collider, config, self.progress.stage)
         self.ready_s = time.monotonic() - self.started_at
         self._kernels_at_ready = readiness.kernel_signatures()
+        self.autonomy = Autonomy(routes, collider, config)
+        self.gains = guidance.design_gains(routes.params, routes.cruise_speed).array
+        # the compute process forks now: it inherits the prepared autonomy, no vehicle link
+        self.worker = open_worker(self._step)
         links = [open_link(u, signing_key, k) for k, u in enumerate(urls)]
         sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
         self.crafts = [Craft(sysids[i], links[i] if len(links) == n else links[0])
@@ -159,10 +169,8 @@ class CompanionRuntime:
         self.params = routes.params.copy()
         self.collider = collider
         self.holds: list[tuple[arrival.Hold, float]] = []  # taken holding circles
-        self.autonomy = Autonomy(routes, collider, config)
         self.estimator = FleetEstimator(n)
         self.legs = np.zeros(n, dtype=np.int64)
-        self.gains = guidance.design_gains(routes.params, routes.cruise_speed).array
         self.t = 0.0  # vehicle time [s]
         self.next_control = 0.0
         self.gcs = None
@@ -178,15 +186,17 @@ class CompanionRuntime:
         self.view = view
         self._viewed_cycle = None
         self._viewed_events = 0
-        self.worker = ControlWorker()
         self._intents = self.autonomy.snapshot()  # latest validated intents (fallback)
+        self._last_cycle = None  # the compute's latest CycleRecord
+        self._stats = AvoidanceStats()  # the compute's counters, as of its latest step
         self._heartbeat_wall = [math.nan] * len(links)
         self.max_heartbeat_gap = 0.0  # worst wall gap between heartbeats on a link [s]
         self.cycle_ms: list[float] = []  # wall time of the control steps that cycled [ms]
         self.deadline_misses = 0
         self._last_cycle_t: float | None = None
         self.max_cycle_period = 0.0  # longest vehicle time between avoidance cycles [s]
-        self.fallback_targets = 0  # guided targets the loop carried on during a late step
+        self.fallback_steps = 0  # route-following steps the loop ran during late ones
+        self.next_fallback = 0.0
         self.stopped_by: str | None = None
         self.left_safe: dict[str, str] = {}
 
@@ -359,7 +369,7 @@ class CompanionRuntime:
         exclusion = float(self.routes.radius[i])
         if not arrival.column_free(xy, top, 0.0, exclusion, self.holds):
             return False
-        rec = self.autonomy.last_cycle
+        rec = self._last_cycle
         if rec is None or not len(rec.vehicles):
             return True
         rate = self.crafts[i].params.get("Q_WP_SPEED_UP", DEFAULT_CLIMB_MPS * 100.0) / 100.0
@@ -396,17 +406,17 @@ class CompanionRuntime:
         return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy())
 
     def _step(self, inp: ControlInput):
-        """The worker's job: one control step, then the view (the worker owns both)."""
-        out = control_step(self.autonomy, self.gains, inp)
-        if self.view is not None:
-            self._log_view(inp.state)
-        return out
+        """The worker's job (in the compute process): one control step."""
+        return control_step(self.autonomy, self.gains, inp)
 
-    def _apply(self, out) -> None:
-        """A finished control step: new legs, arrivals, guided targets and speeds."""
+    def _apply(self, out, validated: bool = True) -> None:
+        """A finished control step: new legs, arrivals, guided targets and speeds; a
+        ``validated`` one (from the compute) also brings new intents and counters."""
         from pymavlink.dialects.v20 import ardupilotmega as mav
 
-        self._intents = out.intents
+        if validated:
+            self._intents = IntentSnapshot(self.routes, out.intent, out.intents_end)
+            self._last_cycle, self._stats = out.cycle, out.stats
         if out.cycled:
             self.cycle_ms.append(1000.0 * out.compute_s)
             if self._last_cycle_t is not None:  # overload shows as longer periods
@@ -417,7 +427,8 @@ class CompanionRuntime:
             c = self.crafts[i]
             if c.phase != "enroute":  # lost or taken over meanwhile
                 continue
-            self.legs[i] = out.new_leg[k]
+            # legs only advance: a late step may answer for legs the loop has since passed
+            self.legs[i] = max(int(self.legs[i]), int(out.new_leg[k]))
             if out.done[k]:
                 c.phase = "arrived"
                 self.events.append({"t": self.t, "sysid": c.sysid, "event": "arrived"})
@@ -446,27 +457,20 @@ class CompanionRuntime:
 
     def _stream_setpoints(self) -> None:
         """Re-send each route-flying vehicle's guided target every RESEND_S. While a control
-        step is late the target is carried along the current leg (the last validated intent:
-        its route with the references in force now), the leg advanced when its end is near."""
-        late = self.worker.late
-        refs = self._intents.references(self.t) if late else None
-        for i, c in enumerate(self.crafts):
-            if c.phase != "enroute" or c.target is None or self.t - c.sent_at < RESEND_S:
-                continue
-            target = c.target
-            if late:
-                est = self.estimator.state(i, self.t)
-                if est is not None:
-                    r, leg = self.routes, int(self.legs[i])
-                    end = r.waypoints[i, leg + 1, :2]
-                    if leg + 2 < r.n_waypoints[i] and \
-                            np.hypot(*(end - est[0][:2])) < lookahead_distance(
-                                np.array([refs.speed[i]]))[0]:
-                        self.legs[i] = leg + 1
-                    target = self._carrot(i, est[0], refs)
-                    self.fallback_targets += 1
-            self._goto(c, target)
-            c.target, c.sent_at = target, self.t
+        step is late, the loop runs route following and the look-ahead targets itself every
+        control period on the last validated intents (:func:`companion.control.follow_step`:
+        cheap, no avoidance cycle), so every vehicle keeps flying the path last checked."""
+        if self.worker.late and self.t >= self.next_fallback:
+            self.next_fallback = self.t + CONTROL_PERIOD_S
+            out = follow_step(self.routes, self.gains, self.autonomy.accept, self._intents,
+                              self._control_input())
+            self._apply(out, validated=False)
+            self.fallback_steps += 1
+        for c in self.crafts:
+            if c.phase == "enroute" and c.target is not None and \
+                    self.t - c.sent_at >= RESEND_S:
+                self._goto(c, c.target)
+                c.sent_at = self.t
 
     def _vtol(self, i: int) -> bool:
         q = self.crafts[i].params.get("Q_ENABLE")
@@ -475,10 +479,10 @@ class CompanionRuntime:
     def _log_view(self, state: np.ndarray) -> None:
         from companion.telemetry import scene
 
-        view, a = self.view, self.autonomy
-        if a.last_cycle is not None and a.last_cycle is not self._viewed_cycle:
-            self._viewed_cycle = a.last_cycle
-            view.log_autonomy_cycle(a.last_cycle)
+        view, cycle, stats = self.view, self._last_cycle, self._stats
+        if cycle is not None and cycle is not self._viewed_cycle:
+            self._viewed_cycle = cycle
+            view.log_autonomy_cycle(cycle)
         for e in self.events[self._viewed_events:]:
             i = self.index.get(e["sysid"])
             view.log_event(e["t"], e["event"].split(":")[0].replace(" ", "_"),
@@ -490,14 +494,14 @@ class CompanionRuntime:
         lost = np.array([c.lost for c in self.crafts])
         status = scene.fleet_status(
             len(self.crafts), waiting=np.isin(phase, ("connecting", "ready")),
-            resolving=a.manoeuvring(self.t), failsafe=lost, collided=phase == "failed",
+            resolving=self._intents.manoeuvring(self.t), failsafe=lost, collided=phase == "failed",
             arrived=phase == "arrived")
         view.log_fleet(self.t, state[:, :3], state[:, model.PSI], status, self.routes.radius)
         if view.stats_due(self.t):
             view.log_stats(self.t, {
                 "active_uavs": int(np.isin(phase, ("climbing", "enroute")).sum()),
-                "predicted_conflicts": len(a.last_cycle.conflicts) if a.last_cycle else 0,
-                "activations": a.stats.activations, "resolution_failures": a.stats.failures,
+                "predicted_conflicts": len(cycle.conflicts) if cycle else 0,
+                "activations": stats.activations, "resolution_failures": stats.failures,
                 "links_lost": int(lost.sum())})
 
     def _resend_exit(self, c: Craft) -> None:
@@ -569,12 +573,14 @@ class CompanionRuntime:
         out = self.worker.harvest()
         if out is not None:
             self._apply(out)
+            if self.view is not None:
+                self._log_view(out.state)
         if self.worker.overdue(self.t):
             self.deadline_misses += 1
         if not self.worker.busy and self.t >= self.next_control:
             # a late step delays this one: the next starts from fresh estimates
             self.next_control = self.t + CONTROL_PERIOD_S
-            self.worker.submit(self._step, self._control_input(),
+            self.worker.submit(self._control_input(),
                                deadline=self.t + self.autonomy.config.cycle_s)
 
     def _snapshot(self, wall0: float) -> dict:
@@ -592,7 +598,7 @@ class CompanionRuntime:
                 phases["landed" if c.sysid in landing and not c.armed else "arrived"] += 1
             else:
                 phases["en route" if c.phase == "enroute" else c.phase] += 1
-        s = self.autonomy.stats
+        s = self._stats
         return {"phases": phases, "activations": s.activations,
                 "resolution_failures": s.failures, "deadline_misses": self.deadline_misses,
                 "vehicle_time_s": round(self.t, 1), "wall_s": round(time.monotonic() - wall0, 1)}
@@ -645,7 +651,7 @@ class CompanionRuntime:
         return self._summary(wall0)
 
     def _summary(self, wall0: float) -> dict:
-        s = self.autonomy.stats
+        s = self._stats
         late = readiness.first_used_since(self._kernels_at_ready)
         gaps = [c.max_setpoint_gap for c in self.crafts]
         cycles = np.array(self.cycle_ms) if self.cycle_ms else np.zeros(1)
@@ -661,7 +667,7 @@ class CompanionRuntime:
                 "autonomy_cycles": len(self.cycle_ms),
                 "deadline_misses": self.deadline_misses,
                 "autonomy_period_s_max": round(self.max_cycle_period, 2),
-                "fallback_targets": self.fallback_targets,
+                "fallback_steps": self.fallback_steps,
                 "kernels_first_used_in_flight": late,
                 "activations": s.activations, "resolution_failures": s.failures,
                 "links_lost": sum(e["event"] == "link lost" for e in self.events),

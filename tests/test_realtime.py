@@ -163,7 +163,7 @@ def test_a_stalled_autonomy_is_counted_and_never_silences_the_link(tmp_path):
     to failsafe, both arrive, and the ground truth has no collision."""
     r = _fly_head_on(tmp_path, stall_every=4, stall_s=3.0)
     assert r["deadline_misses"] >= 2, r
-    assert r["fallback_targets"] >= 4, r  # targets carried along the route meanwhile
+    assert r["fallback_steps"] >= 4, r  # the loop flew the routes itself meanwhile
     assert r["max_heartbeat_gap_s"] < 1.5, r  # a blocked loop would show >= 3 s
     assert r["links_lost"] == 0 and r["vehicles_lost"] == 0
     assert r["arrived"] == 2
