@@ -199,6 +199,10 @@ class ControlWorker:
         """The running job has passed its deadline."""
         return self._job is not None and self._late
 
+    def report(self, wait_s: float = 10.0) -> list:
+        """Nothing the caller cannot see itself: the thread shares its process."""
+        return []
+
     def close(self, wait_s: float = 30.0) -> None:
         """Stop taking jobs; wait up to ``wait_s`` for a running one (it cannot be killed)."""
         if self._job is not None:
@@ -209,9 +213,11 @@ class ControlWorker:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _serve(conn, step: Callable[[ControlInput], ControlOutput]) -> None:
-    """The compute child: answer each input with ``step``'s output (or the error's text)
-    until the link loop closes the pipe. Ctrl-C and SIGTERM are the parent's to handle: it
+def _serve(conn, step: Callable[[ControlInput], ControlOutput],
+           report: Callable[[], list]) -> None:
+    """The compute child: answer each input with ``step``'s output (or the error's text),
+    and ``None`` with ``report()`` (what the parent cannot see: the kernels this process used
+    first), until the link loop closes the pipe. Ctrl-C and SIGTERM are the parent's to handle: it
     leaves the vehicles safe, then closes the pipe."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -225,7 +231,7 @@ def _serve(conn, step: Callable[[ControlInput], ControlOutput]) -> None:
         except (EOFError, OSError):
             return
         try:
-            out = step(inp)
+            out = report() if inp is None else step(inp)
         except Exception:
             out = RuntimeError(f"control step failed in the compute process:\n"
                                f"{traceback.format_exc()}")
@@ -240,10 +246,11 @@ class ControlProcess:
     :class:`ControlInput`; with ``fork`` it is inherited, never pickled). Create it after
     the autonomy is prepared and before any socket the child must not hold is opened."""
 
-    def __init__(self, step: Callable[[ControlInput], ControlOutput]) -> None:
+    def __init__(self, step: Callable[[ControlInput], ControlOutput],
+                 report: Callable[[], list] = list) -> None:
         ctx = multiprocessing.get_context("fork")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, step), daemon=True,
+        self._proc = ctx.Process(target=_serve, args=(child, step, report), daemon=True,
                                  name="skylane-compute")
         self._proc.start()
         child.close()
@@ -287,6 +294,21 @@ class ControlProcess:
     def late(self) -> bool:
         return self._busy and self._late
 
+    def report(self, wait_s: float = 10.0) -> list:
+        """The child's ``report()`` (after the step it may be running; [] if it cannot
+        answer within ``wait_s``)."""
+        try:
+            if self._busy and self._conn.poll(wait_s):
+                self._conn.recv()  # the flight is over: the late step's output is moot
+            self._busy = False
+            self._conn.send(None)
+            if self._conn.poll(wait_s):
+                out = self._conn.recv()
+                return out if isinstance(out, list) else []
+        except (EOFError, OSError):
+            pass
+        return []
+
     def close(self, wait_s: float = 5.0) -> None:
         """Close the pipe (the child exits when its step ends) and reap the child."""
         self._conn.close()
@@ -296,11 +318,12 @@ class ControlProcess:
             self._proc.join(5.0)
 
 
-def open_worker(step: Callable[[ControlInput], ControlOutput]):
+def open_worker(step: Callable[[ControlInput], ControlOutput],
+                report: Callable[[], list] = list):
     """A :class:`ControlProcess` where ``fork`` exists, else a :class:`ControlWorker`
-    thread; either runs ``step``."""
+    thread; either runs ``step`` (``report`` is the process child's, see :func:`_serve`)."""
     if "fork" in multiprocessing.get_all_start_methods():
-        return ControlProcess(step)
+        return ControlProcess(step, report)
     return ControlWorker(step)
 
 

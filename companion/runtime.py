@@ -155,7 +155,7 @@ class CompanionRuntime:
         self.autonomy = Autonomy(routes, collider, config)
         self.gains = guidance.design_gains(routes.params, routes.cruise_speed).array
         # the compute process forks now: it inherits the prepared autonomy, no vehicle link
-        self.worker = open_worker(self._step)
+        self.worker = open_worker(self._step, self._first_used)
         links = [open_link(u, signing_key, k) for k, u in enumerate(urls)]
         sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
         self.crafts = [Craft(sysids[i], links[i] if len(links) == n else links[0])
@@ -195,6 +195,7 @@ class CompanionRuntime:
         self.deadline_misses = 0
         self._last_cycle_t: float | None = None
         self.max_cycle_period = 0.0  # longest vehicle time between avoidance cycles [s]
+        self._compute_first_used: list[str] = []
         self.fallback_steps = 0  # route-following steps the loop ran during late ones
         self.next_fallback = 0.0
         self.stopped_by: str | None = None
@@ -404,6 +405,10 @@ class CompanionRuntime:
                 c.mode_asked = self.t
             airborne[i] = c.phase == "enroute" and not stale
         return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy())
+
+    def _first_used(self) -> list[str]:
+        """Kernels this process loaded or compiled since ``ready`` (none, if prepared)."""
+        return readiness.first_used_since(self._kernels_at_ready)
 
     def _step(self, inp: ControlInput):
         """The worker's job (in the compute process): one control step."""
@@ -643,6 +648,7 @@ class CompanionRuntime:
         finally:
             sys.setswitchinterval(switch)
             self.shutdown()
+            self._compute_first_used = self.worker.report()
             self.worker.close()
             if self.view is not None:
                 self.view.close()
@@ -652,7 +658,7 @@ class CompanionRuntime:
 
     def _summary(self, wall0: float) -> dict:
         s = self._stats
-        late = readiness.first_used_since(self._kernels_at_ready)
+        late = sorted(set(self._first_used()) | set(self._compute_first_used))
         gaps = [c.max_setpoint_gap for c in self.crafts]
         cycles = np.array(self.cycle_ms) if self.cycle_ms else np.zeros(1)
         return {"uavs": len(self.crafts), "cpu_s": round(time.process_time(), 2),

@@ -63,6 +63,46 @@ def test_worker_reports_a_late_job_once_and_returns_its_result():
     worker.close()
 
 
+def _first_fortran_velocity(inp):
+    from companion import model
+
+    if inp == "boom":
+        raise ValueError("bad cycle")
+    model.velocity(np.asfortranarray(np.zeros((2, 7))))  # a layout nothing else uses
+    return inp * 2
+
+
+def test_compute_process_answers_counts_late_steps_and_reports_its_kernels():
+    """The forked compute process: results, a step's error raised in the parent, a late
+    step counted once, and the kernels it used first (which the parent cannot see)."""
+    from companion.control import ControlProcess
+
+    base = readiness.kernel_signatures()
+    proc = ControlProcess(_first_fortran_velocity, lambda: readiness.first_used_since(base))
+    try:
+        proc.submit(21, deadline=5.0)
+        assert proc.busy and not proc.overdue(4.0)
+        assert proc.overdue(6.0) and proc.late and not proc.overdue(7.0)
+        deadline = time.monotonic() + 60
+        while (out := proc.harvest()) is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert out == 42 and not proc.busy
+        proc.submit("boom")
+        while proc.busy:
+            try:
+                proc.harvest()
+            except RuntimeError as exc:
+                assert "bad cycle" in str(exc)
+                break
+            time.sleep(0.01)
+        else:
+            raise AssertionError("the step's error was not raised")
+        assert proc.report() == ["companion.model.velocity"]
+        assert "companion.model.velocity" not in readiness.first_used_since(base)
+    finally:
+        proc.close()
+
+
 def test_progress_lines_round_trip_through_a_parent():
     buf = io.StringIO()
     child = progress.open_progress("jsonl", buf)
