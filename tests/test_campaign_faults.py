@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import sqlite3
 import subprocess
@@ -175,11 +176,34 @@ def _dies_on_paper_1(task):
     return run_simulation(task)
 
 
-def _hangs_on_paper_1(task):
-    """A simulation that never finishes (a livelock, a stuck solver)."""
+LIMIT_S = 3.0  # --sim-timeout of the hung-simulation test: above any healthy one's CPU s here
+
+
+def _slow_on_paper_2(task):
+    """A healthy simulation slower than ``LIMIT_S`` in wall time, as on a busy machine: for 1.5
+    limits its worker gets at most a quarter of a CPU (it must not be judged hung)."""
+    if task.mode == "paper" and task.index == 2:
+        end = time.monotonic() + 1.5 * LIMIT_S
+        while time.monotonic() < end:
+            busy = time.thread_time() + 0.005
+            while time.thread_time() < busy:
+                pass
+            time.sleep(0.015)
+    return run_simulation(task)
+
+
+def _sleeps_on_paper_1(task):
+    """A simulation that never finishes and waits (a deadlock, a blocked read): no CPU."""
     if task.mode == "paper" and task.index == 1:
         time.sleep(3600)
-    return run_simulation(task)
+    return _slow_on_paper_2(task)
+
+
+def _spins_on_paper_1(task):
+    """A simulation that never finishes and computes (a livelock, a stuck solver): all CPU."""
+    while task.mode == "paper" and task.index == 1:
+        pass
+    return _slow_on_paper_2(task)
 
 
 def _always_dies(task):
@@ -207,17 +231,29 @@ def test_simulation_that_kills_its_worker_is_isolated_and_the_rest_saved(referen
     assert contents(db) == reference
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_a_hung_simulation_is_stopped_and_given_up_and_the_rest_saved(reference, tmp_path,
-                                                                       monkeypatch, workers):
+@pytest.mark.parametrize(("workers", "hang", "why"), [
+    (1, _sleeps_on_paper_1, r"no progress, its worker used 0\.00\d CPU s in \d+\.\d s"),
+    (2, _spins_on_paper_1, r"it used \d+\.\d CPU s"),
+], ids=["1-sleeping", "2-spinning"])
+def test_a_hung_simulation_is_stopped_and_given_up_and_the_rest_saved(
+        reference, tmp_path, monkeypatch, caplog, workers, hang, why):
+    """Hung is judged by CPU time, not wall time: the sleeping or spinning simulation is stopped
+    (once in the pool, then MAX_TASK_DEATHS times alone) and given up, while the one slower
+    than the limit in wall time but progressing, and the others, are saved; however busy the
+    machine, since a starved worker keeps gaining CPU time."""
     db = tmp_path / "hung.sqlite"
-    monkeypatch.setattr(execute, "run_simulation", _hangs_on_paper_1)
+    monkeypatch.setattr(execute, "run_simulation", hang)
     t0 = time.time()
-    with pytest.raises(UserError, match=r"^1 simulation killed its worker or hung every time"
-                                        r".*40-50/paper/00001; the other 11 are saved"):
-        run_campaign(CONFIG, db, workers=workers, sim_timeout_s=2.0)
-    # one stop in the pool, then MAX_TASK_DEATHS tries alone: about 4 limits, not an hour
-    assert time.time() - t0 < 120
+    with caplog.at_level("WARNING", logger="skylane.campaign"), \
+            pytest.raises(UserError, match=r"^1 simulation killed its worker or hung every time"
+                                           r".*40-50/paper/00001; the other 11 are saved"):
+        run_campaign(CONFIG, db, workers=workers, sim_timeout_s=LIMIT_S)
+    assert time.time() - t0 < 180  # about 4 limits (at least a CPU share), not an hour
+    stops = [r.getMessage() for r in caplog.records if "worker process was lost" in r.getMessage()]
+    assert len(stops) == 1 + execute.MAX_TASK_DEATHS, stops
+    for msg in stops:
+        assert re.search(rf"\(simulation 40-50/paper/00001 hung: {why} \(--sim-timeout 3\)\)",
+                         msg), msg
     assert _stored(db) == {s for (s, *_) in reference["simulations"]} - {"40-50/paper/00001"}
     assert _integrity(db) == "ok"
     monkeypatch.undo()

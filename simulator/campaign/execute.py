@@ -16,9 +16,11 @@ Process faults:
   with a :class:`UserError` naming it (``--resume`` retries it). Pools that die
   :data:`MAX_BARREN_BREAKS` times in a row before any simulation finishes stop the campaign
   (same error, how much is saved, ``--resume``).
-* a simulation hangs (runs longer than ``sim_timeout_s`` on a local worker): its worker is
-  stopped and it is treated like a worker death (rerun alone, given up after
-  :data:`MAX_TASK_DEATHS` tries), so a campaign never waits forever on one simulation.
+* a simulation hangs on a local worker (``sim_timeout_s``, judged by the worker's CPU time,
+  not by wall time: see :class:`_Watchdog`): its worker is stopped and it is treated like a
+  worker death (rerun alone, given up after :data:`MAX_TASK_DEATHS` tries), so a campaign never
+  waits forever on one simulation, and a busy machine does not make a healthy simulation look
+  hung.
 * a Dask worker dies: the scheduler reruns its tasks elsewhere; a task that killed
   ``distributed.scheduler.allowed-failures`` workers is given up, the others are still run and
   saved, then the campaign ends with a :class:`UserError` naming it (``--resume`` retries it).
@@ -29,6 +31,8 @@ Process faults:
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import multiprocessing.connection
 import os
 import signal
 import sys
@@ -44,6 +48,8 @@ from concurrent.futures import (
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
+import psutil  # a dependency of distributed
+
 from companion.errors import UserError
 from simulator.campaign import store
 from simulator.campaign.runner import run_simulation
@@ -53,6 +59,7 @@ log = logging.getLogger("skylane.campaign")
 
 MAX_TASK_DEATHS = 3  # a simulation whose worker died this often, running alone, is given up
 MAX_BARREN_BREAKS = 10  # worker deaths in a row with no simulation finished: stop the campaign
+MIN_CPU_SHARE = 0.001  # a worker below this share of one CPU for sim_timeout_s makes no progress
 
 
 class WorkersFailed(Exception):
@@ -82,9 +89,17 @@ def run_campaign(config: CampaignConfig, db: str | os.PathLike, *, terrain: str 
                  sim_timeout_s: float | None = None) -> dict:
     """Run (or resume) a campaign into ``db``; returns metrics per band and run timing.
 
-    ``sim_timeout_s``: wall time after which a simulation on a local worker counts as hung
-    (None: no limit; with ``workers`` = 1 the simulations still run on one worker process
-    when a limit is given, so a hung one can be stopped).
+    ``sim_timeout_s``: S, when a simulation on a local worker counts as hung, judged by its
+    worker process's CPU time (user + system, all threads) rather than by wall time: hung once
+    it has used S CPU seconds (since it started on its worker: a simulation spinning forever),
+    or once its worker has gained less than :data:`MIN_CPU_SHARE` of one CPU over the last S
+    wall seconds (a sleep, a deadlock, a blocked read, a stopped process: no progress). A
+    worker slowed down by a busy machine still gets its share of a CPU, so it is neither judged
+    hung by the second rule nor charged for the wait by the first. CPU time spent compiling
+    the numba kernels on a worker's first simulation (tens of seconds with an empty cache)
+    counts towards the first rule: S must exceed it plus a simulation's own CPU time. None: no
+    limit; with ``workers`` = 1 the simulations still run on one worker process when a limit
+    is given, so a hung one can be stopped. See :class:`_Watchdog`.
 
     Raises
     ------
@@ -219,29 +234,21 @@ def _pool_batch(batch: list[SimTask], width: int, alone: bool,
     """Run ``batch`` on a new pool of ``width`` workers (``alone``: one task at a time).
 
     Yields records as they finish; returns (ids finished, None) or, when a worker died or a
-    simulation ran longer than ``sim_timeout_s`` (its pool is then stopped), (ids finished
-    before, what happened).
+    simulation hung (``sim_timeout_s``, see :class:`_Watchdog`; its pool is then stopped), (ids
+    finished before, what happened).
     """
-    pool = ProcessPoolExecutor(max_workers=width, initializer=_worker_init)
+    watch = None if sim_timeout_s is None else _Watchdog(sim_timeout_s)
+    pool = ProcessPoolExecutor(max_workers=width, initializer=_worker_init,
+                               initargs=(None if watch is None else watch.sender,))
     finished: set[str] = set()
     clean = False
     try:
-        if alone:
-            for t in batch:
-                try:
-                    rec = pool.submit(run_simulation, t).result(timeout=sim_timeout_s)
-                except BrokenProcessPool:
-                    return finished, _deaths(pool)
-                except TimeoutError:
-                    return finished, _hung(sim_timeout_s)
-                finished.add(t.sim_id)
-                yield rec
-        else:
-            futures = {pool.submit(run_simulation, t): t for t in batch}
-            pending, started = set(futures), {}
+        for group in ([t] for t in batch) if alone else [batch]:
+            futures = {pool.submit(_run_reporting, run_simulation, t): t for t in group}
+            pending = set(futures)
             broken = None
             while pending and broken is None:
-                done, pending = wait(pending, timeout=None if sim_timeout_s is None else 0.5,
+                done, pending = wait(pending, timeout=None if watch is None else watch.poll_s,
                                      return_when=FIRST_COMPLETED)
                 for fut in done:
                     try:
@@ -250,31 +257,104 @@ def _pool_batch(batch: list[SimTask], width: int, alone: bool,
                         broken = _deaths(pool)
                         break
                     finished.add(rec.sim_id)
+                    if watch is not None:
+                        watch.finished(rec.sim_id)
                     yield rec
-                if broken is None and sim_timeout_s is not None:
-                    now = time.monotonic()
-                    for fut in pending:
-                        if fut.running():
-                            started.setdefault(fut, now)
-                    if any(now - started.get(f, now) > sim_timeout_s for f in pending):
-                        broken = _hung(sim_timeout_s)
-            if broken is None:
-                clean = True
-                return finished, None
-            for fut, t in futures.items():  # results that came in before it broke are good
-                if t.sim_id not in finished and fut.done() and not fut.cancelled() and \
-                        fut.exception() is None:
-                    finished.add(t.sim_id)
-                    yield fut.result()
-            return finished, broken
+                if broken is None and watch is not None:
+                    broken = watch.hung()
+            if broken is not None:
+                for fut, t in futures.items():  # results that came in before it broke are good
+                    if t.sim_id not in finished and fut.done() and not fut.cancelled() and \
+                            fut.exception() is None:
+                        finished.add(t.sim_id)
+                        yield fut.result()
+                return finished, broken
         clean = True
         return finished, None
     finally:
         _stop(pool, clean)
+        if watch is not None:
+            watch.close()
 
 
-def _hung(sim_timeout_s: float) -> str:
-    return f"a simulation ran longer than --sim-timeout {sim_timeout_s:g} s"
+def _cpu_s(proc: psutil.Process) -> float:
+    """CPU seconds a process has used so far (user + system, all its threads)."""
+    t = proc.cpu_times()
+    return t.user + t.system
+
+
+class _Watchdog:
+    """Tells, from the coordinator, when a simulation on a pool's workers hangs.
+
+    Each worker announces every simulation it starts (sim id, pid, monotonic time and its own
+    CPU time then) on :attr:`sender`; :meth:`hung` then reads every running simulation's
+    worker CPU time (``/proc/<pid>/stat`` through psutil) and calls the simulation hung when
+
+    * it has used ``limit_s`` CPU seconds since it started (it computes without end), or
+    * its worker gained less than ``MIN_CPU_SHARE * w`` CPU seconds over the last
+      ``w >= limit_s`` wall seconds (it waits without end: asleep, deadlocked, blocked, stopped).
+
+    Wall time alone never decides: a worker that is computing, compiling kernels or starved by
+    a busy machine keeps gaining CPU time (a runnable process gets its fair share, e.g. about
+    half a core next to one busy process on one core, and far more than 0.1 % next to a
+    thousand of them), while an idle one gains almost none (its parent-watch thread wakes
+    twice a second for microseconds).
+    """
+
+    def __init__(self, limit_s: float) -> None:
+        self.limit_s = limit_s
+        self.poll_s = min(0.5, limit_s / 4)
+        self._receiver, self.sender = multiprocessing.Pipe(duplex=False)
+        # sim id -> (worker, its CPU s at the start, [(monotonic s, worker CPU s), ...])
+        self._running: dict[str, tuple[psutil.Process, float, list[tuple[float, float]]]] = {}
+
+    def finished(self, sim_id: str) -> None:
+        self._running.pop(sim_id, None)
+
+    def hung(self) -> str | None:
+        """Why a running simulation counts as hung, or None."""
+        while self._receiver.poll():
+            sim_id, pid, t0, cpu0 = self._receiver.recv()
+            for other, (proc, *_) in list(self._running.items()):
+                if proc.pid == pid:  # that worker is done with what it ran before
+                    del self._running[other]
+            try:
+                self._running[sim_id] = (psutil.Process(pid), cpu0, [(t0, cpu0)])
+            except psutil.NoSuchProcess:  # died already: the pool reports that
+                pass
+        now = time.monotonic()
+        for sim_id, (proc, cpu0, samples) in self._running.items():
+            try:
+                cpu = _cpu_s(proc)
+            except psutil.Error:  # gone: the pool reports that
+                continue
+            if cpu - cpu0 >= self.limit_s:
+                return (f"simulation {sim_id} hung: it used {cpu - cpu0:.1f} CPU s "
+                        f"(--sim-timeout {self.limit_s:g})")
+            # the newest sample at least limit_s old starts the window
+            while len(samples) > 1 and now - samples[1][0] >= self.limit_s:
+                samples.pop(0)
+            t_then, cpu_then = samples[0]
+            if now - t_then >= self.limit_s and cpu - cpu_then < MIN_CPU_SHARE * (now - t_then):
+                return (f"simulation {sim_id} hung: no progress, its worker used "
+                        f"{cpu - cpu_then:.3f} CPU s in {now - t_then:.1f} s "
+                        f"(--sim-timeout {self.limit_s:g})")
+            samples.append((now, cpu))
+        return None
+
+    def close(self) -> None:
+        self._receiver.close()
+        self.sender.close()
+
+
+_progress: multiprocessing.connection.Connection | None = None  # in a worker: see _Watchdog
+
+
+def _run_reporting(run, task: SimTask):
+    """In a worker: announce ``task`` to the coordinator's :class:`_Watchdog`, then run it."""
+    if _progress is not None:  # one small write (< PIPE_BUF): atomic among the workers
+        _progress.send((task.sim_id, os.getpid(), time.monotonic(), _cpu_s(psutil.Process())))
+    return run(task)
 
 
 def _deaths(pool: ProcessPoolExecutor) -> str:
@@ -308,8 +388,11 @@ def _stop(pool: ProcessPoolExecutor, clean: bool) -> None:
         p.join(timeout=5.0)
 
 
-def _worker_init() -> None:
-    """In each pool worker: leave Ctrl-C to the coordinator, and exit when it dies."""
+def _worker_init(progress: multiprocessing.connection.Connection | None = None) -> None:
+    """In each pool worker: leave Ctrl-C to the coordinator, exit when it dies, and keep the
+    connection on which to announce each simulation started (``progress``, or None)."""
+    global _progress
+    _progress = progress
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = os.getppid()  # the coordinator (with forkserver: the server, which dies with it)
     if parent == 1:
