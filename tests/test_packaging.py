@@ -111,13 +111,7 @@ def test_wheel_in_a_fresh_venv_flies_a_packaged_example(tmp_path):
     assert ver.returncode == 0, ver.stderr
     assert ver.stdout.strip() == f"skylane {version('skylane')}"
 
-    # compile the kernels into the fresh cache first, in process: a cold start compiles for
-    # tens of seconds in both processes, which is not what this test is about
-    sim = subprocess.run([str(skylane), "sim", "crossing", "--json"], capture_output=True,
-                         text=True, cwd=work, env=env, timeout=900)
-    assert sim.returncode == 0, sim.stdout[-2000:] + sim.stderr[-2000:]
-    assert json.loads(sim.stdout.strip().splitlines()[-1])["arrived"] == 4
-
+    # the fresh cache is empty: the companion compiles its kernels before it arms anything
     sitl = subprocess.run([str(skylane), "sitl", "crossing.yaml", "--json", "--log-dir",
                            str(tmp_path / "logs")], capture_output=True, text=True, cwd=work,
                           env=env, timeout=1800)
