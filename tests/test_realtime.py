@@ -23,7 +23,7 @@ from companion import progress, readiness
 from companion.control import ControlWorker
 from simulator.cold_start import burning_core
 from tests.conftest import REPO
-from tests.test_sitl import CLI, HEAD_ON, start_head_on_simulator
+from tests.test_sitl import CLI, HEAD_ON, start_head_on_simulator, wait_en_route
 
 
 def test_kernel_inventory_names_a_kernel_first_used_later():
@@ -218,12 +218,7 @@ def test_sigterm_in_flight_leaves_airborne_vehicles_loitering_and_says_which(tmp
         comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json",
                                  "--progress", "jsonl"], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
-        deadline = time.time() + 300
-        for line in comp.stderr:  # until both fly their routes
-            msg = json.loads(line) if line.startswith("{") else {}
-            if msg.get("progress", {}).get("phases", {}).get("en route") == 2:
-                break
-            assert time.time() < deadline, "never en route"
+        wait_en_route(comp, 2)
         comp.send_signal(signal.SIGTERM)
         out, err = comp.communicate(timeout=60)
         assert comp.returncode == 143, err

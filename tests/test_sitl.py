@@ -45,6 +45,17 @@ def start_head_on_simulator(log_dir, *extra: str):
     return sim, base, urls
 
 
+def wait_en_route(comp: subprocess.Popen, n: int, timeout: float = 300.0) -> None:
+    """Read a ``--progress jsonl`` companion's stderr until ``n`` vehicles fly their routes."""
+    deadline = time.time() + timeout
+    for line in comp.stderr:
+        msg = json.loads(line) if line.startswith("{") else {}
+        if msg.get("progress", {}).get("phases", {}).get("en route", 0) >= n:
+            return
+        assert time.time() < deadline, f"fewer than {n} vehicles en route"
+    raise AssertionError(f"the companion ended before {n} vehicles were en route")
+
+
 def max_relative_alt(tlog) -> float:
     log = mavutil.mavlink_connection(str(tlog))
     best = 0.0
@@ -186,9 +197,9 @@ def test_simulator_killed_mid_flight_companion_reports_lost_links(tmp_path):
     sim, _, urls = start_head_on_simulator(tmp_path)
     try:
         comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json",
-                                 "--timeout", "25"], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
-        time.sleep(10)  # airborne by now (departures at 0 s, 4x)
+                                 "--progress", "jsonl", "--timeout", "25"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_en_route(comp, 1)  # airborne, whatever the preparation took
         sim.send_signal(signal.SIGKILL)
         sim.wait(timeout=10)
         out, err = comp.communicate(timeout=60)
