@@ -85,7 +85,7 @@ class JsonLinesProgress(NoProgress):
 
 
 class LiveProgress(NoProgress):
-    """A rich live panel on a terminal: stages above, the phase table refreshed in place."""
+    """A rich live panel on a terminal: stages above, the phase counts refreshed in place."""
 
     def __init__(self, stream: TextIO) -> None:
         from rich.console import Console
@@ -99,19 +99,14 @@ class LiveProgress(NoProgress):
         self.console.print(f"[bold]skylane[/bold]: {text}")
 
     def update(self, snapshot: dict) -> None:
-        from rich.table import Table
+        from rich.text import Text
 
-        table = Table(box=None, show_header=True, header_style="bold")
-        for p in PHASES:
-            table.add_column(p, justify="right")
-        for extra in ("activations", "res. failures", "deadline misses", "vehicle s",
-                      "wall s"):
-            table.add_column(extra, justify="right")
-        table.add_row(*(str(snapshot["phases"].get(p, 0)) for p in PHASES),
-                      str(snapshot["activations"]), str(snapshot["resolution_failures"]),
-                      str(snapshot.get("deadline_misses", 0)),
-                      f"{snapshot['vehicle_time_s']:.1f}", f"{snapshot['wall_s']:.1f}")
-        self.live.update(table)
+        phases = "  ".join(f"{p} [bold]{snapshot['phases'].get(p, 0)}[/bold]" for p in PHASES)
+        misses = snapshot.get("deadline_misses", 0)
+        self.live.update(Text.from_markup(
+            f"{phases}\n{snapshot['activations']} activations, "
+            f"{snapshot['resolution_failures']} resolution failures, {misses} deadline misses"
+            f"  |  vehicle {snapshot['vehicle_time_s']:.1f} s, wall {snapshot['wall_s']:.1f} s"))
 
     def close(self) -> None:
         self.live.stop()
