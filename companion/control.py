@@ -109,7 +109,7 @@ class ControlOutput:
     intents_end: float
     cycled: bool
     compute_s: float
-    cycle: object = None  # the autonomy's CycleRecord after this step (None before any)
+    cycle: object = None  # the CycleRecord of the cycle this step ran (None: no cycle)
     stats: object = None  # the autonomy's AvoidanceStats after this step
 
 
@@ -120,8 +120,10 @@ def control_step(autonomy: Autonomy, gains: np.ndarray, inp: ControlInput) -> Co
     cycles = autonomy.stats.cycles
     refs = autonomy.step(FleetEstimate(inp.t, inp.state, inp.legs, inp.airborne))
     snap = autonomy.snapshot()
-    return _follow(autonomy.routes, gains, autonomy.accept, snap, refs, inp, w0,
-                   autonomy.stats.cycles > cycles, autonomy.last_cycle, autonomy.stats)
+    cycled = autonomy.stats.cycles > cycles
+    # the cycle record travels only when new (it is the largest part of an output)
+    return _follow(autonomy.routes, gains, autonomy.accept, snap, refs, inp, w0, cycled,
+                   autonomy.last_cycle if cycled else None, autonomy.stats)
 
 
 def follow_step(routes: Routes, gains: np.ndarray, accept: np.ndarray, intents: IntentSnapshot,

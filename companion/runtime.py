@@ -69,6 +69,7 @@ PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
 #: VTOL climb rate assumed when the vehicle does not say (ArduPlane's Q_WP_SPEED_UP) [m/s].
 DEFAULT_CLIMB_MPS = 2.5
 EXIT_COMMANDS = (85, 192)  # MAV_CMD_NAV_VTOL_LAND, MAV_CMD_DO_REPOSITION
+MAX_EXIT_TRIES = 30  # the way out at the goal is re-sent at most this often
 PARAM_WAIT_S = 10.0  # wall time to wait for the parameters before taking off anyway
 
 
@@ -421,7 +422,9 @@ class CompanionRuntime:
 
         if validated:
             self._intents = IntentSnapshot(self.routes, out.intent, out.intents_end)
-            self._last_cycle, self._stats = out.cycle, out.stats
+            self._stats = out.stats
+            if out.cycle is not None:
+                self._last_cycle = out.cycle
         if out.cycled:
             self.cycle_ms.append(1000.0 * out.compute_s)
             if self._last_cycle_t is not None:  # overload shows as longer periods
@@ -485,8 +488,8 @@ class CompanionRuntime:
         from companion.telemetry import scene
 
         view, cycle, stats = self.view, self._last_cycle, self._stats
-        if cycle is not None and cycle is not self._viewed_cycle:
-            self._viewed_cycle = cycle
+        if cycle is not None and cycle.t != self._viewed_cycle:  # outputs arrive as copies
+            self._viewed_cycle = cycle.t
             view.log_autonomy_cycle(cycle)
         for e in self.events[self._viewed_events:]:
             i = self.index.get(e["sysid"])
@@ -531,12 +534,18 @@ class CompanionRuntime:
             if c.mode != codec.PlaneMode.TAKEOFF:
                 self._command(c, c.takeoff[0], 0, 0, 0, 0, 0, 0, c.takeoff[1])
             c.takeoff_sent = self.t
-        if c.phase == "arrived" and c.exit_command is not None and \
+        if c.phase == "arrived" and not self._exit_settled(c) and \
                 self.t - c.exit_sent > RESEND_S:
-            done = c.exit_acked or (c.exit_command[0] == "qland" and
-                                    c.mode == codec.PlaneMode.QLAND)
-            if not done and c.exit_tries < 30:  # both commands are idempotent
-                self._resend_exit(c)
+            self._resend_exit(c)  # both ways out are idempotent
+
+    @staticmethod
+    def _exit_settled(c: Craft) -> bool:
+        """Its way out at the goal was taken (acknowledged, or QLAND seen), or given up
+        after MAX_EXIT_TRIES; a vehicle told to loiter has nothing to wait for."""
+        if c.exit_command is None:
+            return True
+        return c.exit_acked or c.exit_tries >= MAX_EXIT_TRIES or (
+            c.exit_command[0] == "qland" and c.mode == codec.PlaneMode.QLAND)
 
     def _leave_airspace(self, i: int, state: np.ndarray) -> None:
         """At the goal: land vertically if the vehicle can and the column is clear, else hold
@@ -638,7 +647,10 @@ class CompanionRuntime:
                 if now >= next_progress:
                     self.progress.update(self._snapshot(wall0))
                     next_progress = now + PROGRESS_S
-                if all(c.phase in ("arrived", "failed") for c in self.crafts):
+                # done when every vehicle is out of the airspace for good: a way out that a
+                # lossy link ate is re-sent until taken, not left to the vehicle's failsafe
+                if all(c.phase == "failed" or (c.phase == "arrived" and self._exit_settled(c))
+                       for c in self.crafts):
                     break
         except KeyboardInterrupt:
             self.stopped_by = "SIGINT"
