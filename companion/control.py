@@ -215,14 +215,15 @@ class ControlWorker:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _serve(conn, step: Callable[[ControlInput], ControlOutput],
+def _serve(conn, parent_end, step: Callable[[ControlInput], ControlOutput],
            report: Callable[[], list]) -> None:
     """The compute child: answer each input with ``step``'s output (or the error's text),
     and ``None`` with ``report()`` (what the parent cannot see: the kernels this process used
-    first), until the link loop closes the pipe. Ctrl-C and SIGTERM are the parent's to handle: it
-    leaves the vehicles safe, then closes the pipe."""
+    first), until the link loop closes the pipe or dies (the parent's end, inherited by the
+    fork, is closed first: else the child itself would hold the pipe open). Ctrl-C is the
+    parent's to handle: it leaves the vehicles safe, then closes the pipe."""
+    parent_end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         os.nice(5)  # the link loop (and the simulator, when beside it) come first
     except OSError:
@@ -252,7 +253,8 @@ class ControlProcess:
                  report: Callable[[], list] = list) -> None:
         ctx = multiprocessing.get_context("fork")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, step, report), daemon=True,
+        self._proc = ctx.Process(target=_serve, args=(child, self._conn, step, report),
+                                 daemon=True,
                                  name="skylane-compute")
         self._proc.start()
         child.close()

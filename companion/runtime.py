@@ -157,7 +157,11 @@ class CompanionRuntime:
         self.gains = guidance.design_gains(routes.params, routes.cruise_speed).array
         # the compute process forks now: it inherits the prepared autonomy, no vehicle link
         self.worker = open_worker(self._step, self._first_used)
-        links = [open_link(u, signing_key, k) for k, u in enumerate(urls)]
+        try:
+            links = [open_link(u, signing_key, k) for k, u in enumerate(urls)]
+        except BaseException:  # e.g. a refused connection: no compute process left behind
+            self.worker.close()
+            raise
         sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
         self.crafts = [Craft(sysids[i], links[i] if len(links) == n else links[0])
                        for i in range(n)]

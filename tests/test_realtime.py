@@ -9,6 +9,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -101,6 +102,50 @@ def test_compute_process_answers_counts_late_steps_and_reports_its_kernels():
         assert "companion.model.velocity" not in readiness.first_used_since(base)
     finally:
         proc.close()
+
+
+_ORPHAN = """
+import sys, time
+from companion.control import ControlProcess
+proc = ControlProcess(lambda inp: inp)
+print(proc._proc.pid, flush=True)
+time.sleep(600)
+"""
+
+
+def test_compute_process_ends_with_its_parent_even_when_the_parent_is_killed():
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN], stdout=subprocess.PIPE,
+                              text=True, cwd=REPO)
+    child = int(parent.stdout.readline())
+    parent.kill()
+    parent.wait(timeout=30)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    os.kill(child, signal.SIGKILL)
+    raise AssertionError("the compute process outlived its SIGKILLed parent")
+
+
+def test_a_runtime_whose_link_cannot_open_leaves_no_compute_process(default_city):
+    import multiprocessing
+
+    from companion.errors import UserError
+    from companion.mavlink.geo import GeoFrame
+    from companion.routes import straight_routes
+    from companion.runtime import CompanionRuntime
+    from companion.vehicles import load_vehicle_classes
+
+    cls = load_vehicle_classes()["multirotor-delivery"]
+    routes = straight_routes([[0.0, 0.0, 150.0]], [[300.0, 0.0, 150.0]], [10.0], [3.0], [cls])
+    before = set(multiprocessing.active_children())
+    with pytest.raises((UserError, OSError)):
+        CompanionRuntime(routes, ["tcp:127.0.0.1:1"], GeoFrame.from_frame(
+            default_city.mesh.frame), default_city.collider)
+    assert set(multiprocessing.active_children()) == before
 
 
 def test_progress_lines_round_trip_through_a_parent():
