@@ -19,7 +19,6 @@ loop), for platforms without ``fork``.
 from __future__ import annotations
 
 import multiprocessing
-import os
 import signal
 import time
 import traceback
@@ -224,10 +223,6 @@ def _serve(conn, parent_end, step: Callable[[ControlInput], ControlOutput],
     parent's to handle: it leaves the vehicles safe, then closes the pipe."""
     parent_end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        os.nice(5)  # the link loop (and the simulator, when beside it) come first
-    except OSError:
-        pass
     while True:
         try:
             inp = conn.recv()
