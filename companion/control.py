@@ -162,7 +162,7 @@ class ControlWorker:
     that the vehicles' clock passed the deadline while it still runs.
     """
 
-    def __init__(self, step: Callable | None = None) -> None:
+    def __init__(self, step: Callable[[ControlInput], ControlOutput]) -> None:
         self._step = step
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="skylane-compute")
         self._job: Future | None = None
@@ -173,12 +173,11 @@ class ControlWorker:
     def busy(self) -> bool:
         return self._job is not None
 
-    def submit(self, *args, deadline: float = np.inf) -> None:
-        """Run ``step(*args)`` (or, without a step, ``args[0](*args[1:])``)."""
+    def submit(self, inp: ControlInput, deadline: float = np.inf) -> None:
+        """Run ``step(inp)`` on the thread, due back by ``deadline`` (vehicle time [s])."""
         if self._job is not None:
             raise RuntimeError("ControlWorker: a job is still running")
-        fn, args = (self._step, args) if self._step is not None else (args[0], args[1:])
-        self._job = self._pool.submit(fn, *args)
+        self._job = self._pool.submit(self._step, inp)
         self._deadline, self._late = deadline, False
 
     def harvest(self):

@@ -38,25 +38,28 @@ def test_kernel_inventory_names_a_kernel_first_used_later():
 
 
 def test_worker_reports_a_late_job_once_and_returns_its_result():
-    worker = ControlWorker()
     release = threading.Event()
-    worker.submit(lambda: release.wait(30) and 42, deadline=10.0)
+
+    def step(inp):
+        if inp == "boom":
+            raise ValueError("bad cycle")
+        return release.wait(30) and inp
+
+    worker = ControlWorker(step)
+    worker.submit(42, deadline=10.0)
     assert worker.busy and worker.harvest() is None
     assert not worker.overdue(9.9) and not worker.late
     assert worker.overdue(10.5) and worker.late
     assert not worker.overdue(11.0)  # counted once per job
     with pytest.raises(RuntimeError):
-        worker.submit(lambda: None)  # one job at a time
+        worker.submit(1)  # one job at a time
     release.set()
     deadline = time.monotonic() + 30
     while (out := worker.harvest()) is None and time.monotonic() < deadline:
         time.sleep(0.01)
     assert out == 42 and not worker.busy
 
-    def boom():
-        raise ValueError("bad cycle")
-
-    worker.submit(boom)
+    worker.submit("boom")
     while worker.busy and worker._job is not None and not worker._job.done():
         time.sleep(0.01)
     with pytest.raises(ValueError, match="bad cycle"):
