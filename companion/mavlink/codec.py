@@ -96,27 +96,74 @@ def parse_frames(mav: mavlink2.MAVLink, data: bytes) -> list[Message]:
 
 
 class PlaneMode(enum.IntEnum):
-    """ArduPlane ``custom_mode`` numbers (``ArduPlane/mode.h``, pymavlink ``mode_mapping_apm``)."""
+    """ArduPlane ``custom_mode`` numbers (``ArduPlane/mode.h`` ``Mode::Number``)."""
 
     MANUAL = 0
     CIRCLE = 1
     STABILIZE = 2
+    TRAINING = 3
+    ACRO = 4
     FBWA = 5
     FBWB = 6
     CRUISE = 7
+    AUTOTUNE = 8
     AUTO = 10
     RTL = 11
     LOITER = 12
     TAKEOFF = 13
+    AVOID_ADSB = 14
     GUIDED = 15
-    QLAND = 20  # QuadPlane vertical landing (needs Q_ENABLE)
+    INITIALISING = 16
+    QSTABILIZE = 17  # the Q modes need Q_ENABLE (a QuadPlane)
+    QHOVER = 18
+    QLOITER = 19
+    QLAND = 20
+    QRTL = 21
+    QAUTOTUNE = 22
+    QACRO = 23
+    THERMAL = 24
+    LOITER_ALT_QLAND = 25
+    AUTOLAND = 26
 
 
-def mode_from_set_mode(base_mode: float, custom_mode: float) -> PlaneMode | None:
+class CopterMode(enum.IntEnum):
+    """ArduCopter ``custom_mode`` numbers (``ArduCopter/mode.h`` ``Mode::Number``)."""
+
+    STABILIZE = 0
+    ACRO = 1
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    CIRCLE = 7
+    LAND = 9
+    DRIFT = 11
+    SPORT = 13
+    FLIP = 14
+    AUTOTUNE = 15
+    POSHOLD = 16
+    BRAKE = 17
+    THROW = 18
+    AVOID_ADSB = 19
+    GUIDED_NOGPS = 20
+    SMART_RTL = 21
+    FLOWHOLD = 22
+    FOLLOW = 23
+    ZIGZAG = 24
+    SYSTEMID = 25
+    AUTOROTATE = 26
+    AUTO_RTL = 27
+    TURTLE = 28
+
+
+def mode_from_set_mode(base_mode: float, custom_mode: float,
+                       modes: type[enum.IntEnum] = PlaneMode) -> enum.IntEnum | None:
     """Validate a mode request (``SET_MODE`` or ``MAV_CMD_DO_SET_MODE`` param1/param2).
 
-    Returns the requested :class:`PlaneMode`, or ``None`` when ``CUSTOM_MODE_ENABLED`` is not set
-    in ``base_mode`` or ``custom_mode`` is not an integral known plane mode.
+    Returns the requested mode of ``modes`` (:class:`PlaneMode` or :class:`CopterMode`), or
+    ``None`` when ``CUSTOM_MODE_ENABLED`` is not set in ``base_mode`` or ``custom_mode`` is not
+    an integral mode number of that firmware.
     """
     try:
         base, custom = float(base_mode), float(custom_mode)
@@ -127,7 +174,7 @@ def mode_from_set_mode(base_mode: float, custom_mode: float) -> PlaneMode | None
     if not int(base) & m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return None
     try:
-        return PlaneMode(int(custom))
+        return modes(int(custom))
     except ValueError:
         return None
 
