@@ -35,7 +35,11 @@ class VehicleClass:
     gamma_min, gamma_max : float
         Flight-path angle limits [rad] (negative = descending).
     vtol : bool
-        Can land vertically at its goal (ArduPlane QuadPlane ``Q_ENABLE``; multirotors).
+        Can take off and land vertically (a QuadPlane or a copter).
+    frame : str
+        The firmware that flies it: ``plane`` (ArduPlane, Q_ENABLE=0), ``quadplane``
+        (ArduPlane, Q_ENABLE=1) or ``copter`` (ArduCopter); see
+        :class:`companion.mavlink.frames.Frame`.
     """
 
     name: str
@@ -49,6 +53,7 @@ class VehicleClass:
     gamma_max: float
     description: str = ""
     vtol: bool = False
+    frame: str = "plane"
 
 
 _FIELDS = ("tau_gamma_s", "tau_phi_s", "tau_v_s", "v_min_mps", "v_max_mps", "phi_max_deg",
@@ -98,6 +103,7 @@ def _parse(p: Path, name: str, spec: object) -> VehicleClass:
         raise UserError(f"{where}.gamma_max_deg: must be in (0, 90)")
     if not -90 < values["gamma_min_deg"] < 0:
         raise UserError(f"{where}.gamma_min_deg: must be in (-90, 0)")
+    frame = _frame(where, spec)
     return VehicleClass(
         name=name,
         tau_gamma=values["tau_gamma_s"],
@@ -109,8 +115,25 @@ def _parse(p: Path, name: str, spec: object) -> VehicleClass:
         gamma_min=math.radians(values["gamma_min_deg"]),
         gamma_max=math.radians(values["gamma_max_deg"]),
         description=str(spec.get("description", "")),
-        vtol=_flag(where, spec, "vtol"),
+        vtol=frame != "plane",
+        frame=frame,
     )
+
+
+FRAMES = ("plane", "quadplane", "copter")
+
+
+def _frame(where: str, spec: dict) -> str:
+    """``frame:``, or from the older ``vtol:`` flag (true = a QuadPlane); both must agree."""
+    vtol = _flag(where, spec, "vtol") if "vtol" in spec else None
+    frame = spec.get("frame")
+    if frame is None:
+        return "quadplane" if vtol else "plane"
+    if frame not in FRAMES:
+        raise UserError(f"{where}.frame: expected one of {', '.join(FRAMES)}, got {frame!r}")
+    if vtol is not None and vtol != (frame != "plane"):
+        raise UserError(f"{where}.vtol: {vtol} contradicts frame {frame}")
+    return frame
 
 
 def _flag(where: str, spec: dict, key: str) -> bool:

@@ -5,6 +5,9 @@
 # Sources are ArduPilot's documented parameter defaults and tuning guides (ardupilot.org,
 # "Complete Parameter List" for Plane and Copter); where a number is our own engineering choice it
 # says so. These are starting points to be refined from real step responses (paper 2.3).
+#
+# frame: plane (ArduPlane, Q_ENABLE=0, the default), quadplane (ArduPlane with Q_ENABLE=1: VTOL
+# take-off and landing, fixed-wing cruise) or copter (ArduCopter).
 classes:
   fixed-wing-small:
     description: small electric fixed-wing (ArduPlane defaults, e.g. a 1.5-2 m foam airframe)
@@ -36,4 +39,15 @@ classes:
     phi_max_deg: 30.0    # ANGLE_MAX default 30 deg (3000 cdeg)
     gamma_max_deg: 15.0  # our choice: climb of ~2.5 m/s (PILOT_SPEED_UP 250 cm/s) at 10 m/s
     gamma_min_deg: -10.0 # our choice: descent of ~1.5 m/s (PILOT_SPEED_DN 150 cm/s) at 10 m/s
-    vtol: true           # lands vertically at its goal (QuadPlane Q_ENABLE / Copter LAND)
+    frame: copter        # ArduCopter (MAV_TYPE_QUADROTOR): takes off and lands vertically
+  quadplane-small:
+    description: small QuadPlane (fixed-wing-small in cruise, VTOL take-off and landing)
+    tau_gamma_s: 0.5
+    tau_phi_s: 0.5
+    tau_v_s: 5.0
+    v_min_mps: 9.0
+    v_max_mps: 22.0
+    phi_max_deg: 45.0
+    gamma_max_deg: 20.0
+    gamma_min_deg: -25.0
+    frame: quadplane     # ArduPlane Q_ENABLE=1

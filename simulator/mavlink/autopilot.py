@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion import model
 from companion.mavlink import codec
 from companion.mavlink.codec import PlaneMode
+from companion.mavlink.frames import Frame
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.params import Param
 
@@ -36,8 +37,10 @@ class Autopilot:
     """Vehicle ``index`` of an :class:`Airframe`, MAVLink system ``sysid``."""
 
     def __init__(self, index: int, sysid: int, air: Airframe, geo: codec.GeoFrame,
-                 params: dict[str, Param], home: np.ndarray) -> None:
+                 params: dict[str, Param], home: np.ndarray,
+                 frame: Frame = Frame.PLANE) -> None:
         self.i = index
+        self.frame = frame
         self.sysid = sysid
         self.air = air
         self.geo = geo

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from companion.mavlink.frames import Frame
 from companion.vehicles import VehicleClass
 
 REAL32, INT8, INT16, INT32 = 9, 2, 4, 6
@@ -25,7 +26,8 @@ class Param:
     hi: float = math.inf
 
 
-def default_params(sysid: int, cls: VehicleClass, cruise: float) -> dict[str, Param]:
+def default_params(sysid: int, cls: VehicleClass, cruise: float,
+                   frame: Frame | None = None) -> dict[str, Param]:
     """Parameter table of vehicle ``sysid`` of class ``cls``, in a stable (sorted) order."""
     table = {
         "SYSID_THISMAV": Param(sysid, INT16, 1, 255),
@@ -41,7 +43,7 @@ def default_params(sysid: int, cls: VehicleClass, cruise: float) -> dict[str, Pa
         "PTCH2SRV_TCONST": Param(cls.tau_gamma, REAL32, 0.05, 5),
         "TECS_TIME_CONST": Param(cls.tau_v, REAL32, 0.2, 30),
         "TKOFF_ALT": Param(50.0, REAL32, 5, 1000),
-        "Q_ENABLE": Param(1 if cls.vtol else 0, INT8, 0, 2),
+        "Q_ENABLE": Param(1 if (frame or Frame(cls.frame)) is Frame.QUADPLANE else 0, INT8, 0, 2),
         "Q_WP_SPEED": Param(500, INT16, 20, 2000),  # VTOL horizontal speed [cm/s]
         "Q_WP_SPEED_UP": Param(250, INT16, 10, 1000),  # VTOL climb rate [cm/s]
         "Q_WP_SPEED_DN": Param(150, INT16, 10, 500),  # VTOL descent rate [cm/s]

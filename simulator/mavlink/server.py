@@ -23,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.errors import UserError
 from companion.mavlink import codec
+from companion.mavlink.frames import Frame
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.autopilot import Autopilot
 from simulator.mavlink.params import default_params
@@ -57,6 +58,7 @@ class VehicleSpec:
     radius: float = 2.0
     cruise: float | None = None
     sysid: int | None = None  # MAVLink system id; None = position in the list + 1
+    frame: str | None = None  # plane, quadplane or copter; None = the class's frame
 
 
 @dataclass(frozen=True)
@@ -144,10 +146,10 @@ class SimulatorServer:
                             f"got {len(specs)}")
         classes = load_vehicle_classes()
         self.config = config
-        from companion.terrain.mesh import Frame
+        from companion.terrain.mesh import Frame as MeshFrame
 
         self.geo = codec.GeoFrame.from_frame(terrain.mesh.frame if terrain is not None
-                                             else Frame())
+                                             else MeshFrame())
         homes = np.array([s.home for s in specs], float)
         params = ModelParams.from_classes([classes[s.vehicle_class] for s in specs]).array
         self.air = Airframe(homes, np.array([s.heading for s in specs]), params,
@@ -164,8 +166,10 @@ class SimulatorServer:
             cls = classes[s.vehicle_class]
             cruise = s.cruise or float(np.clip(1.3 * cls.v_min, cls.v_min, cls.v_max))
             sysid = s.sysid if s.sysid is not None else i + 1
+            frame = Frame(s.frame or cls.frame)
             self.pilots.append(Autopilot(i, sysid, self.air, self.geo,
-                                         default_params(sysid, cls, cruise), homes[i]))
+                                         default_params(sysid, cls, cruise, frame), homes[i],
+                                         frame))
         self.sel = selectors.DefaultSelector()
         #: sysid -> signing stream timestamps, shared by all links of the vehicle (as
         #: ArduPilot's): a signed frame captured on one link cannot be replayed on another
