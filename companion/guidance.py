@@ -26,6 +26,7 @@ from numba import njit
 
 from companion.model import PHI_MAX, PSI, TAU_GAMMA, TAU_PHI, G, V, X, Y, Z
 from companion.model import clamp_refs as _clamp
+from companion.model import step as _model_step
 
 INTERCEPT_DEG = 45.0
 LATERAL_ZETA = 0.7
@@ -154,6 +155,24 @@ def follow_routes(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_r
         refs[i, 0] = gains[i, K_H] * h_err - gains[i, K_HDOT] * climb
         refs[i, 2] = speed_ref[i]
     return _clamp(refs, params), new_leg, arrived, xtrack
+
+
+@njit(cache=True, nogil=True)
+def closed_loop_step(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_ref,
+                     lateral_offset, gains, params, accept_radius, dt):
+    """One step of the companion's closed loop: :func:`follow_routes` references, then
+    :func:`companion.model.step` of the model — the one copy of that loop, shared by route
+    validation (:mod:`companion.planner.validate`) and prediction
+    (:mod:`companion.avoidance.prediction`).
+
+    Arguments as :func:`follow_routes` (state (N, 7) is both what the controllers see and what
+    is integrated; params (N, 8) both the controllers' limits and the model's) plus ``dt`` [s].
+    Returns the new state (N, 7), new legs (N,), arrived (N,) bool and the references (N, 3).
+    """
+    refs, new_leg, arrived, _ = follow_routes(state, velocity, waypoints, n_waypoints, leg,
+                                              alt_ref, speed_ref, lateral_offset, gains,
+                                              params, accept_radius)
+    return _model_step(state, refs, params, dt), new_leg, arrived, refs
 
 
 def initial_heading(waypoints: np.ndarray) -> np.ndarray:

@@ -2,9 +2,10 @@
 
 Each fixed step: the autonomy (:class:`companion.autonomy.Autonomy`, avoidance on or off) sees
 the observed fleet and returns guidance references; each vehicle's route follower (the
-companion's controllers, standing in for the autopilot) turns them into commands; the truth
-fleet integrates the shared model with its own mismatched parameters, drifts with the wind, and
-is checked against the terrain (moving sphere vs mesh, exact) and the other vehicles
+companion's controllers, standing in for the autopilot: the paper's set-up) turns them into
+commands; the fleet truth (:class:`simulator.truth.FleetTruth`, the same step the MAVLink
+simulator's vehicles fly) integrates them with its own mismatched parameters, drifts with the
+wind, and is checked against the terrain (moving sphere vs mesh, exact) and the other vehicles
 (exclusion-sphere overlaps = losses of separation). No wall-clock sleeps.
 """
 
@@ -23,7 +24,7 @@ from companion.errors import UserError
 from companion.routes import Routes, straight_routes
 from companion.terrain.terrain import Terrain
 from simulator.fleet_view import SimView
-from simulator.truth import Disturbances, TruthConfig
+from simulator.truth import Disturbances, FleetTruth, TruthConfig
 
 __all__ = ["Routes", "SimConfig", "SimResult", "overlap_pairs", "simulate", "straight_routes"]
 
@@ -130,13 +131,13 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
     n = len(routes)
     rng = np.random.default_rng(config.seed)
     dist = Disturbances.create(config.truth, n, rng)
-    truth_params = model.ModelParams(routes.params).scaled(dist.tau_factor).array
     gains = guidance.design_gains(routes.params, routes.cruise_speed).array
     start = routes.waypoints[:, 0].copy()
     start[:, 2] = routes.altitude
     state = model.initial_state(start, guidance.initial_heading(routes.waypoints),
                                 routes.cruise_speed)
     collider = terrain.collider if terrain is not None else None
+    truth = FleetTruth(state, routes.params, routes.radius, collider, dist.tau_factor)
     autonomy = Autonomy(routes, collider, config.avoidance,
                         clock=time.perf_counter if profile else None)
     leg = np.zeros(n, dtype=np.int64)
@@ -185,29 +186,25 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
             leg[sel], refs.altitude[sel], refs.speed[sel], refs.lateral_offset[sel], gains[sel],
             routes.params[sel], accept[sel])
         leg[sel] = new_leg
-        new = model.step(state[sel], cmd, truth_params[sel], config.dt)
-        new[:, :3] += wind_now[sel] * config.dt  # the air mass drifts the vehicle
+        moved = truth.step(sel, config.dt, cmd, None, wind_now[sel])  # updates state
         wind_now = dist.wind(config.dt)
         t += config.dt
         steps += 1
         if collider is not None:
-            hit = collider.sweep_hits(state[sel, :3], new[:, :3], routes.radius[sel],
-                                      check=False)
-            onset = hit & ~in_terrain[sel]  # one event per entry into contact
-            in_terrain[sel] = hit
+            onset = moved.hit & ~in_terrain[sel]  # one event per entry into contact
+            in_terrain[sel] = moved.hit
             for j in np.flatnonzero(onset):
                 i = idx[j]
-                s, face = collider.first_hits(state[i, :3], new[j, :3], routes.radius[i])
-                where = state[i, :3] + s * (new[j, :3] - state[i, :3])
+                s, face = collider.first_hits(moved.before[j], state[i, :3], routes.radius[i])
+                where = moved.before[j] + s * (state[i, :3] - moved.before[j])
                 collisions.append({"t": round(t - config.dt + s * config.dt, 4),
                                    "id": routes.ids[i], "face": face,
                                    "position": np.round(where, 3).tolist()})
                 if config.stop_on_collision:
                     crashed[i] = True
-        state[sel] = new
         if track is not None:
             track.append(state[:, :3].copy())
-        _record_conflicts(state, routes, idx, t, in_conflict, conflicts)
+        _record_conflicts(state, routes, moved.overlaps, t, in_conflict, conflicts)
         just = idx[done]
         arrived[just] = True
         arrival_time[just] = t
@@ -220,10 +217,9 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
                      np.array(track) if track is not None else None, avoidance_events)
 
 
-def _record_conflicts(state, routes: Routes, idx, t, in_conflict: set, events) -> None:
-    """Onsets of exclusion-sphere overlaps between active vehicles."""
-    pairs = overlap_pairs(state[idx, :3], routes.radius[idx])
-    now = {(int(idx[a]), int(idx[b])) for a, b in pairs}
+def _record_conflicts(state, routes: Routes, now: set, t, in_conflict: set, events) -> None:
+    """Onsets of exclusion-sphere overlaps between active vehicles (``now``: the truth step's
+    overlapping pairs)."""
     for a, b in sorted(now - in_conflict):
         events.append({"t": round(t, 4), "ids": [routes.ids[a], routes.ids[b]],
                        "distance": round(float(np.linalg.norm(state[a, :3] - state[b, :3])), 3)})

@@ -1,7 +1,10 @@
-"""Truth-only effects the autonomy's model does not know: wind, gusts, mismatch, sensor noise.
+"""The simulated world's vehicles: :class:`FleetTruth`, the one integrator of vehicle motion in
+the simulator (the in-process fleet :mod:`simulator.fleet` and the MAVLink airframe
+:mod:`simulator.mavlink.airframe` both step it), and the in-process fleet's disturbances (wind,
+gusts, mismatch, sensor noise) the autonomy's model does not know.
 
 Kept outside :mod:`companion.model` on purpose, so the autonomy is tested against a world that
-is not its own model. All randomness comes from one seeded generator.
+is not its own model. All randomness comes from seeded generators.
 """
 
 from __future__ import annotations
@@ -10,7 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion import model
+from companion.avoidance.conflicts import overlap_pairs
 from companion.errors import UserError
+from companion.model import G
+from companion.terrain.collision import TerrainCollider
 
 
 @dataclass(frozen=True)
@@ -91,3 +98,128 @@ class Disturbances:
             return positions
         return positions + self.config.position_noise_m * self.rng.standard_normal(
             positions.shape)
+
+
+#: Multirotor truth: tilt (acceleration) time constant [s] and linear drag against the air
+#: [1/s] (our choices: a small quadrotor reaches its commanded tilt in about 0.2 s; at 10 m/s
+#: through still air the drag needs 1.5 m/s^2, some 9 deg of tilt).
+ROTOR_TAU_S = 0.2
+ROTOR_DRAG = 0.15
+
+
+@dataclass
+class TruthStep:
+    """What one truth step did to the vehicles ``idx`` (k,): where they were (k, 3) [m],
+    which touched the terrain (k,) bool, and the overlapping pairs among them (global
+    indices, ground-truth losses of separation)."""
+
+    idx: np.ndarray
+    before: np.ndarray
+    hit: np.ndarray
+    overlaps: set[tuple[int, int]]
+
+
+class FleetTruth:
+    """True state of N vehicles, struct-of-arrays, and the one step that moves them.
+
+    Attributes
+    ----------
+    state : (N, 7) model state (ENU [m], compass heading, gamma, phi [rad], speed [m/s]);
+        for a vehicle in multirotor flight: yaw in PSI, roll/pitch from its tilt in PHI/GAMMA,
+        horizontal ground speed in V
+    velocity : (N, 3) ground velocity after the last step, ENU [m/s]
+    nominal : (N, 8) the parameters the vehicle is told (shared, not copied: a PARAM_SET that
+        rewrites a row acts at the next step)
+    scale : (N, 8) true/nominal ratio of each parameter (1 = no mismatch)
+    rotor : (N,) bool, in multirotor flight; rotor_accel (N, 3) its achieved acceleration
+        [m/s^2]; rotor_tau (N,) its true tilt time constant [s]
+    radius : (N,) exclusion radius [m]; collider: the terrain (None: no terrain)
+    """
+
+    def __init__(self, state: np.ndarray, nominal: np.ndarray, radius: np.ndarray,
+                 collider: TerrainCollider | None, tau_factor: np.ndarray | None = None,
+                 limit_factor: np.ndarray | None = None,
+                 rotor_factor: np.ndarray | None = None) -> None:
+        n = len(state)
+        self.state = state
+        self.nominal = nominal
+        self.scale = np.ones((n, 8))
+        if tau_factor is not None:
+            self.scale[:, :3] = np.asarray(tau_factor, float).reshape(n, -1)
+        if limit_factor is not None:
+            for col in (model.PHI_MAX, model.GAMMA_MIN, model.GAMMA_MAX):
+                self.scale[:, col] = limit_factor
+        self.velocity = model.velocity(state) if n else np.zeros((0, 3))
+        self.rotor = np.zeros(n, dtype=bool)
+        self.rotor_accel = np.zeros((n, 3))
+        self.rotor_tau = ROTOR_TAU_S * (np.ones(n) if rotor_factor is None else rotor_factor)
+        self.radius = np.asarray(radius, float)
+        self.collider = collider
+
+    def true_params(self, idx) -> np.ndarray:
+        """(k, 8) true parameters of vehicles ``idx`` (an index array or a slice)."""
+        return self.nominal[idx] * self.scale[idx]
+
+    def step(self, idx, dt: float, wing_refs: np.ndarray | None, rotor_cmd: np.ndarray | None,
+             wind: np.ndarray) -> TruthStep:
+        """Move vehicles ``idx`` (k,) by ``dt`` [s] through air moving at ``wind`` (k, 3) [m/s].
+
+        wing_refs (k_w, 3): references (gamma [rad], phi [rad], v [m/s]) of the fixed-wing
+        rows of idx in order, integrated by :func:`companion.model.step` with the true
+        parameters (clamped to the true limits), then drifted with the air mass.
+        rotor_cmd (k_r, 4): acceleration demand ENU [m/s^2] and yaw rate [rad/s] of the
+        multirotor rows: the achieved acceleration follows the demand with the true tilt lag,
+        linear drag acts on the velocity relative to the air.
+        """
+        s = self.state[idx]
+        before = s[:, :3].copy()
+        rotor = self.rotor[idx]
+        if not rotor.any():
+            tp = self.true_params(idx)
+            new = model.step(s, model.clamp_refs(wing_refs, tp), tp, dt)
+            new[:, :3] += wind * dt  # the air mass drifts the vehicle
+            vel = model.velocity(new) + wind
+        else:
+            new = s.copy()
+            vel = np.empty((len(s), 3))
+            ids = np.arange(self.state.shape[0])[idx]
+            w = ~rotor
+            if w.any():
+                tp = self.true_params(ids[w])
+                nw = model.step(s[w], model.clamp_refs(wing_refs, tp), tp, dt)
+                nw[:, :3] += wind[w] * dt
+                new[w] = nw
+                vel[w] = model.velocity(nw) + wind[w]
+            r = ids[rotor]
+            new[rotor], vel[rotor] = self._rotor_step(r, s[rotor], rotor_cmd, wind[rotor], dt)
+        hit = np.zeros(len(s), dtype=bool)
+        if self.collider is not None:
+            hit = self.collider.sweep_hits(np.ascontiguousarray(before),
+                                           np.ascontiguousarray(new[:, :3]),
+                                           np.ascontiguousarray(self.radius[idx]), check=False)
+        self.state[idx] = new
+        self.velocity[idx] = vel
+        ids = np.arange(self.state.shape[0])[idx]
+        pairs = overlap_pairs(new[:, :3], self.radius[idx])
+        return TruthStep(ids, before, hit, {(int(ids[a]), int(ids[b])) for a, b in pairs})
+
+    def _rotor_step(self, r, s, cmd, wind, dt):
+        """Multirotor point mass: tilt lag, drag, semi-implicit integration."""
+        a = self.rotor_accel[r]
+        a += (1.0 - np.exp(-dt / self.rotor_tau[r]))[:, None] * (cmd[:, :3] - a)
+        self.rotor_accel[r] = a
+        v = self.velocity[r]
+        v_new = (v + (a + ROTOR_DRAG * wind) * dt) / (1.0 + ROTOR_DRAG * dt)
+        out = s.copy()
+        out[:, :3] = s[:, :3] + 0.5 * (v + v_new) * dt
+        psi = s[:, model.PSI] + cmd[:, 3] * dt
+        out[:, model.PSI] = (psi + np.pi) % (2.0 * np.pi) - np.pi
+        # attitude from the thrust direction: forward acceleration pitches the nose down,
+        # rightward rolls right (the drag part of the tilt included)
+        thrust = a + ROTOR_DRAG * (v_new - wind)
+        fwd = thrust[:, 0] * np.sin(psi) + thrust[:, 1] * np.cos(psi)
+        right = thrust[:, 0] * np.cos(psi) - thrust[:, 1] * np.sin(psi)
+        out[:, model.GAMMA] = -np.arctan2(fwd, G)
+        out[:, model.PHI] = np.arctan2(right, G)
+        out[:, model.V] = np.maximum(np.hypot(v_new[:, 0], v_new[:, 1]), 1e-3)
+        return out, v_new

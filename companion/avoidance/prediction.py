@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from companion.guidance import follow_routes
-from companion.model import step, velocity
+from companion.guidance import closed_loop_step
+from companion.model import velocity
 
 
 @dataclass
@@ -99,9 +99,8 @@ def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, 
             alt_ref[i] = altitude[i] + dh
             spd[i] = speed[i] + dv
             lat[i] = dl
-        refs, lg, done, _ = follow_routes(s, velocity(s), waypoints, n_waypoints, lg, alt_ref, spd,
-                                          lat, gains, params, accept)
-        s = step(s, refs, params, dt)
+        s, lg, done, _ = closed_loop_step(s, velocity(s), waypoints, n_waypoints, lg, alt_ref,
+                                          spd, lat, gains, params, accept, dt)
         for i in range(n):
             gone[i] = gone[i] or done[i]
             if not gone[i]:

@@ -89,10 +89,9 @@ def fly_routes(
     while active.any():
         idx = np.flatnonzero(active)
         s = state[idx]
-        refs, leg[idx], done, _ = guidance.follow_routes(
+        new, leg[idx], done, _ = guidance.closed_loop_step(
             s, model.velocity(s), wp[idx], n_wp[idx], leg[idx], altitude[idx], speed[idx],
-            np.zeros(len(idx)), gains[idx], params[idx], accept[idx])
-        new = model.step(s, refs, params[idx], dt)
+            np.zeros(len(idx)), gains[idx], params[idx], accept[idx], dt)
         hit = collider.sweep_hits(np.ascontiguousarray(s[:, :3]), np.ascontiguousarray(new[:, :3]),
                                   np.ascontiguousarray(radius[idx]), check=False)
         if hit.any():
