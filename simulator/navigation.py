@@ -162,58 +162,59 @@ def sqrt_controller(error: np.ndarray, p: np.ndarray, accel: np.ndarray) -> np.n
     return np.sign(error) * out
 
 
+def _clip_norm(v: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    u, n = _unit(v)
+    return u * np.minimum(n, limit)[:, None]
+
+
 def position_controller(p: np.ndarray, v: np.ndarray, target: np.ndarray, has_pos: np.ndarray,
-                        v_ff: np.ndarray, has_vel: np.ndarray, integ: np.ndarray,
-                        lim: dict[str, np.ndarray], dt: float
-                        ) -> tuple[np.ndarray, np.ndarray]:
-    """Multirotor position/velocity controller (`AC_PosControl::update_xy_controller`,
-    `update_z_controller`), horizontal and vertical, n vehicles.
+                        v_ff: np.ndarray, has_vel: np.ndarray, v_des: np.ndarray,
+                        integ: np.ndarray, lim: dict[str, np.ndarray], dt: float
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Multirotor position/velocity controller (`AC_PosControl::input_pos_vel_accel_xy` /
+    `update_xy_controller`, `update_z_controller`), horizontal and vertical, n vehicles.
 
     p, v (n, 3) position [m] and ground velocity [m/s]; target (n, 3) position target [m] used
     where ``has_pos``; v_ff (n, 3) velocity target or feed-forward [m/s] used where
     ``has_vel`` (position only: stop at the target; velocity only: follow it; both: follow the
-    velocity and correct the position, as GUIDED pos+vel). ``integ`` (n, 3) velocity-loop
-    integrators [m/s^2] (updated copy returned). ``lim`` holds (n,) arrays: speed_xy,
-    speed_up, speed_dn [m/s] (WPNAV_SPEED / _UP / _DN or Q_WP_*), accel_xy, accel_z [m/s^2]
-    (WPNAV_ACCEL / _ACCEL_Z), angle_max [rad] (ANGLE_MAX), pos_xy_p, vel_xy_p, vel_xy_i,
-    pos_z_p, vel_z_p (PSC_* gains).
+    velocity and correct onto the position, as GUIDED pos+vel). v_des (n, 3) the shaped
+    velocity demand of the previous step, integ (n, 3) the velocity-loop integrators [m/s^2]
+    (updated copies returned). ``lim`` holds (n,) arrays: speed_xy, speed_up, speed_dn [m/s]
+    (WPNAV_SPEED / _UP / _DN or Q_WP_*), accel_xy, accel_z [m/s^2] (WPNAV_ACCEL / _ACCEL_Z),
+    angle_max [rad] (ANGLE_MAX), pos_xy_p, vel_xy_p, vel_xy_i, pos_z_p, vel_z_p (PSC_*).
 
     The position error gives a velocity demand through :func:`sqrt_controller` with the
-    acceleration limit, within the speed limits, plus the feed-forward; the velocity error gives
-    an acceleration demand (P within accel_xy, the trajectory limit, plus I), and the whole
-    horizontal demand is limited to g tan(ANGLE_MAX) (`AC_PosControl::limit_accel_xy`,
-    `get_max_speed_xy` ...). Returns the acceleration demand (n, 3) [m/s^2] and integrators.
+    acceleration limit, within the speed limits, plus the velocity target; that demand is
+    shaped to change by at most accel_xy / accel_z (`shape_vel_accel`: the vehicle accelerates
+    within WPNAV_ACCEL); the velocity loop adds P and I on the velocity error to the shaped
+    acceleration, and the horizontal total is limited to g tan(ANGLE_MAX)
+    (`AC_PosControl::limit_accel_xy`). Returns the acceleration demand (n, 3) [m/s^2], the
+    shaped velocity demand and the integrators.
     """
     e_xy = np.where(has_pos[:, None], target[:, :2] - p[:, :2], 0.0)
     e_u, e_n = _unit(e_xy)
     vd_mag = np.minimum(sqrt_controller(e_n, lim["pos_xy_p"], lim["accel_xy"]), lim["speed_xy"])
-    vd = e_u * vd_mag[:, None] + np.where(has_vel[:, None], v_ff[:, :2], 0.0)
+    want = np.empty_like(p)
+    want[:, :2] = e_u * vd_mag[:, None] + np.where(has_vel[:, None], v_ff[:, :2], 0.0)
     ez = np.where(has_pos, target[:, 2] - p[:, 2], 0.0)
-    vz = np.clip(sqrt_controller(ez, lim["pos_z_p"], lim["accel_z"]), -lim["speed_dn"],
-                 lim["speed_up"]) + np.where(has_vel, v_ff[:, 2], 0.0)
-    err_xy = vd - v[:, :2]
-    a_p = err_xy * lim["vel_xy_p"][:, None]
-    a_p_u, a_p_n = _unit(a_p)
-    a_p = a_p_u * np.minimum(a_p_n, lim["accel_xy"])[:, None]
+    want[:, 2] = np.clip(sqrt_controller(ez, lim["pos_z_p"], lim["accel_z"]), -lim["speed_dn"],
+                         lim["speed_up"]) + np.where(has_vel, v_ff[:, 2], 0.0)
+    shaped = v_des.copy()
+    shaped[:, :2] += _clip_norm(want[:, :2] - v_des[:, :2], lim["accel_xy"] * dt)
+    shaped[:, 2] += np.clip(want[:, 2] - v_des[:, 2], -lim["accel_z"] * dt,
+                            lim["accel_z"] * dt)
+    a_ff = (shaped - v_des) / dt
+    err = shaped - v
     tilt = G * np.tan(lim["angle_max"])
-    # integrate a velocity error of at most 1 m/s (anti-windup while accelerating)
-    e_u2, e_n2 = _unit(err_xy)
     integ = integ.copy()
-    integ[:, :2] += lim["vel_xy_i"][:, None] * e_u2 * np.minimum(e_n2, 1.0)[:, None] * dt
-    i_u, i_n = _unit(integ[:, :2])
-    integ[:, :2] = i_u * np.minimum(i_n, 0.5 * tilt)[:, None]
-    a = np.zeros_like(p)
-    a_xy = a_p + integ[:, :2]
-    u, n = _unit(a_xy)
-    a[:, :2] = u * np.minimum(n, tilt)[:, None]
-    # vertical: the demand's own shape is limited by accel_z (WPNAV_ACCEL_Z); the loop may
-    # use twice that to follow it (our choice), plus a small integrator against drag
-    ez_v = vz - v[:, 2]
-    integ[:, 2] = np.clip(integ[:, 2] + lim["vel_xy_i"] * np.clip(ez_v, -1.0, 1.0) * dt,
-                          -1.0, 1.0)
-    az_max = 2.0 * lim["accel_z"]
-    a[:, 2] = np.clip(lim["vel_z_p"] * ez_v, -az_max, az_max) + integ[:, 2]
-    return a, integ
+    near = np.linalg.norm(err, axis=1) < 1.0  # integrate near the demand only (no wind-up)
+    integ[near] += lim["vel_xy_i"][near, None] * err[near] * dt
+    integ[:, :2] = _clip_norm(integ[:, :2], 0.5 * tilt)
+    integ[:, 2] = np.clip(integ[:, 2], -2.0, 2.0)
+    a = a_ff + err * np.column_stack([lim["vel_xy_p"], lim["vel_xy_p"], lim["vel_z_p"]]) + integ
+    a[:, :2] = _clip_norm(a[:, :2], tilt)
+    a[:, 2] = np.clip(a[:, 2], -G, G)
+    return a, shaped, integ
 
 
 def yaw_rate(psi: np.ndarray, target: np.ndarray, slew: np.ndarray) -> np.ndarray:

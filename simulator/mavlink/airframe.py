@@ -1,24 +1,59 @@
-"""Truth physics of every simulated vehicle, struct-of-arrays: the shared kinematic model flown
-by the companion's route-following controllers (standing in for ArduPlane's L1/TECS loops).
+"""The simulated vehicles' autopilot navigation and truth, struct-of-arrays over N vehicles.
 
 Each vehicle's autopilot (:mod:`simulator.mavlink.autopilot`) only rewrites its row of the
-route arrays (waypoints, loop flag, altitude and speed references); one vectorised step moves
-all airborne vehicles, checks them against the terrain, and reports who reached the end of
-their route.
+route arrays (waypoints, loop flag, altitude and speed references) or its multirotor target;
+one vectorised step turns them into references with ArduPilot-like navigation
+(:mod:`simulator.navigation`: L1 + TECS wing-borne, the position controller on rotors), moves
+every airborne vehicle with the fleet truth (:class:`simulator.truth.FleetTruth`: the same step
+the in-process fleet flies) through the SITL environment (:mod:`simulator.environment`: wind,
+turbulence, GPS, mismatch), checks it against the terrain and reports who reached the end of
+its route. The companion's model and controllers are not used here.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from companion import guidance, model
-from companion.avoidance.conflicts import overlap_pairs
+from companion import model
+from companion.mavlink.frames import Frame
 from companion.terrain.collision import TerrainCollider
+from simulator import navigation as nav
+from simulator.environment import (
+    SIM_DEFAULTS,
+    Environment,
+    Gps,
+    Turbulence,
+    draw_mismatch,
+    wind_enu,
+)
+from simulator.truth import FleetTruth
 
 MAX_WAYPOINTS = 64
-LOITER_POINTS = 16
+LOITER_POINTS = 16  # kept for callers; loiters are flown as circles (L1 loiter), not polygons
+PARAM_REFRESH_S = 1.0  # a PARAM_SET of a navigation or SIM_ parameter acts within this [s]
+
+#: Navigation parameters read from each vehicle's table (ArduPilot names, ArduPilot defaults
+#: for a table without them; see :func:`simulator.mavlink.params.navigation_params`).
+WING_PARAMS = {"NAVL1_PERIOD": 17.0, "NAVL1_DAMPING": 0.75, "TECS_CLMB_MAX": 5.0,
+               "TECS_SINK_MAX": 5.0, "TECS_TIME_CONST": 5.0, "WP_RADIUS": 90.0}
+#: Multirotor parameters by suffix: (copter name, QuadPlane name, default, scale to SI).
+ROTOR_PARAMS = {
+    "speed_xy": ("WPNAV_SPEED", "Q_WP_SPEED", 500.0, 0.01),
+    "speed_up": ("WPNAV_SPEED_UP", "Q_WP_SPEED_UP", 250.0, 0.01),
+    "speed_dn": ("WPNAV_SPEED_DN", "Q_WP_SPEED_DN", 150.0, 0.01),
+    "accel_xy": ("WPNAV_ACCEL", "Q_WP_ACCEL", 100.0, 0.01),
+    "accel_z": ("WPNAV_ACCEL_Z", "Q_WP_ACCEL_Z", 100.0, 0.01),
+    "angle_max": ("ANGLE_MAX", "Q_ANGLE_MAX", 3000.0, math.radians(0.01)),
+    "pos_xy_p": ("PSC_POSXY_P", "Q_P_POSXY_P", 1.0, 1.0),
+    "vel_xy_p": ("PSC_VELXY_P", "Q_P_VELXY_P", 2.0, 1.0),
+    "vel_xy_i": ("PSC_VELXY_I", "Q_P_VELXY_I", 1.0, 1.0),
+    "pos_z_p": ("PSC_POSZ_P", "Q_P_POSZ_P", 1.0, 1.0),
+    "vel_z_p": ("PSC_VELZ_P", "Q_P_VELZ_P", 5.0, 1.0),
+    "slew_yaw": ("ATC_SLEW_YAW", "Q_A_SLEW_YAW", 6000.0, math.radians(0.01)),
+}
 
 
 @dataclass
@@ -32,50 +67,128 @@ class StepEvents:
 
 
 class Airframe:
-    """N vehicles' truth state and route-following references.
+    """N vehicles' navigation targets and their truth.
 
     Attributes (all (N, ...) numpy arrays)
     ----------
-    state : (N, 7) model state (ENU [m], compass heading, gamma, phi [rad], speed [m/s])
-    params : (N, 8) model parameters (truth)
+    state : (N, 7) true state (ENU [m], compass heading, gamma, phi [rad], speed [m/s]); the
+        truth's own array
+    params : (N, 8) model parameters as the vehicle's table states them (the truth applies
+        each vehicle's mismatch on top)
     flying : (N,) bool, airborne (landed vehicles are not integrated)
-    waypoints : (N, W, 3) route [m]; n_waypoints (N,); leg (N,); loop (N,) bool (loiter circles)
+    waypoints : (N, W, 3) route [m]; n_waypoints (N,); leg (N,); loop (N,) bool
+    loiter_on : (N,) bool, circling loiter_centre (N, 2) [m] at loiter_radius (N,) [m] in
+        loiter_dir (N,) (+1 clockwise)
     alt_ref, speed_ref : (N,) references [m], [m/s]
     radius : (N,) exclusion radius [m]
-    hover : (N,) bool, in VTOL (rotor) flight: holds ``hover_xy`` and climbs or descends to
-        ``alt_ref`` vertically, outside the fixed-wing point-mass equations
-    hover_xy : (N, 2) the point held in VTOL flight [m]; vz_limits (N, 2) climb and descent
-        rates [m/s]; hover_speed (N,) horizontal repositioning speed [m/s]
+    velocity : (N, 3) true ground velocity [m/s]
+    hover : (N,) bool, in multirotor flight (a copter always, a QuadPlane in VTOL flight)
+    hover_xy : (N, 2) the horizontal position target [m]; target (N, 3) position target,
+        target_vel (N, 3) velocity target [m/s], has_pos / has_vel (N,) bool which of them is
+        set; vz_limits (N, 2) climb and descent rates, hover_speed (N,) horizontal speed [m/s]
     """
 
     def __init__(self, homes: np.ndarray, headings: np.ndarray, params: np.ndarray,
-                 radius: np.ndarray, collider: TerrainCollider | None) -> None:
+                 radius: np.ndarray, collider: TerrainCollider | None,
+                 environment: Environment | None = None, dt: float = 0.05) -> None:
         n = len(homes)
-        self.state = model.initial_state(homes, headings, params[:, model.V_MIN])
+        env = environment or Environment()
+        self.environment = env
+        rng = np.random.default_rng(env.seed)
+        tau, limits, rotor = draw_mismatch(n, env.mismatch, rng)
         self.params = params.copy()
+        self.truth = FleetTruth(model.initial_state(homes, headings, params[:, model.V_MIN]),
+                                self.params, np.asarray(radius, float), collider, tau, limits,
+                                rotor)
+        self.state = self.truth.state
+        self.velocity = self.truth.velocity
+        self.velocity[:] = 0.0
+        self.hover = self.truth.rotor
+        self.homes = homes.astype(float).copy()
         self.flying = np.zeros(n, dtype=bool)
         self.waypoints = np.repeat(homes[:, None, :], MAX_WAYPOINTS, axis=1)
         self.n_waypoints = np.full(n, 2, dtype=np.int64)
         self.leg = np.zeros(n, dtype=np.int64)
         self.loop = np.zeros(n, dtype=bool)
+        self.finished = np.zeros(n, dtype=bool)  # route end reported (once per route)
+        self.loiter_on = np.zeros(n, dtype=bool)
+        self.loiter_centre = homes[:, :2].copy()
+        self.loiter_radius = np.full(n, 60.0)
+        self.loiter_dir = np.ones(n)
         self.alt_ref = homes[:, 2].copy()
+        self.h_dem = homes[:, 2].copy()  # TECS height demand [m]
         self.speed_ref = params[:, model.V_MIN].copy()
-        self.radius = radius.astype(float)
+        self.radius = self.truth.radius
         self.accept = np.full(n, 5.0)
         self.collider = collider
-        self.gains = guidance.design_gains(params, params[:, model.V_MIN] * 1.3).array
-        self.velocity = np.zeros((n, 3))
-        self.hover = np.zeros(n, dtype=bool)
         self.hover_xy = homes[:, :2].copy()
+        self.target = homes.astype(float).copy()
+        self.target_vel = np.zeros((n, 3))
+        self.has_pos = np.ones(n, dtype=bool)
+        self.has_vel = np.zeros(n, dtype=bool)
+        self.target_yaw = np.full(n, np.nan)
+        self.sequenced = np.zeros(n, dtype=bool)  # hover_at: horizontal first, then vertical
+        self.hold_z = homes[:, 2].copy()
+        self.integ = np.zeros((n, 3))
+        self.v_des = np.zeros((n, 3))  # shaped velocity demand of the position controller
         self.vz_limits = np.ones((n, 2))
         self.hover_speed = np.ones(n)
+        self.multirotor = np.zeros(n, dtype=bool)  # a copter: never wing-borne
+        self.tables: list[dict] | None = None
+        self.frames = [Frame.QUADPLANE] * n
+        self.t = 0.0
+        self.next_refresh = 0.0
+        self.turbulence = Turbulence(n, rng)
+        self.gps = Gps(homes.astype(float), rng, dt)
+        self.wing_nav = {k: np.full(n, v) for k, v in WING_PARAMS.items()}
+        self.rotor_nav = {k: np.full(n, d * s) for k, (_, _, d, s) in ROTOR_PARAMS.items()}
+        self.sim = {k: np.full(n, v) for k, v in SIM_DEFAULTS.items()}
+        for k, v in env.sim_params().items():
+            self.sim[k][:] = v
+        self.vz_limits[:] = np.column_stack([self.rotor_nav["speed_up"],
+                                             self.rotor_nav["speed_dn"]])
+        self.hover_speed[:] = self.rotor_nav["speed_xy"]
+
+    # -- parameters ------------------------------------------------------------------------
+
+    def bind_params(self, tables: list[dict], frames: list[Frame]) -> None:
+        """Read navigation and SIM_ parameters from each vehicle's table from now on (the
+        environment's SIM_ values are written into the tables first, as SITL's defaults)."""
+        self.tables = tables
+        self.frames = list(frames)
+        self.multirotor[:] = [f is Frame.COPTER for f in frames]
+        for table in tables:
+            for k, v in self.environment.sim_params().items():
+                if k in table:
+                    table[k].value = v
+        self._refresh()
+        self.vz_limits[:] = np.column_stack([self.rotor_nav["speed_up"],
+                                             self.rotor_nav["speed_dn"]])
+        self.hover_speed[:] = self.rotor_nav["speed_xy"]
+
+    def _refresh(self) -> None:
+        if self.tables is None:
+            return
+        for i, (table, frame) in enumerate(zip(self.tables, self.frames, strict=True)):
+            for k, d in WING_PARAMS.items():
+                p = table.get(k)
+                self.wing_nav[k][i] = d if p is None else p.value
+            for k, (copter, quad, d, s) in ROTOR_PARAMS.items():
+                p = table.get(copter if frame is Frame.COPTER else quad)
+                self.rotor_nav[k][i] = (d if p is None else p.value) * s
+            for k in SIM_DEFAULTS:
+                p = table.get(k)
+                if p is not None:
+                    self.sim[k][i] = p.value
+
+    # -- fixed-wing targets ---------------------------------------------------------------
 
     def set_route(self, i: int, points: np.ndarray, altitude: float, speed: float,
                   loop: bool = False) -> None:
         """Vehicle i follows ``points`` (K, 2 or 3) from its first leg (loop: repeat forever);
         from VTOL flight it transitions towards the first point that is not where it is."""
         k = min(len(points), MAX_WAYPOINTS)
-        if self.hover[i]:
+        if self.hover[i] and not self.multirotor[i]:
             away = np.asarray(points)[:k, :2] - self.state[i, :2]
             far = np.flatnonzero(np.hypot(away[:, 0], away[:, 1]) > 1.0)
             self.transition(i, float(np.arctan2(*away[far[0]])) if len(far) else
@@ -86,50 +199,101 @@ class Airframe:
         self.n_waypoints[i] = k
         self.leg[i] = 0
         self.loop[i] = loop
+        self.finished[i] = False
+        self.loiter_on[i] = False
         self.alt_ref[i] = altitude
         self.speed_ref[i] = speed
+        if self.multirotor[i]:  # a copter flies to the route's end on its rotors
+            self.track(i, np.r_[np.asarray(points)[k - 1, :2], altitude], None)
 
     def loiter(self, i: int, centre: np.ndarray, radius: float, altitude: float,
                speed: float) -> None:
-        """Vehicle i circles ``centre`` (clockwise, like ArduPlane's default) at ``radius``."""
-        ang = np.linspace(0.0, 2 * np.pi, LOITER_POINTS + 1)
-        # start on the circle point nearest the vehicle, continue clockwise
-        here = self.state[i, :2] - centre[:2]
-        a0 = np.arctan2(here[0], here[1])
-        pts = np.column_stack([centre[0] + radius * np.sin(a0 + ang),
-                               centre[1] + radius * np.cos(a0 + ang)])
-        self.set_route(i, pts, altitude, speed, loop=True)
+        """Vehicle i circles ``centre`` at |radius| (clockwise for radius >= 0, as ArduPlane's
+        loiter direction follows the radius sign) with L1 loiter (`AP_L1_Control::
+        update_loiter`)."""
+        c = np.asarray(centre, float)
+        self.set_route(i, np.stack([self.state[i, :2], c[:2]]), altitude, speed)
+        self.loiter_on[i] = True
+        self.loiter_centre[i] = c[:2]
+        self.loiter_radius[i] = max(abs(float(radius)), 1.0)
+        self.loiter_dir[i] = -1.0 if radius < 0 else 1.0
+        if self.multirotor[i]:
+            self.track(i, np.r_[c[:2], altitude], None)
 
     def launch(self, i: int, heading: float | None = None) -> None:
-        """Vehicle i leaves the ground at its minimum speed, wings level."""
+        """Vehicle i leaves the ground: a plane at its minimum speed, wings level; a copter on
+        its rotors, holding where it is."""
         self.flying[i] = True
         s = self.state[i]
+        if heading is not None:
+            s[model.PSI] = heading
+        self.h_dem[i] = s[model.Z]
+        if self.multirotor[i]:
+            self.track(i, s[:3].copy(), None)
+            return
         s[model.V] = self.params[i, model.V_MIN]
         s[model.GAMMA] = 0.0
         s[model.PHI] = 0.0
-        if heading is not None:
-            s[model.PSI] = heading
-
-    def hover_at(self, i: int, xy: np.ndarray, altitude: float, climb: float, descent: float,
-                 speed: float) -> None:
-        """Vehicle i flies as a multirotor: to ``xy`` (ENU [m]) at up to ``speed`` [m/s], then
-        vertically to ``altitude`` at up to ``climb`` / ``descent`` [m/s]."""
-        self.hover[i] = True
-        self.hover_xy[i] = np.asarray(xy, float)[:2]
-        self.alt_ref[i] = altitude
-        self.vz_limits[i] = climb, descent
-        self.hover_speed[i] = speed
+        self.velocity[i] = 0.0  # still on the ground: a VTOL take-off may follow at once
 
     def transition(self, i: int, heading: float) -> None:
         """Vehicle i leaves VTOL flight: wing-borne at its minimum speed along ``heading``
-        [rad, compass], level, from where it hovers (an instant forward transition)."""
-        if not self.hover[i]:
+        [rad, compass], level, from where it hovers (an instant forward transition). A copter
+        stays on its rotors."""
+        if not self.hover[i] or self.multirotor[i]:
             return
         self.hover[i] = False
         s = self.state[i]
         s[model.V] = self.params[i, model.V_MIN]
         s[model.PSI] = heading
         s[model.GAMMA] = s[model.PHI] = 0.0
+        self.h_dem[i] = s[model.Z]
+        self.velocity[i] = model.velocity(self.state[i:i + 1])[0]
+
+    # -- multirotor targets ---------------------------------------------------------------
+
+    def _rotor(self, i: int) -> None:
+        if not self.hover[i]:
+            self.hover[i] = True
+            self.truth.rotor_accel[i] = 0.0
+            self.integ[i] = 0.0
+            self.v_des[i] = self.velocity[i]  # no jump in the demand when the rotors take over
+            self.loiter_on[i] = False
+
+    def track(self, i: int, position_enu: np.ndarray | None, velocity_enu: np.ndarray | None,
+              yaw: float | None = None) -> None:
+        """Vehicle i flies as a multirotor to a target (`AC_PosControl` via ArduCopter's
+        `ModeGuided` set_destination / set_velocity / set_destination_posvel): position only
+        (stop there), velocity only (follow it), or both (follow the velocity, correcting onto
+        the moving position: feed-forward). Neither: hold where it is. ``yaw`` [rad, compass]
+        or None (face the direction of travel). Limits are the vehicle's WPNAV_* (copter) or
+        Q_WP_* (QuadPlane) parameters."""
+        self._rotor(i)
+        if position_enu is None and velocity_enu is None:
+            position_enu = self.state[i, :3].copy()
+        self.has_pos[i] = position_enu is not None
+        self.has_vel[i] = velocity_enu is not None
+        if position_enu is not None:
+            self.target[i] = np.asarray(position_enu, float)[:3]
+            self.hover_xy[i] = self.target[i, :2]
+            self.alt_ref[i] = self.target[i, 2]
+        self.target_vel[i] = 0.0 if velocity_enu is None else np.asarray(velocity_enu, float)
+        self.target_yaw[i] = np.nan if yaw is None else yaw
+        self.sequenced[i] = False
+        self.vz_limits[i] = self.rotor_nav["speed_up"][i], self.rotor_nav["speed_dn"][i]
+        self.hover_speed[i] = self.rotor_nav["speed_xy"][i]
+
+    def hover_at(self, i: int, xy: np.ndarray, altitude: float, climb: float, descent: float,
+                 speed: float) -> None:
+        """Vehicle i flies as a multirotor: to ``xy`` (ENU [m]) at up to ``speed`` [m/s], then
+        vertically to ``altitude`` at up to ``climb`` / ``descent`` [m/s] — the position-only
+        case of :meth:`track`, the vertical move waiting until it is within 1 m of the point
+        (QuadPlane VTOL takeoff and QLAND go straight up and down)."""
+        self.track(i, np.r_[np.asarray(xy, float)[:2], altitude], None)
+        self.sequenced[i] = True
+        self.hold_z[i] = self.state[i, model.Z]
+        self.vz_limits[i] = climb, descent
+        self.hover_speed[i] = speed
 
     def land(self, i: int, ground: float) -> None:
         """Vehicle i is on the ground (no longer integrated)."""
@@ -139,78 +303,140 @@ class Airframe:
         self.state[i, model.PHI] = 0.0
         self.velocity[i] = 0.0
         self.hover[i] = False
+        self.gps.reset(i, self.state[i, :3])
+
+    # -- what the vehicle reports -----------------------------------------------------------
+
+    def reported(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Vehicle i's state (7,) with the position it reports (the GPS-based estimate, see
+        :class:`simulator.environment.Gps`) and its reported velocity (3,) [m/s]."""
+        s = self.state[i].copy()
+        s[:3], v = self.gps.estimate(i, self.t)
+        return s, v
+
+    def gps_fix(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Vehicle i's last raw GPS fix: position (3,) [m], velocity (3,) [m/s]."""
+        return self.gps.fix_pos[i].copy(), self.gps.fix_vel[i].copy()
+
+    # -- the step --------------------------------------------------------------------------
 
     def step(self, dt: float) -> StepEvents:
         """Advance every airborne vehicle by ``dt`` [s]."""
+        if self.t >= self.next_refresh - 1e-9:
+            self._refresh()
+            self.next_refresh = self.t + PARAM_REFRESH_S
+        self.t += dt
         fly = np.flatnonzero(self.flying)
+        self.velocity[~self.flying] = 0.0
         if not len(fly):
-            self.velocity[:] = 0.0
+            self.gps.record(self.t, self.state[:, :3], self.velocity, self.sim, self._m_lon())
             return StepEvents(np.zeros(0, dtype=np.int64), [], set())
-        s = self.state[fly]
-        wing = ~self.hover[fly]
-        new = s.copy()
-        done = np.zeros(len(fly), dtype=bool)
-        leg = self.leg[fly]
-        velocity = np.zeros((len(fly), 3))
-        if wing.any():
-            w = fly[wing]
-            sw = s[wing]
-            refs, leg_w, done_w, _ = guidance.follow_routes(
-                sw, model.velocity(sw), self.waypoints[w], self.n_waypoints[w], self.leg[w],
-                self.alt_ref[w], self.speed_ref[w], np.zeros(len(w)), self.gains[w],
-                self.params[w], self.accept[w])
-            new[wing] = model.step(sw, refs, self.params[w], dt)
-            velocity[wing] = model.velocity(new[wing])
-            leg[wing], done[wing] = leg_w, done_w
-        if not wing.all():
-            h = fly[~wing]
-            new[~wing, :3], velocity[~wing] = hover_step(
-                s[~wing, :3], self.velocity[h], self.hover_xy[h], self.alt_ref[h],
-                self.vz_limits[h], self.hover_speed[h], dt)
-        hits = []
-        if self.collider is not None:
-            hit = self.collider.sweep_hits(np.ascontiguousarray(s[:, :3]),
-                                           np.ascontiguousarray(new[:, :3]),
-                                           self.radius[fly], check=False)
-            hits = [(int(fly[j]), new[j, :3].copy()) for j in np.flatnonzero(hit)]
-        self.state[fly] = new
-        self.velocity[fly] = velocity
-        loops = done & self.loop[fly]
-        leg[loops] = 0  # loiter circles go round again
-        self.leg[fly] = leg
-        finished = fly[done & ~self.loop[fly]]
-        pairs = overlap_pairs(new[:, :3], self.radius[fly])
-        overlaps = {(int(fly[a]), int(fly[b])) for a, b in pairs}
-        return StepEvents(finished, hits, overlaps)
+        wind = self._wind(fly)
+        rotor = self.hover[fly]
+        w, r = fly[~rotor], fly[rotor]
+        refs = self._wing_refs(w, dt) if len(w) else None
+        cmd = self._rotor_cmd(r, dt) if len(r) else None
+        moved = self.truth.step(fly, dt, refs, cmd, wind)
+        hits = [(int(fly[j]), self.state[fly[j], :3].copy()) for j in np.flatnonzero(moved.hit)]
+        finished = self._advance_routes(w) if len(w) else np.zeros(0, dtype=np.int64)
+        self.gps.record(self.t, self.state[:, :3], self.velocity, self.sim, self._m_lon())
+        return StepEvents(finished, hits, moved.overlaps)
 
+    def _m_lon(self) -> float:
+        return 111319.5  # one degree of longitude at the equator [m] (glitch offsets only)
 
-#: Time constant of a hovering vehicle's velocity response [s], and the position and altitude
-#: error giving the full horizontal / vertical rate (a proportional hold below that) [m].
-HOVER_TAU_S = 0.5
-HOVER_POS_GAIN_M = 5.0
-HOVER_ALT_GAIN_M = 2.0
+    def _wind(self, fly: np.ndarray) -> np.ndarray:
+        """(k, 3) air velocity at the flying vehicles (SITL's steady wind + turbulence)."""
+        s = {k: v[fly] for k, v in self.sim.items() if k.startswith("SIM_WIND")}
+        height = self.state[fly, model.Z] - self.homes[fly, 2]
+        wind = wind_enu(s["SIM_WIND_SPD"], s["SIM_WIND_DIR"], s["SIM_WIND_DIR_Z"],
+                        s["SIM_WIND_T"], s["SIM_WIND_T_ALT"], s["SIM_WIND_T_COEF"], height)
+        if self.sim["SIM_WIND_TURB"].any():
+            airborne = self.flying.copy()
+            wind += self.turbulence.step(self.sim["SIM_WIND_TURB"], airborne)[fly]
+        return wind
 
+    def _wing_refs(self, w: np.ndarray, dt: float) -> np.ndarray:
+        """(k, 3) references of wing-borne vehicles w: L1 bank, TECS gamma and speed."""
+        s = self.state[w]
+        p, v, psi = s[:, :2], self.velocity[w, :2], s[:, model.PSI]
+        period, damping = self.wing_nav["NAVL1_PERIOD"][w], self.wing_nav["NAVL1_DAMPING"][w]
+        leg = self.leg[w]
+        rows = np.arange(len(w))
+        a = self.waypoints[w, leg, :2]
+        b = self.waypoints[w, leg + 1, :2]
+        lat, _ = nav.l1_waypoint(p, v, psi, a, b, period, damping)
+        lo = self.loiter_on[w]
+        if lo.any():
+            j = rows[lo]
+            lat[j] = nav.l1_loiter(p[j], v[j], psi[j], self.loiter_centre[w[j]],
+                                   self.loiter_radius[w[j]], self.loiter_dir[w[j]],
+                                   period[j], damping[j])
+        prm = self.params[w]
+        phi = nav.bank_demand(lat, s[:, model.GAMMA], prm[:, model.PHI_MAX])
+        gamma, speed, self.h_dem[w] = nav.tecs(
+            s[:, model.Z], self.h_dem[w], self.alt_ref[w], s[:, model.V], self.speed_ref[w],
+            self.wing_nav["TECS_CLMB_MAX"][w], self.wing_nav["TECS_SINK_MAX"][w],
+            self.wing_nav["TECS_TIME_CONST"][w], prm[:, model.GAMMA_MIN],
+            prm[:, model.GAMMA_MAX], prm[:, model.V_MIN], prm[:, model.V_MAX], dt)
+        return np.column_stack([gamma, phi, speed])
 
-def hover_step(p: np.ndarray, v: np.ndarray, xy: np.ndarray, alt: np.ndarray,
-               vz_limits: np.ndarray, speed: np.ndarray, dt: float
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """Multirotor flight of n vehicles for ``dt`` [s]: horizontal position hold on ``xy``,
-    then vertical moves to ``alt``; velocity follows its command with a first-order lag.
+    def _rotor_cmd(self, r: np.ndarray, dt: float) -> np.ndarray:
+        """(k, 4) acceleration demand [m/s^2] and yaw rate [rad/s] of multirotor vehicles r."""
+        s = self.state[r]
+        target = self.target[r].copy()
+        off = np.hypot(*(target[:, :2] - s[:, :2]).T)
+        wait = self.sequenced[r] & (off > 1.0)
+        target[wait, 2] = self.hold_z[r][wait]
+        lim = {k: v[r] for k, v in self.rotor_nav.items()}
+        lim["speed_xy"] = self.hover_speed[r]
+        lim["speed_up"], lim["speed_dn"] = self.vz_limits[r, 0], self.vz_limits[r, 1]
+        a, self.v_des[r], self.integ[r] = nav.position_controller(
+            s[:, :3], self.velocity[r], target, self.has_pos[r], self.target_vel[r],
+            self.has_vel[r], self.v_des[r], self.integ[r], lim, dt)
+        # yaw (WP_YAW_BEHAVIOR's default: face the direction of travel), else hold
+        yaw = self.target_yaw[r].copy()
+        psi = s[:, model.PSI]
+        vff = self.target_vel[r]
+        free = np.isnan(yaw)
+        moving = free & self.has_vel[r] & (np.hypot(vff[:, 0], vff[:, 1]) > 0.5)
+        yaw[moving] = np.arctan2(vff[moving, 0], vff[moving, 1])
+        going = free & ~moving & self.has_pos[r] & (off > 2.0)
+        d = target[going, :2] - s[going, :2]
+        yaw[going] = np.arctan2(d[:, 0], d[:, 1])
+        hold = np.isnan(yaw)
+        yaw[hold] = psi[hold]
+        return np.column_stack([a, nav.yaw_rate(psi, yaw, lim["slew_yaw"])])
 
-    p (n, 3) positions [m]; v (n, 3) velocities [m/s]; xy (n, 2) held points [m]; alt (n,)
-    target altitudes [m]; vz_limits (n, 2) climb and descent rates [m/s]; speed (n,)
-    horizontal speed limit [m/s]. Returns the new positions and velocities. The vertical move
-    waits until the vehicle is within 1 m of its point (climb/land straight up and down).
-    """
-    err = xy - p[:, :2]
-    dist = np.linalg.norm(err, axis=1)
-    scale = np.minimum(1.0, dist / HOVER_POS_GAIN_M) * speed / np.maximum(dist, 1e-9)
-    cmd = np.zeros_like(v)
-    cmd[:, :2] = err * scale[:, None]
-    there = dist < 1.0
-    dz = alt - p[:, 2]
-    rate = np.where(dz > 0, vz_limits[:, 0], vz_limits[:, 1])
-    cmd[:, 2] = np.where(there, np.clip(dz / HOVER_ALT_GAIN_M, -1.0, 1.0) * rate, 0.0)
-    a = 1.0 - np.exp(-dt / HOVER_TAU_S)
-    v_new = v + a * (cmd - v)
-    return p + 0.5 * (v + v_new) * dt, v_new
+    def _advance_routes(self, w: np.ndarray) -> np.ndarray:
+        """Waypoint passed within the turn distance or past the finish line
+        (`Plane::verify_nav_wp`: WP_RADIUS via `AP_L1_Control::turn_distance`, and
+        `Location::past_interval_finish_line`); returns the vehicles that finished."""
+        w = w[~self.loiter_on[w] & ~self.finished[w]]
+        if not len(w):
+            return np.zeros(0, dtype=np.int64)
+        leg = self.leg[w]
+        p = self.state[w, :2]
+        a, b = self.waypoints[w, leg, :2], self.waypoints[w, leg + 1, :2]
+        last = leg >= self.n_waypoints[w] - 2
+        c = self.waypoints[w, np.minimum(leg + 2, MAX_WAYPOINTS - 1), :2]
+        ab, bc = b - a, c - b
+        turn = np.degrees(np.abs(np.arctan2(ab[:, 0] * bc[:, 1] - ab[:, 1] * bc[:, 0],
+                                            (ab * bc).sum(axis=1))))
+        turn = np.where(last, 90.0, turn)
+        gs = np.hypot(self.velocity[w, 0], self.velocity[w, 1])
+        l1 = nav.l1_distance(gs, self.wing_nav["NAVL1_PERIOD"][w],
+                             self.wing_nav["NAVL1_DAMPING"][w])
+        accept = nav.turn_distance(self.wing_nav["WP_RADIUS"][w], l1, turn)
+        dist = np.hypot(*(b - p).T)
+        past = ((p - b) * ab).sum(axis=1) > 0.0
+        reached = (dist <= accept) | (past & (np.hypot(*ab.T) > 0))
+        nxt = w[reached & ~last]
+        self.leg[nxt] += 1
+        self.alt_ref[nxt] = self.waypoints[nxt, self.leg[nxt] + 1, 2]
+        end = w[reached & last]
+        looped = end[self.loop[end]]
+        self.leg[looped] = 0
+        done = end[~self.loop[end]]
+        self.finished[done] = True
+        return done

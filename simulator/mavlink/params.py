@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from companion.mavlink.frames import Frame
 from companion.vehicles import VehicleClass
+from simulator.environment import SIM_BOUNDS, SIM_DEFAULTS
 
 REAL32, INT8, INT16, INT32 = 9, 2, 4, 6
 
@@ -61,4 +62,50 @@ def default_params(sysid: int, cls: VehicleClass, cruise: float,
         "SR0_EXT_STAT": Param(2, INT16, 0, 50),
         "BATT_CAPACITY": Param(5000, INT32, 0, 1e6),
     }
+    table.update(navigation_params(frame or Frame(cls.frame)))
+    table.update(sim_params())
     return dict(sorted(table.items()))
+
+
+def navigation_params(frame: Frame) -> dict[str, Param]:
+    """The navigation parameters the simulated autopilot flies by (:mod:`simulator.navigation`),
+    with ArduPilot's names and defaults: ArduPlane's L1 (`AP_L1_Control.cpp` var_info) and TECS
+    (`AP_TECS.cpp` var_info) for a plane or QuadPlane, the QuadPlane's VTOL navigation under
+    its Q_ prefix (`QuadPlane` var_info: Q_WP_ = AC_WPNav, Q_P_ = AC_PosControl, Q_A_ =
+    attitude control), ArduCopter's WPNAV_ (`AC_WPNav.cpp`), PSC_ (`AC_PosControl.cpp`),
+    ANGLE_MAX and ATC_SLEW_YAW (`AC_AttitudeControl.cpp`) for a copter."""
+    plane = {
+        "NAVL1_PERIOD": Param(17.0, REAL32, 1, 60),
+        "NAVL1_DAMPING": Param(0.75, REAL32, 0.6, 1.0),
+        "TECS_CLMB_MAX": Param(5.0, REAL32, 0.1, 20),
+        "TECS_SINK_MAX": Param(5.0, REAL32, 0, 20),
+        "TECS_SINK_MIN": Param(2.0, REAL32, 0.1, 10),
+    }
+    rotor = {  # name suffix -> (default, type, lo, hi)
+        "SPEED_UP": (250, INT16, 10, 1000), "SPEED_DN": (150, INT16, 10, 500),
+        "ACCEL_Z": (100, INT16, 20, 500),
+    }
+    gains = {"POSXY_P": 1.0, "VELXY_P": 2.0, "VELXY_I": 1.0, "POSZ_P": 1.0, "VELZ_P": 5.0}
+    if frame is Frame.COPTER:
+        out = {"WPNAV_SPEED": Param(1000, INT16, 20, 2000),
+               "WPNAV_ACCEL": Param(250, INT16, 50, 500)}
+        out.update({f"WPNAV_{k}": Param(*v) for k, v in rotor.items()})
+        out.update({f"PSC_{k}": Param(v, REAL32, 0, 10) for k, v in gains.items()})
+        out["ANGLE_MAX"] = Param(3000, INT16, 1000, 8000)
+        out["ATC_SLEW_YAW"] = Param(6000, REAL32, 500, 18000)
+        return out
+    if frame is Frame.QUADPLANE:
+        # Q_WP_SPEED, Q_WP_SPEED_UP and Q_WP_SPEED_DN are in the table above already
+        plane.update({"Q_WP_ACCEL": Param(100, INT16, 50, 500),
+                      "Q_WP_ACCEL_Z": Param(*rotor["ACCEL_Z"]),
+                      "Q_ANGLE_MAX": Param(3000, INT16, 1000, 8000),
+                      "Q_A_SLEW_YAW": Param(6000, REAL32, 500, 18000)})
+        plane.update({f"Q_P_{k}": Param(v, REAL32, 0, 10) for k, v in gains.items()})
+    return plane
+
+
+def sim_params() -> dict[str, Param]:
+    """SITL's disturbance parameters (:data:`simulator.environment.SIM_DEFAULTS`), settable by
+    PARAM_SET like SITL's own; the server writes its environment's values over them."""
+    return {k: Param(v, INT8 if k == "SIM_WIND_T" else REAL32, *SIM_BOUNDS[k])
+            for k, v in SIM_DEFAULTS.items()}

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.errors import UserError
 from companion.mavlink import codec
 from companion.mavlink.frames import Frame
+from simulator.environment import Environment
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.autopilot import Autopilot
 from simulator.mavlink.params import default_params
@@ -81,6 +82,8 @@ class ServerConfig:
         32-byte MAVLink 2 signing key: sign everything, drop unsigned/badly signed input.
     log_dir : Path or None
         Where vehicle_<sysid>.tlog and ground_truth.jsonl go.
+    environment : simulator.environment.Environment or None
+        Wind, turbulence, GPS and parameter mismatch (SIM_* parameters of every vehicle).
     """
 
     host: str = "127.0.0.1"
@@ -90,6 +93,7 @@ class ServerConfig:
     speedup: float = 1.0
     signing_key: bytes | None = None
     log_dir: Path | None = None
+    environment: Environment | None = None  # SITL disturbances (None: SITL's defaults)
 
 
 class _Sink:
@@ -154,7 +158,8 @@ class SimulatorServer:
         params = ModelParams.from_classes([classes[s.vehicle_class] for s in specs]).array
         self.air = Airframe(homes, np.array([s.heading for s in specs]), params,
                             np.array([s.radius for s in specs]),
-                            terrain.collider if terrain is not None else None)
+                            terrain.collider if terrain is not None else None,
+                            config.environment, PHYSICS_DT_S)
         # load (or compile) the numba physics now: lazily, at the first take-off, it stalled
         # every endpoint of the process for one to three seconds
         warm = Airframe(homes[:1] + [0.0, 0.0, 1000.0], np.zeros(1), params[:1], np.ones(1),
@@ -170,6 +175,8 @@ class SimulatorServer:
             self.pilots.append(Autopilot(i, sysid, self.air, self.geo,
                                          default_params(sysid, cls, cruise, frame), homes[i],
                                          frame))
+        # the vehicles navigate by (and the SIM_ disturbances come from) their own tables
+        self.air.bind_params([p.params for p in self.pilots], [p.frame for p in self.pilots])
         self.sel = selectors.DefaultSelector()
         #: sysid -> signing stream timestamps, shared by all links of the vehicle (as
         #: ArduPilot's): a signed frame captured on one link cannot be replayed on another
@@ -277,8 +284,7 @@ class SimulatorServer:
 
     def _telemetry(self, i: int, msg_id: int):
         p = self.pilots[i]
-        s = self.air.state[i]
-        v = self.air.velocity[i]
+        s, v = self.air.reported(i)  # the GPS-based estimate, not the truth
         boot_ms = int(self.t * 1000) & 0xFFFFFFFF
         alt_amsl = self.geo.alt0 + float(s[2])
         if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
@@ -293,7 +299,8 @@ class SimulatorServer:
         if msg_id == mav.MAVLINK_MSG_ID_VFR_HUD:
             return codec.vfr_hud(s, v, 50 if p.flying else 0, alt_amsl)
         if msg_id == mav.MAVLINK_MSG_ID_GPS_RAW_INT:
-            return codec.gps_raw_int(s, v, self.geo, boot_ms * 1000)
+            fix, fix_v = self.air.gps_fix(i)
+            return codec.gps_raw_int(np.r_[fix, s[3:]], fix_v, self.geo, boot_ms * 1000)
         if msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
             return codec.sys_status(100, 12600)
         if msg_id == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
