@@ -12,6 +12,12 @@ import numpy as np
 
 from companion.cli import add_json_flag, add_progress_flags, emit, positive_int
 from companion.errors import UserError
+from simulator.environment import (
+    SITL_DEFAULT,
+    Environment,
+    add_environment_flags,
+    environment_from_args,
+)
 
 
 def register(groups: dict) -> None:
@@ -112,6 +118,7 @@ def _register_simulator(groups: dict) -> None:
     sim.add_argument("--no-terrain", action="store_true", help="no ground truth terrain")
     sim.add_argument("--log-dir", type=Path, default=None, help="tlogs and ground truth")
     sim.add_argument("--duration", type=float, default=None, help="simulated seconds to run")
+    add_environment_flags(sim, Environment(), "here: SITL's own")
     add_json_flag(sim)
     sim.set_defaults(handler=_simulator)
 
@@ -132,6 +139,7 @@ def _register_simulator(groups: dict) -> None:
     link.add_argument("--link-duplicate", type=float, default=0.0, help="duplication prob.")
     link.add_argument("--link-reorder", type=float, default=0.0, help="reordering prob.")
     link.add_argument("--link-seed", type=int, default=0)
+    add_environment_flags(run, SITL_DEFAULT, "here: moderate, ON")
     add_progress_flags(run)
     add_json_flag(run)
     run.set_defaults(handler=_sitl)
@@ -185,7 +193,8 @@ def _simulator(args: argparse.Namespace) -> int:
     server = build_server(vehicles=args.vehicles, mission=args.mission, host=args.host,
                           base_port=args.base_port, gcs=args.gcs, companion=args.companion,
                           speedup=args.speedup, signing_key=key, terrain=args.terrain,
-                          no_terrain=args.no_terrain, log_dir=args.log_dir)
+                          no_terrain=args.no_terrain, log_dir=args.log_dir,
+                          environment=environment_from_args(args, Environment()))
     import signal
 
     def _stop(_sig, _frame):
@@ -220,6 +229,7 @@ def _sitl(args: argparse.Namespace) -> int:
                  speedup=args.speedup, log_dir=args.log_dir,
                  impair=impair if impair.active else None, record=args.record,
                  signing_key=args.signing_key,
+                 environment=environment_from_args(args, SITL_DEFAULT),
                  progress=open_progress("none" if args.quiet else args.progress))
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "

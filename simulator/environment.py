@@ -251,3 +251,58 @@ class Gps:
         """Vehicle i's reported position (3,) [m] and velocity (3,) [m/s] at time ``t``."""
         age = t - self.fix_valid_time[i]
         return self.fix_pos[i] + self.fix_vel[i] * age, self.fix_vel[i].copy()
+
+
+def add_environment_flags(parser, default: Environment, where: str) -> None:
+    """The command line's disturbance flags (``skylane simulator`` and ``skylane sitl``);
+    ``where`` names the defaults in the help text."""
+    g = parser.add_argument_group(
+        f"disturbances, as ArduPilot SITL's SIM_* parameters (defaults {where}: wind "
+        f"{default.wind_spd:g} m/s from {default.wind_dir:g} deg, turbulence "
+        f"{default.wind_turb:g} m/s, mismatch {default.mismatch:g}; PARAM_SET changes them "
+        f"per vehicle in flight)")
+    g.add_argument("--wind", default=None, metavar="SPD,DIR",
+                   help="steady wind: SIM_WIND_SPD [m/s], SIM_WIND_DIR (it blows FROM) [deg]")
+    g.add_argument("--turbulence", type=float, default=None, metavar="M/S",
+                   help="SIM_WIND_TURB [m/s]")
+    g.add_argument("--gps-noise", type=float, default=None, metavar="M",
+                   help="SIM_GPS1_NOISE: amplitude of SITL's slow altitude error sine [m]")
+    g.add_argument("--gps-lag", type=float, default=None, metavar="MS",
+                   help="SIM_GPS1_LAG_MS (default 100, as SITL)")
+    g.add_argument("--mismatch", type=float, default=None, metavar="REL",
+                   help="relative spread of each vehicle's true time constants vs its table")
+    g.add_argument("--no-disturbances", action="store_true",
+                   help="no wind, turbulence, GPS noise or mismatch (GPS rate/lag stay SITL's)")
+    g.add_argument("--seed", type=int, default=None, help="draws the mismatch and the noise")
+
+
+def environment_from_args(args, default: Environment) -> Environment:
+    """The environment the flags ask for (UserError naming the flag on bad values)."""
+    base = Environment(gps_lag_ms=default.gps_lag_ms, gps_hz=default.gps_hz,
+                       seed=default.seed) if args.no_disturbances else default
+    kw = {}
+    if args.wind is not None:
+        parts = str(args.wind).split(",")
+        try:
+            spd, direction = (float(x) for x in parts)
+        except ValueError:
+            raise UserError(f"--wind: expected SPD,DIR (m/s, degrees), got {args.wind!r}"
+                            ) from None
+        kw.update(wind_spd=spd, wind_dir=direction)
+    for flag, name in (("turbulence", "wind_turb"), ("gps_noise", "gps_noise"),
+                       ("gps_lag", "gps_lag_ms"), ("mismatch", "mismatch"), ("seed", "seed")):
+        value = getattr(args, flag)
+        if value is not None:
+            kw[name] = value
+    fields = {f: getattr(base, f) for f in base.__dataclass_fields__}
+    fields.update(kw)
+    return Environment(**fields)
+
+
+def environment_argv(env: Environment) -> list[str]:
+    """Flags that give ``skylane simulator`` this environment (the other fields at SITL's
+    defaults)."""
+    return ["--no-disturbances", "--wind", f"{env.wind_spd:g},{env.wind_dir:g}",
+            "--turbulence", f"{env.wind_turb:g}", "--gps-noise", f"{env.gps_noise:g}",
+            "--gps-lag", f"{env.gps_lag_ms:g}", "--mismatch", f"{env.mismatch:g}",
+            "--seed", str(env.seed)]

@@ -71,7 +71,8 @@ def _last_json(text: str) -> dict | None:
 def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup: float = 4.0,
              log_dir: str | os.PathLike | None = None, timeout_s: float = 1800.0,
              impair=None, record: str | os.PathLike | None = None,
-             signing_key: str | os.PathLike | None = None, progress=None) -> dict:
+             signing_key: str | os.PathLike | None = None, progress=None,
+             environment=None) -> dict:
     """Start the simulator and the companion, fly ``mission``, stop both, summarise.
 
     ``impair`` (:class:`simulator.netem.Impairment`) puts a degraded-link proxy between them;
@@ -80,15 +81,19 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     (:mod:`companion.progress`) renders the companion's progress. Both children run in
     their own sessions: a Ctrl-C reaches this process only, which stops the companion with
     SIGTERM (it leaves every airborne vehicle in a safe state and says which), then the
-    simulator.
+    simulator. ``environment`` (:class:`simulator.environment.Environment`) is the
+    simulated world's wind, GPS and mismatch; None = :data:`simulator.environment.SITL_DEFAULT`
+    (moderate wind and mismatch: the companion is not flown against its own model).
     """
     from companion.mission import load_mission
     from companion.progress import NoProgress
+    from simulator.environment import SITL_DEFAULT, environment_argv
 
     progress = progress or NoProgress()
 
     n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
     extra = ["--terrain", str(terrain)] if terrain else []
+    extra += environment_argv(SITL_DEFAULT if environment is None else environment)
     if signing_key is not None:
         from companion.mavlink.link import read_signing_key
 

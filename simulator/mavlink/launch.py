@@ -51,7 +51,7 @@ def mission_specs(path) -> tuple[list[VehicleSpec], str | None]:
 
 def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=5760, gcs=None,
                  companion=None, speedup=1.0, signing_key=None, terrain=None, no_terrain=False,
-                 log_dir=None) -> SimulatorServer:
+                 log_dir=None, environment=None) -> SimulatorServer:
     """The simulator for the CLI's options (vehicles default to 1)."""
     from companion.terrain.terrain import load_terrain
 
@@ -67,7 +67,8 @@ def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=576
                         f"{base_port + 10 * (len(specs) - 1)} (> 65535)")
     config = ServerConfig(host=host, base_port=base_port, gcs=gcs, companion=companion,
                           speedup=speedup, signing_key=signing_key,
-                          log_dir=None if log_dir is None else Path(log_dir))
+                          log_dir=None if log_dir is None else Path(log_dir),
+                          environment=environment)
     return SimulatorServer(specs, config, world)
 
 
