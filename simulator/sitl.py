@@ -93,7 +93,7 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
 
     n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
     extra = ["--terrain", str(terrain)] if terrain else []
-    extra += environment_argv(SITL_DEFAULT if environment is None else environment)
+    world = environment_argv(SITL_DEFAULT if environment is None else environment)
     if signing_key is not None:
         from companion.mavlink.link import read_signing_key
 
@@ -106,7 +106,7 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     progress.stage(f"starting the simulator: {n} vehicles, {speedup}x real time")
     sim = subprocess.Popen([*cli, "simulator", "--mission", str(mission), "--base-port",
                             str(base), "--speedup", str(speedup), "--log-dir", str(logs),
-                            *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            *extra, *world], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                            text=True, start_new_session=True)
     sim_err: list[str] = []
     _drain(sim.stderr, sim_err, None)
