@@ -214,9 +214,9 @@ class FleetTruth:
         out[:, :3] = s[:, :3] + 0.5 * (v + v_new) * dt
         psi = s[:, model.PSI] + cmd[:, 3] * dt
         out[:, model.PSI] = (psi + np.pi) % (2.0 * np.pi) - np.pi
-        # attitude from the thrust direction: forward acceleration pitches the nose down,
-        # rightward rolls right (the drag part of the tilt included)
-        thrust = a + ROTOR_DRAG * (v_new - wind)
+        # attitude from the thrust direction (the achieved acceleration is the thrust's
+        # horizontal part; drag acts besides): forward pitches the nose down, right rolls right
+        thrust = a
         fwd = thrust[:, 0] * np.sin(psi) + thrust[:, 1] * np.cos(psi)
         right = thrust[:, 0] * np.cos(psi) - thrust[:, 1] * np.sin(psi)
         out[:, model.GAMMA] = -np.arctan2(fwd, G)
