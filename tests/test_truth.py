@@ -222,6 +222,27 @@ def test_copter_follows_a_velocity_target_and_a_moving_position_with_feed_forwar
     assert max(errors[-200:]) < 1.0
 
 
+def test_copter_flies_a_route_point_to_point_within_wpnav_radius():
+    """A route on a copter (AUTO items, GUIDED legs): each waypoint is reached within
+    WPNAV_RADIUS (`AC_WPNav` reached_wp_destination) before the next; the end is reported
+    once and it then hovers there."""
+    air, tables = copter()
+    pts = np.array([[0.0, 0.0, 30.0], [0.0, 60.0, 30.0], [60.0, 60.0, 40.0]])
+    air.set_route(0, pts, 30.0, 8.0)
+    air.waypoints[0, :3, 2] = pts[:, 2]
+    radius = tables[0]["WPNAV_RADIUS"].value / 100.0
+    legs, done = [], []
+    for _ in range(round(60.0 / DT)):
+        ev = air.step(DT)
+        legs.append(int(air.leg[0]))
+        done += list(ev.route_done)
+        if len(legs) > 1 and legs[-1] != legs[-2]:
+            assert np.linalg.norm(air.state[0, :3] - pts[1]) <= radius + 1e-9
+    assert done == [0] and legs[-1] == 1
+    assert np.linalg.norm(air.state[0, :3] - pts[2]) < 0.5
+    assert np.hypot(*air.velocity[0, :2]) < 0.1
+
+
 # -- environment -----------------------------------------------------------------------------------
 
 def test_wind_comes_from_sim_wind_dir():

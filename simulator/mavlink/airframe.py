@@ -46,6 +46,7 @@ ROTOR_PARAMS = {
     "speed_dn": ("WPNAV_SPEED_DN", "Q_WP_SPEED_DN", 150.0, 0.01),
     "accel_xy": ("WPNAV_ACCEL", "Q_WP_ACCEL", 100.0, 0.01),
     "accel_z": ("WPNAV_ACCEL_Z", "Q_WP_ACCEL_Z", 100.0, 0.01),
+    "radius": ("WPNAV_RADIUS", "Q_WP_RADIUS", 200.0, 0.01),
     "angle_max": ("ANGLE_MAX", "Q_ANGLE_MAX", 3000.0, math.radians(0.01)),
     "pos_xy_p": ("PSC_POSXY_P", "Q_P_POSXY_P", 1.0, 1.0),
     "vel_xy_p": ("PSC_VELXY_P", "Q_P_VELXY_P", 2.0, 1.0),
@@ -134,6 +135,7 @@ class Airframe:
         self.vz_limits = np.ones((n, 2))
         self.hover_speed = np.ones(n)
         self.multirotor = np.zeros(n, dtype=bool)  # a copter: never wing-borne
+        self.rotor_route = np.zeros(n, dtype=bool)  # a copter following the route arrays
         self.tables: list[dict] | None = None
         self.frames = [Frame.QUADPLANE] * n
         self.t = 0.0
@@ -203,8 +205,10 @@ class Airframe:
         self.loiter_on[i] = False
         self.alt_ref[i] = altitude
         self.speed_ref[i] = speed
-        if self.multirotor[i]:  # a copter flies to the route's end on its rotors
-            self.track(i, np.r_[np.asarray(points)[k - 1, :2], altitude], None)
+        if self.multirotor[i]:  # a copter flies the route on its rotors, point to point
+            self.track(i, self.waypoints[i, min(1, k - 1)], None)
+            self.rotor_route[i] = True
+            self.hover_speed[i] = speed  # as DO_CHANGE_SPEED sets WPNAV's speed
 
     def loiter(self, i: int, centre: np.ndarray, radius: float, altitude: float,
                speed: float) -> None:
@@ -280,6 +284,7 @@ class Airframe:
         self.target_vel[i] = 0.0 if velocity_enu is None else np.asarray(velocity_enu, float)
         self.target_yaw[i] = np.nan if yaw is None else yaw
         self.sequenced[i] = False
+        self.rotor_route[i] = False
         self.vz_limits[i] = self.rotor_nav["speed_up"][i], self.rotor_nav["speed_dn"][i]
         self.hover_speed[i] = self.rotor_nav["speed_xy"][i]
 
@@ -339,6 +344,8 @@ class Airframe:
         moved = self.truth.step(fly, dt, refs, cmd, wind)
         hits = [(int(fly[j]), self.state[fly[j], :3].copy()) for j in np.flatnonzero(moved.hit)]
         finished = self._advance_routes(w) if len(w) else np.zeros(0, dtype=np.int64)
+        if len(r):
+            finished = np.concatenate([finished, self._advance_rotor_routes(r)])
         self.gps.record(self.t, self.state[:, :3], self.velocity, self.sim, self._m_lon())
         return StepEvents(finished, hits, moved.overlaps)
 
@@ -437,6 +444,30 @@ class Airframe:
         end = w[reached & last]
         looped = end[self.loop[end]]
         self.leg[looped] = 0
+        done = end[~self.loop[end]]
+        self.finished[done] = True
+        return done
+
+    def _advance_rotor_routes(self, r: np.ndarray) -> np.ndarray:
+        """A multirotor on a route reaches a waypoint within WPNAV_RADIUS / Q_WP_RADIUS
+        (`AC_WPNav::update_wpnav`, reached_wp_destination) and goes on to the next; returns the
+        vehicles that finished."""
+        r = r[self.rotor_route[r] & ~self.finished[r]]
+        if not len(r):
+            return np.zeros(0, dtype=np.int64)
+        reached = np.linalg.norm(self.state[r, :3] - self.target[r], axis=1) <= \
+            self.rotor_nav["radius"][r]
+        r = r[reached]
+        last = self.leg[r] >= self.n_waypoints[r] - 2
+        nxt = r[~last]
+        self.leg[nxt] += 1
+        self.target[nxt] = self.waypoints[nxt, self.leg[nxt] + 1]
+        self.hover_xy[nxt] = self.target[nxt, :2]
+        self.alt_ref[nxt] = self.target[nxt, 2]
+        end = r[last]
+        looped = end[self.loop[end]]
+        self.leg[looped] = 0
+        self.target[looped] = self.waypoints[looped, 1]
         done = end[~self.loop[end]]
         self.finished[done] = True
         return done

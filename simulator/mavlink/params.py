@@ -83,7 +83,7 @@ def navigation_params(frame: Frame) -> dict[str, Param]:
     }
     rotor = {  # name suffix -> (default, type, lo, hi)
         "SPEED_UP": (250, INT16, 10, 1000), "SPEED_DN": (150, INT16, 10, 500),
-        "ACCEL_Z": (100, INT16, 20, 500),
+        "ACCEL_Z": (100, INT16, 20, 500), "RADIUS": (200, INT16, 5, 1000),
     }
     gains = {"POSXY_P": 1.0, "VELXY_P": 2.0, "VELXY_I": 1.0, "POSZ_P": 1.0, "VELZ_P": 5.0}
     if frame is Frame.COPTER:
@@ -98,6 +98,7 @@ def navigation_params(frame: Frame) -> dict[str, Param]:
         # Q_WP_SPEED, Q_WP_SPEED_UP and Q_WP_SPEED_DN are in the table above already
         plane.update({"Q_WP_ACCEL": Param(100, INT16, 50, 500),
                       "Q_WP_ACCEL_Z": Param(*rotor["ACCEL_Z"]),
+                      "Q_WP_RADIUS": Param(*rotor["RADIUS"]),
                       "Q_ANGLE_MAX": Param(3000, INT16, 1000, 8000),
                       "Q_A_SLEW_YAW": Param(6000, REAL32, 500, 18000)})
         plane.update({f"Q_P_{k}": Param(v, REAL32, 0, 10) for k, v in gains.items()})
