@@ -99,6 +99,10 @@ def _register_simulator(groups: dict) -> None:
     who.add_argument("--vehicles", type=positive_int, default=None, help="number of vehicles")
     who.add_argument("--mission", type=Path, default=None,
                      help="spawn the mission file's vehicles at their starts")
+    sim.add_argument("--frame", choices=("plane", "quadplane", "copter"), default=None,
+                     help="firmware every vehicle runs: ArduPlane, QuadPlane (Q_ENABLE=1) or "
+                          "ArduCopter (default: each vehicle class's frame; plane for "
+                          "--vehicles)")
     sim.add_argument("--base-port", type=positive_int, default=5760,
                      help="vehicle i on TCP BASE + 10 i (default 5760, as SITL)")
     sim.add_argument("--host", default="127.0.0.1")
@@ -185,7 +189,8 @@ def _simulator(args: argparse.Namespace) -> int:
     server = build_server(vehicles=args.vehicles, mission=args.mission, host=args.host,
                           base_port=args.base_port, gcs=args.gcs, companion=args.companion,
                           speedup=args.speedup, signing_key=key, terrain=args.terrain,
-                          no_terrain=args.no_terrain, log_dir=args.log_dir)
+                          no_terrain=args.no_terrain, log_dir=args.log_dir,
+                          frame=args.frame)
     import signal
 
     def _stop(_sig, _frame):

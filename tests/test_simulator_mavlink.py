@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")  # tests are clients: MAVLink 2 like ArduPilot's links
@@ -89,14 +90,31 @@ def wait(m, kind, cond=lambda _m: True, timeout=20.0):
     return None
 
 
+def set_param(m, name: str, value: float) -> None:
+    m.mav.param_set_send(m.target_system, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+    assert wait(m, "PARAM_VALUE", lambda p: p.param_id == name, 5).param_value == value
+
+
 def airborne(m, alt=40.0):
-    m.set_mode("GUIDED")
-    assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+    """A plain ArduPlane departure: TKOFF_ALT, arm, TAKEOFF mode (``ModeTakeoff::update``;
+    NAV_TAKEOFF as a command is QuadPlane-only), then GUIDED once the climb is over."""
+    set_param(m, "TKOFF_ALT", alt)
     m.arducopter_arm()
     assert ack(m, M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
-    m.mav.command_long_send(m.target_system, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, alt)
-    assert ack(m, M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_ACCEPTED
-    assert wait(m, "GLOBAL_POSITION_INT", lambda g: g.relative_alt > (alt - 2) * 1000, 40)
+    m.set_mode("TAKEOFF")
+    assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+    assert wait(m, "GLOBAL_POSITION_INT", lambda g: g.relative_alt > (alt - 2) * 1000, 60)
+    m.set_mode("GUIDED")
+    assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+
+
+def reposition(m, lat_e7: int, lon_e7: int, rel_alt: float, radius: float = 0.0) -> int:
+    """DO_REPOSITION as ArduPlane takes it: COMMAND_INT, CHANGE_MODE flag."""
+    m.mav.command_int_send(m.target_system, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                           M.MAV_CMD_DO_REPOSITION, 0, 0, -1,
+                           M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, radius, 0, lat_e7, lon_e7,
+                           rel_alt)
+    return ack(m, M.MAV_CMD_DO_REPOSITION)
 
 
 def test_heartbeat_identifies_an_ardupilot_plane(sim):
@@ -121,7 +139,7 @@ def test_parameters_list_read_and_set(sim):
         if len(seen) == p.param_count:
             break
     names = {v[0]: v[1] for v in seen.values()}
-    assert names["SYSID_THISMAV"] == 1 and "RLL2SRV_TCONST" in names and "FS_GCS_TIMEOUT" in names
+    assert names["SYSID_THISMAV"] == 1 and "RLL2SRV_TCONST" in names and "FS_LONG_TIMEOUT" in names
     m.mav.param_set_send(1, 1, b"WP_LOITER_RAD", 55.0, M.MAV_PARAM_TYPE_INT16)
     echo = wait(m, "PARAM_VALUE", lambda p: p.param_id == "WP_LOITER_RAD", 5)
     assert echo.param_value == 55.0
@@ -130,22 +148,32 @@ def test_parameters_list_read_and_set(sim):
     m.close()
 
 
-def test_arm_guided_takeoff_and_setpoint_moves_the_vehicle(sim):
+def test_plane_takes_off_by_takeoff_mode_and_flies_to_a_reposition(sim):
+    """ArduPlane: TAKEOFF mode climbs to TKOFF_ALT (``ModeTakeoff::update``); in GUIDED the
+    lat/lon of SET_POSITION_TARGET_LOCAL_NED are ignored
+    (``GCS_MAVLINK_Plane::handle_set_position_target_local_ned``); DO_REPOSITION (COMMAND_INT)
+    moves it (``handle_command_int_do_reposition``), and it then circles the point."""
     m = connect(sim[0])
     airborne(m)
     hb = wait(m, "HEARTBEAT", lambda h: h.get_srcComponent() == 1)
-    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
-    m.set_mode("GUIDED")
-    assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == 15
+    assert hb.base_mode == 217  # GCS_MAVLINK_Plane::base_mode, armed GUIDED
     start = wait(m, "LOCAL_POSITION_NED")
-    # fly to 300 m north, 200 m east of home at 60 m (position-only type mask)
-    for _ in range(3):
+    for _ in range(3):  # a copter's setpoint: a plane does not go there
         m.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8,
-                                                 300, 200, -60, 0, 0, 0, 0, 0, 0, 0, 0)
-        m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-    near = wait(m, "LOCAL_POSITION_NED",
-                lambda p: abs(p.x - 300) < 60 and abs(p.y - 200) < 60 and abs(p.z + 60) < 5, 60)
-    assert near is not None, start
+                                                 -600, -600, -60, 0, 0, 0, 0, 0, 0, 0, 0)
+    later = wait(m, "LOCAL_POSITION_NED", lambda p: p.time_boot_ms > start.time_boot_ms + 15000)
+    assert np.hypot(later.x - start.x, later.y - start.y) < 2 * 60 + 30  # still circling
+    home = wait(m, "HOME_POSITION", timeout=0.1) or None
+    g = wait(m, "GLOBAL_POSITION_INT")
+    north, east = 300.0, 200.0
+    lat = g.lat + int(north / 111_320 * 1e7)
+    lon = g.lon + int(east / (111_320 * np.cos(np.radians(g.lat / 1e7))) * 1e7)
+    assert reposition(m, lat, lon, 60.0) == M.MAV_RESULT_ACCEPTED
+    near = wait(m, "GLOBAL_POSITION_INT",
+                lambda p: abs(p.lat - lat) < 80 / 111_320 * 1e7 and
+                abs(p.lon - lon) < 80 / 84_000 * 1e7 and abs(p.relative_alt - 60000) < 6000, 90)
+    assert near is not None, home
     m.close()
 
 
@@ -212,8 +240,11 @@ def test_unknown_commands_foreign_sysids_and_garbage(sim):
     assert ack(m, 31999) == M.MAV_RESULT_UNSUPPORTED
     m.mav.command_long_send(7, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     assert ack(m, M.MAV_CMD_COMPONENT_ARM_DISARM, timeout=2) is None  # not for us: silence
-    m.mav.command_long_send(1, 1, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1, float("nan"), -1, 0, 0, 0, 0)
-    assert ack(m, M.MAV_CMD_DO_CHANGE_SPEED) == M.MAV_RESULT_DENIED
+    # Plane::do_change_speed is refused outside GUIDED/AVOID_ADSB/AUTO
+    m.set_mode("LOITER")
+    assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+    m.mav.command_long_send(1, 1, M.MAV_CMD_DO_CHANGE_SPEED, 0, 0, 15.0, -1, 0, 0, 0, 0)
+    assert ack(m, M.MAV_CMD_DO_CHANGE_SPEED) == M.MAV_RESULT_FAILED
     m.port.send(b"\xfd\x09\x00\x00\x00\xff\xbe" + os.urandom(40))  # garbage and a bad frame
     m.port.send(bytes(range(256)) * 4)
     version = None
@@ -224,7 +255,6 @@ def test_unknown_commands_foreign_sysids_and_garbage(sim):
         if version is not None:
             break
     assert version.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    assert not version.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP
     m.close()
 
 
@@ -240,45 +270,71 @@ def test_tlog_is_readable_by_pymavlink(sim):
     assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "PARAM_VALUE", "COMMAND_ACK"} <= kinds
 
 
-def test_land_touches_down_and_disarms(tmp_path):
+def test_plane_lands_by_its_landing_sequence_not_by_a_command(tmp_path):
+    """ArduPlane refuses NAV_LAND as a command (UNSUPPORTED: a mission item only); the
+    DO_LAND_START command flies the mission's landing sequence, which touches down and
+    disarms (``Plane::do_land_start``, ``AP_Mission::jump_to_landing_sequence``)."""
     proc, base = start(tmp_path, vehicles=1)
     try:
         m = connect(base)
+        g = wait(m, "GLOBAL_POSITION_INT")
+        land = (g.lat + int(600 / 111_320 * 1e7), g.lon)
+        items = [(M.MAV_FRAME_GLOBAL_INT, M.MAV_CMD_NAV_WAYPOINT, g.lat, g.lon, 0.0),
+                 (M.MAV_FRAME_MISSION, M.MAV_CMD_DO_LAND_START, 0, 0, 0.0),
+                 (M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_LAND, *land, 0.0)]
+        m.mav.mission_count_send(1, 1, len(items), 0)
+        for _ in items:
+            req = wait(m, "MISSION_REQUEST_INT", timeout=5)
+            frame, cmd, la, lo, alt = items[req.seq]
+            m.mav.mission_item_int_send(1, 1, req.seq, frame, cmd, 0, 1, 0, 0, 0, 0, la, lo,
+                                        alt, 0)
+        assert wait(m, "MISSION_ACK", timeout=5).type == M.MAV_MISSION_ACCEPTED
         airborne(m, 30)
         m.mav.command_long_send(1, 1, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
-        assert ack(m, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
+        assert ack(m, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_UNSUPPORTED
+        m.mav.command_long_send(1, 1, M.MAV_CMD_DO_LAND_START, 0, 0, 0, 0, 0, 0, 0, 0)
+        assert ack(m, M.MAV_CMD_DO_LAND_START) == M.MAV_RESULT_ACCEPTED
+        assert wait(m, "HEARTBEAT", lambda h: h.custom_mode == 10, 10) is not None  # AUTO
         assert wait(m, "EXTENDED_SYS_STATE",
-                    lambda e: e.landed_state == M.MAV_LANDED_STATE_LANDING, 10) is not None
-        assert wait(m, "STATUSTEXT", lambda s: "Landed" in s.text, 60) is not None
-        on_ground = wait(m, "EXTENDED_SYS_STATE",
-                         lambda e: e.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 10)
-        assert on_ground is not None
+                    lambda e: e.landed_state == M.MAV_LANDED_STATE_LANDING, 90) is not None
+        assert wait(m, "STATUSTEXT", lambda s: "Landed" in s.text, 90) is not None
         hb = wait(m, "HEARTBEAT", lambda h: h.get_srcComponent() == 1)
         assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
-        g = wait(m, "GLOBAL_POSITION_INT")
-        assert abs(g.relative_alt) < 500  # within 0.5 m of home's ground
         m.close()
     finally:
         proc.terminate()
         proc.wait(timeout=10)
 
 
-def test_lost_control_failsafe_loiters_and_resumes(tmp_path):
+def test_long_failsafe_counts_only_the_gcs_sysid_and_acts_by_mode(tmp_path):
+    """``GCS::sysid_is_gcs``: heartbeats from another sysid do not keep the failsafe quiet;
+    ``Plane::failsafe_long_on_event`` with FS_LONG_ACTN=0 carries on in GUIDED but turns a
+    LOITER into RTL; traffic from the GCS clears it without restoring the mode."""
     proc, base = start(tmp_path, vehicles=1)
     try:
         m = connect(base)
-        m.mav.param_set_send(1, 1, b"FS_GCS_TIMEOUT", 2.0, M.MAV_PARAM_TYPE_REAL32)
+        set_param(m, "FS_GCS_ENABL", 1)
         airborne(m)
-        m.set_mode("GUIDED")
-        assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
-        m.silent = True  # the GCS goes quiet
-        text = wait(m, "STATUSTEXT", lambda s: "failsafe" in s.text.lower(), 30)
-        assert text is not None and "LOITER" in text.text
+        other = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=250)
+        m.silent = True  # the GCS (255) goes quiet; a companion on 250 keeps talking
+        for _ in range(40):
+            other.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
+                                     0, 0, 0)
+            time.sleep(0.1)
+        text = wait(m, "STATUSTEXT", lambda s: "failsafe" in s.text.lower(), 10)
+        assert text is not None
         hb = wait(m, "HEARTBEAT", lambda h: h.get_srcComponent() == 1)
-        assert hb.custom_mode == 12  # LOITER
-        m.silent = False  # and comes back
-        assert wait(m, "STATUSTEXT", lambda s: "cleared" in s.text, 10) is not None
-        assert wait(m, "HEARTBEAT", lambda h: h.custom_mode == 15, 10) is not None  # GUIDED
+        assert hb.custom_mode == 15 and hb.system_status == M.MAV_STATE_CRITICAL  # GUIDED on
+        m.silent = False
+        assert wait(m, "STATUSTEXT", lambda s: "cleared" in s.text.lower(), 10) is not None
+        m.set_mode("LOITER")
+        assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+        m.silent = True
+        assert wait(m, "HEARTBEAT", lambda h: h.custom_mode == 11, 15) is not None  # RTL
+        m.silent = False
+        assert wait(m, "STATUSTEXT", lambda s: "cleared" in s.text.lower(), 10) is not None
+        assert wait(m, "HEARTBEAT", lambda h: h.custom_mode == 11, 5) is not None  # stays RTL
+        other.close()
         m.close()
     finally:
         proc.terminate()

@@ -69,6 +69,8 @@ class Airframe:
         self.hover_xy = homes[:, :2].copy()
         self.vz_limits = np.ones((n, 2))
         self.hover_speed = np.ones(n)
+        self.ff_velocity = np.zeros((n, 3))  # velocity target / feed-forward [m/s ENU]
+        self.velocity_only = np.zeros(n, dtype=bool)  # a velocity target without a position
 
     def set_route(self, i: int, points: np.ndarray, altitude: float, speed: float,
                   loop: bool = False) -> None:
@@ -120,6 +122,12 @@ class Airframe:
         self.vz_limits[i] = climb, descent
         self.hover_speed[i] = speed
 
+    def track(self, i: int, position: np.ndarray | None, velocity: np.ndarray | None) -> None:
+        """Multirotor target of vehicle i: a position (held), a velocity (flown from where it
+        is), or both (the velocity feed-forward along the position target), ENU [m], [m/s]."""
+        self.ff_velocity[i] = 0.0 if velocity is None else np.asarray(velocity, float)
+        self.velocity_only[i] = position is None and velocity is not None
+
     def transition(self, i: int, heading: float) -> None:
         """Vehicle i leaves VTOL flight: wing-borne at its minimum speed along ``heading``
         [rad, compass], level, from where it hovers (an instant forward transition)."""
@@ -164,9 +172,12 @@ class Airframe:
             leg[wing], done[wing] = leg_w, done_w
         if not wing.all():
             h = fly[~wing]
+            vo = h[self.velocity_only[h]]
+            self.hover_xy[vo] = self.state[vo, :2]  # a velocity target carries its point along
+            self.alt_ref[vo] = self.state[vo, 2]
             new[~wing, :3], velocity[~wing] = hover_step(
                 s[~wing, :3], self.velocity[h], self.hover_xy[h], self.alt_ref[h],
-                self.vz_limits[h], self.hover_speed[h], dt)
+                self.vz_limits[h], self.hover_speed[h], dt, self.ff_velocity[h])
         hits = []
         if self.collider is not None:
             hit = self.collider.sweep_hits(np.ascontiguousarray(s[:, :3]),
@@ -192,8 +203,8 @@ HOVER_ALT_GAIN_M = 2.0
 
 
 def hover_step(p: np.ndarray, v: np.ndarray, xy: np.ndarray, alt: np.ndarray,
-               vz_limits: np.ndarray, speed: np.ndarray, dt: float
-               ) -> tuple[np.ndarray, np.ndarray]:
+               vz_limits: np.ndarray, speed: np.ndarray, dt: float,
+               feed_forward: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Multirotor flight of n vehicles for ``dt`` [s]: horizontal position hold on ``xy``,
     then vertical moves to ``alt``; velocity follows its command with a first-order lag.
 
@@ -211,6 +222,10 @@ def hover_step(p: np.ndarray, v: np.ndarray, xy: np.ndarray, alt: np.ndarray,
     dz = alt - p[:, 2]
     rate = np.where(dz > 0, vz_limits[:, 0], vz_limits[:, 1])
     cmd[:, 2] = np.where(there, np.clip(dz / HOVER_ALT_GAIN_M, -1.0, 1.0) * rate, 0.0)
+    if feed_forward is not None:
+        moving = np.abs(feed_forward).max(axis=1) > 0
+        cmd[moving] = feed_forward[moving] + np.where(
+            there[moving, None], cmd[moving], 0.5 * cmd[moving])
     a = 1.0 - np.exp(-dt / HOVER_TAU_S)
     v_new = v + a * (cmd - v)
     return p + 0.5 * (v + v_new) * dt, v_new

@@ -1,40 +1,53 @@
-"""One simulated vehicle's ArduPlane-like behaviour: modes, arming, commands, parameters,
-missions, guided setpoints and the lost-control failsafe (reference: shared mavlink.md).
+"""What every simulated ArduPilot vehicle shares on the wire: parameters, missions, arming,
+mode requests, message requests, time sync, the GCS heartbeat bookkeeping and the timers.
 
 Pure state machine over decoded MAVLink messages: ``handle(msg, now)`` returns the replies for
-the sender; ``tick(now)`` runs timers and returns messages for every link. The physics lives in
-:class:`simulator.mavlink.airframe.Airframe`; this class only rewrites its vehicle's row.
+the sender; ``tick(now)`` runs timers and returns messages for every link. The frame's own
+rules (which modes, commands and setpoints it accepts and how it flies them) live in
+:mod:`simulator.mavlink.plane` (ArduPlane, plain and QuadPlane) and
+:mod:`simulator.mavlink.copter` (ArduCopter); :func:`make_autopilot` picks one. The physics
+lives in :class:`simulator.mavlink.airframe.Airframe`; an autopilot only rewrites its vehicle's
+row. Every rule cites the ArduPilot source it follows (``ArduPilot/ardupilot``; summary in
+``shared/reference/ardupilot.md``).
 """
 
 from __future__ import annotations
 
+import enum
 import math
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion import model
-from companion.mavlink import codec
-from companion.mavlink.codec import PlaneMode
+from companion.mavlink import codec, frames
 from companion.mavlink.frames import Frame
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.params import Param
 
 A = mav  # enum namespace
+#: COMPONENT_ARM_DISARM param2 magic numbers: arm without checks (2989), force (21196)
+#: (``GCS_MAVLINK::handle_command_component_arm_disarm``).
+FORCE_ARM = 2989
 FORCE_DISARM = 21196
 UPLOAD_RETRY_S = 1.5
-GUIDED_VELOCITY_TIMEOUT_S = 3.0
 #: What the simulator can send on REQUEST_MESSAGE / at a SET_MESSAGE_INTERVAL rate (the
-#: server's telemetry); ArduPilot answers FAILED for anything else.
+#: server's telemetry); ArduPilot answers FAILED for ids it has no ap_message for
+#: (``GCS_MAVLINK::handle_command_request_message``).
 STREAMABLE = frozenset(getattr(mav, f"MAVLINK_MSG_ID_{n}") for n in
                        (*codec.DEFAULT_RATES_HZ, "HOME_POSITION", "AUTOPILOT_VERSION"))
-FLYING_MODES = (PlaneMode.AUTO, PlaneMode.GUIDED, PlaneMode.LOITER, PlaneMode.RTL,
-                PlaneMode.TAKEOFF, PlaneMode.CIRCLE, PlaneMode.CRUISE, PlaneMode.FBWA,
-                PlaneMode.FBWB, PlaneMode.STABILIZE, PlaneMode.MANUAL, PlaneMode.QLAND)
 
 
 class Autopilot:
-    """Vehicle ``index`` of an :class:`Airframe`, MAVLink system ``sysid``."""
+    """Vehicle ``index`` of an :class:`Airframe`, MAVLink system ``sysid``, flying ``frame``.
+
+    Subclasses supply the frame's behaviour: :meth:`set_mode`, :meth:`frame_command`,
+    :meth:`setpoint_global`, :meth:`setpoint_local`, :meth:`frame_tick`, :meth:`route_done`,
+    :meth:`on_gcs_lost`, :meth:`heartbeat`.
+    """
+
+    #: the frame's custom_mode numbering and its mode on boot
+    modes: type[enum.IntEnum] = codec.PlaneMode
+    boot_mode: enum.IntEnum = codec.PlaneMode.MANUAL
 
     def __init__(self, index: int, sysid: int, air: Airframe, geo: codec.GeoFrame,
                  params: dict[str, Param], home: np.ndarray,
@@ -48,22 +61,20 @@ class Autopilot:
         self.param_names = list(params)
         self.home = np.asarray(home, float)  # ENU [m]; z is the ground there
         self.home_alt = float(geo.enu_to_geodetic(*self.home)[2])  # [m AMSL] for the wire
-        self.mode = PlaneMode.MANUAL
+        self.mode = self.boot_mode
         self.armed = False
         self.landing = False
         self.crashed = False
-        self.takeoff_alt: float | None = None
         self.mission: list[codec.MissionItem] = []
         self.mission_current = 0
         self.route_items: list[int] = []  # mission seq of each route waypoint (AUTO)
         self.last_leg = 0
         self.upload: dict | None = None
-        self.last_control = -math.inf
-        self.failsafe_from: PlaneMode | None = None
+        self.gcs_heard = -math.inf  # last traffic from the GCS sysid [s]; -inf = never seen
+        self.failsafe = False  # the GCS failsafe is active
         self.guided_target: codec.Target | None = None
-        self.velocity_deadline = math.inf
         self.outbox: list = []
-        self.vtol_takeoff = False
+        self.armed_on_ground = math.inf  # when it was armed and still on the ground [s]
 
     # -- helpers -------------------------------------------------------------------------------
 
@@ -78,8 +89,10 @@ class Autopilot:
     def position(self) -> np.ndarray:
         return self.air.state[self.i, :3].copy()
 
-    def cruise(self) -> float:
-        return self.p("AIRSPEED_CRUISE")
+    @property
+    def hovering(self) -> bool:
+        """In multirotor (rotor-borne) flight."""
+        return bool(self.air.hover[self.i]) and self.flying
 
     def say(self, severity: int, text: str) -> None:
         self.outbox.append(codec.statustext(severity, text))
@@ -93,170 +106,40 @@ class Autopilot:
             return A.MAV_LANDED_STATE_ON_GROUND
         if self.landing:
             return A.MAV_LANDED_STATE_LANDING
-        if self.mode == PlaneMode.TAKEOFF:
-            return A.MAV_LANDED_STATE_TAKEOFF
         return A.MAV_LANDED_STATE_IN_AIR
 
     def system_status(self) -> int:
-        if self.crashed or self.failsafe_from is not None:
+        """``GCS_MAVLINK_Plane::vehicle_system_status`` / ``GCS_MAVLINK_Copter``: EMERGENCY when
+        crashed (Plane), CRITICAL in a failsafe, ACTIVE flying, STANDBY on the ground."""
+        if self.crashed:
+            return A.MAV_STATE_EMERGENCY if self.frame is not Frame.COPTER else \
+                A.MAV_STATE_CRITICAL
+        if self.failsafe:
             return A.MAV_STATE_CRITICAL
         return A.MAV_STATE_ACTIVE if self.flying else A.MAV_STATE_STANDBY
 
-    # -- behaviours ------------------------------------------------------------------------------
+    def heartbeat(self):
+        """HEARTBEAT as this firmware fills it (:func:`companion.mavlink.frames.base_mode`)."""
+        base = frames.base_mode(self.frame, int(self.mode), self.armed,
+                                position_control=self.position_control())
+        return mav.MAVLink_heartbeat_message(self.frame.mav_type, A.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                             base, int(self.mode), self.system_status(), 3)
 
-    def set_mode(self, mode: PlaneMode, now: float) -> bool:
-        """Enter ``mode``; False if it cannot be entered now."""
-        if mode == PlaneMode.QLAND and (self.p("Q_ENABLE") < 1 or not self.flying):
-            return False  # not a QuadPlane, or nothing to land
-        self.vtol_takeoff = False
-        self.mode = mode
-        self.failsafe_from = None if mode != PlaneMode.LOITER else self.failsafe_from
-        self.landing = False
-        if not self.flying:
-            if mode == PlaneMode.TAKEOFF and self.armed:
-                self.start_takeoff(self.p("TKOFF_ALT"))
-            elif mode == PlaneMode.AUTO and self.armed and len(self.mission) > 1:
-                self.air.launch(self.i)
-                self.fly_mission(1)
-            return True
-        self.takeoff_alt = None if self.hovering else self.takeoff_alt
-        if mode == PlaneMode.LOITER or mode == PlaneMode.CIRCLE:
-            self.loiter_here()
-        elif mode == PlaneMode.RTL:
-            home = self.home.copy()
-            self.air.set_route(self.i, np.stack([self.position, home]),
-                               self.home[2] + self.p("RTL_ALTITUDE"), self.cruise())
-        elif mode == PlaneMode.AUTO:
-            self.fly_mission(max(self.mission_current, 1))
-        elif mode == PlaneMode.GUIDED:
-            self.loiter_here()  # until a target arrives (ArduPlane loiters in GUIDED)
-        elif mode == PlaneMode.TAKEOFF:
-            self.loiter_here()
-        elif mode == PlaneMode.QLAND:
-            self.start_vertical_landing()
-        return True
+    def vtol_state(self) -> int:
+        """EXTENDED_SYS_STATE.vtol_state (``GCS_MAVLINK_Plane::vtol_state``): UNDEFINED unless a
+        QuadPlane, which reports MC on its rotors and FW in wing-borne flight; Copter keeps the
+        common UNDEFINED."""
+        if self.frame is not Frame.QUADPLANE:
+            return A.MAV_VTOL_STATE_UNDEFINED
+        return A.MAV_VTOL_STATE_MC if self.hovering or not self.flying else \
+            A.MAV_VTOL_STATE_FW
 
-    def loiter_here(self, centre: np.ndarray | None = None, altitude: float | None = None,
-                    radius: float | None = None, speed: float | None = None) -> None:
-        """Circle ``centre`` (default: here); in VTOL flight, hover where it is instead (a
-        QuadPlane hovering in GUIDED or LOITER holds position on its rotors)."""
-        if self.hovering:
-            self.hover(self.position, self.position[2] if altitude is None else altitude)
-            return
-        c = self.position if centre is None else centre
-        alt = self.position[2] if altitude is None else altitude
-        r = self.p("WP_LOITER_RAD") if radius is None else radius
-        self.air.loiter(self.i, c, r, alt, self.cruise() if speed is None else speed)
+    def position_control(self) -> bool:
+        """Copter's horizontal position controller runs (sets GUIDED_ENABLED); Plane: unused."""
+        return False
 
-    @property
-    def hovering(self) -> bool:
-        """In VTOL (rotor) flight."""
-        return bool(self.air.hover[self.i]) and self.flying
-
-    def hover(self, xy: np.ndarray, altitude: float) -> None:
-        """VTOL flight to ``xy`` (ENU [m]) at ``Q_WP_SPEED``, then straight up or down to
-        ``altitude`` [m] at ``Q_WP_SPEED_UP`` / ``Q_WP_SPEED_DN``."""
-        self.air.hover_at(self.i, xy, altitude, self.p("Q_WP_SPEED_UP") / 100.0,
-                          self.p("Q_WP_SPEED_DN") / 100.0, self.p("Q_WP_SPEED") / 100.0)
-
-    def start_vtol_takeoff(self, rel_alt: float) -> None:
-        """NAV_VTOL_TAKEOFF: straight up over home on the rotors to ``rel_alt``."""
-        self.air.launch(self.i)
-        self.takeoff_alt = self.home[2] + rel_alt
-        self.hover(self.position, self.takeoff_alt)
-        self.vtol_takeoff = True
-        self.mode = PlaneMode.TAKEOFF
-
-    def hold_guided_circle(self) -> None:
-        """Loiter; on the circle a guided target asked for when already holding there (a
-        failsafe must not swing the vehicle onto a new, larger circle next to buildings)."""
-        g = self.guided_target
-        if g is not None and g.loiter_radius is not None and g.position_enu is not None and \
-                np.linalg.norm(self.position[:2] - g.position_enu[:2]) < 2 * g.loiter_radius:
-            self.loiter_here(g.position_enu, float(g.position_enu[2]), g.loiter_radius)
-        else:
-            self.loiter_here()
-
-    def start_vertical_landing(self, centre: np.ndarray | None = None) -> None:
-        """QLAND: stop on the rotors over ``centre`` (ENU [m]) or where it is, then descend
-        vertically to touch-down."""
-        c = self.position if centre is None else np.asarray(centre, float)
-        self.air.hover_at(self.i, c, self.home[2] - 1.0, self.p("Q_WP_SPEED_UP") / 100.0,
-                          self.p("Q_WP_SPEED_DN") / 100.0, self.p("Q_WP_SPEED") / 100.0)
-        self.landing = True
-        self.say(A.MAV_SEVERITY_INFO, "QLAND: descending")
-
-    def start_takeoff(self, rel_alt: float) -> None:
-        """Launch and climb straight ahead to ``rel_alt`` above home."""
-        self.air.launch(self.i)
-        self.takeoff_alt = self.home[2] + rel_alt
-        psi = self.air.state[self.i, model.PSI]
-        ahead = self.position + 5000.0 * np.array([math.sin(psi), math.cos(psi), 0.0])
-        self.air.set_route(self.i, np.stack([self.position, ahead]), self.takeoff_alt,
-                           self.cruise())
-        self.mode = PlaneMode.TAKEOFF
-
-    def start_landing(self) -> None:
-        """Glide down straight ahead at the descent limit until touch-down."""
-        psi = self.air.state[self.i, model.PSI]
-        ahead = self.position + 5000.0 * np.array([math.sin(psi), math.cos(psi), 0.0])
-        self.air.set_route(self.i, np.stack([self.position, ahead]), self.home[2] - 20.0,
-                           self.air.params[self.i, model.V_MIN])
-        self.landing = True
-
-    def go_to(self, target: codec.Target, speed: float | None = None) -> None:
-        """Fly to a guided target (position or velocity), then loiter there."""
-        self.vtol_takeoff = False
-        self.guided_target = target
-        spd = self.cruise() if speed is None or speed <= 0 else speed
-        near = target.position_enu is not None and target.loiter_radius is not None and \
-            np.linalg.norm(self.position[:2] - target.position_enu[:2]) <= \
-            1.2 * target.loiter_radius
-        if near:
-            # DO_REPOSITION with a radius, already by its circle: join it and hold it (from
-            # farther away the vehicle flies to the centre first, see route_done)
-            self.air.loiter(self.i, target.position_enu, target.loiter_radius,
-                            float(target.position_enu[2]), spd)
-            self.velocity_deadline = math.inf
-        elif target.position_enu is not None:
-            self.air.set_route(self.i, np.stack([self.position, target.position_enu]),
-                               float(target.position_enu[2]), spd)
-            self.velocity_deadline = math.inf
-        elif target.velocity_enu is not None:
-            v = np.asarray(target.velocity_enu, float)
-            horizontal = float(np.hypot(v[0], v[1]))
-            psi = math.atan2(v[0], v[1]) if horizontal > 0.1 else \
-                float(self.air.state[self.i, model.PSI])
-            ahead = self.position + 5000.0 * np.array([math.sin(psi), math.cos(psi), 0.0])
-            alt = self.position[2] + float(np.clip(v[2] * 10.0, -50, 50))
-            self.air.set_route(self.i, np.stack([self.position, ahead]), alt,
-                               horizontal if horizontal > 0.1 else self.cruise())
-
-    def fly_mission(self, start_seq: int) -> None:
-        """AUTO: route through the mission's position items from ``start_seq`` on."""
-        pts, seqs = [self.position], []
-        for item in self.mission[start_seq:]:
-            if item.position_enu is not None and item.command in (
-                    A.MAV_CMD_NAV_WAYPOINT, A.MAV_CMD_NAV_TAKEOFF, A.MAV_CMD_NAV_LAND,
-                    A.MAV_CMD_NAV_LOITER_UNLIM, A.MAV_CMD_NAV_LOITER_TIME,
-                    A.MAV_CMD_NAV_LOITER_TURNS):
-                p = np.array(item.position_enu, float)
-                if item.command == A.MAV_CMD_NAV_TAKEOFF:
-                    p[:2] = self.position[:2] if not seqs else pts[-1][:2]
-                pts.append(p)
-                seqs.append(item.seq)
-            if item.command in (A.MAV_CMD_NAV_LAND, A.MAV_CMD_NAV_RETURN_TO_LAUNCH,
-                                A.MAV_CMD_NAV_LOITER_UNLIM):
-                break
-        if not seqs:
-            self.loiter_here()
-            return
-        route = np.array(pts)
-        self.air.set_route(self.i, route, float(route[1, 2]), self.cruise())
-        self.air.waypoints[self.i, :len(route), 2] = route[:, 2]
-        self.route_items = seqs
-        self.last_leg = 0
-        self.mission_current = seqs[0]
+    def selectable(self, mode: enum.IntEnum) -> bool:
+        return frames.selectable(self.frame, mode)
 
     # -- messages ------------------------------------------------------------------------------
 
@@ -271,22 +154,36 @@ class Autopilot:
         handler = getattr(self, f"_on_{kind.lower()}", None)
         return handler(msg, now) or [] if handler else []
 
-    def _control(self, now: float) -> None:
-        self.last_control = now
-        if self.failsafe_from is not None:
-            mode, self.failsafe_from = self.failsafe_from, None
-            self.mode = mode
-            if mode == PlaneMode.GUIDED and self.guided_target is not None:
-                self.go_to(self.guided_target)
-            self.say(A.MAV_SEVERITY_INFO, "GCS failsafe cleared: control resumed")
+    def is_gcs(self, sysid: int) -> bool:
+        """``GCS::sysid_is_gcs``: MAV_GCS_SYSID, or the range up to MAV_GCS_SYSID_HI when that
+        is at least MAV_GCS_SYSID (ArduPilot master; SYSID_MYGCS before 4.7)."""
+        lo, hi = int(self.p("MAV_GCS_SYSID")), int(self.p("MAV_GCS_SYSID_HI"))
+        return sysid == lo or lo <= sysid <= hi
+
+    def _gcs_traffic(self, msg, now: float) -> None:
+        """``GCS_MAVLINK::handle_heartbeat`` / ``handle_rc_channels_override`` /
+        ``handle_manual_control``: only traffic from the GCS sysid feeds the failsafe."""
+        if not self.is_gcs(msg.get_srcSystem()):
+            return
+        self.gcs_heard = now
+        if self.failsafe:
+            # Plane ``failsafe_long_off_event`` / Copter ``failsafe_gcs_off_event``: the flag
+            # clears, the mode is not restored
+            self.failsafe = False
+            self.say(A.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
 
     def _on_heartbeat(self, msg, now):
-        if msg.type == A.MAV_TYPE_GCS or msg.get_srcSystem() != self.sysid:
-            self._control(now)
+        self._gcs_traffic(msg, now)
+
+    def _on_rc_channels_override(self, msg, now):
+        self._gcs_traffic(msg, now)
+
+    def _on_manual_control(self, msg, now):
+        self._gcs_traffic(msg, now)
 
     def _on_set_mode(self, msg, now):
-        mode = codec.mode_from_set_mode(msg.base_mode, msg.custom_mode)
-        if mode is not None:
+        mode = codec.mode_from_set_mode(msg.base_mode, msg.custom_mode, self.modes)
+        if mode is not None and self.selectable(mode):
             self.set_mode(mode, now)
 
     def _on_command_long(self, msg, now):
@@ -296,140 +193,97 @@ class Autopilot:
         return self._command(msg, now, msg)
 
     def _command(self, msg, now, as_int):
+        """One COMMAND_LONG / COMMAND_INT, exactly one COMMAND_ACK
+        (``GCS_MAVLINK::handle_command_long`` → ``try_command_long_as_command_int``)."""
         c = msg.command
         if c == A.MAV_CMD_COMPONENT_ARM_DISARM:
-            if msg.param1 == 1:
-                self.armed = True
-                return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
-            if msg.param1 != 0:  # ArduPilot: 1 arms, 0 disarms, anything else (NaN) neither
-                return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]
-            if self.flying and msg.param2 != FORCE_DISARM:
-                self.say(A.MAV_SEVERITY_WARNING, "Disarm refused: flying")
-                return [self.ack(msg, A.MAV_RESULT_FAILED)]
-            self.armed = False
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+            return [self.ack(msg, self._arm_disarm(msg, now))]
         if c == A.MAV_CMD_DO_SET_MODE:
-            mode = codec.mode_from_set_mode(msg.param1, msg.param2)
-            if mode is None or not self.set_mode(mode, now):
-                return [self.ack(msg, A.MAV_RESULT_FAILED)]
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
-        if c == A.MAV_CMD_NAV_TAKEOFF:
-            alt = float(msg.z if as_int is not None else msg.param7)
-            if not self.armed or self.flying or not math.isfinite(alt) or alt <= 0:
-                return [self.ack(msg, A.MAV_RESULT_DENIED if self.flying else
-                                 A.MAV_RESULT_FAILED)]
-            self.start_takeoff(alt)
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
-        if c == A.MAV_CMD_NAV_VTOL_LAND:
-            if self.p("Q_ENABLE") < 1:
-                return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]
-            if not self.flying:
-                return [self.ack(msg, A.MAV_RESULT_DENIED)]
-            lat = float(msg.x / 1e7 if as_int is not None else msg.param5)
-            lon = float(msg.y / 1e7 if as_int is not None else msg.param6)
-            centre = None
-            if math.isfinite(lat) and math.isfinite(lon) and (lat, lon) != (0.0, 0.0):
-                if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-                    return [self.ack(msg, A.MAV_RESULT_DENIED)]
-                centre = np.array(self.geo.geodetic_to_enu(lat, lon, self.home_alt))
-                if np.linalg.norm(centre[:2] - self.position[:2]) > 200.0:
-                    return [self.ack(msg, A.MAV_RESULT_DENIED)]  # a landing, not a transit
-            self.set_mode(PlaneMode.QLAND, now)
-            if centre is not None:
-                self.start_vertical_landing(centre)
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
-        if c == A.MAV_CMD_NAV_VTOL_TAKEOFF:
-            alt = float(msg.z if as_int is not None else msg.param7)
-            if self.p("Q_ENABLE") < 1:
-                return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]
-            if not self.armed or self.flying or not math.isfinite(alt) or alt <= 0:
-                return [self.ack(msg, A.MAV_RESULT_DENIED if self.flying else
-                                 A.MAV_RESULT_FAILED)]
-            self.start_vtol_takeoff(alt)
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
-        if c == A.MAV_CMD_NAV_LAND:
-            if not self.flying:
-                return [self.ack(msg, A.MAV_RESULT_DENIED)]
-            self.start_landing()
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
-        if c in (A.MAV_CMD_NAV_RETURN_TO_LAUNCH, A.MAV_CMD_NAV_LOITER_UNLIM,
-                 A.MAV_CMD_MISSION_START):
-            mode = {A.MAV_CMD_NAV_RETURN_TO_LAUNCH: PlaneMode.RTL,
-                    A.MAV_CMD_NAV_LOITER_UNLIM: PlaneMode.LOITER,
-                    A.MAV_CMD_MISSION_START: PlaneMode.AUTO}[c]
-            self.set_mode(mode, now)
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
-        if c == A.MAV_CMD_DO_REPOSITION:
-            if as_int is None:
-                return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]  # ArduPilot: COMMAND_INT only
-            decoded = codec.decode_reposition(msg, self.geo, self.home_alt)
-            if decoded is None or not self.flying:
-                return [self.ack(msg, A.MAV_RESULT_DENIED)]
-            target, speed, change_mode = decoded
-            if self.mode != PlaneMode.GUIDED and not change_mode:
-                return [self.ack(msg, A.MAV_RESULT_DENIED)]
-            self.mode = PlaneMode.GUIDED
-            self._control(now)
-            self.go_to(target, speed)
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
-        if c == A.MAV_CMD_DO_CHANGE_SPEED:
-            speed = float(msg.param2)
-            if not (math.isfinite(speed) and speed > 0):
-                return [self.ack(msg, A.MAV_RESULT_DENIED)]
-            lo, hi = self.air.params[self.i, model.V_MIN], self.air.params[self.i, model.V_MAX]
-            cruise = self.params["AIRSPEED_CRUISE"]  # within its own bounds too, as PARAM_SET
-            cruise.value = float(np.clip(np.clip(speed, lo, hi), cruise.lo, cruise.hi))
-            self.air.speed_ref[self.i] = self.cruise()
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
-        if c == A.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
-            alt = float(msg.param7 if as_int is None else msg.z)
-            if self.mode != PlaneMode.GUIDED or not math.isfinite(alt) or not self.flying:
-                return [self.ack(msg, A.MAV_RESULT_DENIED)]
-            self.air.alt_ref[self.i] = self.home[2] + alt
-            self.air.waypoints[self.i, :, 2] = self.home[2] + alt
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED)]
+            return [self.ack(msg, self._do_set_mode(msg, now))]
         if c in (A.MAV_CMD_REQUEST_MESSAGE, A.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                  A.MAV_CMD_GET_HOME_POSITION):
-            legacy = {A.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-                      mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                      A.MAV_CMD_GET_HOME_POSITION: mav.MAVLINK_MSG_ID_HOME_POSITION}
-            wanted = legacy.get(c, int(msg.param1) if math.isfinite(msg.param1) else -1)
-            if wanted == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-                return [self.ack(msg, A.MAV_RESULT_ACCEPTED), codec.autopilot_version(self.sysid)]
-            if wanted == mav.MAVLINK_MSG_ID_HOME_POSITION:
-                return [self.ack(msg, A.MAV_RESULT_ACCEPTED),
-                        codec.home_position(self.geo, self.home)]
-            if wanted not in STREAMABLE:
-                return [self.ack(msg, A.MAV_RESULT_FAILED)]
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED), ("request", wanted)]
+            return self._request_message(msg)
         if c == A.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)):
+            return self._message_interval(msg)
+        if c == A.MAV_CMD_DO_REPOSITION and as_int is None:
+            # commands that carry a location have no COMMAND_LONG form
+            # (``try_command_long_as_command_int``; autotest
+            # COMMAND_LONG_positional_command_int_only)
+            return [self.ack(msg, A.MAV_RESULT_COMMAND_INT_ONLY)]
+        if c == A.MAV_CMD_MISSION_START:
+            # ``handle_command_mission_start``: first/last item params must be 0
+            if msg.param1 != 0 or msg.param2 != 0:
                 return [self.ack(msg, A.MAV_RESULT_DENIED)]
-            if int(msg.param1) not in STREAMABLE:  # (each id would grow the link's schedule)
+        result = self.frame_command(msg, now, as_int)
+        if result is None:
+            return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]  # unknown to this firmware
+        return [self.ack(msg, result)]
+
+    def _arm_disarm(self, msg, now) -> int:
+        """``GCS_MAVLINK::handle_command_component_arm_disarm``: 1 arms, 0 disarms (forced with
+        21196), anything else UNSUPPORTED; already in the state asked → ACCEPTED."""
+        if msg.param1 == 1:
+            if not self.armed:
+                self.armed = True
+                self.armed_on_ground = now if not self.flying else math.inf
+            return A.MAV_RESULT_ACCEPTED
+        if msg.param1 != 0:
+            return A.MAV_RESULT_UNSUPPORTED
+        if self.armed and self.flying and msg.param2 != FORCE_DISARM:
+            self.say(A.MAV_SEVERITY_WARNING, "Disarm refused: flying")
+            return A.MAV_RESULT_FAILED
+        if self.flying:
+            self.crash(self.position)  # a forced disarm in the air drops it
+        self.armed = False
+        return A.MAV_RESULT_ACCEPTED
+
+    def _do_set_mode(self, msg, now) -> int:
+        """``GCS_MAVLINK::_set_mode_common``: CUSTOM_MODE_ENABLED with a known mode → set it
+        (ACCEPTED) or FAILED if it cannot be entered; anything else DENIED."""
+        if not (math.isfinite(msg.param1) and int(msg.param1) &
+                A.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+            return A.MAV_RESULT_DENIED
+        mode = codec.mode_from_set_mode(msg.param1, msg.param2, self.modes)
+        if mode is None or not self.selectable(mode) or not self.set_mode(mode, now):
+            return A.MAV_RESULT_FAILED
+        return A.MAV_RESULT_ACCEPTED
+
+    def _request_message(self, msg) -> list:
+        """REQUEST_MESSAGE / REQUEST_AUTOPILOT_CAPABILITIES / GET_HOME_POSITION
+        (``GCS_MAVLINK::handle_command_request_message``,
+        ``handle_command_request_autopilot_capabilities``, ``handle_command_get_home_position``)."""
+        c = msg.command
+        if c == A.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            if msg.param1 != 1:
                 return [self.ack(msg, A.MAV_RESULT_FAILED)]
-            return [self.ack(msg, A.MAV_RESULT_ACCEPTED),
-                    ("interval", int(msg.param1), float(msg.param2))]
-        return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]
+            wanted = mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        elif c == A.MAV_CMD_GET_HOME_POSITION:
+            wanted = mav.MAVLINK_MSG_ID_HOME_POSITION
+        else:
+            wanted = int(msg.param1) if math.isfinite(msg.param1) else -1
+        if wanted == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED), codec.autopilot_version(self.sysid)]
+        if wanted == mav.MAVLINK_MSG_ID_HOME_POSITION:
+            return [self.ack(msg, A.MAV_RESULT_ACCEPTED), codec.home_position(self.geo, self.home)]
+        if wanted not in STREAMABLE:
+            return [self.ack(msg, A.MAV_RESULT_FAILED)]
+        return [self.ack(msg, A.MAV_RESULT_ACCEPTED), ("request", wanted)]
+
+    def _message_interval(self, msg) -> list:
+        """``GCS_MAVLINK::handle_command_set_message_interval``: param3 must be 0 (NaN → DENIED),
+        an id it cannot stream → DENIED; −1 stops, 0 restores the default."""
+        if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)) or msg.param3 != 0:
+            return [self.ack(msg, A.MAV_RESULT_DENIED)]
+        if int(msg.param1) not in STREAMABLE:  # (each id would grow the link's schedule)
+            return [self.ack(msg, A.MAV_RESULT_DENIED)]
+        return [self.ack(msg, A.MAV_RESULT_ACCEPTED),
+                ("interval", int(msg.param1), float(msg.param2))]
 
     def _on_set_position_target_local_ned(self, msg, now):
-        # LOCAL_NED's origin is home (ArduPilot's EKF origin), the decoder's is its own
-        target = codec.decode_position_target_local(
-            msg, self.position - self.home, float(self.air.state[self.i, model.PSI]))
-        if target is not None and target.position_enu is not None:
-            target = codec.Target(np.asarray(target.position_enu) + self.home,
-                                  target.velocity_enu, target.yaw)
-        self._setpoint(target, now)
+        self.setpoint_local(msg, now)
 
     def _on_set_position_target_global_int(self, msg, now):
-        self._setpoint(codec.decode_position_target_global(msg, self.geo, self.home_alt), now)
-
-    def _setpoint(self, target, now):
-        if target is None or self.mode != PlaneMode.GUIDED or not self.flying:
-            return  # setpoints are not commands: ignored silently outside GUIDED
-        self._control(now)
-        self.go_to(target)
-        if target.position_enu is None:
-            self.velocity_deadline = now + GUIDED_VELOCITY_TIMEOUT_S
+        self.setpoint_global(msg, now)
 
     # parameters
     def _param_msg(self, name: str):
@@ -461,24 +315,11 @@ class Autopilot:
         if name == "SYSID_THISMAV":
             value = float(self.sysid)  # identity is fixed for the process' lifetime
         p.value = value
-        self._apply_param(name, value)
+        self.apply_param(name, value)
         return [self._param_msg(name)]
 
-    def _apply_param(self, name: str, value: float) -> None:
-        row = self.air.params[self.i]
-        column = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TAU_GAMMA,
-                  "TECS_TIME_CONST": model.TAU_V, "AIRSPEED_MIN": model.V_MIN,
-                  "AIRSPEED_MAX": model.V_MAX}.get(name)
-        if column is not None:
-            row[column] = value
-        elif name == "ROLL_LIMIT_DEG":
-            row[model.PHI_MAX] = math.radians(value)
-        elif name == "PTCH_LIM_MAX_DEG":
-            row[model.GAMMA_MAX] = math.radians(value)
-        elif name == "PTCH_LIM_MIN_DEG":
-            row[model.GAMMA_MIN] = math.radians(value)
-        elif name == "AIRSPEED_CRUISE" and self.flying:
-            self.air.speed_ref[self.i] = value
+    def apply_param(self, name: str, value: float) -> None:
+        """A parameter changed: push what the truth model reads (subclasses extend)."""
 
     # missions (mission_type 0 only; fence/rally are answered empty)
     def _on_mission_count(self, msg, now):
@@ -502,6 +343,8 @@ class Autopilot:
                                                result, getattr(msg, "mission_type", 0))
 
     def _on_mission_item_int(self, msg, now):
+        if msg.current in (2, 3) and self.upload is None:
+            return self.guided_item(msg, now)
         u = self.upload
         if u is None:
             return []
@@ -520,6 +363,11 @@ class Autopilot:
         self.upload = None
         self.mission_current = 1 if len(self.mission) > 1 else 0
         return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
+
+    def guided_item(self, msg, now) -> list:
+        """MISSION_ITEM_INT with current=2 (a guided target) or 3 (an altitude change)
+        (``GCS_MAVLINK::handle_mission_item``): the frame decides."""
+        return [self._mission_ack(msg, A.MAV_MISSION_ERROR)]
 
     def _on_mission_request_list(self, msg, now):
         kind = getattr(msg, "mission_type", 0)
@@ -543,7 +391,7 @@ class Autopilot:
     def _on_mission_set_current(self, msg, now):
         if 0 <= msg.seq < len(self.mission):
             self.mission_current = msg.seq
-            if self.mode == PlaneMode.AUTO and self.flying:
+            if self.mode == self.modes["AUTO"] and self.flying:
                 self.fly_mission(max(msg.seq, 1))
         return [codec.mission_current(self.mission_current, len(self.mission))]
 
@@ -554,8 +402,8 @@ class Autopilot:
     # -- timers ------------------------------------------------------------------------------------
 
     def tick(self, now: float) -> list:
-        """Timers: upload retries, takeoff/landing completion, failsafe, velocity timeout."""
-        out, self.outbox = self.outbox, []
+        """Timers: upload retries, the GCS failsafe, then the frame's own (take-off and landing
+        completion, timeouts, mission progress)."""
         u = self.upload
         if u is not None and now - u["asked"] > UPLOAD_RETRY_S:
             u["tries"] += 1
@@ -564,75 +412,37 @@ class Autopilot:
                 self.upload = None
                 self.say(A.MAV_SEVERITY_WARNING, "Mission upload timed out")
             else:
-                out.append(self._request(len(u["items"])))
-        if not self.flying:
-            return out + self._drain()
-        z = self.air.state[self.i, model.Z]
-        if self.mode == PlaneMode.TAKEOFF and self.takeoff_alt is not None and \
-                z >= self.takeoff_alt - 1.0:
-            top, self.takeoff_alt = self.takeoff_alt, None
-            self.say(A.MAV_SEVERITY_INFO, "Takeoff complete")
-            self.mode = PlaneMode.LOITER
-            self.vtol_takeoff = False
-            self.loiter_here(altitude=top)  # a VTOL hovers there
-        if self.landing and z <= self.home[2] + 0.3:
-            self.air.land(self.i, self.home[2])
-            self.landing = False
-            self.armed = False
-            self.say(A.MAV_SEVERITY_INFO, "Landed, disarmed")
-        if now > self.velocity_deadline:
-            self.velocity_deadline = math.inf
-            self.loiter_here()
-        if (self.mode == PlaneMode.GUIDED and self.p("FS_GCS_ENABL") > 0 and
-                now - self.last_control > self.p("FS_GCS_TIMEOUT")
-                and self.failsafe_from is None):
-            self.failsafe_from = PlaneMode.GUIDED
-            action = PlaneMode.RTL if self.p("FS_GCS_ACTION") == 1 else PlaneMode.LOITER
-            self.mode = action
-            if action == PlaneMode.RTL:
-                self.air.set_route(self.i, np.stack([self.position, self.home]),
-                                   self.home[2] + self.p("RTL_ALTITUDE"), self.cruise())
-            else:
-                self.hold_guided_circle()
-            self.say(A.MAV_SEVERITY_CRITICAL, f"GCS failsafe: no control, {action.name}")
-        if self.mode == PlaneMode.AUTO and self.route_items:
-            leg = int(self.air.leg[self.i])
-            while self.last_leg < leg and self.last_leg < len(self.route_items):
-                out.append(codec.mission_item_reached(self.route_items[self.last_leg]))
-                self.last_leg += 1
-                if self.last_leg < len(self.route_items):
-                    self.mission_current = self.route_items[self.last_leg]
-        return out + self._drain()
+                self.outbox.append(self._request(len(u["items"])))
+        if math.isfinite(self.gcs_heard) and not self.failsafe and \
+                now - self.gcs_heard > self.gcs_timeout() and self.gcs_failsafe_enabled():
+            # the timers run only once the GCS has been seen (``Plane::check_long_failsafe``,
+            # ``Copter::failsafe_gcs_check``)
+            self.failsafe = True
+            self.on_gcs_lost(now)
+        self.frame_tick(now)
+        return self._drain()
 
     def _drain(self) -> list:
         msgs, self.outbox = self.outbox, []
         return msgs
 
-    def route_done(self, now: float) -> list:
-        """The vehicle reached the end of its route (not a loiter circle)."""
-        if self.landing:
-            return []
-        if self.mode == PlaneMode.AUTO and self.route_items:
-            last = self.route_items[-1]
-            msgs = [codec.mission_item_reached(last)]
-            item = self.mission[last]
-            self.route_items = []
-            if item.command == A.MAV_CMD_NAV_LAND:
-                self.start_landing()
-            elif item.command == A.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-                self.set_mode(PlaneMode.RTL, now)
-            else:
-                self.loiter_here()
-            return msgs
-        if self.mode == PlaneMode.RTL:
-            self.loiter_here(self.home, self.home[2] + self.p("RTL_ALTITUDE"))
-        elif self.mode == PlaneMode.GUIDED and self.guided_target is not None:
-            g = self.guided_target
-            self.loiter_here(g.position_enu if g.loiter_radius is not None else None,
-                             radius=g.loiter_radius)
-        else:
-            self.loiter_here()
-        return []
+    def mission_progress(self) -> None:
+        """AUTO: MISSION_ITEM_REACHED for each route waypoint passed."""
+        if self.mode != self.modes["AUTO"] or not self.route_items:
+            return
+        leg = int(self.air.leg[self.i])
+        while self.last_leg < leg and self.last_leg < len(self.route_items):
+            self.outbox.append(codec.mission_item_reached(self.route_items[self.last_leg]))
+            self.last_leg += 1
+            if self.last_leg < len(self.route_items):
+                self.mission_current = self.route_items[self.last_leg]
+
+    def touch_down(self, ground: float) -> None:
+        """On the ground after a landing: motors stop, it disarms (Q and C disarm once landed)."""
+        self.air.land(self.i, ground)
+        self.landing = False
+        self.armed = False
+        self.say(A.MAV_SEVERITY_INFO, "Landed, disarmed")
 
     def crash(self, where: np.ndarray) -> None:
         """Ground truth: the vehicle touched the terrain; it stops where it hit."""
@@ -642,3 +452,46 @@ class Autopilot:
         self.crashed = True
         self.landing = False
         self.say(A.MAV_SEVERITY_EMERGENCY, "Crash: touched terrain")
+
+    # -- the frame's part ------------------------------------------------------------------------
+
+    def set_mode(self, mode, now: float) -> bool:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def frame_command(self, msg, now: float, as_int) -> int | None:  # pragma: no cover
+        """MAV_RESULT of a command the frame handles, None = UNSUPPORTED."""
+        raise NotImplementedError
+
+    def setpoint_global(self, msg, now: float) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def setpoint_local(self, msg, now: float) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def frame_tick(self, now: float) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def route_done(self, now: float) -> list:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def fly_mission(self, start_seq: int) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def gcs_failsafe_enabled(self) -> bool:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def gcs_timeout(self) -> float:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def on_gcs_lost(self, now: float) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+def make_autopilot(index: int, sysid: int, air: Airframe, geo: codec.GeoFrame,
+                   params: dict[str, Param], home: np.ndarray, frame: Frame) -> Autopilot:
+    """The autopilot of ``frame``: ArduPlane (plain or QuadPlane) or ArduCopter."""
+    from simulator.mavlink.copter import CopterAutopilot
+    from simulator.mavlink.plane import PlaneAutopilot
+
+    cls = CopterAutopilot if frame is Frame.COPTER else PlaneAutopilot
+    return cls(index, sysid, air, geo, params, home, frame)

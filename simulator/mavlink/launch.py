@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -14,9 +15,15 @@ from simulator.mavlink.server import ServerConfig, SimulatorServer, VehicleSpec
 HOME_SPACING_M = 15.0
 
 
-def default_specs(n: int, terrain) -> list[VehicleSpec]:
+#: The shipped vehicle class of each frame, for ``--vehicles N --frame F``.
+FRAME_CLASSES = {"plane": "fixed-wing-small", "quadplane": "quadplane-small",
+                 "copter": "multirotor-delivery"}
+
+
+def default_specs(n: int, terrain, frame: str | None = None) -> list[VehicleSpec]:
     """Homes in a row along the default city's avenue through the origin (a free corridor),
-    noses along the avenue; without a generated city, along +y."""
+    noses along the avenue; without a generated city, along +y. ``frame`` picks the shipped
+    class of that frame (default: a plane)."""
     axis = np.array([0.0, 1.0])
     if terrain is not None and terrain.mesh.source.startswith("default city"):
         from companion.terrain.citygen import CityConfig, grid_axes
@@ -28,7 +35,8 @@ def default_specs(n: int, terrain) -> list[VehicleSpec]:
     for i in range(n):
         row, col = divmod(i, 2)
         xy = (row - n / 4) * HOME_SPACING_M * axis + (col - 0.5) * 6.0 * side
-        specs.append(VehicleSpec((float(xy[0]), float(xy[1]), 0.0), heading))
+        specs.append(VehicleSpec((float(xy[0]), float(xy[1]), 0.0), heading,
+                                 FRAME_CLASSES[frame or "plane"], frame=frame))
     return specs
 
 
@@ -51,17 +59,20 @@ def mission_specs(path) -> tuple[list[VehicleSpec], str | None]:
 
 def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=5760, gcs=None,
                  companion=None, speedup=1.0, signing_key=None, terrain=None, no_terrain=False,
-                 log_dir=None) -> SimulatorServer:
-    """The simulator for the CLI's options (vehicles default to 1)."""
+                 log_dir=None, frame=None) -> SimulatorServer:
+    """The simulator for the CLI's options (vehicles default to 1; ``frame`` overrides every
+    vehicle's firmware)."""
     from companion.terrain.terrain import load_terrain
 
     terrain_path = None if terrain is None else str(terrain)
     if mission is not None:
         specs, mission_terrain = mission_specs(mission)
         terrain_path = terrain_path or mission_terrain
+        if frame is not None:
+            specs = [dataclasses.replace(s, frame=frame) for s in specs]
     world = None if no_terrain else load_terrain(terrain_path)
     if mission is None:
-        specs = default_specs(vehicles or 1, world)
+        specs = default_specs(vehicles or 1, world, frame)
     if base_port + 10 * (len(specs) - 1) > 65535:
         raise UserError(f"--base-port: {len(specs)} vehicles need ports up to "
                         f"{base_port + 10 * (len(specs) - 1)} (> 65535)")
@@ -83,7 +94,8 @@ def sitl_benchmark(vehicles: int, duration: float, base_port: int) -> dict:
                           gcs=("127.0.0.1", sink.getsockname()[1]))
     for p in server.pilots:  # everyone airborne: physics and telemetry at full load
         p.armed = True
-        p.start_takeoff(450.0)  # above every roof of the default city: no crashes
+        p.params["TKOFF_ALT"].value = 450.0  # above every roof of the default city
+        p.start_takeoff()
     try:
         stats = server.run(duration)
     finally:

@@ -25,7 +25,7 @@ from companion.errors import UserError
 from companion.mavlink import codec
 from companion.mavlink.frames import Frame
 from simulator.mavlink.airframe import Airframe
-from simulator.mavlink.autopilot import Autopilot
+from simulator.mavlink.autopilot import make_autopilot
 from simulator.mavlink.params import default_params
 
 PHYSICS_DT_S = 0.05
@@ -167,9 +167,9 @@ class SimulatorServer:
             cruise = s.cruise or float(np.clip(1.3 * cls.v_min, cls.v_min, cls.v_max))
             sysid = s.sysid if s.sysid is not None else i + 1
             frame = Frame(s.frame or cls.frame)
-            self.pilots.append(Autopilot(i, sysid, self.air, self.geo,
-                                         default_params(sysid, cls, cruise, frame), homes[i],
-                                         frame))
+            self.pilots.append(make_autopilot(i, sysid, self.air, self.geo,
+                                              default_params(sysid, cls, cruise, frame),
+                                              homes[i], frame))
         self.sel = selectors.DefaultSelector()
         #: sysid -> signing stream timestamps, shared by all links of the vehicle (as
         #: ArduPilot's): a signed frame captured on one link cannot be replayed on another
@@ -282,8 +282,7 @@ class SimulatorServer:
         boot_ms = int(self.t * 1000) & 0xFFFFFFFF
         alt_amsl = self.geo.alt0 + float(s[2])
         if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
-            return codec.heartbeat(int(p.mode), p.armed, p.mode == codec.PlaneMode.GUIDED,
-                                   p.system_status())
+            return p.heartbeat()
         if msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             return codec.global_position_int(s, v, self.geo, p.home_alt, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -297,7 +296,7 @@ class SimulatorServer:
         if msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
             return codec.sys_status(100, 12600)
         if msg_id == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return codec.extended_sys_state(p.landed_state())
+            return codec.extended_sys_state(p.landed_state(), p.vtol_state())
         if msg_id == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
             return codec.battery_status(100, 12600)
         if msg_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
