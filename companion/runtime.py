@@ -1,12 +1,15 @@
 """The companion process: MAVLink links + estimation + planner + autonomy -> guided setpoints.
 
-Per vehicle: wait for its heartbeat, read the parameters the prediction model needs, switch to
-GUIDED, arm and take off at the departure time; a few metres up, hand over to guided flight of
-the planned route (SET_POSITION_TARGET_GLOBAL_INT to the current leg's end, shifted and raised
-by the autonomy's manoeuvre references; DO_CHANGE_SPEED for speed changes), re-sent every
-second, so the climb to the mission altitude happens on the route, seen by the autonomy. At the
-goal a VTOL lands (QLAND) when the column below is clear; anything else holds on a circle clear
-of the terrain and of other holding vehicles (:mod:`companion.arrival`). The autonomy is
+Per vehicle: wait for its heartbeat, learn its frame (HEARTBEAT type, Q_ENABLE) and read the
+parameters the prediction model needs; at the departure time take off the way that firmware
+accepts (:mod:`companion.mavlink.drivers`: TAKEOFF mode for a plane, GUIDED + NAV_TAKEOFF for a
+QuadPlane or a copter); once the climb is over, hand over to guided flight of the planned
+route: a target on the route one look-ahead ahead, shifted and raised by the autonomy's
+manoeuvre references (DO_REPOSITION for a plane, a position target for a copter;
+DO_CHANGE_SPEED for speed changes), re-sent every second, so the climb to the mission altitude
+happens on the route, seen by the autonomy. At the goal a VTOL lands (QLAND, LAND) where it
+stops, when the column below is clear; anything else holds on a circle clear of the terrain
+and of other holding vehicles (:mod:`companion.arrival`). The autonomy is
 the same :class:`companion.autonomy.Autonomy` the in-process simulator runs; its clock is the
 vehicles' (time_boot_ms of their telemetry), not this process' wall clock.
 
@@ -44,6 +47,8 @@ from companion.control import (
 )
 from companion.estimation import FleetEstimator
 from companion.mavlink import codec
+from companion.mavlink.drivers import Driver, driver_for, set_mode
+from companion.mavlink.frames import Frame, frame_of
 from companion.mavlink.geo import deg_to_e7
 from companion.mavlink.link import COMPANION_COMPID, open_link
 from companion.progress import NoProgress
@@ -60,15 +65,21 @@ HANDOFF_HEIGHT_M = 10.0
 PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TAU_GAMMA,
                     "TECS_TIME_CONST": model.TAU_V, "AIRSPEED_MIN": model.V_MIN,
                     "AIRSPEED_MAX": model.V_MAX}
-PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE", "Q_WP_SPEED_UP")
+#: and what the frame's driver needs (companion.mavlink.drivers); TKOFF_ALT is read back
+#: after the plane driver sets it
+PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE", "Q_WP_SPEED_UP", "Q_TRANS_DECEL", "WPNAV_ACCEL",
+               "WPNAV_SPEED_UP", "TKOFF_ALT")
 #: Values the companion believes of those parameters (anything else is a corrupt reply).
 PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
                 "TECS_TIME_CONST": (0.05, 60.0), "AIRSPEED_MIN": (0.1, 200.0),
                 "AIRSPEED_MAX": (0.1, 300.0), "Q_ENABLE": (0.0, 2.0),
-                "Q_WP_SPEED_UP": (10.0, 2000.0)}
-#: VTOL climb rate assumed when the vehicle does not say (ArduPlane's Q_WP_SPEED_UP) [m/s].
-DEFAULT_CLIMB_MPS = 2.5
-EXIT_COMMANDS = (85, 192)  # MAV_CMD_NAV_VTOL_LAND, MAV_CMD_DO_REPOSITION
+                "Q_WP_SPEED_UP": (10.0, 2000.0), "Q_TRANS_DECEL": (0.1, 20.0),
+                "WPNAV_ACCEL": (10.0, 2000.0), "WPNAV_SPEED_UP": (10.0, 2000.0),
+                "TKOFF_ALT": (0.0, 1000.0)}
+EXIT_COMMANDS = (192,)  # MAV_CMD_DO_REPOSITION (a holding circle)
+#: An acknowledged DO_REPOSITION counts as the way out only this long [s, wall] after the
+#: last route carrot (a DO_REPOSITION too) was sent: its ACK cannot be the carrot's.
+CARROT_ACK_S = 1.0
 MAX_EXIT_TRIES = 30  # the way out at the goal is re-sent at most this often
 PARAM_WAIT_S = 10.0  # wall time to wait for the parameters before taking off anyway
 
@@ -96,14 +107,18 @@ class Craft:
     clock: float = -math.inf  # latest accepted time_boot_ms of its position reports [s]
     rejected: int = 0  # implausible messages ignored
     params_again: float = -math.inf  # wall clock of the last repeated parameter request
-    takeoff: tuple = ()  # (command, altitude) of the take-off
+    frame: Frame | None = None  # the firmware it runs (HEARTBEAT type, Q_ENABLE)
+    hb_type: int = -1  # HEARTBEAT.type
+    vertical: bool = False  # its departure is a vertical climb over its start
+    sent: dict = field(default_factory=dict)  # departure steps: vehicle time last sent
     started_at: float = math.inf  # vehicle time take-off was commanded [s]
     exit_command: object = None  # how it leaves the airspace at the goal (re-sent)
     exit_sent: float = -math.inf  # vehicle time it was last sent
-    takeoff_sent: float = -math.inf  # vehicle time the take-off was last (re)sent
     exit_tries: int = 0
     ground_hold: bool = False  # its departure waits for traffic over its column
     exit_acked: bool = False
+    exit_wall: float = -math.inf  # wall clock the way out was last sent
+    carrot_wall: float = -math.inf  # wall clock the last route carrot was sent
     handoff: float = 0.0  # height above home at which the route takes over [m]
     setpoint_wall: float = math.nan  # wall clock of the last guided target while en route
     max_setpoint_gap: float = 0.0  # worst wall gap between its guided targets en route [s]
@@ -270,7 +285,11 @@ class CompanionRuntime:
         if self.gcs is not None:
             self.gcs.sendto(msg.get_msgbuf(), self.gcs_addr)
         if kind == "HEARTBEAT":
+            if msg.custom_mode != c.mode:
+                c.speed_sent = 0.0  # a mode change resets DO_CHANGE_SPEED (Mode::enter)
             c.mode = msg.custom_mode
+            c.hb_type = msg.type
+            c.frame = frame_of(msg.type, c.params.get("Q_ENABLE"))
             armed = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
             c.armed = armed
             if armed and c.phase in ("climbing", "enroute"):
@@ -300,31 +319,31 @@ class CompanionRuntime:
         elif kind == "ATTITUDE":
             self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
         elif kind == "COMMAND_ACK" and msg.command in EXIT_COMMANDS and msg.result == 0:
-            c.exit_acked = True  # the way out at the goal was taken (MAV_RESULT_ACCEPTED)
+            wall = time.monotonic()
+            if wall - c.carrot_wall > CARROT_ACK_S and c.exit_wall > c.carrot_wall:
+                c.exit_acked = True  # the way out at the goal was taken (ACCEPTED)
         elif kind == "PARAM_VALUE" and msg.param_id in PARAMS_READ:
             lo, hi = PARAM_RANGES[msg.param_id]
             if lo <= msg.param_value <= hi:  # NaN fails too
                 c.params[msg.param_id] = float(msg.param_value)
+                if msg.param_id == "Q_ENABLE":
+                    c.frame = frame_of(c.hb_type, c.params["Q_ENABLE"])
             else:
                 c.rejected += 1
 
-    def _command(self, c: Craft, command: int, *params: float) -> None:
-        p = list(params) + [0.0] * (7 - len(params))
-        c.link.mav.command_long_send(c.sysid, 1, command, 0, *p)
+    def _driver(self, i: int) -> Driver:
+        """The driver of vehicle i's frame (until it says, what its class says)."""
+        c = self.crafts[i]
+        if c.frame is not None:
+            return driver_for(c.frame)
+        return driver_for(Frame.QUADPLANE if self.vtol_class[i] else Frame.PLANE)
 
-    def _set_mode(self, c: Craft, mode: int) -> None:
-        from pymavlink.dialects.v20 import ardupilotmega as mav
-
-        self._command(c, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
-
-    def _goto(self, c: Craft, enu: np.ndarray) -> None:
-        from pymavlink.dialects.v20 import ardupilotmega as mav
-
+    def _goto(self, i: int, enu: np.ndarray) -> None:
+        c = self.crafts[i]
         lat, lon, alt = self.geo.enu_to_geodetic(*enu)
-        c.link.mav.set_position_target_global_int_send(
-            0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT, 0x0DF8, deg_to_e7(lat), deg_to_e7(lon),
-            float(alt), 0, 0, 0, 0, 0, 0, 0, 0)
+        self._driver(i).goto(c, lat, lon, alt)
         now = time.monotonic()
+        c.carrot_wall = now
         if c.phase == "enroute":
             if not math.isnan(c.setpoint_wall):
                 c.max_setpoint_gap = max(c.max_setpoint_gap, now - c.setpoint_wall)
@@ -333,10 +352,8 @@ class CompanionRuntime:
     # -- behaviour -------------------------------------------------------------------------------
 
     def _start(self, i: int) -> None:
-        from pymavlink.dialects.v20 import ardupilotmega as mav
-
         c = self.crafts[i]
-        if "Q_ENABLE" not in c.params and time.monotonic() - c.params_asked < PARAM_WAIT_S:
+        if c.frame is None and time.monotonic() - c.params_asked < PARAM_WAIT_S:
             if time.monotonic() - c.params_again > 1.0:  # a lossy link: ask again
                 c.params_again = time.monotonic()
                 for name in PARAMS_READ:
@@ -353,21 +370,26 @@ class CompanionRuntime:
                 self.events.append({"t": self.t, "sysid": c.sysid,
                                     "event": "departure held: traffic over its column"})
             return
-        # no mode change before the take-off: a reordered GUIDED arriving after the take-off
-        # command would end the climb at ground level (GUIDED is asked at the hand-over)
-        self._command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        if vertical:
-            # straight up over the start, clear of the buildings the route's first leg
-            # passes below the mission altitude
-            c.takeoff = (mav.MAV_CMD_NAV_VTOL_TAKEOFF, alt)
-            c.handoff = alt
-        else:
-            c.handoff = min(HANDOFF_HEIGHT_M, alt)
-            c.takeoff = (mav.MAV_CMD_NAV_TAKEOFF, c.handoff)
-        self._command(c, c.takeoff[0], 0, 0, 0, 0, 0, 0, c.takeoff[1])
+        # vertically: straight up over the start, clear of the buildings the route's first
+        # leg passes below the mission altitude; else a short climb, then the route
+        c.vertical = vertical
+        c.handoff = alt if vertical else min(HANDOFF_HEIGHT_M, alt)
         c.started_at = self.t
         c.phase = "climbing"
+        self._depart(i)
         self.events.append({"t": self.t, "sysid": c.sysid, "event": "takeoff"})
+
+    def _departure_driver(self, i: int) -> Driver:
+        """A QuadPlane whose start column is not clear takes off as a plane (TAKEOFF)."""
+        c = self.crafts[i]
+        if c.frame is Frame.QUADPLANE and not c.vertical:
+            return driver_for(Frame.PLANE)
+        return self._driver(i)
+
+    def _depart(self, i: int) -> None:
+        """The next step of vehicle i's take-off (mode, arming, the take-off itself), re-sent
+        until the vehicle shows its effect."""
+        self._departure_driver(i).depart(self.crafts[i], self.crafts[i].handoff, self.t)
 
     def _climb_clear(self, i: int, xy: np.ndarray, top: float) -> bool:
         """A vertical climb over ``xy`` to ``top`` keeps clear of the airborne vehicles (as the
@@ -378,7 +400,7 @@ class CompanionRuntime:
         rec = self._last_cycle
         if rec is None or not len(rec.vehicles):
             return True
-        rate = self.crafts[i].params.get("Q_WP_SPEED_UP", DEFAULT_CLIMB_MPS * 100.0) / 100.0
+        rate = self._driver(i).climb_rate(self.crafts[i])
         return arrival.climb_clear(xy, 0.0, top, rate, exclusion, rec.predicted,
                                    self.routes.radius[rec.vehicles], rec.dt,
                                    delay=self.t - rec.t)
@@ -400,13 +422,14 @@ class CompanionRuntime:
             if est is None:
                 continue
             state[i], stale = est
-            if c.phase == "climbing" and c.rel_alt >= c.handoff - 3.0:
+            if c.phase == "climbing" and self._departure_driver(i).climbed(c, c.handoff):
                 self._apply_params(i)
                 c.phase = "enroute"
                 c.setpoint_wall = time.monotonic()  # the route's setpoint stream starts now
-            if c.phase == "enroute" and c.mode != codec.PlaneMode.GUIDED and \
-                    self.t - c.mode_asked > 1.0:
-                self._set_mode(c, codec.PlaneMode.GUIDED)  # setpoints only count in GUIDED
+            guided = self._driver(i).guided
+            if c.phase == "enroute" and c.mode != guided and self.t - c.mode_asked > 1.0:
+                set_mode(c, guided)  # setpoints only count in GUIDED
+                c.speed_sent = 0.0
                 c.mode_asked = self.t
             airborne[i] = c.phase == "enroute" and not stale
         return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy())
@@ -422,8 +445,6 @@ class CompanionRuntime:
     def _apply(self, out, validated: bool = True) -> None:
         """A finished control step: new legs, arrivals, guided targets and speeds; a
         ``validated`` one (from the compute) also brings new intents and counters."""
-        from pymavlink.dialects.v20 import ardupilotmega as mav
-
         if validated:
             self._intents = IntentSnapshot(self.routes, out.intent, out.intents_end)
             self._stats = out.stats
@@ -452,10 +473,10 @@ class CompanionRuntime:
                 target = self._carrot(i, out.state[i], refs)
             if c.target is None or np.linalg.norm(target - c.target) > 0.5 or \
                     self.t - c.sent_at >= RESEND_S:
-                self._goto(c, target)
+                self._goto(i, target)
                 c.target, c.sent_at = target, self.t
-            if abs(refs.speed[i] - c.speed_sent) > 0.05:
-                self._command(c, mav.MAV_CMD_DO_CHANGE_SPEED, 0, float(refs.speed[i]), -1)
+            if abs(refs.speed[i] - c.speed_sent) > 0.05 and c.mode == self._driver(i).guided:
+                self._driver(i).speed(c, float(refs.speed[i]))
                 c.speed_sent = float(refs.speed[i])
 
     def _carrot(self, i: int, state: np.ndarray, refs) -> np.ndarray:
@@ -478,15 +499,14 @@ class CompanionRuntime:
                               self._control_input())
             self._apply(out, validated=False)
             self.fallback_steps += 1
-        for c in self.crafts:
+        for i, c in enumerate(self.crafts):
             if c.phase == "enroute" and c.target is not None and \
                     self.t - c.sent_at >= RESEND_S:
-                self._goto(c, c.target)
+                self._goto(i, c.target)
                 c.sent_at = self.t
 
     def _vtol(self, i: int) -> bool:
-        q = self.crafts[i].params.get("Q_ENABLE")
-        return self.vtol_class[i] if q is None else q >= 1
+        return self._driver(i).frame.vtol
 
     def _log_view(self, state: np.ndarray) -> None:
         from companion.telemetry import scene
@@ -517,39 +537,31 @@ class CompanionRuntime:
                 "links_lost": int(lost.sum())})
 
     def _resend_exit(self, c: Craft) -> None:
-        from pymavlink.dialects.v20 import ardupilotmega as mav
-
-        if c.exit_command[0] == "qland":
-            _, lat, lon = c.exit_command
-            self._command(c, mav.MAV_CMD_NAV_VTOL_LAND, 0, 0, 0, math.nan, lat, lon, math.nan)
+        if c.exit_command[0] == "land":
+            set_mode(c, c.exit_command[1])
         else:
             c.link.mav.command_int_send(c.sysid, 1, *c.exit_command)
         c.exit_sent = self.t
+        c.exit_wall = time.monotonic()
         c.exit_tries += 1
 
-    def _retry(self, c: Craft) -> None:
-        """Commands a lossy link may have eaten: take-off and the way out at the goal."""
-        from pymavlink.dialects.v20 import ardupilotmega as mav
-
-        if c.phase == "climbing" and self.t - c.started_at > 2.0 and c.rel_alt < 1.0 and \
-                self.t - c.takeoff_sent > 2.0:
-            if not c.armed:
-                self._command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            if c.mode != codec.PlaneMode.TAKEOFF:
-                self._command(c, c.takeoff[0], 0, 0, 0, 0, 0, 0, c.takeoff[1])
-            c.takeoff_sent = self.t
+    def _retry(self, i: int) -> None:
+        """Steps a lossy link may have eaten: the take-off's, and the way out at the goal."""
+        c = self.crafts[i]
+        if c.phase == "climbing" and not self._departure_driver(i).climbed(c, c.handoff):
+            self._depart(i)
         if c.phase == "arrived" and not self._exit_settled(c) and \
                 self.t - c.exit_sent > RESEND_S:
             self._resend_exit(c)  # both ways out are idempotent
 
     @staticmethod
     def _exit_settled(c: Craft) -> bool:
-        """Its way out at the goal was taken (acknowledged, or QLAND seen), or given up
-        after MAX_EXIT_TRIES; a vehicle told to loiter has nothing to wait for."""
+        """Its way out at the goal was taken (acknowledged, or the landing mode seen), or
+        given up after MAX_EXIT_TRIES; a vehicle told to loiter has nothing to wait for."""
         if c.exit_command is None:
             return True
         return c.exit_acked or c.exit_tries >= MAX_EXIT_TRIES or (
-            c.exit_command[0] == "qland" and c.mode == codec.PlaneMode.QLAND)
+            c.exit_command[0] == "land" and c.mode == c.exit_command[1])
 
     def _leave_airspace(self, i: int, state: np.ndarray) -> None:
         """At the goal: land vertically if the vehicle can and the column is clear, else hold
@@ -557,7 +569,12 @@ class CompanionRuntime:
         from pymavlink.dialects.v20 import ardupilotmega as mav
 
         c, r = self.crafts[i], self.routes
+        driver = self._driver(i)
         here = state[:3].copy()
+        if driver.land_mode is not None:  # a vertical landing starts where it stops
+            stop = driver.stop_distance(c, float(state[model.V]))
+            psi = float(state[model.PSI])
+            here[:2] += stop * np.array([math.sin(psi), math.cos(psi)])
         exclusion = float(r.radius[i])
         hold = arrival.way_out(self.collider, here, here[2] - c.rel_alt, exclusion,
                                self._vtol(i), self.holds, float(r.cruise_speed[i]),
@@ -566,21 +583,20 @@ class CompanionRuntime:
             # a landing column clear of the buildings and of the vehicles holding or landing
             # nearby; it is then taken (a holding circle chosen later keeps clear of it)
             self.holds.append((hold, exclusion))
-            lat, lon, _ = self.geo.enu_to_geodetic(*hold.centre)
-            c.exit_command = ("qland", lat, lon)  # straight down the checked column
+            c.exit_command = ("land", driver.land_mode)  # straight down the checked column
             self._resend_exit(c)
             self.events.append({"t": self.t, "sysid": c.sysid, "event": "landing"})
             return
         if hold is None:
-            self._set_mode(c, codec.PlaneMode.LOITER)
+            set_mode(c, driver.loiter)
             self.events.append({"t": self.t, "sysid": c.sysid,
                                 "event": "no clear holding circle: loitering"})
             return
         self.holds.append((hold, exclusion))
         lat, lon, alt = self.geo.enu_to_geodetic(*hold.centre)
-        c.exit_command = (mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_DO_REPOSITION, 0, 0,
-                          float(r.cruise_speed[i]), mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE,
-                          hold.radius, math.nan, deg_to_e7(lat), deg_to_e7(lon), float(alt))
+        c.exit_command = (mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
+                          mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, hold.radius, 0,
+                          deg_to_e7(lat), deg_to_e7(lon), float(alt))
         self._resend_exit(c)
         self.events.append({"t": self.t, "sysid": c.sysid, "event": "holding",
                             "centre": np.round(hold.centre, 1).tolist(),
@@ -641,7 +657,7 @@ class CompanionRuntime:
                 for i, c in enumerate(self.crafts):
                     if c.phase == "ready" and self.t >= self.routes.departure[i]:
                         self._start(i)
-                    self._retry(c)
+                    self._retry(i)
                     if c.last_heard > -math.inf and now - c.last_heard > link_timeout_s \
                             and not c.lost:
                         c.lost = True
@@ -707,11 +723,9 @@ class CompanionRuntime:
         for i, c in enumerate(self.crafts):
             if c.phase not in ("climbing", "enroute") or (not c.armed and c.rel_alt < 1.0):
                 continue
-            vertical = bool(c.takeoff) and c.takeoff[0] == 84  # MAV_CMD_NAV_VTOL_TAKEOFF
-            mode = codec.PlaneMode.QLAND if c.phase == "climbing" and vertical \
-                else codec.PlaneMode.LOITER
+            mode = self._driver(i).safe_mode(c.phase == "climbing" and c.vertical)
             try:
-                self._set_mode(c, mode)
+                set_mode(c, mode)
             except OSError:
                 self.left_safe[self.routes.ids[i]] = "unreachable (link down)"
                 continue

@@ -1,0 +1,218 @@
+"""How the companion flies each ArduPilot frame: one driver contract, one driver per frame,
+using only commands that firmware accepts (``shared/reference/ardupilot.md`` §0, §3).
+
+A driver is stateless: it reads the companion's bookkeeping of one vehicle (mode and armed
+state from its heartbeats, parameters it reported, height above home, acknowledged commands)
+and sends the next MAVLink message(s) towards what the runtime wants. Every method may be
+called repeatedly: what a lossy link ate is simply sent again.
+
+- **Plane** (ArduPlane, Q_ENABLE=0): take-off by TAKEOFF mode after setting TKOFF_ALT
+  (NAV_TAKEOFF as a command is FAILED on a plane: ``handle_command_MAV_CMD_NAV_TAKEOFF``);
+  path following by DO_REPOSITION carrots (COMMAND_INT only; SET_POSITION_TARGET_GLOBAL_INT
+  lat/lon are ignored by ``GCS_MAVLINK_Plane::handle_set_position_target_global_int``); speed
+  by DO_CHANGE_SPEED airspeed, re-sent after every mode change (``Mode::enter`` resets it).
+- **QuadPlane** (Q_ENABLE=1): GUIDED, arm, NAV_TAKEOFF with the climb (vertical, from the
+  current altitude: ``QuadPlane::do_user_takeoff``); hand-over only once the climb is over (a
+  DO_REPOSITION ends it: ``Plane::set_guided_WP``); lands by QLAND (NAV_VTOL_LAND is a
+  mission item only).
+- **Copter** (ArduCopter): GUIDED, arm, NAV_TAKEOFF to metres above home
+  (``Mode::do_user_takeoff``); position targets by SET_POSITION_TARGET_GLOBAL_INT (a position
+  target never times out, unlike velocity ones: GUID_TIMEOUT); DO_CHANGE_SPEED ground speed;
+  lands by LAND (in place), holds by LOITER.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.mavlink.codec import CopterMode, PlaneMode
+from companion.mavlink.frames import Frame
+from companion.mavlink.geo import deg_to_e7
+
+#: A departure step is re-sent after this much vehicle time without its effect [s].
+RETRY_S = 1.5
+#: Defaults of the parameters the drivers read when a vehicle did not report them.
+DEFAULTS = {"Q_TRANS_DECEL": 2.0, "WPNAV_ACCEL": 250.0, "Q_WP_SPEED_UP": 250.0,
+            "WPNAV_SPEED_UP": 250.0}
+
+
+def _command(c, command: int, *params: float) -> None:
+    p = list(params) + [0.0] * (7 - len(params))
+    c.link.mav.command_long_send(c.sysid, 1, command, 0, *p)
+
+
+def set_mode(c, mode: int) -> None:
+    """DO_SET_MODE with CUSTOM_MODE_ENABLED (``GCS_MAVLINK::_set_mode_common``)."""
+    _command(c, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+
+
+def arm(c) -> None:
+    _command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+
+def _due(c, key: str, t: float) -> bool:
+    """Rate limit of one departure step (vehicle time)."""
+    if t - c.sent.get(key, -math.inf) < RETRY_S:
+        return False
+    c.sent[key] = t
+    return True
+
+
+class Driver:
+    """The contract: departure, hand-over, steering, speed, the ways out, and safe stops."""
+
+    frame: Frame
+    guided: int
+    loiter: int
+
+    def param(self, c, name: str) -> float:
+        return c.params.get(name, DEFAULTS.get(name, math.nan))
+
+    def depart(self, c, climb_to: float, t: float) -> None:  # pragma: no cover - abstract
+        """Send the next step of a take-off to ``climb_to`` [m above home]."""
+        raise NotImplementedError
+
+    def climbed(self, c, climb_to: float) -> bool:
+        """The take-off is over and guided flight may take over."""
+        return c.rel_alt >= climb_to - 1.5
+
+    def climb_rate(self, c) -> float:
+        """Vertical climb rate of a vertical take-off [m/s]."""
+        return 2.5
+
+    def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
+        """The next guided target (a carrot ahead on the route)."""
+        c.link.mav.command_int_send(c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT,
+                                    mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
+                                    mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, 0,
+                                    deg_to_e7(lat), deg_to_e7(lon), float(alt_amsl))
+
+    def speed(self, c, mps: float) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def hold(self, c, lat: float, lon: float, alt_amsl: float, radius: float) -> None:
+        """Circle (plane) or hover (copter) at a holding point: DO_REPOSITION with a radius."""
+        c.link.mav.command_int_send(c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT,
+                                    mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
+                                    mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, radius, 0,
+                                    deg_to_e7(lat), deg_to_e7(lon), float(alt_amsl))
+
+    #: the mode of a vertical landing, None for a frame that cannot land vertically
+    land_mode: int | None = None
+
+    def stop_distance(self, c, speed: float) -> float:
+        """How far it travels before a vertical landing starts descending [m]."""
+        return 0.0
+
+    def safe_mode(self, climbing_vertically: bool) -> int:
+        """The mode an airborne vehicle is left in when the companion stops."""
+        return self.loiter
+
+
+class PlaneDriver(Driver):
+    frame = Frame.PLANE
+    guided = PlaneMode.GUIDED
+    loiter = PlaneMode.LOITER
+
+    def depart(self, c, climb_to: float, t: float) -> None:
+        """TKOFF_ALT (read back), arm, TAKEOFF (``ModeTakeoff::update``)."""
+        if abs(c.params.get("TKOFF_ALT", math.nan) - climb_to) > 0.05:
+            if _due(c, "tkoff_alt", t):
+                c.link.mav.param_set_send(c.sysid, 1, b"TKOFF_ALT", float(climb_to),
+                                          mav.MAV_PARAM_TYPE_REAL32)
+            return
+        if not c.armed:
+            if _due(c, "arm", t):
+                arm(c)
+            return
+        if c.mode != PlaneMode.TAKEOFF and _due(c, "mode", t):
+            set_mode(c, PlaneMode.TAKEOFF)
+
+    def climbed(self, c, climb_to: float) -> bool:
+        return c.rel_alt >= climb_to - 3.0  # TAKEOFF ends within 2 m of TKOFF_ALT
+
+    def speed(self, c, mps: float) -> None:
+        """DO_CHANGE_SPEED airspeed (within AIRSPEED_MIN..MAX, GUIDED/AUTO only)."""
+        _command(c, mav.MAV_CMD_DO_CHANGE_SPEED, 0, float(mps), -1)
+
+
+class QuadPlaneDriver(PlaneDriver):
+    frame = Frame.QUADPLANE
+    land_mode = PlaneMode.QLAND
+
+    def depart(self, c, climb_to: float, t: float) -> None:
+        """GUIDED, arm, NAV_TAKEOFF with the climb (param7, COMMAND_LONG)."""
+        if c.mode != PlaneMode.GUIDED:
+            if _due(c, "mode", t):
+                set_mode(c, PlaneMode.GUIDED)
+            return
+        if not c.armed:
+            if _due(c, "arm", t):
+                arm(c)
+            return
+        if c.rel_alt < 0.5 and _due(c, "takeoff", t):
+            _command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(climb_to))
+
+    def climbed(self, c, climb_to: float) -> bool:
+        return c.rel_alt >= climb_to - 1.5
+
+    def climb_rate(self, c) -> float:
+        return self.param(c, "Q_WP_SPEED_UP") / 100.0
+
+    def stop_distance(self, c, speed: float) -> float:
+        """QLAND from cruise stops v²/(2 Q_TRANS_DECEL) ahead."""
+        return speed * speed / (2.0 * self.param(c, "Q_TRANS_DECEL"))
+
+    def safe_mode(self, climbing_vertically: bool) -> int:
+        return PlaneMode.QLAND if climbing_vertically else PlaneMode.LOITER
+
+
+class CopterDriver(Driver):
+    frame = Frame.COPTER
+    guided = CopterMode.GUIDED
+    loiter = CopterMode.LOITER
+    land_mode = CopterMode.LAND
+
+    def depart(self, c, climb_to: float, t: float) -> None:
+        """GUIDED, arm, NAV_TAKEOFF to ``climb_to`` above home; re-armed if it disarmed
+        waiting (``Copter::auto_disarm_check``)."""
+        if c.mode != CopterMode.GUIDED:
+            if _due(c, "mode", t):
+                set_mode(c, CopterMode.GUIDED)
+            return
+        if not c.armed:
+            if _due(c, "arm", t):
+                arm(c)
+            return
+        if c.rel_alt < 0.5 and _due(c, "takeoff", t):
+            _command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(climb_to))
+
+    def climb_rate(self, c) -> float:
+        return self.param(c, "WPNAV_SPEED_UP") / 100.0
+
+    def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT, position only (mask 0x0DF8)."""
+        c.link.mav.set_position_target_global_int_send(
+            0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT, 0x0DF8, deg_to_e7(lat), deg_to_e7(lon),
+            float(alt_amsl), 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def speed(self, c, mps: float) -> None:
+        """DO_CHANGE_SPEED ground speed (type 1)."""
+        _command(c, mav.MAV_CMD_DO_CHANGE_SPEED, 1, float(mps), -1)
+
+    def stop_distance(self, c, speed: float) -> float:
+        """LAND holds the stopping point: v²/(2 WPNAV_ACCEL)."""
+        return speed * speed / (2.0 * self.param(c, "WPNAV_ACCEL") / 100.0)
+
+    def safe_mode(self, climbing_vertically: bool) -> int:
+        return CopterMode.LAND if climbing_vertically else CopterMode.LOITER
+
+
+DRIVERS = {Frame.PLANE: PlaneDriver(), Frame.QUADPLANE: QuadPlaneDriver(),
+           Frame.COPTER: CopterDriver()}
+
+
+def driver_for(frame: Frame) -> Driver:
+    return DRIVERS[frame]
