@@ -71,7 +71,7 @@ class Vehicle:
         for _ in range(round(seconds / DT)):
             ev = self.air.step(DT)
             self.t += DT
-            for i in ev.route_done:
+            for _ in ev.route_done:
                 self.out += self.pilot.route_done(self.t)
             if heartbeat and round(self.t / DT) % 20 == 0:
                 self.heartbeat()

@@ -7,81 +7,103 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink import codec
+from companion.mavlink.frames import Frame as FirmwareFrame
 from companion.model import ModelParams
 from companion.terrain.mesh import Frame
 from companion.vehicles import load_vehicle_classes
 from simulator.mavlink.airframe import Airframe, hover_step
-from simulator.mavlink.autopilot import Autopilot
+from simulator.mavlink.autopilot import make_autopilot
 from simulator.mavlink.params import default_params
 
 DT = 0.02
-VTOL = load_vehicle_classes()["multirotor-delivery"]
+QUADPLANE = load_vehicle_classes()["quadplane-small"]
 
 
 def vehicle(home=(100.0, 200.0, 0.0)):
     homes = np.array([home])
-    params = ModelParams.from_classes([VTOL]).array
+    params = ModelParams.from_classes([QUADPLANE]).array
     air = Airframe(homes, np.zeros(1), params, np.array([3.0]), None)
-    pilot = Autopilot(0, 1, air, codec.GeoFrame.from_frame(Frame()),
-                      default_params(1, VTOL, 1.3 * VTOL.v_min), homes[0])
-    pilot.armed = True
+    pilot = make_autopilot(0, 1, air, codec.GeoFrame.from_frame(Frame()),
+                           default_params(1, QUADPLANE, 1.3 * QUADPLANE.v_min),
+                           homes[0], FirmwareFrame.QUADPLANE)
     return air, pilot
+
+
+def command(pilot, t, command, *params):
+    p = list(params) + [0.0] * (7 - len(params))
+    msg = mav.MAVLink_command_long_message(1, 1, command, 0, *p)
+    msg.pack(mav.MAVLink(None, srcSystem=255, srcComponent=190))
+    (ack,) = [r for r in pilot.handle(msg, t) if r.get_type() == "COMMAND_ACK"]
+    return ack.result
 
 
 def fly(air, pilot, seconds, t0=0.0, record=None):
     t = t0
     for _ in range(round(seconds / DT)):
-        air.step(DT)
+        ev = air.step(DT)
         t += DT
-        pilot.last_control = t  # a companion is there: no failsafe
+        if len(ev.route_done):
+            pilot.route_done(t)
         pilot.tick(t)
         if record is not None:
             record.append(air.state[0, :3].copy())
     return t
 
 
+def take_off(air, pilot, climb):
+    """GUIDED, arm, NAV_TAKEOFF (``QuadPlane::do_user_takeoff``)."""
+    assert command(pilot, 0.0, mav.MAV_CMD_DO_SET_MODE, 1, codec.PlaneMode.GUIDED) == 0
+    assert command(pilot, 0.0, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert command(pilot, 0.0, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, climb) == 0
+
+
 def test_vtol_take_off_climbs_straight_up_and_hovers():
+    """``QuadPlane::do_user_takeoff``: GUIDED + NAV_TAKEOFF climbs vertically from the current
+    altitude and then hovers; a DO_REPOSITION then flies it wing-borne (``set_guided_WP``)."""
     air, pilot = vehicle()
-    pilot.start_vtol_takeoff(60.0)
+    take_off(air, pilot, 60.0)
     path = []
     t = fly(air, pilot, 40.0, record=path)
     path = np.array(path)
     assert np.abs(path[:, :2] - [100.0, 200.0]).max() < 1e-9  # not a metre off the column
     assert path[-1, 2] == pytest.approx(60.0, abs=0.5)
-    assert pilot.mode == codec.PlaneMode.LOITER and air.hover[0]  # hovering at the top
+    assert pilot.mode == codec.PlaneMode.GUIDED and air.hover[0]  # hovering at the top
     climb = np.diff(path[:, 2]) / DT
     assert climb.max() <= 2.5 + 1e-6  # Q_WP_SPEED_UP
-    # a guided target: forward transition towards it, then wing-borne flight
-    pilot.set_mode(codec.PlaneMode.GUIDED, t)
-    assert air.hover[0]  # GUIDED without a target keeps hovering
-    pilot.go_to(codec.Target(position_enu=np.array([100.0, 700.0, 60.0])))
+    lat, lon, alt = pilot.geo.enu_to_geodetic(100.0, 700.0, 60.0)
+    msg = mav.MAVLink_command_int_message(1, 1, mav.MAV_FRAME_GLOBAL_INT,
+                                          mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, 0,
+                                          int(lat * 1e7), int(lon * 1e7), alt)
+    msg.pack(mav.MAVLink(None, srcSystem=255, srcComponent=190))
+    assert pilot.handle(msg, t)[0].result == mav.MAV_RESULT_ACCEPTED
     assert not air.hover[0]
-    assert air.state[0, 6] == pytest.approx(VTOL.v_min) and air.state[0, 3] == pytest.approx(0)
     fly(air, pilot, 10.0, t)
-    assert air.state[0, 1] > 200.0 + 8 * VTOL.v_min and abs(air.state[0, 0] - 100.0) < 1.0
+    assert air.state[0, 1] > 200.0 + 8 * QUADPLANE.v_min and abs(air.state[0, 0] - 100.0) < 2.0
 
 
-def test_vtol_landing_stops_over_its_point_and_descends_vertically():
+def test_vtol_landing_stops_ahead_and_descends_vertically():
+    """QLAND from forward flight stops on the rotors v²/(2 Q_TRANS_DECEL) ahead, then
+    descends vertically and disarms (``QuadPlane::init_qland``)."""
     air, pilot = vehicle(home=(0.0, 0.0, 0.0))
-    pilot.start_vtol_takeoff(50.0)
+    take_off(air, pilot, 50.0)
     t = fly(air, pilot, 30.0)
-    pilot.go_to(codec.Target(position_enu=np.array([0.0, 1000.0, 50.0])))
+    pilot.fly_to(np.array([0.0, 1000.0, 50.0]))
     t = fly(air, pilot, 20.0, t)
     here = air.state[0, :3].copy()
     assert here[1] > 50.0 and not air.hover[0]
-    centre = here + [0.0, 3.0, 0.0]
-    assert pilot.set_mode(codec.PlaneMode.QLAND, t)
-    pilot.start_vertical_landing(centre)
+    v = air.state[0, 6]
+    centre = here[:2] + [0.0, v * v / (2 * pilot.p("Q_TRANS_DECEL"))]
+    assert command(pilot, t, mav.MAV_CMD_DO_SET_MODE, 1, codec.PlaneMode.QLAND) == 0
     path = []
     fly(air, pilot, 60.0, t, record=path)
     path = np.array(path)
     assert not air.flying[0] and not pilot.armed  # landed and disarmed
     low = path[:, 2] < 49.0  # once it descends, it is over its point
-    assert np.abs(path[low, :2] - centre[:2]).max() < 1.0
-    assert np.linalg.norm(air.state[0, :2] - centre[:2]) < 1.0
-    assert np.linalg.norm(path[:, :2] - here[:2], axis=1).max() < 15.0  # a short stop
+    assert np.abs(path[low, :2] - centre).max() < 1.0
+    assert np.linalg.norm(air.state[0, :2] - centre) < 1.0
 
 
 @settings(max_examples=60, deadline=None)
