@@ -105,6 +105,10 @@ def _register_simulator(groups: dict) -> None:
     who.add_argument("--vehicles", type=positive_int, default=None, help="number of vehicles")
     who.add_argument("--mission", type=Path, default=None,
                      help="spawn the mission file's vehicles at their starts")
+    sim.add_argument("--frame", choices=("plane", "quadplane", "copter"), default=None,
+                     help="firmware every vehicle runs: ArduPlane, QuadPlane (Q_ENABLE=1) or "
+                          "ArduCopter (default: each vehicle class's frame; plane for "
+                          "--vehicles)")
     sim.add_argument("--base-port", type=positive_int, default=5760,
                      help="vehicle i on TCP BASE + 10 i (default 5760, as SITL)")
     sim.add_argument("--host", default="127.0.0.1")
@@ -194,6 +198,7 @@ def _simulator(args: argparse.Namespace) -> int:
                           base_port=args.base_port, gcs=args.gcs, companion=args.companion,
                           speedup=args.speedup, signing_key=key, terrain=args.terrain,
                           no_terrain=args.no_terrain, log_dir=args.log_dir,
+                          frame=args.frame,
                           environment=environment_from_args(args, Environment()))
     import signal
 

@@ -152,6 +152,12 @@ def tecs(h: np.ndarray, h_dem: np.ndarray, alt_ref: np.ndarray, airspeed: np.nda
     return np.clip(gamma, pitch_min, pitch_max), np.clip(speed_ref, v_min, v_max), h_dem
 
 
+#: Jerk limits of the position controller's shaping [m/s^3] (`AC_PosControl.h`
+#: POSCONTROL_JERK_XY 5, POSCONTROL_JERK_Z 5: PSC_JERK_XY / PSC_JERK_Z defaults).
+JERK_XY = 5.0
+JERK_Z = 5.0
+
+
 def sqrt_controller(error: np.ndarray, p: np.ndarray, accel: np.ndarray) -> np.ndarray:
     """Rate demand for an error (n,) (`AC_AttitudeControl::sqrt_controller`): linear p e near
     zero, sqrt(2 a (|e| - a / 2p^2)) beyond a / p^2, so the demand can be stopped within the
@@ -199,10 +205,16 @@ def position_controller(p: np.ndarray, v: np.ndarray, target: np.ndarray, has_po
     ez = np.where(has_pos, target[:, 2] - p[:, 2], 0.0)
     want[:, 2] = np.clip(sqrt_controller(ez, lim["pos_z_p"], lim["accel_z"]), -lim["speed_dn"],
                          lim["speed_up"]) + np.where(has_vel, v_ff[:, 2], 0.0)
+    # shaping (`shape_vel_accel`): the acceleration towards the wanted velocity is a sqrt
+    # controller of the velocity error with gain jerk / accel, within the acceleration limit
     shaped = v_des.copy()
-    shaped[:, :2] += _clip_norm(want[:, :2] - v_des[:, :2], lim["accel_xy"] * dt)
-    shaped[:, 2] += np.clip(want[:, 2] - v_des[:, 2], -lim["accel_z"] * dt,
-                            lim["accel_z"] * dt)
+    d_u, d_n = _unit(want[:, :2] - v_des[:, :2])
+    acc = np.minimum(sqrt_controller(d_n, JERK_XY / lim["accel_xy"], JERK_XY), lim["accel_xy"])
+    shaped[:, :2] += d_u * np.minimum(acc * dt, d_n)[:, None]
+    dz = want[:, 2] - v_des[:, 2]
+    acc_z = np.clip(sqrt_controller(dz, JERK_Z / lim["accel_z"], JERK_Z), -lim["accel_z"],
+                    lim["accel_z"])
+    shaped[:, 2] += np.sign(dz) * np.minimum(np.abs(acc_z) * dt, np.abs(dz))
     a_ff = (shaped - v_des) / dt
     err = shaped - v
     tilt = G * np.tan(lim["angle_max"])

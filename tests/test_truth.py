@@ -114,15 +114,17 @@ def test_loiter_holds_its_radius_clockwise():
 def test_route_end_is_reported_once_within_wp_radius_or_past_the_finish_line():
     """`Plane::verify_nav_wp`: a waypoint counts when within the turn distance (WP_RADIUS
     capped by L1) or past the finish line through it; the route end is reported once."""
-    air, _ = airborne_plane()
+    air, tables = airborne_plane()
     air.set_route(0, np.array([[0.0, 0.0], [0.0, 300.0]]), 100.0, 12.0)
     done_at = []
     for k in range(round(60.0 / DT)):
         ev = air.step(DT)
         if len(ev.route_done):
-            done_at.append((k, air.state[0, :2].copy()))
+            done_at.append((k, air.state[0, :2].copy(), np.hypot(*air.velocity[0, :2])))
     assert len(done_at) == 1
-    assert 300.0 - 10.0 - 1.0 <= done_at[0][1][1] <= 301.0  # WP_RADIUS 10 m in the table
+    _, where, gs = done_at[0]
+    accept = min(tables[0]["WP_RADIUS"].value, 0.75 * 17.0 * gs / math.pi)  # min(WP_RADIUS, L1)
+    assert 300.0 - accept - 1.0 <= where[1] <= 300.0 - accept + 1.0
 
 
 # -- plane longitudinal: TECS --------------------------------------------------------------------
@@ -181,7 +183,7 @@ def test_copter_accelerates_within_wpnav_accel_and_cruises_at_wpnav_speed():
     `AC_PosControl::input_pos_xyz`), cruises at WPNAV_SPEED and stops on the target; its
     tilt stays within ANGLE_MAX."""
     air, tables = copter()
-    air.track(0, np.array([400.0, 0.0, 30.0]), None)
+    air.track(0, np.array([200.0, 0.0, 30.0]), None)
     rec, demand = [], []
     for _ in range(round(80.0 / DT)):
         air.step(DT)
@@ -196,9 +198,10 @@ def test_copter_accelerates_within_wpnav_accel_and_cruises_at_wpnav_speed():
     shaped = np.linalg.norm(np.diff(np.array(demand), axis=0), axis=1) / DT
     assert shaped.max() <= wp_accel + 1e-9  # the demand is shaped within WPNAV_ACCEL
     # the vehicle follows it through its tilt lag: a little overshoot, the right mean
-    assert accel[:60].max() <= 1.25 * wp_accel and accel[:60].mean() > 0.7 * wp_accel
+    k90 = int(np.argmax(speed > 0.9 * wp_speed))  # up to 90 % of WPNAV_SPEED
+    assert accel.max() <= 1.25 * wp_accel and speed[k90] / (k90 * DT) > 0.7 * wp_accel
     assert speed.max() <= 1.03 * wp_speed and speed.max() > 0.97 * wp_speed
-    assert np.linalg.norm(air.state[0, :3] - [400.0, 0.0, 30.0]) < 0.5
+    assert np.linalg.norm(air.state[0, :3] - [200.0, 0.0, 30.0]) < 0.5
     tilt = np.hypot(s[:, model.PHI], s[:, model.GAMMA])
     assert tilt.max() <= math.radians(tables[0]["ANGLE_MAX"].value / 100.0) + 0.02
 

@@ -54,6 +54,9 @@ ROTOR_PARAMS = {
     "pos_z_p": ("PSC_POSZ_P", "Q_P_POSZ_P", 1.0, 1.0),
     "vel_z_p": ("PSC_VELZ_P", "Q_P_VELZ_P", 5.0, 1.0),
     "slew_yaw": ("ATC_SLEW_YAW", "Q_A_SLEW_YAW", 6000.0, math.radians(0.01)),
+    # a QuadPlane stopping from forward flight decelerates at Q_TRANS_DECEL
+    # (`QuadPlane::vtol_position_controller`); a copter has no such phase (0)
+    "trans_decel": ("", "Q_TRANS_DECEL", 2.0, 1.0),
 }
 
 
@@ -176,8 +179,9 @@ class Airframe:
                 p = table.get(k)
                 self.wing_nav[k][i] = d if p is None else p.value
             for k, (copter, quad, d, s) in ROTOR_PARAMS.items():
-                p = table.get(copter if frame is Frame.COPTER else quad)
-                self.rotor_nav[k][i] = (d if p is None else p.value) * s
+                name = copter if frame is Frame.COPTER else quad
+                p = table.get(name)
+                self.rotor_nav[k][i] = (0.0 if not name else d if p is None else p.value) * s
             for k in SIM_DEFAULTS:
                 p = table.get(k)
                 if p is not None:
@@ -233,6 +237,8 @@ class Airframe:
             s[model.PSI] = heading
         self.h_dem[i] = s[model.Z]
         if self.multirotor[i]:
+            self.vz_limits[i] = self.rotor_nav["speed_up"][i], self.rotor_nav["speed_dn"][i]
+            self.hover_speed[i] = self.rotor_nav["speed_xy"][i]
             self.track(i, s[:3].copy(), None)
             return
         s[model.V] = self.params[i, model.V_MIN]
@@ -270,8 +276,10 @@ class Airframe:
         `ModeGuided` set_destination / set_velocity / set_destination_posvel): position only
         (stop there), velocity only (follow it), or both (follow the velocity, correcting onto
         the moving position: feed-forward). Neither: hold where it is. ``yaw`` [rad, compass]
-        or None (face the direction of travel). Limits are the vehicle's WPNAV_* (copter) or
-        Q_WP_* (QuadPlane) parameters."""
+        or None (face the direction of travel). Speed limits are :attr:`hover_speed` and
+        :attr:`vz_limits` (WPNAV_SPEED* / Q_WP_SPEED* at launch, or as :meth:`hover_at` or a
+        DO_CHANGE_SPEED set them); accelerations and gains the vehicle's WPNAV_* / PSC_*
+        (copter) or Q_WP_* / Q_P_* (QuadPlane) parameters."""
         self._rotor(i)
         if position_enu is None and velocity_enu is None:
             position_enu = self.state[i, :3].copy()
@@ -285,8 +293,6 @@ class Airframe:
         self.target_yaw[i] = np.nan if yaw is None else yaw
         self.sequenced[i] = False
         self.rotor_route[i] = False
-        self.vz_limits[i] = self.rotor_nav["speed_up"][i], self.rotor_nav["speed_dn"][i]
-        self.hover_speed[i] = self.rotor_nav["speed_xy"][i]
 
     def hover_at(self, i: int, xy: np.ndarray, altitude: float, climb: float, descent: float,
                  speed: float) -> None:
@@ -397,6 +403,9 @@ class Airframe:
         target[wait, 2] = self.hold_z[r][wait]
         lim = {k: v[r] for k, v in self.rotor_nav.items()}
         lim["speed_xy"] = self.hover_speed[r]
+        fast = np.hypot(self.velocity[r, 0], self.velocity[r, 1]) > lim["speed_xy"] + 0.5
+        lim["accel_xy"] = np.where(fast, np.maximum(lim["accel_xy"], lim["trans_decel"]),
+                                   lim["accel_xy"])
         lim["speed_up"], lim["speed_dn"] = self.vz_limits[r, 0], self.vz_limits[r, 1]
         a, self.v_des[r], self.integ[r] = nav.position_controller(
             s[:, :3], self.velocity[r], target, self.has_pos[r], self.target_vel[r],
