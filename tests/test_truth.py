@@ -113,7 +113,8 @@ def test_loiter_holds_its_radius_clockwise():
 
 def test_route_end_is_reported_once_within_wp_radius_or_past_the_finish_line():
     """`Plane::verify_nav_wp`: a waypoint counts when within the turn distance (WP_RADIUS
-    capped by L1) or past the finish line through it; the route end is reported once."""
+    capped by L1, `AP_L1_Control::turn_distance`) or past the finish line through it; the
+    route's end within the airframe's arrival radius, reported once."""
     air, tables = airborne_plane()
     air.set_route(0, np.array([[0.0, 0.0], [0.0, 300.0]]), 100.0, 12.0)
     done_at = []
@@ -123,8 +124,17 @@ def test_route_end_is_reported_once_within_wp_radius_or_past_the_finish_line():
             done_at.append((k, air.state[0, :2].copy(), np.hypot(*air.velocity[0, :2])))
     assert len(done_at) == 1
     _, where, gs = done_at[0]
+    assert 300.0 - air.accept[0] - 1.0 <= where[1] <= 300.0 - air.accept[0] + 1.0
+    # an intermediate waypoint with a 90 deg turn counts at min(WP_RADIUS, L1) before it
+    air, tables = airborne_plane()
+    air.set_route(0, np.array([[0.0, 0.0], [0.0, 300.0], [300.0, 300.0]]), 100.0, 12.0)
+    for _ in range(round(60.0 / DT)):
+        air.step(DT)
+        if air.leg[0] == 1:
+            break
+    gs = np.hypot(*air.velocity[0, :2])
     accept = min(tables[0]["WP_RADIUS"].value, 0.75 * 17.0 * gs / math.pi)  # min(WP_RADIUS, L1)
-    assert 300.0 - accept - 1.0 <= where[1] <= 300.0 - accept + 1.0
+    assert np.hypot(*(air.state[0, :2] - [0.0, 300.0])) == pytest.approx(accept, abs=1.0)
 
 
 # -- plane longitudinal: TECS --------------------------------------------------------------------

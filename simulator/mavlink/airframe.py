@@ -8,6 +8,12 @@ every airborne vehicle with the fleet truth (:class:`simulator.truth.FleetTruth`
 the in-process fleet flies) through the SITL environment (:mod:`simulator.environment`: wind,
 turbulence, GPS, mismatch), checks it against the terrain and reports who reached the end of
 its route. The companion's model and controllers are not used here.
+
+Known difference: a route's last point counts as reached within :attr:`Airframe.accept` (5 m)
+or past its finish line, where ArduPlane's `verify_nav_wp` uses WP_RADIUS capped by L1; and a
+GUIDED target is flown as a leg to it, where ArduPlane circles it from the start
+(`ModeGuided::update` → `update_loiter`). Both matter for a companion that re-sends targets
+closer than L1 or WP_LOITER_RAD: on ArduPlane that circles.
 """
 
 from __future__ import annotations
@@ -444,6 +450,9 @@ class Airframe:
         l1 = nav.l1_distance(gs, self.wing_nav["NAVL1_PERIOD"][w],
                              self.wing_nav["NAVL1_DAMPING"][w])
         accept = nav.turn_distance(self.wing_nav["WP_RADIUS"][w], l1, turn)
+        # the route's end counts within :attr:`accept` (the autopilot's arrival radius: a
+        # GUIDED target is flown at, and circled once reached; see the module docstring)
+        accept = np.where(last, self.accept[w], accept)
         dist = np.hypot(*(b - p).T)
         past = ((p - b) * ab).sum(axis=1) > 0.0
         reached = (dist <= accept) | (past & (np.hypot(*ab.T) > 0))
