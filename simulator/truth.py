@@ -109,7 +109,8 @@ ROTOR_DRAG = 0.15
 
 @dataclass
 class TruthStep:
-    """What one truth step did to the vehicles ``idx`` (k,): where they were (k, 3) [m],
+    """What one truth step did to the vehicles ``idx`` (as passed: an index array or a slice):
+    where they were (k, 3) [m],
     which touched the terrain (k,) bool, and the overlapping pairs among them (global
     indices, ground-truth losses of separation)."""
 
@@ -149,6 +150,9 @@ class FleetTruth:
         if limit_factor is not None:
             for col in (model.PHI_MAX, model.GAMMA_MIN, model.GAMMA_MAX):
                 self.scale[:, col] = limit_factor
+        # references need clamping again only where the true limits are below the told ones
+        self.limits_differ = bool((self.scale[:, model.V_MIN:] != 1).any())
+        self.true = self.nominal * self.scale  # (N, 8) true parameters, see refresh_params
         self.velocity = model.velocity(state) if n else np.zeros((0, 3))
         self.rotor = np.zeros(n, dtype=bool)
         self.rotor_accel = np.zeros((n, 3))
@@ -158,7 +162,11 @@ class FleetTruth:
 
     def true_params(self, idx) -> np.ndarray:
         """(k, 8) true parameters of vehicles ``idx`` (an index array or a slice)."""
-        return self.nominal[idx] * self.scale[idx]
+        return self.true[idx]
+
+    def refresh_params(self) -> None:
+        """Re-derive the true parameters after :attr:`nominal` was rewritten (PARAM_SET)."""
+        np.multiply(self.nominal, self.scale, out=self.true)
 
     def step(self, idx, dt: float, wing_refs: np.ndarray | None, rotor_cmd: np.ndarray | None,
              wind: np.ndarray) -> TruthStep:
@@ -176,7 +184,8 @@ class FleetTruth:
         rotor = self.rotor[idx]
         if not rotor.any():
             tp = self.true_params(idx)
-            new = model.step(s, model.clamp_refs(wing_refs, tp), tp, dt)
+            refs = model.clamp_refs(wing_refs, tp) if self.limits_differ else wing_refs
+            new = model.step(s, refs, tp, dt)
             new[:, :3] += wind * dt  # the air mass drifts the vehicle
             vel = model.velocity(new) + wind
         else:
@@ -186,7 +195,8 @@ class FleetTruth:
             w = ~rotor
             if w.any():
                 tp = self.true_params(ids[w])
-                nw = model.step(s[w], model.clamp_refs(wing_refs, tp), tp, dt)
+                refs = model.clamp_refs(wing_refs, tp) if self.limits_differ else wing_refs
+                nw = model.step(s[w], refs, tp, dt)
                 nw[:, :3] += wind[w] * dt
                 new[w] = nw
                 vel[w] = model.velocity(nw) + wind[w]
@@ -199,9 +209,11 @@ class FleetTruth:
                                            np.ascontiguousarray(self.radius[idx]), check=False)
         self.state[idx] = new
         self.velocity[idx] = vel
-        ids = np.arange(self.state.shape[0])[idx]
         pairs = overlap_pairs(new[:, :3], self.radius[idx])
-        return TruthStep(ids, before, hit, {(int(ids[a]), int(ids[b])) for a, b in pairs})
+        if not len(pairs):
+            return TruthStep(idx, before, hit, set())
+        ids = np.arange(self.state.shape[0])[idx]
+        return TruthStep(idx, before, hit, {(int(ids[a]), int(ids[b])) for a, b in pairs})
 
     def _rotor_step(self, r, s, cmd, wind, dt):
         """Multirotor point mass: tilt lag, drag, semi-implicit integration."""

@@ -179,6 +179,7 @@ class Airframe:
 
     def _refresh(self) -> None:
         if self.tables is None:
+            self.truth.refresh_params()
             return
         for i, (table, frame) in enumerate(zip(self.tables, self.frames, strict=True)):
             for k, d in WING_PARAMS.items():
@@ -192,6 +193,7 @@ class Airframe:
                 p = table.get(k)
                 if p is not None:
                     self.sim[k][i] = p.value
+        self.truth.refresh_params()  # the autopilot rewrites rows of params on PARAM_SET
 
     # -- fixed-wing targets ---------------------------------------------------------------
 
