@@ -26,6 +26,7 @@ from companion.mavlink import codec
 from companion.mavlink.frames import Frame
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.autopilot import Autopilot
+from simulator.mavlink.geocache import StepGeo
 from simulator.mavlink.params import default_params
 
 PHYSICS_DT_S = 0.05
@@ -135,7 +136,15 @@ class Link:
 class SimulatorServer:
     """The simulated fleet behind MAVLink endpoints. Use :meth:`run` (blocking)."""
 
-    def __init__(self, specs: list[VehicleSpec], config: ServerConfig, terrain=None) -> None:
+    def __init__(self, specs: list[VehicleSpec], config: ServerConfig, terrain=None, *,
+                 index_offset: int = 0, clock=None, step_sink=None, truth_sink=None) -> None:
+        """``specs`` are vehicles ``index_offset`` .. ``index_offset + len(specs) - 1`` of the
+        fleet (ports, tlog names and default sysids follow the fleet index). Hooks for a fleet
+        split over processes (:mod:`simulator.mavlink.workers`), all None in one process:
+        ``clock`` (``now()`` [s], ``wait_s(next_step)`` [s]) replaces the wall clock;
+        ``step_sink(server)`` is called after every physics step and then losses of separation
+        are left to it; ``truth_sink(record)`` receives the ground-truth records instead of
+        ``ground_truth.jsonl``."""
         from companion.model import ModelParams
         from companion.vehicles import load_vehicle_classes
 
@@ -146,6 +155,10 @@ class SimulatorServer:
                             f"got {len(specs)}")
         classes = load_vehicle_classes()
         self.config = config
+        self.index_offset = index_offset
+        self.clock = clock
+        self.step_sink = step_sink
+        self.truth_sink = truth_sink
         from companion.terrain.mesh import Frame as MeshFrame
 
         self.geo = codec.GeoFrame.from_frame(terrain.mesh.frame if terrain is not None
@@ -165,11 +178,12 @@ class SimulatorServer:
         for i, s in enumerate(specs):
             cls = classes[s.vehicle_class]
             cruise = s.cruise or float(np.clip(1.3 * cls.v_min, cls.v_min, cls.v_max))
-            sysid = s.sysid if s.sysid is not None else i + 1
+            sysid = s.sysid if s.sysid is not None else index_offset + i + 1
             frame = Frame(s.frame or cls.frame)
             self.pilots.append(Autopilot(i, sysid, self.air, self.geo,
                                          default_params(sysid, cls, cruise, frame), homes[i],
                                          frame))
+        self.geo_now = StepGeo(self.geo, self.air.state)  # one conversion per physics step
         self.sel = selectors.DefaultSelector()
         #: sysid -> signing stream timestamps, shared by all links of the vehicle (as
         #: ArduPilot's): a signed frame captured on one link cannot be replayed on another
@@ -204,11 +218,12 @@ class SimulatorServer:
         c = self.config
         if c.log_dir is not None:
             c.log_dir.mkdir(parents=True, exist_ok=True)
-            self.tlogs = [open(c.log_dir / f"vehicle_{i + 1}.tlog", "ab")
+            self.tlogs = [open(c.log_dir / f"vehicle_{self.index_offset + i + 1}.tlog", "ab")
                           for i in range(len(self.pilots))]
-            self.truth_log = open(c.log_dir / "ground_truth.jsonl", "a")
+            if self.truth_sink is None:
+                self.truth_log = open(c.log_dir / "ground_truth.jsonl", "a")
         for i in range(len(self.pilots)):
-            port = c.base_port + 10 * i
+            port = c.base_port + 10 * (self.index_offset + i)
             srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             try:
@@ -225,11 +240,12 @@ class SimulatorServer:
                 u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 u.bind((c.host, 0))
                 u.setblocking(False)
-                link = self._add_link(i, u, "udp", (out[0], out[1] + step * i))
+                link = self._add_link(i, u, "udp",
+                                      (out[0], out[1] + step * (self.index_offset + i)))
                 self.sel.register(u, selectors.EVENT_READ, ("link", link))
 
     def _add_link(self, i: int, sock, kind: str, peer) -> int:
-        link = Link(i, sock, kind, peer, self._parser(i + 1))
+        link = Link(i, sock, kind, peer, self._parser(self.index_offset + i + 1))
         self.links.append(link)
         lid = len(self.links) - 1
         for msg_id, hz in DEFAULT_RATES.items():
@@ -285,7 +301,7 @@ class SimulatorServer:
             return codec.heartbeat(int(p.mode), p.armed, p.mode == codec.PlaneMode.GUIDED,
                                    p.system_status())
         if msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return codec.global_position_int(s, v, self.geo, p.home_alt, boot_ms)
+            return codec.global_position_int(s, v, self.geo_now, p.home_alt, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return codec.local_position_ned(s - np.r_[p.home, np.zeros(4)], v, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_ATTITUDE:
@@ -293,7 +309,7 @@ class SimulatorServer:
         if msg_id == mav.MAVLINK_MSG_ID_VFR_HUD:
             return codec.vfr_hud(s, v, 50 if p.flying else 0, alt_amsl)
         if msg_id == mav.MAVLINK_MSG_ID_GPS_RAW_INT:
-            return codec.gps_raw_int(s, v, self.geo, boot_ms * 1000)
+            return codec.gps_raw_int(s, v, self.geo_now, boot_ms * 1000)
         if msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
             return codec.sys_status(100, 12600)
         if msg_id == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
@@ -370,22 +386,28 @@ class SimulatorServer:
     def _physics(self) -> None:
         ev = self.air.step(PHYSICS_DT_S)
         self.t += PHYSICS_DT_S
+        self.geo_now.invalidate()
         for i, where in ev.terrain_hits:
             if not self.pilots[i].crashed:
                 self.pilots[i].crash(where)
                 self._truth({"t": round(self.t, 3), "event": "terrain_collision",
                              "sysid": self.pilots[i].sysid,
                              "position": np.round(where, 3).tolist()})
-        for a, b in sorted(ev.overlaps - self.overlaps):
-            self._truth({"t": round(self.t, 3), "event": "loss_of_separation",
-                         "sysids": [self.pilots[a].sysid, self.pilots[b].sysid]})
-        self.overlaps = ev.overlaps
+        if self.step_sink is not None:
+            self.step_sink(self)  # it checks separation across the whole fleet
+        else:
+            for a, b in sorted(ev.overlaps - self.overlaps):
+                self._truth({"t": round(self.t, 3), "event": "loss_of_separation",
+                             "sysids": [self.pilots[a].sysid, self.pilots[b].sysid]})
+            self.overlaps = ev.overlaps
         for i in ev.route_done:
             self._broadcast(int(i), self.pilots[int(i)].route_done(self.t))
 
     def _truth(self, record: dict) -> None:
         self.truth_events.append(record)
-        if self.truth_log is not None:
+        if self.truth_sink is not None:
+            self.truth_sink(record)
+        elif self.truth_log is not None:
             self.truth_log.write(json.dumps(record) + "\n")
             self.truth_log.flush()
 
@@ -399,8 +421,9 @@ class SimulatorServer:
         speed = self.config.speedup
         try:
             while duration is None or self.t < duration:
-                sim_now = (time.monotonic() - wall0) * speed
-                if sim_now - next_physics > MAX_LAG_S:
+                sim_now = (time.monotonic() - wall0) * speed if self.clock is None \
+                    else self.clock.now()
+                if self.clock is None and sim_now - next_physics > MAX_LAG_S:
                     # CPU-starved: slow simulated time down (as SITL does under load) rather
                     # than run seconds of flight in one burst with no telemetry or commands
                     slip = sim_now - next_physics - MAX_LAG_S
@@ -420,7 +443,8 @@ class SimulatorServer:
                             self._broadcast(i, out)
                 self._stream()
                 self._flush()
-                wait = max(0.0, min(next_physics - sim_now, TICK_S) / speed)
+                wait = max(0.0, min(next_physics - sim_now, TICK_S) / speed) \
+                    if self.clock is None else self.clock.wait_s(next_physics)
                 for key, _ in self.sel.select(timeout=min(wait, 0.01)):
                     kind, arg = key.data
                     if kind == "accept":
