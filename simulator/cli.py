@@ -92,6 +92,15 @@ def _positive_seconds(flag: str, value: float | None) -> None:
         raise UserError(f"{flag}: must be a positive number of seconds, got {value}")
 
 
+def _workers(text: str) -> int | str:
+    """argparse type: ``auto`` or an integer > 0."""
+    return "auto" if text == "auto" else positive_int(text)
+
+
+WORKERS_HELP = ("simulator processes, vehicles split evenly, one MAVLink network (default auto: "
+                "one per core above 60 vehicles, else 1)")
+
+
 def _register_simulator(groups: dict) -> None:
     sim = groups["root"].add_parser(
         "simulator", help="simulated vehicles that speak ArduPilot-compatible MAVLink")
@@ -112,6 +121,7 @@ def _register_simulator(groups: dict) -> None:
     sim.add_argument("--no-terrain", action="store_true", help="no ground truth terrain")
     sim.add_argument("--log-dir", type=Path, default=None, help="tlogs and ground truth")
     sim.add_argument("--duration", type=float, default=None, help="simulated seconds to run")
+    sim.add_argument("--workers", type=_workers, default="auto", help=WORKERS_HELP)
     add_json_flag(sim)
     sim.set_defaults(handler=_simulator)
 
@@ -140,6 +150,7 @@ def _register_simulator(groups: dict) -> None:
     bench.add_argument("--vehicles", type=positive_int, default=100)
     bench.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     bench.add_argument("--base-port", type=positive_int, default=16760)
+    bench.add_argument("--workers", type=_workers, default="auto", help=WORKERS_HELP)
     add_json_flag(bench)
     bench.set_defaults(handler=_bench_sitl)
 
@@ -175,7 +186,7 @@ def _bench_cold_start(args: argparse.Namespace) -> int:
 
 def _simulator(args: argparse.Namespace) -> int:
     from companion.mavlink.link import read_signing_key
-    from simulator.mavlink.launch import build_server
+    from simulator.mavlink.launch import build_server, summarise_processes
 
     if not (np.isfinite(args.speedup) and args.speedup > 0):
         raise UserError(f"--speedup: must be > 0, got {args.speedup}")
@@ -185,18 +196,21 @@ def _simulator(args: argparse.Namespace) -> int:
     server = build_server(vehicles=args.vehicles, mission=args.mission, host=args.host,
                           base_port=args.base_port, gcs=args.gcs, companion=args.companion,
                           speedup=args.speedup, signing_key=key, terrain=args.terrain,
-                          no_terrain=args.no_terrain, log_dir=args.log_dir)
+                          no_terrain=args.no_terrain, log_dir=args.log_dir,
+                          workers=args.workers)
     import signal
 
     def _stop(_sig, _frame):
         raise KeyboardInterrupt  # the loop closes sockets and flushes tlogs on its way out
 
     signal.signal(signal.SIGTERM, _stop)
-    n = len(server.pilots)
+    n = server.n if hasattr(server, "pids") else len(server.pilots)
+    where = f", {len(server.pids)} worker processes (pids {' '.join(map(str, server.pids))})" \
+        if hasattr(server, "pids") else ""
     print(f"simulator: {n} vehicles, sysid 1..{n}, TCP {args.host}:{args.base_port}"
-          f"..{args.base_port + 10 * (n - 1)}", flush=True)
+          f"..{args.base_port + 10 * (n - 1)}{where}", flush=True)
     try:
-        stats = server.run(args.duration)
+        stats = summarise_processes(server.run(args.duration))
     finally:
         server.close()
     emit(stats, args.json, [f"stopped after {stats['sim_s']} s simulated"])
@@ -234,10 +248,11 @@ def _bench_sitl(args: argparse.Namespace) -> int:
     from simulator.mavlink.launch import sitl_benchmark
 
     _positive_seconds("--duration", args.duration)
-    result = sitl_benchmark(args.vehicles, args.duration, args.base_port)
-    emit(result, args.json, [f"{result['vehicles']} vehicles: {result['realtime_factor']}x real "
-                             f"time, {result['cpu_percent']} % CPU, "
-                             f"{result['messages_per_s']:.0f} messages/s"])
+    result = sitl_benchmark(args.vehicles, args.duration, args.base_port, args.workers)
+    per = ", ".join(f"{p['process']} {p['cpu_percent']} %" for p in result["cpu_per_process"])
+    emit(result, args.json, [f"{result['vehicles']} vehicles on {result['workers']} worker(s): "
+                             f"{result['realtime_factor']}x real time, {result['cpu_percent']} % "
+                             f"CPU ({per}), {result['messages_per_s']:.0f} messages/s"])
     return 0
 
 

@@ -51,8 +51,12 @@ def mission_specs(path) -> tuple[list[VehicleSpec], str | None]:
 
 def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=5760, gcs=None,
                  companion=None, speedup=1.0, signing_key=None, terrain=None, no_terrain=False,
-                 log_dir=None) -> SimulatorServer:
-    """The simulator for the CLI's options (vehicles default to 1)."""
+                 log_dir=None, workers: int | str = 1, prepare=None):
+    """The simulator for the CLI's options (vehicles default to 1): a
+    :class:`SimulatorServer`, or with ``workers`` > 1 (``"auto"``: see
+    :func:`~simulator.mavlink.workers.auto_workers`) a
+    :class:`~simulator.mavlink.workers.WorkerFleet` with the same ``run``/``close``.
+    ``prepare(server)`` runs on each server (in its worker) before the clock starts."""
     from companion.terrain.terrain import load_terrain
 
     terrain_path = None if terrain is None else str(terrain)
@@ -68,26 +72,56 @@ def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=576
     config = ServerConfig(host=host, base_port=base_port, gcs=gcs, companion=companion,
                           speedup=speedup, signing_key=signing_key,
                           log_dir=None if log_dir is None else Path(log_dir))
-    return SimulatorServer(specs, config, world)
+    from simulator.mavlink.workers import WorkerFleet, auto_workers
+
+    k = auto_workers(len(specs)) if workers == "auto" else int(workers)
+    if k > 1:
+        return WorkerFleet(specs, config, world, k, prepare)
+    server = SimulatorServer(specs, config, world)
+    if prepare is not None:
+        prepare(server)
+    return server
 
 
-def sitl_benchmark(vehicles: int, duration: float, base_port: int) -> dict:
-    """Run N airborne vehicles in real time, each streaming its default telemetry over UDP;
-    report whether the process keeps real time and what it costs."""
+def airborne(server: SimulatorServer) -> None:
+    """Everyone armed and climbing to 450 m, above every roof of the default city (no
+    crashes): physics and telemetry at full load."""
+    for p in server.pilots:
+        p.armed = True
+        p.start_takeoff(450.0)
+
+
+def summarise_processes(stats: dict) -> dict:
+    """Add ``workers`` and ``cpu_per_process`` to a one-process server's statistics (a
+    :class:`WorkerFleet` reports both itself)."""
+    if "cpu_per_process" not in stats:
+        import os
+
+        stats["workers"] = 1
+        stats["cpu_per_process"] = [{"process": "simulator", "pid": os.getpid(),
+                                     "cpu_percent": stats["cpu_percent"]}]
+    return stats
+
+
+def sitl_benchmark(vehicles: int, duration: float, base_port: int,
+                   workers: int | str = "auto") -> dict:
+    """Run N airborne vehicles in real time, each streaming its default telemetry over UDP,
+    on ``workers`` processes; report whether the simulator keeps real time and what it costs
+    (CPU per process)."""
     import socket
 
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)
-    server = build_server(vehicles=vehicles, base_port=base_port, no_terrain=False,
-                          gcs=("127.0.0.1", sink.getsockname()[1]))
-    for p in server.pilots:  # everyone airborne: physics and telemetry at full load
-        p.armed = True
-        p.start_takeoff(450.0)  # above every roof of the default city: no crashes
     try:
-        stats = server.run(duration)
+        server = build_server(vehicles=vehicles, base_port=base_port, no_terrain=False,
+                              gcs=("127.0.0.1", sink.getsockname()[1]), workers=workers,
+                              prepare=airborne)
+        try:
+            stats = summarise_processes(server.run(duration))
+        finally:
+            server.close()
     finally:
-        server.close()
         sink.close()
     stats["benchmark"] = "sitl"
     return stats
