@@ -1,0 +1,138 @@
+"""The simulator's fleet split over worker processes (``skylane simulator --workers K``):
+one MAVLink network (vehicle i on TCP base + 10 i with sysid i + 1, as ArduPilot SITL's
+``-I i`` instances: ``libraries/AP_HAL_SITL/SITL_cmdline.cpp`` ``SITL_State::_parse_command_line``
+``--instance`` adds 10 i to the base port), one ground-truth log, clean stops."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+from simulator import sitl
+from simulator.mavlink.server import ServerConfig, VehicleSpec
+from simulator.mavlink.workers import WorkerFleet, split
+
+SPEEDUP = 4.0
+
+
+def start(tmp_path: Path, vehicles: int = 6, workers: int = 2):
+    """The CLI simulator; returns (process, base port, worker pids) once every port listens
+    (it prints its banner after every worker has bound its ports)."""
+    base = sitl.free_base_port(vehicles, start=41000)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli", "simulator", "--vehicles", str(vehicles),
+         "--workers", str(workers), "--base-port", str(base), "--speedup", str(SPEEDUP),
+         "--log-dir", str(tmp_path), "--no-terrain", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    banner = proc.stdout.readline()
+    assert "worker processes (pids" in banner, (banner, proc.stderr.read())
+    pids = [int(p) for p in banner.rsplit("(pids", 1)[1].strip(" )\n").split()]
+    assert len(pids) == workers
+    return proc, base, pids
+
+
+def alive(pid: int) -> bool:
+    """The process exists and is not a zombie (an orphan's zombie waits for a reaper)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state not in ("Z", "X")
+
+
+def wait_gone(pids: list[int], bound_s: float = 15.0) -> list[int]:
+    """The pids still alive after at most ``bound_s`` (a bound, not a measurement)."""
+    end = time.monotonic() + bound_s
+    while time.monotonic() < end and any(alive(p) for p in pids):
+        time.sleep(0.1)
+    return [p for p in pids if alive(p)]
+
+
+def test_split_is_contiguous_and_even():
+    """Workers get contiguous vehicle slices covering the fleet, sizes within one."""
+    parts = split(250, 2)
+    assert [(r.start, r.stop) for r in parts] == [(0, 125), (125, 250)]
+    parts = split(7, 3)
+    assert [i for r in parts for i in r] == list(range(7))
+    assert max(map(len, parts)) - min(map(len, parts)) <= 1
+
+
+def test_every_vehicle_answers_on_its_port_with_its_sysid_and_sigterm_stops_all(tmp_path):
+    """6 vehicles over 2 workers: vehicle i answers on TCP base + 10 i with sysid i + 1
+    (HEARTBEAT source and its SYSID_THISMAV parameter, ArduPilot ``GCS_Common.cpp``
+    ``handle_param_request_read``), whichever worker it lives in; SIGTERM to the
+    coordinator stops every worker, exit code 0, one JSON summary with per-process CPU."""
+    proc, base, pids = start(tmp_path)
+    try:
+        for i in range(6):
+            m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base + 10 * i}", source_system=255)
+            try:
+                hb = m.wait_heartbeat(timeout=15)
+                assert hb is not None and hb.get_srcSystem() == i + 1
+                m.mav.param_request_read_send(i + 1, 1, b"SYSID_THISMAV", -1)
+                pv = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=10)
+                assert pv is not None and pv.param_id == "SYSID_THISMAV"
+                assert int(pv.param_value) == i + 1 and pv.get_srcSystem() == i + 1
+            finally:
+                m.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["workers"] == 2 and summary["vehicles"] == 6
+    procs = summary["cpu_per_process"]
+    assert [p["process"] for p in procs] == ["coordinator", "worker 0", "worker 1"]
+    assert [p["vehicles"] for p in procs[1:]] == [[1, 3], [4, 6]]
+    assert all(p["cpu_percent"] is not None for p in procs)
+    assert wait_gone(pids) == []
+    assert sorted(p.name for p in tmp_path.glob("*.tlog")) == \
+        [f"vehicle_{i}.tlog" for i in range(1, 7)]
+
+
+def test_sigkill_of_the_coordinator_leaves_no_worker(tmp_path):
+    """A SIGKILLed coordinator cannot clean up: its workers notice the closed pipe (and
+    the kernel's parent-death signal) and exit on their own."""
+    proc, _, pids = start(tmp_path)
+    assert all(alive(p) for p in pids)
+    proc.kill()
+    proc.wait(timeout=10)
+    assert wait_gone(pids) == []
+
+
+def _climb_pairs(server) -> None:
+    """In each worker: vehicles 2, 3 (one per side of the split) and 5, 6 (both in worker
+    1) take off; the others stay on the ground (no separation check for them)."""
+    for k, pilot in enumerate(server.pilots):
+        if server.index_offset + k in (1, 2, 4, 5):
+            pilot.armed = True
+            pilot.start_takeoff(60.0)
+
+
+def test_loss_of_separation_across_workers_lands_in_the_one_ground_truth(tmp_path):
+    """Two vehicles 1 m apart climbing side by side, one in each worker, and a close pair
+    within worker 1: both losses of separation are in the single ground_truth.jsonl, written
+    by the coordinator from the shared positions, once each (when the overlap starts)."""
+    homes = [(-300.0, 0.0), (0.0, 0.0), (1.0, 0.0), (300.0, 0.0), (600.0, 0.0), (601.0, 0.0)]
+    specs = [VehicleSpec((x, y, 0.0), 0.0) for x, y in homes]
+    base = sitl.free_base_port(6, start=43000)
+    config = ServerConfig(base_port=base, speedup=SPEEDUP, log_dir=tmp_path)
+    fleet = WorkerFleet(specs, config, None, 2, prepare=_climb_pairs)
+    try:
+        stats = fleet.run(2.0)  # simulated seconds
+    finally:
+        fleet.close()
+    assert stats["workers"] == 2 and stats["sim_s"] >= 2.0
+    records = [json.loads(line) for line in (tmp_path / "ground_truth.jsonl").open()]
+    losses = [r for r in records if r["event"] == "loss_of_separation"]
+    assert sorted(r["sysids"] for r in losses) == [[2, 3], [5, 6]]
+    assert all(0.0 < r["t"] <= 0.1 for r in losses)  # at the first airborne step
+    assert list(tmp_path.glob("ground_truth*")) == [tmp_path / "ground_truth.jsonl"]
