@@ -135,6 +135,8 @@ def _register_simulator(groups: dict) -> None:
                      help="MAVLink 2 signing on every link (32-byte key file or passphrase)")
     run.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",
                      help="Rerun recording of the companion's view of the flight")
+    run.add_argument("--workers", type=_workers, default="auto",
+                     help="the simulator's processes (see skylane simulator --workers)")
     link = run.add_argument_group("degraded companion-vehicle links (a loopback proxy)")
     link.add_argument("--link-loss", type=float, default=0.0, help="frame loss probability")
     link.add_argument("--link-latency", type=float, default=0.0, help="one-way delay [s]")
@@ -233,7 +235,7 @@ def _sitl(args: argparse.Namespace) -> int:
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
                  speedup=args.speedup, log_dir=args.log_dir,
                  impair=impair if impair.active else None, record=args.record,
-                 signing_key=args.signing_key,
+                 signing_key=args.signing_key, workers=args.workers,
                  progress=open_progress("none" if args.quiet else args.progress))
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "

@@ -71,13 +71,15 @@ def _last_json(text: str) -> dict | None:
 def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup: float = 4.0,
              log_dir: str | os.PathLike | None = None, timeout_s: float = 1800.0,
              impair=None, record: str | os.PathLike | None = None,
-             signing_key: str | os.PathLike | None = None, progress=None) -> dict:
+             signing_key: str | os.PathLike | None = None, progress=None,
+             workers: int | str = "auto") -> dict:
     """Start the simulator and the companion, fly ``mission``, stop both, summarise.
 
     ``impair`` (:class:`simulator.netem.Impairment`) puts a degraded-link proxy between them;
     ``record`` has the companion save a Rerun recording (its estimates and decisions);
     ``signing_key`` (a key file) turns on MAVLink 2 signing on both sides; ``progress``
-    (:mod:`companion.progress`) renders the companion's progress. Both children run in
+    (:mod:`companion.progress`) renders the companion's progress; ``workers``: the
+    simulator's processes (``skylane simulator --workers``). Both children run in
     their own sessions: a Ctrl-C reaches this process only, which stops the companion with
     SIGTERM (it leaves every airborne vehicle in a safe state and says which), then the
     simulator.
@@ -101,8 +103,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     progress.stage(f"starting the simulator: {n} vehicles, {speedup}x real time")
     sim = subprocess.Popen([*cli, "simulator", "--mission", str(mission), "--base-port",
                             str(base), "--speedup", str(speedup), "--log-dir", str(logs),
-                            *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                           text=True, start_new_session=True)
+                            "--workers", str(workers), *extra], stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True, start_new_session=True)
     sim_err: list[str] = []
     _drain(sim.stderr, sim_err, None)
     comp_err: list[str] = []

@@ -136,3 +136,12 @@ def test_loss_of_separation_across_workers_lands_in_the_one_ground_truth(tmp_pat
     assert sorted(r["sysids"] for r in losses) == [[2, 3], [5, 6]]
     assert all(0.0 < r["t"] <= 0.1 for r in losses)  # at the first airborne step
     assert list(tmp_path.glob("ground_truth*")) == [tmp_path / "ground_truth.jsonl"]
+
+
+def test_more_workers_than_vehicles_is_a_user_error():
+    """Bad input: exit code 2 and one line naming the flag."""
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "simulator", "--vehicles", "3",
+                           "--workers", "5", "--no-terrain"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "--workers" in proc.stderr

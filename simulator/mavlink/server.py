@@ -245,7 +245,8 @@ class SimulatorServer:
                 self.sel.register(u, selectors.EVENT_READ, ("link", link))
 
     def _add_link(self, i: int, sock, kind: str, peer) -> int:
-        link = Link(i, sock, kind, peer, self._parser(self.index_offset + i + 1))
+        # the vehicle's own sysid (a mission may set it): it signs and stamps what we send
+        link = Link(i, sock, kind, peer, self._parser(self.pilots[i].sysid))
         self.links.append(link)
         lid = len(self.links) - 1
         for msg_id, hz in DEFAULT_RATES.items():

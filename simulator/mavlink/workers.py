@@ -227,7 +227,12 @@ class WorkerFleet:
         ctx = mp.get_context("fork")  # the terrain and vehicle classes are inherited, not sent
         self.conns, self.procs = [], []
         try:
+            # the last worker starts once the others listen: as in one process, the last
+            # vehicle's port accepting connections means that every port does
+            last = len(self.ranges) - 1
             for w, r in enumerate(self.ranges):
+                if w == last:
+                    self._ready(range(last))
                 ours, theirs = ctx.Pipe()
                 p = ctx.Process(target=_worker, name=f"skylane-sim-worker-{w}",
                                 args=(w, r.start, specs[r.start:r.stop], config, terrain,
@@ -237,17 +242,21 @@ class WorkerFleet:
                 theirs.close()
                 self.conns.append(ours)
                 self.procs.append(p)
-            for w, conn in enumerate(self.conns):
-                kind, value = self._recv(w, conn, timeout=300.0)
-                if kind != "ready":
-                    raise UserError(value) if kind == "error" else \
-                        RuntimeError(f"simulator worker {w}: {kind} {value}")
-                self.pids.append(value)
+            self._ready([last])
         except BaseException:
             self.close()
             raise
         if config.log_dir is not None:
             self.truth_log = open(config.log_dir / "ground_truth.jsonl", "a")
+
+    def _ready(self, workers) -> None:
+        """Wait until each of ``workers`` has opened its endpoints (or say why not)."""
+        for w in workers:
+            kind, value = self._recv(w, self.conns[w], timeout=300.0)
+            if kind != "ready":
+                raise UserError(value) if kind == "error" else \
+                    RuntimeError(f"simulator worker {w}: {kind} {value}")
+            self.pids.append(value)
 
     def _recv(self, w: int, conn, timeout: float):
         if not conn.poll(timeout):
