@@ -215,8 +215,10 @@ def _simulator(args: argparse.Namespace) -> int:
         stats = summarise_processes(server.run(args.duration))
     finally:
         server.close()
-    emit(stats, args.json, [f"stopped after {stats['sim_s']} s simulated"])
-    return 0
+    lost = stats.get("worker_errors", [])
+    emit(stats, args.json, [f"stopped after {stats['sim_s']} s simulated",
+                            *(f"simulator worker lost: {e}" for e in lost)])
+    return 1 if lost else 0  # a worker died: its vehicles went silent
 
 
 def _sitl(args: argparse.Namespace) -> int:

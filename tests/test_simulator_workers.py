@@ -145,3 +145,16 @@ def test_more_workers_than_vehicles_is_a_user_error():
                           timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0 and "--workers" in proc.stderr
+
+
+def test_a_dead_worker_stops_the_fleet_with_exit_code_1(tmp_path):
+    """A worker killed under the coordinator: its vehicles' clock share stops, so the
+    coordinator stops the other workers and exits 1, naming the lost worker."""
+    proc, _, pids = start(tmp_path)
+    os.kill(pids[1], signal.SIGKILL)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 1, err
+    assert "simulator worker lost" in out, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert len(summary["worker_errors"]) == 1
+    assert wait_gone(pids) == []

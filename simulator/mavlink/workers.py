@@ -263,8 +263,10 @@ class WorkerFleet:
             return "timeout", "no answer"
         try:
             return conn.recv()
-        except EOFError:
-            return "exit", f"exited with code {self.procs[w].exitcode}"
+        except (EOFError, OSError):  # the worker is gone (a socket pair: EOF or a reset)
+            self.procs[w].join(1.0)
+            return "exit", f"worker {w} (vehicles {self.ranges[w].start + 1}.." \
+                           f"{self.ranges[w].stop}) exited with code {self.procs[w].exitcode}"
 
     # -- ground truth ------------------------------------------------------------------------
 
