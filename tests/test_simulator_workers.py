@@ -17,8 +17,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
 from simulator import sitl
-from simulator.mavlink.server import ServerConfig, VehicleSpec
-from simulator.mavlink.workers import WorkerFleet, split
+from simulator.mavlink.server import PHYSICS_DT_S, ServerConfig, VehicleSpec
+from simulator.mavlink.workers import SharedFleet, WorkerClock, WorkerFleet, split
 
 SPEEDUP = 4.0
 
@@ -63,6 +63,26 @@ def test_split_is_contiguous_and_even():
     parts = split(7, 3)
     assert [i for r in parts for i in r] == list(range(7))
     assert max(map(len, parts)) - min(map(len, parts)) <= 1
+
+
+def test_no_worker_runs_more_than_one_step_ahead():
+    """The shared clock: with the wall clock far ahead, a worker may take the step after
+    the slowest worker's last one, never two; and no step whose buffer slot (step - 2)
+    the coordinator has not checked yet."""
+    sh = SharedFleet(4, 2)
+    sh.wall0[0] = time.monotonic() - 1e6  # wall time is not the limit here
+    clock = WorkerClock(sh, 1.0, None)
+    clock._next_check = float("inf")  # no coordinator pipe in this test
+    sh.done[:] = 5, 6
+    sh.checked[0] = 5
+    allowed = clock.now()
+    assert allowed >= 6 * PHYSICS_DT_S  # the slow worker may take step 6
+    assert allowed < 7 * PHYSICS_DT_S  # the fast one may not take step 7 yet
+    sh.done[:] = 6, 6
+    sh.checked[0] = 4
+    assert clock.now() < 7 * PHYSICS_DT_S  # step 7 would overwrite unchecked step 5
+    sh.checked[0] = 6
+    assert 7 * PHYSICS_DT_S <= clock.now() < 8 * PHYSICS_DT_S
 
 
 def test_every_vehicle_answers_on_its_port_with_its_sysid_and_sigterm_stops_all(tmp_path):

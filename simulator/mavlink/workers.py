@@ -170,8 +170,8 @@ def _worker(w: int, lo: int, specs, config, terrain, shared: SharedFleet, conn, 
         shared.publish(w, lo, 0, server.air)
         conn.send(("ready", os.getpid()))
         start = conn.recv()
-        if start[0] != "start":
-            return
+        if not (isinstance(start, tuple) and start[0] == "start"):
+            return  # stopped before the clock started (another worker failed to start)
         stats = server.run(start[1])
         stats["pid"] = os.getpid()
         conn.send(("stats", stats))
