@@ -14,8 +14,11 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
+import numpy as np
 from pymavlink import mavutil
 
+from companion.terrain.mesh import Mesh
+from companion.terrain.terrain import Terrain
 from simulator import sitl
 from simulator.mavlink.server import PHYSICS_DT_S, ServerConfig, VehicleSpec
 from simulator.mavlink.workers import SharedFleet, WorkerClock, WorkerFleet, split
@@ -130,31 +133,42 @@ def test_sigkill_of_the_coordinator_leaves_no_worker(tmp_path):
 
 def _climb_pairs(server) -> None:
     """In each worker: vehicles 2, 3 (one per side of the split) and 5, 6 (both in worker
-    1) take off; the others stay on the ground (no separation check for them)."""
+    1) take off, and vehicle 4 (worker 1) alone, towards a wall; vehicle 1 stays on the
+    ground (no separation check for it)."""
     for k, pilot in enumerate(server.pilots):
-        if server.index_offset + k in (1, 2, 4, 5):
+        if server.index_offset + k in (1, 2, 3, 4, 5):
             pilot.armed = True
             pilot.start_takeoff(60.0)
 
 
-def test_loss_of_separation_across_workers_lands_in_the_one_ground_truth(tmp_path):
+def _wall() -> Terrain:
+    """A 100 m wide, 300 m tall wall across y = 30 m for x in 250..350 m."""
+    v = np.array([[250.0, 30.0, 0.0], [350.0, 30.0, 0.0], [350.0, 30.0, 300.0],
+                  [250.0, 30.0, 300.0]])
+    return Terrain.from_mesh(Mesh(v, np.array([[0, 1, 2], [0, 2, 3]]), source="wall"))
+
+
+def test_ground_truth_of_every_worker_lands_in_the_one_log(tmp_path):
     """Two vehicles 1 m apart climbing side by side, one in each worker, and a close pair
     within worker 1: both losses of separation are in the single ground_truth.jsonl, written
-    by the coordinator from the shared positions, once each (when the overlap starts)."""
+    by the coordinator from the shared positions, once each (when the overlap starts); a
+    vehicle of worker 1 flying into a wall: its terrain contact, sent by its worker, too."""
     homes = [(-300.0, 0.0), (0.0, 0.0), (1.0, 0.0), (300.0, 0.0), (600.0, 0.0), (601.0, 0.0)]
-    specs = [VehicleSpec((x, y, 0.0), 0.0) for x, y in homes]
+    specs = [VehicleSpec((x, y, 0.0), 0.0) for x, y in homes]  # noses north, +y
     base = sitl.free_base_port(6, start=43000)
     config = ServerConfig(base_port=base, speedup=SPEEDUP, log_dir=tmp_path)
-    fleet = WorkerFleet(specs, config, None, 2, prepare=_climb_pairs)
+    fleet = WorkerFleet(specs, config, _wall(), 2, prepare=_climb_pairs)
     try:
-        stats = fleet.run(2.0)  # simulated seconds
+        stats = fleet.run(6.0)  # simulated seconds
     finally:
         fleet.close()
-    assert stats["workers"] == 2 and stats["sim_s"] >= 2.0
+    assert stats["workers"] == 2 and stats["sim_s"] >= 6.0
     records = [json.loads(line) for line in (tmp_path / "ground_truth.jsonl").open()]
     losses = [r for r in records if r["event"] == "loss_of_separation"]
     assert sorted(r["sysids"] for r in losses) == [[2, 3], [5, 6]]
     assert all(0.0 < r["t"] <= 0.1 for r in losses)  # at the first airborne step
+    hits = [r for r in records if r["event"] == "terrain_collision"]
+    assert [r["sysid"] for r in hits] == [4] and abs(hits[0]["position"][1] - 30.0) < 5.0
     assert list(tmp_path.glob("ground_truth*")) == [tmp_path / "ground_truth.jsonl"]
 
 
