@@ -1,7 +1,7 @@
 """The simulator's fleet split over worker processes (``skylane simulator --workers K``):
 one MAVLink network (vehicle i on TCP base + 10 i with sysid i + 1, as ArduPilot SITL's
-``-I i`` instances: ``libraries/AP_HAL_SITL/SITL_cmdline.cpp`` ``SITL_State::_parse_command_line``
-``--instance`` adds 10 i to the base port), one ground-truth log, clean stops."""
+``-I i`` instances: ``libraries/AP_HAL_SITL/SITL_cmdline.cpp`` ``SITL_State::_parse_command_line``,
+case 'I': ``_base_port += _instance * 10``), one ground-truth log, clean stops."""
 
 from __future__ import annotations
 
@@ -90,9 +90,10 @@ def test_no_worker_runs_more_than_one_step_ahead():
 
 def test_every_vehicle_answers_on_its_port_with_its_sysid_and_sigterm_stops_all(tmp_path):
     """6 vehicles over 2 workers: vehicle i answers on TCP base + 10 i with sysid i + 1
-    (HEARTBEAT source and its SYSID_THISMAV parameter, ArduPilot ``GCS_Common.cpp``
-    ``handle_param_request_read``), whichever worker it lives in; SIGTERM to the
-    coordinator stops every worker, exit code 0, one JSON summary with per-process CPU."""
+    (HEARTBEAT source and its SYSID_THISMAV parameter, ArduPilot
+    ``libraries/GCS_MAVLink/GCS_Param.cpp`` ``GCS_MAVLINK::handle_param_request_read``),
+    whichever worker it lives in; SIGTERM to the coordinator stops every worker, exit code 0,
+    one JSON summary with per-process CPU."""
     proc, base, pids = start(tmp_path)
     try:
         for i in range(6):

@@ -3,7 +3,8 @@
 A coordinator (the ``skylane simulator`` process) forks K workers; worker w is a
 :class:`SimulatorServer` over a contiguous slice of the fleet, with the vehicles' fleet indices,
 so vehicle i keeps sysid i + 1, TCP base_port + 10 i and ``vehicle_<i+1>.tlog``, as in one
-process (and as ArduPilot SITL's ``-I i`` instances).
+process (and as ArduPilot SITL's ``-I i`` instances: ``libraries/AP_HAL_SITL/SITL_cmdline.cpp``
+``SITL_State::_parse_command_line``, case 'I', ``_base_port += _instance * 10``).
 
 Shared state lives in one anonymous ``MAP_SHARED`` mapping made before the fork (not a named
 ``multiprocessing.shared_memory`` block: nothing is left in /dev/shm if the coordinator is
