@@ -26,15 +26,16 @@ from simulator.mavlink.workers import SharedFleet, WorkerClock, WorkerFleet, spl
 SPEEDUP = 4.0
 
 
-def start(tmp_path: Path, vehicles: int = 6, workers: int = 2):
-    """The CLI simulator; returns (process, base port, worker pids) once every port listens
-    (it prints its banner after every worker has bound its ports)."""
+def start(tmp_path: Path, vehicles: int = 6, workers: int = 2, session: bool = False):
+    """The CLI simulator (``session``: in a process group of its own); returns (process, base
+    port, worker pids) once every port listens (it prints its banner after every worker has
+    bound its ports)."""
     base = sitl.free_base_port(vehicles, start=41000)
     proc = subprocess.Popen(
         [sys.executable, "-m", "companion.cli", "simulator", "--vehicles", str(vehicles),
          "--workers", str(workers), "--base-port", str(base), "--speedup", str(SPEEDUP),
          "--log-dir", str(tmp_path), "--no-terrain", "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=session)
     banner = proc.stdout.readline()
     assert "worker processes (pids" in banner, (banner, proc.stderr.read())
     pids = [int(p) for p in banner.rsplit("(pids", 1)[1].strip(" )\n").split()]
@@ -120,6 +121,24 @@ def test_every_vehicle_answers_on_its_port_with_its_sysid_and_sigterm_stops_all(
     assert wait_gone(pids) == []
     assert sorted(p.name for p in tmp_path.glob("*.tlog")) == \
         [f"vehicle_{i}.tlog" for i in range(1, 7)]
+
+
+def test_ctrl_c_to_the_process_group_stops_everything_cleanly(tmp_path):
+    """Ctrl-C at a terminal signals the whole foreground process group (coordinator and
+    workers): exit code 0 and the summary, every worker gone."""
+    proc, base, pids = start(tmp_path, session=True)
+    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=255)
+    try:  # telemetry flows: the fleet's clock runs (before, Ctrl-C ends the start-up: 130)
+        assert m.wait_heartbeat(timeout=15) is not None
+    finally:
+        m.close()
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["workers"] == 2 and "worker_errors" not in summary
+    assert all(p["cpu_percent"] is not None for p in summary["cpu_per_process"])
+    assert wait_gone(pids) == []
 
 
 def test_sigkill_of_the_coordinator_leaves_no_worker(tmp_path):

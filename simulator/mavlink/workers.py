@@ -35,6 +35,7 @@ import mmap
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 from multiprocessing.connection import wait as wait_conns
 
@@ -156,6 +157,9 @@ def _worker(w: int, lo: int, specs, config, terrain, shared: SharedFleet, conn, 
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _stop)
+    # Ctrl-C reaches the whole process group: the coordinator stops the workers through
+    # their pipes, so that none is interrupted halfway through sending a message
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     server = None
     try:
         clock = WorkerClock(shared, config.speedup, conn)
@@ -299,7 +303,22 @@ class WorkerFleet:
 
     def run(self, duration: float | None = None) -> dict:
         """Start the clock, serve until ``duration`` simulated seconds (forever if None) or
-        a stop (KeyboardInterrupt, SIGTERM in the CLI); returns the fleet's statistics."""
+        a stop (SIGINT / Ctrl-C, SIGTERM); returns the fleet's statistics.
+
+        The signals only raise a flag while the loop runs: an exception raised in the middle
+        of reading a worker's message would leave the rest of it in the pipe."""
+        asked = []
+        previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, lambda _s, _f: asked.append(True))
+        try:
+            return self._loop(duration, asked)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def _loop(self, duration: float | None, asked: list) -> dict:
         sh = self.shared
         speed = self.config.speedup
         cpu0, wall_start = time.process_time(), time.monotonic()
@@ -309,8 +328,10 @@ class WorkerFleet:
         deadline = None  # once stopping: when to stop waiting for the workers' statistics
         sh.wall0[0] = time.monotonic()
         for conn in self.conns:
-            conn.send(("start", duration))
+            _send(conn, ("start", duration))  # a worker already gone is found in the loop
         while live and (deadline is None or time.monotonic() < deadline):
+            if asked and deadline is None:
+                deadline = self._stop_all()
             try:
                 for conn in wait_conns(list(live.values()), timeout=0.005):
                     w = self.conns.index(conn)
