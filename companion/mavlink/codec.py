@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from pymavlink.dialects.v20 import development as _development
 
 from companion.mavlink.geo import (
     HDG_UNKNOWN,
@@ -352,35 +353,67 @@ def battery_status(battery_pct: float, voltage_mv: float, current_ca: float = -1
         -1, pct, charge_state=charge)
 
 
-def home_position(frame: GeoFrame, home_enu) -> Message:
-    """HOME_POSITION of a home at local ``home_enu`` (3,) [m]: lat/lon [degE7], alt [mm AMSL],
-    x/y/z local NED [m], identity orientation."""
+def home_position(frame: GeoFrame, home_enu, origin_enu, time_usec: int = 0) -> Message:
+    """HOME_POSITION as ``GCS_MAVLINK::send_home_position`` (GCS_Common.cpp) sends it.
+
+    lat/lon [degE7] and alt [mm AMSL] of the home at local ``home_enu`` (3,) [m]; x/y/z = home
+    relative to the EKF origin at ``origin_enu`` (3,) [m], NED [m]
+    (``Location::get_vector_from_origin_NEU_cm``; NaN while there is no origin: ``origin_enu``
+    None); q all NaN (ArduPilot has no ground orientation to report); approach 0;
+    ``time_usec`` [us] since boot (``AP_HAL::micros64``).
+    """
     home = _vec3(home_enu)
     lat, lon, alt = frame.enu_to_geodetic(*home)
-    n, e, d = enu_to_ned(home)
+    rel = enu_to_ned(home - _vec3(origin_enu)) if origin_enu is not None else \
+        np.full(3, math.nan)
     return m2.MAVLink_home_position_message(_i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1e3),
-                                            n, e, d, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+                                            *map(float, rel), [math.nan] * 4, 0.0, 0.0, 0.0,
+                                            int(time_usec))
 
 
-#: AUTOPILOT_VERSION capabilities (reference section 3; no FTP: we have no MAVFTP).
-CAPABILITIES = (m2.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | m2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                | m2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | m2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | m2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-                | m2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | m2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+def gps_global_origin(frame: GeoFrame, origin_enu, time_usec: int = 0) -> Message:
+    """GPS_GLOBAL_ORIGIN (``GCS_MAVLINK::send_gps_global_origin``): the EKF origin at local
+    ``origin_enu`` (3,) [m] as lat/lon [degE7], alt [mm AMSL]; ``time_usec`` [us] since boot."""
+    lat, lon, alt = frame.enu_to_geodetic(*_vec3(origin_enu))
+    return m2.MAVLink_gps_global_origin_message(_i32(lat * 1e7), _i32(lon * 1e7),
+                                                _i32(alt * 1e3), int(time_usec))
+
+
 FIRMWARE_VERSION = (4, 5, 0)
-_UID_BASE = int.from_bytes(b"SKYLN", "big") << 24  # uid = base | sysid: distinct per vehicle
+#: flight_custom_version: ArduPilot sends the first 8 characters of the firmware's git hash
+#: (``AP_FWVersion::fw_hash_str``); the simulator's "build" has this one.
+FIRMWARE_HASH = b"5ky1a4e0"
 
 
-def autopilot_version(sysid: int, version: tuple[int, int, int] = FIRMWARE_VERSION) -> Message:
-    """AUTOPILOT_VERSION: :data:`CAPABILITIES`, ``flight_sw_version`` = major<<24 | minor<<16 |
-    patch<<8 | FIRMWARE_VERSION_TYPE_OFFICIAL, an 8-character custom version, uid per sysid."""
+def autopilot_version(capabilities: int, serial: bytes,
+                      version: tuple[int, int, int] = FIRMWARE_VERSION,
+                      board_version: int = 0) -> Message:
+    """AUTOPILOT_VERSION as ``GCS_MAVLINK::send_autopilot_version`` (GCS_Common.cpp) fills it.
+
+    ``capabilities`` (``frames.capabilities(frame)``: Plane 62319, Copter 64495);
+    flight_sw_version = major<<24 | minor<<16 | patch<<8 | FIRMWARE_VERSION_TYPE_OFFICIAL;
+    flight_custom_version = the 8-character git hash; board_version = APJ_BOARD_ID << 16 where
+    the board defines one (a SITL build: 0); os/middleware versions and USB ids 0; **uid = 0**
+    and the board serial (``get_system_id_unformatted``) in uid2: ``serial``, up to 18 bytes.
+    """
     major, minor, patch = version
     sw = major << 24 | minor << 16 | patch << 8 | m2.FIRMWARE_VERSION_TYPE_OFFICIAL
+    uid2 = list(bytes(serial)[:18].ljust(18, b"\0"))
     return m2.MAVLink_autopilot_version_message(
-        CAPABILITIES, sw, 0, 0, 0, list(b"skylane0"), [0] * 8, [0] * 8, 0, 0,
-        _UID_BASE | (int(sysid) & 0xFFFFFF))
+        int(capabilities), sw, 0, 0, int(board_version), list(FIRMWARE_HASH), [0] * 8, [0] * 8,
+        0, 0, 0, uid2)
+
+
+def available_modes(index: int, count: int, custom_mode: int, name: str,
+                    selectable: bool = True) -> Message:
+    """AVAILABLE_MODES (435), one mode of ``count`` (``GCS_MAVLINK::send_available_mode``):
+    index 1..count, standard_mode 0 (MAV_STANDARD_MODE_NON_STANDARD), the firmware's
+    custom_mode and mode name, properties NOT_USER_SELECTABLE when a GCS cannot select it."""
+    # pymavlink keeps AVAILABLE_MODES in its development dialect (ArduPilot's own dialect has
+    # it); it packs onto an ardupilotmega link like any other message
+    props = 0 if selectable else _development.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE
+    return _development.MAVLink_available_modes_message(int(count), int(index), 0,
+                                                        int(custom_mode), props, _text(name, 35))
 
 
 def command_ack(command: int, result: int, target_system: int, target_component: int,
@@ -664,6 +697,38 @@ def decode_mission_item_int(msg: Message, frame: GeoFrame, home_alt: float
                        bool(msg.autocontinue), alt_enu)
 
 
+#: Commands whose MISSION_ITEM x/y are not a latitude/longitude (AP_Mission.cpp, the
+#: MISSION_ITEM <-> MISSION_ITEM_INT converters): passed through unscaled.
+_XY_NOT_LATLON = (m2.MAV_CMD_DO_DIGICAM_CONTROL, m2.MAV_CMD_DO_DIGICAM_CONFIGURE,
+                  m2.MAV_CMD_NAV_ATTITUDE_TIME, m2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW)
+
+
+def mission_item_to_int(msg: Message) -> Message | int:
+    """A float MISSION_ITEM as the MISSION_ITEM_INT ArduPilot turns it into
+    (``AP_Mission::convert_MISSION_ITEM_to_MISSION_ITEM_INT``, called from
+    ``GCS_MAVLINK::handle_mission_item``), or the MAV_MISSION_RESULT it refuses it with.
+
+    Every field is copied; x/y [deg] become degE7 by a float32 multiplication by 1e7 truncated
+    to an integer, as the C code does, after ``check_lat`` (|x| <= 90, else
+    INVALID_PARAM5_X) and ``check_lng`` (|y| <= 180, else INVALID_PARAM6_Y); for the commands
+    whose x/y are not a location they are copied unscaled.
+    """
+    x, y = float(msg.x), float(msg.y)
+    if msg.command in _XY_NOT_LATLON:
+        xi, yi = _i32(x), _i32(y)
+    else:
+        if not abs(x) <= 90.0:  # NaN fails too
+            return m2.MAV_MISSION_INVALID_PARAM5_X
+        if not abs(y) <= 180.0:
+            return m2.MAV_MISSION_INVALID_PARAM6_Y
+        xi = int(np.float32(x) * np.float32(1e7))
+        yi = int(np.float32(y) * np.float32(1e7))
+    return m2.MAVLink_mission_item_int_message(
+        msg.target_system, msg.target_component, msg.seq, msg.frame, msg.command, msg.current,
+        msg.autocontinue, msg.param1, msg.param2, msg.param3, msg.param4, xi, yi, msg.z,
+        getattr(msg, "mission_type", 0))
+
+
 def encode_mission_item_int(item: MissionItem, frame: GeoFrame, home_alt: float,
                             target_system: int, target_component: int, current: bool = False,
                             mission_type: int = 0) -> Message:
@@ -685,12 +750,13 @@ def encode_mission_item_int(item: MissionItem, frame: GeoFrame, home_alt: float,
 
 
 __all__ = [
-    "CAPABILITIES", "DEFAULT_RATES_HZ", "HDG_UNKNOWN", "STREAM_MESSAGES", "GeoFrame",
-    "MissionItem", "PlaneMode", "Target", "attitude", "autopilot_version", "battery_status",
-    "command_ack", "decode_mission_item_int", "decode_position_target_global",
-    "decode_position_target_local", "decode_reposition", "encode_mission_item_int",
-    "enu_to_ned", "extended_sys_state", "global_position_int", "gps_raw_int", "heartbeat",
-    "home_position", "local_position_ned", "mavlink2", "mission_current",
-    "mission_item_reached", "mode_from_set_mode", "ned_to_enu", "param_value", "parse_frames",
-    "statustext", "sys_status", "system_time", "timesync_reply", "vfr_hud",
+    "DEFAULT_RATES_HZ", "HDG_UNKNOWN", "STREAM_MESSAGES", "GeoFrame", "MissionItem",
+    "PlaneMode", "Target", "attitude", "autopilot_version", "available_modes",
+    "battery_status", "command_ack", "decode_mission_item_int",
+    "decode_position_target_global", "decode_position_target_local", "decode_reposition",
+    "encode_mission_item_int", "enu_to_ned", "extended_sys_state", "global_position_int",
+    "gps_global_origin", "gps_raw_int", "heartbeat", "home_position", "local_position_ned",
+    "mavlink2", "mission_current", "mission_item_reached", "mission_item_to_int",
+    "mode_from_set_mode", "ned_to_enu", "param_value", "parse_frames", "statustext",
+    "sys_status", "system_time", "timesync_reply", "vfr_hud",
 ]

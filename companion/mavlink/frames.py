@@ -146,3 +146,15 @@ def capabilities(frame: Frame) -> int:
         return (_COMMON_CAPABILITIES | m2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | m2.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION)
     return _COMMON_CAPABILITIES
+
+
+#: Mode names where ArduPilot's ``Mode::name()`` differs from the enum name
+#: (``ArduPlane/mode.h``, ``ArduCopter/mode.h``; Copter's AUTO_RTL is AUTO's "AUTO RTL").
+_NAMES = {(False, PlaneMode.FBWA): "FLY_BY_WIRE_A", (False, PlaneMode.FBWB): "FLY_BY_WIRE_B",
+          (False, PlaneMode.LOITER_ALT_QLAND): "Loiter to QLAND",
+          (True, CopterMode.AUTO_RTL): "AUTO RTL"}
+
+
+def mode_name(frame: Frame, mode: enum.IntEnum) -> str:
+    """The name ArduPilot gives ``mode`` of ``frame`` (AVAILABLE_MODES.mode_name)."""
+    return _NAMES.get((frame is Frame.COPTER, mode), mode.name)

@@ -14,9 +14,10 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion import model
-from companion.mavlink import codec
+from companion.mavlink import codec, frames
 from companion.mavlink.codec import PlaneMode
 from companion.mavlink.frames import Frame
+from simulator.mavlink import ftp
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.params import Param
 
@@ -27,7 +28,9 @@ GUIDED_VELOCITY_TIMEOUT_S = 3.0
 #: What the simulator can send on REQUEST_MESSAGE / at a SET_MESSAGE_INTERVAL rate (the
 #: server's telemetry); ArduPilot answers FAILED for anything else.
 STREAMABLE = frozenset(getattr(mav, f"MAVLINK_MSG_ID_{n}") for n in
-                       (*codec.DEFAULT_RATES_HZ, "HOME_POSITION", "AUTOPILOT_VERSION"))
+                       (*codec.DEFAULT_RATES_HZ, "HOME_POSITION", "AUTOPILOT_VERSION",
+                        "GPS_GLOBAL_ORIGIN"))
+AVAILABLE_MODES_ID = 435
 FLYING_MODES = (PlaneMode.AUTO, PlaneMode.GUIDED, PlaneMode.LOITER, PlaneMode.RTL,
                 PlaneMode.TAKEOFF, PlaneMode.CIRCLE, PlaneMode.CRUISE, PlaneMode.FBWA,
                 PlaneMode.FBWB, PlaneMode.STABILIZE, PlaneMode.MANUAL, PlaneMode.QLAND)
@@ -48,6 +51,12 @@ class Autopilot:
         self.param_names = list(params)
         self.home = np.asarray(home, float)  # ENU [m]; z is the ground there
         self.home_alt = float(geo.enu_to_geodetic(*self.home)[2])  # [m AMSL] for the wire
+        # the EKF origin (ENU [m]): set once, at the first position fix, which is where the
+        # vehicle starts (its first home); LOCAL_POSITION_NED, LOCAL_NED setpoints and
+        # HOME_POSITION.x/y/z are relative to it (AP_AHRS get_relative_position_NED_origin)
+        self.origin = self.home.copy()
+        self.param_defaults = {n: p.value for n, p in params.items()}  # param.pck?withdefaults
+        self.ftp = ftp.FtpServer(self._ftp_params)
         self.mode = PlaneMode.MANUAL
         self.armed = False
         self.landing = False
@@ -394,11 +403,19 @@ class Autopilot:
                       mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                       A.MAV_CMD_GET_HOME_POSITION: mav.MAVLINK_MSG_ID_HOME_POSITION}
             wanted = legacy.get(c, int(msg.param1) if math.isfinite(msg.param1) else -1)
+            if c == A.MAV_CMD_GET_HOME_POSITION:
+                # GCS_MAVLINK::handle_command_get_home_position: home and the origin
+                return [self.ack(msg, A.MAV_RESULT_ACCEPTED), self.home_position(now),
+                        self.gps_global_origin(now)]
             if wanted == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-                return [self.ack(msg, A.MAV_RESULT_ACCEPTED), codec.autopilot_version(self.sysid)]
-            if wanted == mav.MAVLINK_MSG_ID_HOME_POSITION:
-                return [self.ack(msg, A.MAV_RESULT_ACCEPTED),
-                        codec.home_position(self.geo, self.home)]
+                return [self.ack(msg, A.MAV_RESULT_ACCEPTED), self.autopilot_version()]
+            if wanted == mav.MAVLINK_MSG_ID_HOME_POSITION:  # REQUEST_MESSAGE: MSG_HOME only
+                return [self.ack(msg, A.MAV_RESULT_ACCEPTED), self.home_position(now)]
+            if wanted == AVAILABLE_MODES_ID and c == A.MAV_CMD_REQUEST_MESSAGE:
+                index = int(msg.param2) if math.isfinite(msg.param2) else 0
+                return [self.ack(msg, A.MAV_RESULT_ACCEPTED), *self.available_modes(index)]
+            # anything else without an ap_message mapping (COMPONENT_INFORMATION 395,
+            # COMPONENT_METADATA 397, ...) -> FAILED (handle_command_request_message)
             if wanted not in STREAMABLE:
                 return [self.ack(msg, A.MAV_RESULT_FAILED)]
             return [self.ack(msg, A.MAV_RESULT_ACCEPTED), ("request", wanted)]
@@ -412,11 +429,11 @@ class Autopilot:
         return [self.ack(msg, A.MAV_RESULT_UNSUPPORTED)]
 
     def _on_set_position_target_local_ned(self, msg, now):
-        # LOCAL_NED's origin is home (ArduPilot's EKF origin), the decoder's is its own
+        # LOCAL_NED's origin is the EKF origin, the decoder's is its own
         target = codec.decode_position_target_local(
-            msg, self.position - self.home, float(self.air.state[self.i, model.PSI]))
+            msg, self.position - self.origin, float(self.air.state[self.i, model.PSI]))
         if target is not None and target.position_enu is not None:
-            target = codec.Target(np.asarray(target.position_enu) + self.home,
+            target = codec.Target(np.asarray(target.position_enu) + self.origin,
                                   target.velocity_enu, target.yaw)
         self._setpoint(target, now)
 
@@ -521,6 +538,18 @@ class Autopilot:
         self.mission_current = 1 if len(self.mission) > 1 else 0
         return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
 
+    def _on_mission_item(self, msg, now):
+        # a float MISSION_ITEM is converted, then stored like a MISSION_ITEM_INT
+        # (GCS_MAVLINK::handle_mission_item, AP_Mission::convert_MISSION_ITEM_to_MISSION_ITEM_INT)
+        if self.upload is None:
+            return []
+        item = codec.mission_item_to_int(msg)
+        if isinstance(item, int):
+            self.upload = None
+            return [self._mission_ack(msg, item)]
+        item._header = msg._header  # the ACK and the next request go back to the sender
+        return self._on_mission_item_int(item, now)
+
     def _on_mission_request_list(self, msg, now):
         kind = getattr(msg, "mission_type", 0)
         n = len(self.mission) if kind == 0 else 0
@@ -546,6 +575,51 @@ class Autopilot:
             if self.mode == PlaneMode.AUTO and self.flying:
                 self.fly_mission(max(msg.seq, 1))
         return [codec.mission_current(self.mission_current, len(self.mission))]
+
+    # MAVFTP (simulator/mavlink/ftp.py; libraries/GCS_MAVLink/GCS_FTP.cpp)
+    def _ftp_params(self) -> list[ftp.ParamEntry]:
+        return [ftp.ParamEntry(n, p.type, p.value, self.param_defaults.get(n, p.value))
+                for n, p in self.params.items()]
+
+    def _on_file_transfer_protocol(self, msg, now):
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        payloads, opened_params = self.ftp.handle(msg.payload, src, now)
+        out = [mav.MAVLink_file_transfer_protocol_message(0, src[0], src[1], p)
+               for p in payloads]
+        if opened_params:  # GCS_FTP.cpp: opening @PARAM/param.pck sends the banner
+            out.append(codec.statustext(A.MAV_SEVERITY_INFO, self.banner()))
+        return out
+
+    # identity, home and modes as ArduPilot reports them
+    def banner(self) -> str:
+        """The firmware line of ``GCS_MAVLINK::send_banner``."""
+        name = "ArduCopter" if self.frame is Frame.COPTER else "ArduPlane"
+        major, minor, patch = codec.FIRMWARE_VERSION
+        return f"{name} V{major}.{minor}.{patch} ({codec.FIRMWARE_HASH.decode()})"
+
+    def autopilot_version(self):
+        """AUTOPILOT_VERSION of this frame; the board serial (uid2) is per vehicle."""
+        return codec.autopilot_version(frames.capabilities(self.frame),
+                                       b"SKYLANE\0" + int(self.sysid).to_bytes(4, "big"))
+
+    def home_position(self, now: float):
+        """HOME_POSITION; ``now`` [s] since boot stamps it."""
+        return codec.home_position(self.geo, self.home, self.origin, int(now * 1e6))
+
+    def gps_global_origin(self, now: float):
+        return codec.gps_global_origin(self.geo, self.origin, int(now * 1e6))
+
+    def available_modes(self, index: int) -> list:
+        """AVAILABLE_MODES for REQUEST_MESSAGE(435, index): every mode for 0, else that one
+        (``GCS_MAVLINK::send_available_modes``), in ``frames.available_modes`` order; Plane
+        marks INITIALISING NOT_USER_SELECTABLE."""
+        modes = frames.available_modes(self.frame)
+        wanted = range(1, len(modes) + 1) if index == 0 else \
+            ([index] if 1 <= index <= len(modes) else [])
+        return [codec.available_modes(i, len(modes), int(modes[i - 1]),
+                                      frames.mode_name(self.frame, modes[i - 1]),
+                                      frames.selectable(self.frame, modes[i - 1]))
+                for i in wanted]
 
     def _on_timesync(self, msg, now):
         if msg.tc1 == 0:

@@ -258,7 +258,7 @@ class SimulatorServer:
             return
         self.messages_sent += 1
         if self.tlogs:
-            self.tlogs[link.vehicle].write(struct.pack(">Q", int(time.time() * 1e6)) + data)
+            self._log(link.vehicle, data)
         if link.kind == "udp":
             try:
                 link.sock.sendto(data, link.peer)
@@ -287,7 +287,8 @@ class SimulatorServer:
         if msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             return codec.global_position_int(s, v, self.geo, p.home_alt, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return codec.local_position_ned(s - np.r_[p.home, np.zeros(4)], v, boot_ms)
+            # relative to the EKF origin (GCS_MAVLINK::send_local_position)
+            return codec.local_position_ned(s - np.r_[p.origin, np.zeros(4)], v, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_ATTITUDE:
             return codec.attitude(s, np.zeros(3), boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_VFR_HUD:
@@ -305,9 +306,11 @@ class SimulatorServer:
         if msg_id == mav.MAVLINK_MSG_ID_SYSTEM_TIME:
             return codec.system_time(int(time.time() * 1e6), boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_HOME_POSITION:
-            return codec.home_position(self.geo, p.home)
+            return p.home_position(self.t)
+        if msg_id == mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            return p.gps_global_origin(self.t)
         if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return codec.autopilot_version(p.sysid)
+            return p.autopilot_version()
         return None
 
     # -- receiving -------------------------------------------------------------------------------
@@ -327,10 +330,16 @@ class SimulatorServer:
             if link.kind == "tcp":
                 self._close(lid)
             return
-        if self.tlogs:
-            self.tlogs[link.vehicle].write(struct.pack(">Q", int(time.time() * 1e6)) + data)
         for msg in codec.parse_frames(link.parser, data):
+            if self.tlogs:  # one record per frame: a read may hold several, or half of one
+                self._log(link.vehicle, msg.get_msgbuf())
             self._dispatch(lid, msg)
+
+    def _log(self, i: int, frame: bytes) -> None:
+        """One .tlog record: 8-byte big-endian Unix time [us] with the two low bits clear,
+        then the raw frame (pymavlink ``mavutil`` ``mavfile.post_message`` writes the same)."""
+        usec = int(time.time() * 1e6) & ~3
+        self.tlogs[i].write(struct.pack(">Q", usec) + bytes(frame))
 
     def _dispatch(self, lid: int, msg) -> None:
         link = self.links[lid]
