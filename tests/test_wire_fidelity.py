@@ -308,11 +308,17 @@ def sim(tmp_path_factory):
     vehicle i also on UDP to the companion port + i."""
     tmp = tmp_path_factory.mktemp("wire_sim")
     mission = tmp / "frames.yaml"
+    from companion.vehicles import load_vehicle_classes
+
+    classes = load_vehicle_classes()
     lines = ["version: 1", "name: frames", "seed: 0", "terrain: null", "vehicles:"]
     for f in FRAMES:
         x, y = HOMES[f]
+        cls = classes[CLASSES[f]]
         lines += [f"  - id: {f}", f"    vehicle_class: {CLASSES[f]}", f"    start: [{x}, {y}]",
-                  f"    goal: [{x + 300.0}, {y + 300.0}]", "    altitude_m: 60"]
+                  f"    goal: [{x + 300.0}, {y + 300.0}]", "    altitude_m: 60",
+                  f"    cruise_speed_mps: {min(cls.v_max, 1.3 * cls.v_min):.2f}",
+                  "    exclusion_radius_m: 3"]
     mission.write_text("\n".join(lines) + "\n")
     base = sitl.free_base_port(3, start=37200)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
@@ -399,23 +405,30 @@ def test_pymavlink_mavftp_downloads_param_pck(sim, frame):
     ``@PARAM/param.pck`` with OpenFileRO + BurstReadFile + TerminateSession and decodes it to the
     vehicle's exact parameter table; a missing file gives FileNotFound
     (``GCS_FTP.cpp``, ``AP_Filesystem_Param.cpp``)."""
-    from pymavlink.mavftp import MAVFTP, FtpError, MAVFTPReturn
+    from pymavlink.mavftp import MAVFTP, FtpError, MAVFTPReturn, MAVFTPSettings
 
     base, _udp, _ = sim
     i = FRAMES.index(frame)
     m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base + 10 * i}", source_system=255)
     try:
         assert m.wait_heartbeat(timeout=15) is not None
-        client = MAVFTP(m, i + 1, 1)
+        # the client's defaults, but 1.5 s (not 3.7 s) of silence ends an operation that has no
+        # positive completion, such as a refused open
+        settings = MAVFTPSettings([("debug", int, 0), ("pkt_loss_tx", int, 0),
+                                   ("pkt_loss_rx", int, 0), ("max_backlog", int, 5),
+                                   ("burst_read_size", int, 80), ("write_size", int, 80),
+                                   ("write_qsize", int, 5), ("idle_detection_time", float, 1.5),
+                                   ("read_retry_time", float, 1.0), ("retry_time", float, 0.5)])
+        client = MAVFTP(m, i + 1, 1, settings)
         got = {}
 
-        def keep(fh):
-            got["data"] = fh.read()
+        def keep(fh):  # called with None when the download fails
+            got["data"] = None if fh is None else fh.read()
             return MAVFTPReturn("Get", FtpError.Success)
 
         client.cmd_get([ftp.PARAM_PATH], callback=keep)
         ret = client.process_ftp_reply("OpenFileRO", timeout=10)
-        assert ret.error_code == FtpError.Success and "data" in got
+        assert ret.error_code == FtpError.Success and got["data"]
         table = MAVFTP.ftp_param_decode(got["data"])
         m.mav.param_request_list_send(i + 1, 1)  # the same table over PARAM_VALUE
         listed: dict[str, float] = {}
@@ -429,7 +442,7 @@ def test_pymavlink_mavftp_downloads_param_pck(sim, frame):
             assert value == pytest.approx(listed[name.decode()], rel=1e-6), name
         client.cmd_get(["@SYS/missing.txt"], callback=keep)
         ret = client.process_ftp_reply("OpenFileRO", timeout=10)
-        assert ret.error_code == FtpError.FileNotFound
+        assert ret.error_code == FtpError.FileNotFound and got["data"] is None
     finally:
         m.close()
 
@@ -477,8 +490,9 @@ def test_pymavlink_uploads_a_qgc_wpl_110_file_in_float_items(sim, tmp_path, fram
             item = m.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=10)
             want = loader.wp(s)
             assert item is not None and item.seq == s
-            assert item.x * 1e-7 == pytest.approx(want.x, abs=2e-6)
-            assert item.y * 1e-7 == pytest.approx(want.y, abs=2e-6)
+            # float32 degrees (the file's 7 decimals) times 1e7 in float32: within 1e-5 deg
+            assert item.x * 1e-7 == pytest.approx(want.x, abs=1e-5)
+            assert item.y * 1e-7 == pytest.approx(want.y, abs=1e-5)
             assert item.z == pytest.approx(want.z, abs=0.01)
     finally:
         m.close()
