@@ -219,23 +219,55 @@ def test_extended_sys_state_and_battery():
 
 
 def test_home_position():
-    msg = roundtrip(codec.home_position(GF, [100.0, -50.0, 2.0]))
+    """GCS_Common.cpp ``send_home_position``: x/y/z = home from the EKF origin (NED), q NaN,
+    NaN position without an origin; ``send_gps_global_origin`` for the origin itself."""
+    msg = roundtrip(codec.home_position(GF, [100.0, -50.0, 2.0], [10.0, 20.0, 0.0], 123456))
     lat, lon, alt = GF.enu_to_geodetic(100.0, -50.0, 2.0)
     assert (msg.latitude, msg.longitude, msg.altitude) == (round(lat * 1e7), round(lon * 1e7),
                                                            round(alt * 1e3))
-    assert (msg.x, msg.y, msg.z) == pytest.approx((-50.0, 100.0, -2.0))
-    assert list(msg.q) == [1.0, 0.0, 0.0, 0.0]
+    assert (msg.x, msg.y, msg.z) == pytest.approx((-70.0, 90.0, -2.0))
+    assert all(math.isnan(q) for q in msg.q) and msg.time_usec == 123456
+    no_origin = roundtrip(codec.home_position(GF, [1.0, 2.0, 3.0], None))
+    assert all(math.isnan(v) for v in (no_origin.x, no_origin.y, no_origin.z))
+    origin = roundtrip(codec.gps_global_origin(GF, [10.0, 20.0, 0.0], 5))
+    olat, olon, oalt = GF.enu_to_geodetic(10.0, 20.0, 0.0)
+    assert (origin.latitude, origin.longitude, origin.altitude, origin.time_usec) == \
+        (round(olat * 1e7), round(olon * 1e7), round(oalt * 1e3), 5)
 
 
 def test_autopilot_version():
-    msg = roundtrip(codec.autopilot_version(7))
-    want = 1 | 4 | 8 | 128 | 256 | 8192 | 131072
-    assert msg.capabilities == want
-    assert not msg.capabilities & 32  # FTP
-    assert msg.capabilities & 8192  # MAVLINK2
-    assert msg.flight_sw_version == (4 << 24) | (5 << 16) | (0 << 8) | 255
-    assert msg.uid != roundtrip(codec.autopilot_version(8)).uid
-    assert len(bytes(msg.flight_custom_version)) == 8
+    """``GCS_MAVLINK::send_autopilot_version``: the frame's capabilities as given, the version
+    word, an 8-character hash, uid 0 and the board serial in uid2."""
+    from companion.mavlink import frames
+
+    plane = roundtrip(codec.autopilot_version(frames.capabilities(frames.Frame.PLANE), b"A1"))
+    copter = roundtrip(codec.autopilot_version(frames.capabilities(frames.Frame.COPTER), b"B2"))
+    assert (plane.capabilities, copter.capabilities) == (62319, 64495)
+    assert plane.capabilities & 32  # FTP
+    assert not plane.capabilities & m2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    assert plane.flight_sw_version == (4 << 24) | (5 << 16) | (0 << 8) | 255
+    assert plane.uid == 0 and bytes(plane.uid2) == b"A1" + bytes(16)
+    assert len(bytes(plane.flight_custom_version)) == 8
+
+
+def test_mission_item_to_int():
+    """``AP_Mission::convert_MISSION_ITEM_to_MISSION_ITEM_INT``: x/y [deg] -> degE7 through a
+    float32 product, unscaled for the non-location commands, bad lat/lon refused."""
+    item = m2.MAVLink_mission_item_message(1, 1, 2, 3, 16, 0, 1, 1.0, 2.0, 3.0, 4.0,
+                                           -35.363262, 149.165237, 40.0, 0)
+    got = codec.mission_item_to_int(item)
+    assert got.get_type() == "MISSION_ITEM_INT"
+    assert (got.seq, got.frame, got.command, got.z, got.param4) == (2, 3, 16, 40.0, 4.0)
+    assert got.x == int(np.float32(np.float32(-35.363262) * np.float32(1e7)))
+    assert abs(got.y - 1491652370) < 64
+    cam = m2.MAVLink_mission_item_message(1, 1, 0, 2, m2.MAV_CMD_DO_DIGICAM_CONTROL, 0, 1,
+                                          0, 0, 0, 0, 1.0, 7.0, 0.0, 0)
+    assert (codec.mission_item_to_int(cam).x, codec.mission_item_to_int(cam).y) == (1, 7)
+    for x, y, result in ((91.0, 0.0, m2.MAV_MISSION_INVALID_PARAM5_X),
+                         (NAN, 0.0, m2.MAV_MISSION_INVALID_PARAM5_X),
+                         (0.0, -180.5, m2.MAV_MISSION_INVALID_PARAM6_Y)):
+        bad = m2.MAVLink_mission_item_message(1, 1, 0, 3, 16, 0, 1, 0, 0, 0, 0, x, y, 10.0, 0)
+        assert codec.mission_item_to_int(bad) == result
 
 
 def test_small_messages():
