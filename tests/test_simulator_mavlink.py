@@ -224,7 +224,7 @@ def test_unknown_commands_foreign_sysids_and_garbage(sim):
         if version is not None:
             break
     assert version.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    assert not version.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP
+    assert version.capabilities == 62319  # ArduPlane's (GCS_MAVLINK_Plane::capabilities), FTP in
     m.close()
 
 
