@@ -249,8 +249,9 @@ def global_position_int(state, velocity_enu, frame: GeoFrame, home_alt: float,
 
 
 def local_position_ned(state, velocity_enu, time_boot_ms: int) -> Message:
-    """LOCAL_POSITION_NED [m, m/s] relative to the local frame origin (the GeoFrame origin,
-    which plays the EKF origin; LOCAL_NED setpoints use the same origin)."""
+    """LOCAL_POSITION_NED [m, m/s] of a state row already relative to the EKF origin (the
+    caller subtracts it: ``GCS_MAVLINK::send_local_position`` reports
+    ``get_relative_position_NED_origin``; LOCAL_NED setpoints use the same origin)."""
     n, e, d = enu_to_ned(_vec3([state[X], state[Y], state[Z]]))
     vn, ve, vd = enu_to_ned(_vec3(velocity_enu))
     return m2.MAVLink_local_position_ned_message(int(time_boot_ms), n, e, d, vn, ve, vd)

@@ -184,7 +184,11 @@ class _Session:
 
 @dataclass
 class FtpServer:
-    """The MAVFTP server of one vehicle; ``params()`` gives its current parameter table."""
+    """The MAVFTP server of one vehicle; ``params()`` gives its current parameter table.
+
+    Sessions are keyed by the client's (sysid, compid, session id), as in ``GCS_FTP::worker``
+    except that ArduPilot also keys them by channel: two links of one client id share them here.
+    """
 
     params: Callable[[], Sequence[ParamEntry]]
     sessions: dict[tuple[int, int, int], _Session] = field(default_factory=dict)
