@@ -224,6 +224,34 @@ def test_mavftp_rules_on_the_bytes(vehicle):
     assert (r.seq, r.opcode, r.req_opcode) == (405, ftp.ACK, ftp.TERMINATE)
 
 
+def test_mavftp_burst_read_streams_param_pck(vehicle):
+    """``GCS_FTP::Session::handle_request`` BurstReadFile: every packet seq + 1 after the last,
+    offset = request offset + i * size, burst_complete on the short last packet, then the
+    EndOfFile NAK; the worker re-sends its last reply to a repeated request; a read of another
+    size on the handle -> FailErrno EINVAL (``AP_Filesystem_Param::read``)."""
+    p, c = vehicle
+    name = ftp.PARAM_PATH.encode()
+    _ftp(c, p, ftp.Op(0, 2, ftp.RESET))
+    assert _ftp(c, p, ftp.Op(10, 2, ftp.OPEN_RO, len(name), data=name))[0].opcode == ftp.ACK
+    burst = _ftp(c, p, ftp.Op(11, 2, ftp.BURST_READ, 64))
+    *data, eof = burst
+    assert [r.seq for r in burst] == list(range(12, 12 + len(burst)))
+    assert [r.offset for r in data] == [64 * k for k in range(len(data))]
+    assert all(r.opcode == ftp.ACK and r.req_opcode == ftp.BURST_READ for r in data)
+    assert [r.burst_complete for r in data] == [0] * (len(data) - 1) + [1]
+    assert all(r.size == 64 for r in data[:-1]) and 0 < data[-1].size < 64
+    content = b"".join(r.data[:r.size] for r in data)
+    assert content == ftp.pack_params(p._ftp_params(), 64)
+    assert (eof.opcode, eof.data[0], eof.offset) == (ftp.NAK, ftp.EOF, len(content))
+    again = _ftp(c, p, ftp.Op(eof.seq - 1, 2, ftp.BURST_READ, 64))
+    assert [(r.seq, r.opcode) for r in again] == [(eof.seq, ftp.NAK)]  # the last reply again
+    (r,) = _ftp(c, p, ftp.Op(200, 2, ftp.READ, 32))
+    assert (r.opcode, r.size, r.data[0], r.data[1]) == (ftp.NAK, 2, ftp.FAIL_ERRNO, 22)
+    (r,) = _ftp(c, p, ftp.Op(202, 2, ftp.READ, 64, offset=64))
+    assert (r.opcode, r.offset, r.data[:r.size]) == (ftp.ACK, 64, content[64:128])
+    _ftp(c, p, ftp.Op(204, 2, ftp.TERMINATE))
+
+
 def test_param_pck_keeps_every_value_inside_a_read_block(fleet):
     """``AP_Filesystem_Param::pack_param``: a value never crosses a block of the read size;
     pymavlink's decoder (``MAVFTP.ftp_param_decode``) reads the table back exactly."""
