@@ -425,6 +425,7 @@ def test_mavsdk_gets_home_over_udp(sim):
         _mavsdk_home(f"udpin://127.0.0.1:{udp}"), 60))
     lat, lon, _alt = _expected_home("plane")
     assert (home.latitude_deg, home.longitude_deg) == pytest.approx((lat, lon), abs=2e-7)
+    assert home.absolute_altitude_m == pytest.approx(_alt, abs=1e-3)
 
 
 @pytest.mark.parametrize("frame", FRAMES)
