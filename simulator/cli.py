@@ -124,6 +124,8 @@ def _register_simulator(groups: dict) -> None:
     run.add_argument("mission", type=Path)
     run.add_argument("--terrain", type=Path, default=None)
     run.add_argument("--speedup", type=float, default=4.0)
+    run.add_argument("--frame", choices=("plane", "quadplane", "copter"), default=None,
+                     help="every vehicle runs this firmware (default: its class's frame)")
     run.add_argument("--log-dir", type=Path, default=None)
     run.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                      help="MAVLink 2 signing on every link (32-byte key file or passphrase)")
@@ -224,7 +226,7 @@ def _sitl(args: argparse.Namespace) -> int:
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
                  speedup=args.speedup, log_dir=args.log_dir,
                  impair=impair if impair.active else None, record=args.record,
-                 signing_key=args.signing_key,
+                 signing_key=args.signing_key, frame=args.frame,
                  progress=open_progress("none" if args.quiet else args.progress))
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "

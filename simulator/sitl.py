@@ -71,13 +71,15 @@ def _last_json(text: str) -> dict | None:
 def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup: float = 4.0,
              log_dir: str | os.PathLike | None = None, timeout_s: float = 1800.0,
              impair=None, record: str | os.PathLike | None = None,
-             signing_key: str | os.PathLike | None = None, progress=None) -> dict:
+             signing_key: str | os.PathLike | None = None, progress=None,
+             frame: str | None = None) -> dict:
     """Start the simulator and the companion, fly ``mission``, stop both, summarise.
 
     ``impair`` (:class:`simulator.netem.Impairment`) puts a degraded-link proxy between them;
     ``record`` has the companion save a Rerun recording (its estimates and decisions);
     ``signing_key`` (a key file) turns on MAVLink 2 signing on both sides; ``progress``
-    (:mod:`companion.progress`) renders the companion's progress. Both children run in
+    (:mod:`companion.progress`) renders the companion's progress; ``frame`` (plane,
+    quadplane, copter) makes every vehicle run that firmware. Both children run in
     their own sessions: a Ctrl-C reaches this process only, which stops the companion with
     SIGTERM (it leaves every airborne vehicle in a safe state and says which), then the
     simulator.
@@ -89,6 +91,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
 
     n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
     extra = ["--terrain", str(terrain)] if terrain else []
+    if frame is not None:
+        extra += ["--frame", frame]
     if signing_key is not None:
         from companion.mavlink.link import read_signing_key
 

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from tests.test_simulator_mavlink import connect, start, wait
@@ -112,7 +113,7 @@ def test_ground_truth_records_a_crash_into_the_default_city(tmp_path):
     try:
         import socket
 
-        from tests.test_simulator_mavlink import M, ack, airborne, free_base_port
+        from tests.test_simulator_mavlink import M, airborne, free_base_port, reposition
 
         base = free_base_port(1)
         proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "simulator",
@@ -127,11 +128,12 @@ def test_ground_truth_records_a_crash_into_the_default_city(tmp_path):
             time.sleep(0.2)
         m = connect(base)
         airborne(m, 40)
-        m.set_mode("GUIDED")
-        assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
         # straight into the tallest building, 40 m above its base
-        m.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, y, x,
-                                                 -40, 0, 0, 0, 0, 0, 0, 0, 0)
+        g = wait(m, "GLOBAL_POSITION_INT")
+        home = wait(m, "LOCAL_POSITION_NED")
+        lat = g.lat + int((y - home.x) / 111_320 * 1e7)
+        lon = g.lon + int((x - home.y) / (111_320 * np.cos(np.radians(g.lat / 1e7))) * 1e7)
+        assert reposition(m, lat, lon, 40.0) == M.MAV_RESULT_ACCEPTED
         assert wait(m, "STATUSTEXT", lambda s: "Crash" in s.text, 60) is not None
         events = [json.loads(line) for line in (tmp_path / "ground_truth.jsonl").open()]
         assert any(e["event"] == "terrain_collision" and e["sysid"] == 1 for e in events)

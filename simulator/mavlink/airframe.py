@@ -71,6 +71,9 @@ class Airframe:
         self.hover_speed = np.ones(n)
         self.ff_velocity = np.zeros((n, 3))  # velocity target / feed-forward [m/s ENU]
         self.velocity_only = np.zeros(n, dtype=bool)  # a velocity target without a position
+        # climbs and descends while it moves (a copter's independent Z controller), else only
+        # once over its point (a QuadPlane's VTOL landing: ``QuadPlane::vtol_position_controller``)
+        self.climb_anywhere = np.zeros(n, dtype=bool)
 
     def set_route(self, i: int, points: np.ndarray, altitude: float, speed: float,
                   loop: bool = False) -> None:
@@ -113,10 +116,11 @@ class Airframe:
             s[model.PSI] = heading
 
     def hover_at(self, i: int, xy: np.ndarray, altitude: float, climb: float, descent: float,
-                 speed: float) -> None:
+                 speed: float, climb_anywhere: bool = False) -> None:
         """Vehicle i flies as a multirotor: to ``xy`` (ENU [m]) at up to ``speed`` [m/s], then
         vertically to ``altitude`` at up to ``climb`` / ``descent`` [m/s]."""
         self.hover[i] = True
+        self.climb_anywhere[i] = climb_anywhere
         self.hover_xy[i] = np.asarray(xy, float)[:2]
         self.alt_ref[i] = altitude
         self.vz_limits[i] = climb, descent
@@ -177,7 +181,8 @@ class Airframe:
             self.alt_ref[vo] = self.state[vo, 2]
             new[~wing, :3], velocity[~wing] = hover_step(
                 s[~wing, :3], self.velocity[h], self.hover_xy[h], self.alt_ref[h],
-                self.vz_limits[h], self.hover_speed[h], dt, self.ff_velocity[h])
+                self.vz_limits[h], self.hover_speed[h], dt, self.ff_velocity[h],
+                self.climb_anywhere[h])
         hits = []
         if self.collider is not None:
             hit = self.collider.sweep_hits(np.ascontiguousarray(s[:, :3]),
@@ -204,7 +209,8 @@ HOVER_ALT_GAIN_M = 2.0
 
 def hover_step(p: np.ndarray, v: np.ndarray, xy: np.ndarray, alt: np.ndarray,
                vz_limits: np.ndarray, speed: np.ndarray, dt: float,
-               feed_forward: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               feed_forward: np.ndarray | None = None, climb_anywhere: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Multirotor flight of n vehicles for ``dt`` [s]: horizontal position hold on ``xy``,
     then vertical moves to ``alt``; velocity follows its command with a first-order lag.
 
@@ -219,6 +225,8 @@ def hover_step(p: np.ndarray, v: np.ndarray, xy: np.ndarray, alt: np.ndarray,
     cmd = np.zeros_like(v)
     cmd[:, :2] = err * scale[:, None]
     there = dist < 1.0
+    if climb_anywhere is not None:
+        there = there | climb_anywhere
     dz = alt - p[:, 2]
     rate = np.where(dz > 0, vz_limits[:, 0], vz_limits[:, 1])
     cmd[:, 2] = np.where(there, np.clip(dz / HOVER_ALT_GAIN_M, -1.0, 1.0) * rate, 0.0)

@@ -77,7 +77,7 @@ class CopterAutopilot(Autopilot):
                           self.position[:2],
                           float(self.target_pos[2]) if self.target_pos is not None else
                           float(self.position[2]), self.p("WPNAV_SPEED_UP") / 100.0, down,
-                          self.speed)
+                          self.speed, climb_anywhere=True)
         self.air.track(self.i, self.target_pos, self.target_vel)
 
     def stop_point(self) -> np.ndarray:
