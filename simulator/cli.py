@@ -99,6 +99,10 @@ def _register_simulator(groups: dict) -> None:
     who.add_argument("--vehicles", type=positive_int, default=None, help="number of vehicles")
     who.add_argument("--mission", type=Path, default=None,
                      help="spawn the mission file's vehicles at their starts")
+    sim.add_argument("--frame", choices=("plane", "quadplane", "copter"), default=None,
+                     help="firmware every vehicle runs: ArduPlane, QuadPlane (Q_ENABLE=1) or "
+                          "ArduCopter (default: each vehicle class's frame; plane for "
+                          "--vehicles)")
     sim.add_argument("--base-port", type=positive_int, default=5760,
                      help="vehicle i on TCP BASE + 10 i (default 5760, as SITL)")
     sim.add_argument("--host", default="127.0.0.1")
@@ -120,6 +124,8 @@ def _register_simulator(groups: dict) -> None:
     run.add_argument("mission", type=Path)
     run.add_argument("--terrain", type=Path, default=None)
     run.add_argument("--speedup", type=float, default=4.0)
+    run.add_argument("--frame", choices=("plane", "quadplane", "copter"), default=None,
+                     help="every vehicle runs this firmware (default: its class's frame)")
     run.add_argument("--log-dir", type=Path, default=None)
     run.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                      help="MAVLink 2 signing on every link (32-byte key file or passphrase)")
@@ -185,7 +191,8 @@ def _simulator(args: argparse.Namespace) -> int:
     server = build_server(vehicles=args.vehicles, mission=args.mission, host=args.host,
                           base_port=args.base_port, gcs=args.gcs, companion=args.companion,
                           speedup=args.speedup, signing_key=key, terrain=args.terrain,
-                          no_terrain=args.no_terrain, log_dir=args.log_dir)
+                          no_terrain=args.no_terrain, log_dir=args.log_dir,
+                          frame=args.frame)
     import signal
 
     def _stop(_sig, _frame):
@@ -219,7 +226,7 @@ def _sitl(args: argparse.Namespace) -> int:
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
                  speedup=args.speedup, log_dir=args.log_dir,
                  impair=impair if impair.active else None, record=args.record,
-                 signing_key=args.signing_key,
+                 signing_key=args.signing_key, frame=args.frame,
                  progress=open_progress("none" if args.quiet else args.progress))
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "

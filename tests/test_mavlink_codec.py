@@ -328,10 +328,12 @@ def test_mode_from_set_mode():
     assert codec.mode_from_set_mode(1, 15) is PlaneMode.GUIDED
     assert codec.mode_from_set_mode(1 | 128, 10.0) is PlaneMode.AUTO  # COMMAND_LONG floats
     assert codec.mode_from_set_mode(0, 15) is None  # CUSTOM_MODE_ENABLED missing
-    assert codec.mode_from_set_mode(1, 4) is None  # not a plane mode
+    assert codec.mode_from_set_mode(1, 9) is None  # not a plane mode (ArduPlane/mode.h)
+    assert codec.mode_from_set_mode(1, 9, codec.CopterMode) is codec.CopterMode.LAND
     assert codec.mode_from_set_mode(1, 15.5) is None
     assert codec.mode_from_set_mode(1, NAN) is None
-    assert [int(m) for m in PlaneMode] == [0, 1, 2, 5, 6, 7, 10, 11, 12, 13, 15, 20]  # 20 QLAND
+    # every ArduPlane mode number (ArduPlane/mode.h Mode::Number): 9 is unused
+    assert [int(m) for m in PlaneMode] == [*range(0, 9), *range(10, 27)]
 
 
 def test_streams_and_rates():
