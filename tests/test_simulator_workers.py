@@ -158,7 +158,8 @@ def _climb_pairs(server) -> None:
     for k, pilot in enumerate(server.pilots):
         if server.index_offset + k in (1, 2, 3, 4, 5):
             pilot.armed = True
-            pilot.start_takeoff(60.0)
+            pilot.params["TKOFF_ALT"].value = 60.0
+            pilot.start_takeoff()
 
 
 def _wall() -> Terrain:

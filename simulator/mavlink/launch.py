@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -14,9 +15,15 @@ from simulator.mavlink.server import ServerConfig, SimulatorServer, VehicleSpec
 HOME_SPACING_M = 15.0
 
 
-def default_specs(n: int, terrain) -> list[VehicleSpec]:
+#: The shipped vehicle class of each frame, for ``--vehicles N --frame F``.
+FRAME_CLASSES = {"plane": "fixed-wing-small", "quadplane": "quadplane-small",
+                 "copter": "multirotor-delivery"}
+
+
+def default_specs(n: int, terrain, frame: str | None = None) -> list[VehicleSpec]:
     """Homes in a row along the default city's avenue through the origin (a free corridor),
-    noses along the avenue; without a generated city, along +y."""
+    noses along the avenue; without a generated city, along +y. ``frame`` picks the shipped
+    class of that frame (default: a plane)."""
     axis = np.array([0.0, 1.0])
     if terrain is not None and terrain.mesh.source.startswith("default city"):
         from companion.terrain.citygen import CityConfig, grid_axes
@@ -28,7 +35,8 @@ def default_specs(n: int, terrain) -> list[VehicleSpec]:
     for i in range(n):
         row, col = divmod(i, 2)
         xy = (row - n / 4) * HOME_SPACING_M * axis + (col - 0.5) * 6.0 * side
-        specs.append(VehicleSpec((float(xy[0]), float(xy[1]), 0.0), heading))
+        specs.append(VehicleSpec((float(xy[0]), float(xy[1]), 0.0), heading,
+                                 FRAME_CLASSES[frame or "plane"], frame=frame))
     return specs
 
 
@@ -51,9 +59,9 @@ def mission_specs(path) -> tuple[list[VehicleSpec], str | None]:
 
 def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=5760, gcs=None,
                  companion=None, speedup=1.0, signing_key=None, terrain=None, no_terrain=False,
-                 log_dir=None, workers: int | str = 1, prepare=None):
-    """The simulator for the CLI's options (vehicles default to 1): a
-    :class:`SimulatorServer`, or with ``workers`` > 1 (``"auto"``: see
+                 log_dir=None, workers: int | str = 1, prepare=None, frame=None):
+    """The simulator for the CLI's options (vehicles default to 1; ``frame`` overrides every
+    vehicle's firmware): a :class:`SimulatorServer`, or with ``workers`` > 1 (``"auto"``: see
     :func:`~simulator.mavlink.workers.auto_workers`) a
     :class:`~simulator.mavlink.workers.WorkerFleet` with the same ``run``/``close``.
     ``prepare(server)`` runs on each server (in its worker) before the clock starts."""
@@ -63,9 +71,11 @@ def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=576
     if mission is not None:
         specs, mission_terrain = mission_specs(mission)
         terrain_path = terrain_path or mission_terrain
+        if frame is not None:
+            specs = [dataclasses.replace(s, frame=frame) for s in specs]
     world = None if no_terrain else load_terrain(terrain_path)
     if mission is None:
-        specs = default_specs(vehicles or 1, world)
+        specs = default_specs(vehicles or 1, world, frame)
     if base_port + 10 * (len(specs) - 1) > 65535:
         raise UserError(f"--base-port: {len(specs)} vehicles need ports up to "
                         f"{base_port + 10 * (len(specs) - 1)} (> 65535)")
@@ -88,7 +98,8 @@ def airborne(server: SimulatorServer) -> None:
     crashes): physics and telemetry at full load."""
     for p in server.pilots:
         p.armed = True
-        p.start_takeoff(450.0)
+        p.params["TKOFF_ALT"].value = 450.0
+        p.start_takeoff()  # TAKEOFF mode's climb (ModeTakeoff), here from the ground
 
 
 def summarise_processes(stats: dict) -> dict:

@@ -25,7 +25,7 @@ from companion.errors import UserError
 from companion.mavlink import codec
 from companion.mavlink.frames import Frame
 from simulator.mavlink.airframe import Airframe
-from simulator.mavlink.autopilot import Autopilot
+from simulator.mavlink.autopilot import make_autopilot
 from simulator.mavlink.geocache import StepGeo
 from simulator.mavlink.params import default_params
 
@@ -180,9 +180,9 @@ class SimulatorServer:
             cruise = s.cruise or float(np.clip(1.3 * cls.v_min, cls.v_min, cls.v_max))
             sysid = s.sysid if s.sysid is not None else index_offset + i + 1
             frame = Frame(s.frame or cls.frame)
-            self.pilots.append(Autopilot(i, sysid, self.air, self.geo,
-                                         default_params(sysid, cls, cruise, frame), homes[i],
-                                         frame))
+            self.pilots.append(make_autopilot(i, sysid, self.air, self.geo,
+                                              default_params(sysid, cls, cruise, frame),
+                                              homes[i], frame))
         self.geo_now = StepGeo(self.geo, self.air.state)  # one conversion per physics step
         self.sel = selectors.DefaultSelector()
         #: sysid -> signing stream timestamps, shared by all links of the vehicle (as
@@ -275,7 +275,7 @@ class SimulatorServer:
             return
         self.messages_sent += 1
         if self.tlogs:
-            self.tlogs[link.vehicle].write(struct.pack(">Q", int(time.time() * 1e6)) + data)
+            self._log(link.vehicle, data)
         if link.kind == "udp":
             try:
                 link.sock.sendto(data, link.peer)
@@ -299,12 +299,12 @@ class SimulatorServer:
         boot_ms = int(self.t * 1000) & 0xFFFFFFFF
         alt_amsl = self.geo.alt0 + float(s[2])
         if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
-            return codec.heartbeat(int(p.mode), p.armed, p.mode == codec.PlaneMode.GUIDED,
-                                   p.system_status())
+            return p.heartbeat()
         if msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             return codec.global_position_int(s, v, self.geo_now, p.home_alt, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return codec.local_position_ned(s - np.r_[p.home, np.zeros(4)], v, boot_ms)
+            # relative to the EKF origin (GCS_MAVLINK::send_local_position)
+            return codec.local_position_ned(s - np.r_[p.origin, np.zeros(4)], v, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_ATTITUDE:
             return codec.attitude(s, np.zeros(3), boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_VFR_HUD:
@@ -314,7 +314,7 @@ class SimulatorServer:
         if msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
             return codec.sys_status(100, 12600)
         if msg_id == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return codec.extended_sys_state(p.landed_state())
+            return codec.extended_sys_state(p.landed_state(), p.vtol_state())
         if msg_id == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
             return codec.battery_status(100, 12600)
         if msg_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
@@ -322,9 +322,11 @@ class SimulatorServer:
         if msg_id == mav.MAVLINK_MSG_ID_SYSTEM_TIME:
             return codec.system_time(int(time.time() * 1e6), boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_HOME_POSITION:
-            return codec.home_position(self.geo, p.home)
+            return p.home_position(self.t)
+        if msg_id == mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            return p.gps_global_origin(self.t)
         if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return codec.autopilot_version(p.sysid)
+            return p.autopilot_version()
         return None
 
     # -- receiving -------------------------------------------------------------------------------
@@ -344,10 +346,16 @@ class SimulatorServer:
             if link.kind == "tcp":
                 self._close(lid)
             return
-        if self.tlogs:
-            self.tlogs[link.vehicle].write(struct.pack(">Q", int(time.time() * 1e6)) + data)
         for msg in codec.parse_frames(link.parser, data):
+            if self.tlogs:  # one record per frame: a read may hold several, or half of one
+                self._log(link.vehicle, msg.get_msgbuf())
             self._dispatch(lid, msg)
+
+    def _log(self, i: int, frame: bytes) -> None:
+        """One .tlog record: 8-byte big-endian Unix time [us] with the two low bits clear,
+        then the raw frame (pymavlink ``mavutil`` ``mavfile.post_message`` writes the same)."""
+        usec = int(time.time() * 1e6) & ~3
+        self.tlogs[i].write(struct.pack(">Q", usec) + bytes(frame))
 
     def _dispatch(self, lid: int, msg) -> None:
         link = self.links[lid]
