@@ -450,3 +450,46 @@ def test_copter_failsafe_disarms_a_landed_vehicle():
     v.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     v.fly(7, heartbeat=False)
     assert v.pilot.failsafe and not v.pilot.armed
+
+
+# -- AUTO missions -----------------------------------------------------------------------------
+
+def upload(v: Vehicle, items: list[tuple[int, int, tuple[float, float, float] | None]]) -> None:
+    """A mission of (frame, command, ENU point or None) items, relative altitudes."""
+    assert v.send(mav.MAVLink_mission_count_message(1, 1, len(items), 0))
+    for seq, (frame, command, enu) in enumerate(items):
+        x = y = 0
+        z = 0.0
+        if enu is not None:
+            lat, lon, alt = v.geo.enu_to_geodetic(*enu)
+            x, y, z = int(lat * 1e7), int(lon * 1e7), enu[2]
+        replies = v.send(mav.MAVLink_mission_item_int_message(1, 1, seq, frame, command, 0, 1,
+                                                              0, 0, 0, 0, x, y, z, 0))
+    assert replies[-1].get_type() == "MISSION_ACK" and replies[-1].type == 0
+
+
+REL = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+
+
+@pytest.mark.parametrize("frame", ["quadplane", "copter"])
+def test_auto_mission_with_vertical_takeoff_and_landing(frame):
+    """AUTO flies NAV_VTOL_TAKEOFF / NAV_TAKEOFF vertically (a QuadPlane: ``QuadPlane::
+    do_vtol_takeoff``, NAV_TAKEOFF counts as VTOL unless Q_OPTIONS bit 0), the waypoint, then
+    lands vertically at NAV_VTOL_LAND / NAV_LAND (``QuadPlane::is_vtol_land``; Copter
+    ``ModeAuto::land_start``), reporting each item reached."""
+    v = Vehicle(frame)
+    takeoff = mav.MAV_CMD_NAV_VTOL_TAKEOFF if frame == "quadplane" else mav.MAV_CMD_NAV_TAKEOFF
+    land = mav.MAV_CMD_NAV_VTOL_LAND if frame == "quadplane" else mav.MAV_CMD_NAV_LAND
+    upload(v, [(mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0)),
+               (REL, takeoff, (0.0, 0.0, 30.0)),
+               (REL, mav.MAV_CMD_NAV_WAYPOINT, (0.0, 500.0, 30.0)),
+               (REL, land, (0.0, 600.0, 0.0))])
+    v.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert v.command(mav.MAV_CMD_MISSION_START) == R.MAV_RESULT_ACCEPTED
+    v.fly(8)
+    assert v.air.hover[0] and np.abs(v.position[:2]).max() < 1e-6  # straight up
+    v.fly(300)
+    reached = [m.seq for m in v.out if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached[:3] == [1, 2, 3]
+    assert not v.air.flying[0] and not v.pilot.armed
+    assert np.linalg.norm(v.position[:2] - [0.0, 600.0]) < 3.0

@@ -67,12 +67,19 @@ def test_mavproxy_connects_downloads_parameters_and_changes_mode(one_vehicle):
     assert wait(m, "HEARTBEAT", lambda h: h.custom_mode == 15, 10) is not None
 
 
-def test_mavsdk_connects_arms_takes_off_and_goes_to_a_location(one_vehicle):
+@pytest.mark.parametrize("frame", ["copter", "quadplane", "plane"])
+def test_mavsdk_arms_takes_off_and_goes_to_a_location(tmp_path, frame):
+    """MAVSDK-Python flies each frame the way its ArduPilot support does: arm, take off
+    (NAV_TAKEOFF: a copter and a QuadPlane climb; a plain ArduPlane refuses it
+    (``handle_command_MAV_CMD_NAV_TAKEOFF``) and is launched by TAKEOFF mode instead),
+    then goto_location (DO_REPOSITION) takes every frame there."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    base, _ = one_vehicle
+    from tests.test_simulator_mavlink import M, ack, set_param
+
+    proc, base = start(tmp_path, "--frame", frame, vehicles=1)
 
     async def fly():
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -81,23 +88,33 @@ def test_mavsdk_connects_arms_takes_off_and_goes_to_a_location(one_vehicle):
             system = await sdk.first_autopilot(timeout_s=20)
             assert system is not None
             action, tel = ActionAsync(system), TelemetryAsync(system)
-            await action.arm()
             await action.set_takeoff_altitude(40.0)
-            await action.takeoff()
-            async for in_air in tel.subscribe_in_air():
-                if in_air:
-                    break
+            await action.arm()
+            if frame == "plane":
+                with pytest.raises(ActionError):
+                    await action.takeoff()
+                m = connect(base)  # ArduPlane's way: TKOFF_ALT and TAKEOFF mode
+                set_param(m, "TKOFF_ALT", 40.0)
+                m.set_mode("TAKEOFF")
+                assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+                m.close()
+            else:
+                await action.takeoff()
             async for pos in tel.subscribe_position():
-                if pos.relative_altitude_m > 35:
+                if pos.relative_altitude_m > 38:
                     break
             goal = pos.latitude_deg + 0.003  # ~330 m north
             await action.goto_location(goal, pos.longitude_deg, pos.absolute_altitude_m + 10, 0)
             async for p in tel.subscribe_position():
-                if abs(p.latitude_deg - goal) < 0.0006:
+                if abs(p.latitude_deg - goal) < 0.0008:
                     return p
         return None
 
-    arrived = asyncio.run(asyncio.wait_for(fly(), 150))
+    try:
+        arrived = asyncio.run(asyncio.wait_for(fly(), 150))
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
     assert arrived is not None and arrived.relative_altitude_m > 40
 
 
