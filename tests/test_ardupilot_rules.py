@@ -461,7 +461,7 @@ def upload(v: Vehicle, items: list[tuple[int, int, tuple[float, float, float] | 
         x = y = 0
         z = 0.0
         if enu is not None:
-            lat, lon, alt = v.geo.enu_to_geodetic(*enu)
+            lat, lon, _ = v.geo.enu_to_geodetic(*enu)
             x, y, z = int(lat * 1e7), int(lon * 1e7), enu[2]
         replies = v.send(mav.MAVLink_mission_item_int_message(1, 1, seq, frame, command, 0, 1,
                                                               0, 0, 0, 0, x, y, z, 0))

@@ -178,15 +178,17 @@ def test_messages_for_another_component_are_ignored(server):
     w.close()
 
 
-def test_change_speed_keeps_cruise_within_its_parameter_bounds(server):
+def test_change_speed_takes_only_airspeeds_within_the_limits(server):
+    """``Plane::do_change_speed``: in GUIDED, an airspeed outside [AIRSPEED_MIN, AIRSPEED_MAX]
+    is FAILED and changes nothing; AIRSPEED_CRUISE (a parameter) is never rewritten."""
     p, w = server.pilots[0], Wire(server)
-    cruise = p.params["AIRSPEED_CRUISE"]
-    w.send(mav.MAVLink_param_set_message(1, 1, b"AIRSPEED_MIN", 1.0, 4),
-           mav.MAVLink_param_set_message(1, 1, b"AIRSPEED_MAX", 100.0, 4))
-    # found: DO_CHANGE_SPEED clipped to the (re-set) model limits only
-    for asked, expected in ((1.5, cruise.lo), (99.0, cruise.hi)):
-        assert _acks(w.send(_cmd(1, 178, 0.0, asked))) == [mav.MAV_RESULT_ACCEPTED]
-        assert cruise.value == expected
+    cruise = p.params["AIRSPEED_CRUISE"].value
+    p.mode = codec.PlaneMode.GUIDED
+    for asked in (p.p("AIRSPEED_MIN") - 0.5, p.p("AIRSPEED_MAX") + 0.5, float("nan")):
+        assert _acks(w.send(_cmd(1, 178, 0.0, asked))) == [mav.MAV_RESULT_FAILED]
+        assert p.cruise() == cruise
+    assert _acks(w.send(_cmd(1, 178, 0.0, 15.0))) == [mav.MAV_RESULT_ACCEPTED]
+    assert p.cruise() == 15.0 and p.params["AIRSPEED_CRUISE"].value == cruise
     w.close()
 
 
@@ -194,10 +196,11 @@ def test_unknown_message_intervals_and_requests_fail(server):
     w = Wire(server)
     link = server.links[w.lid]
     before = dict(link.rates)
+    # GCS_MAVLINK::set_message_interval: no ap_message for the id -> DENIED
     for msg_id in range(1000, 1400):  # found: each id joined the link's schedule (50 Hz)
-        assert _acks(w.send(_cmd(1, 511, msg_id, 20000.0))) == [mav.MAV_RESULT_FAILED]
+        assert _acks(w.send(_cmd(1, 511, msg_id, 20000.0))) == [mav.MAV_RESULT_DENIED]
     assert link.rates == before
-    assert _acks(w.send(_cmd(1, 511, 9.9e37, 1.0))) == [mav.MAV_RESULT_FAILED]
+    assert _acks(w.send(_cmd(1, 511, 9.9e37, 1.0))) == [mav.MAV_RESULT_DENIED]
     assert _acks(w.send(_cmd(1, 511, mav.MAVLINK_MSG_ID_ATTITUDE, 1e5))) == \
         [mav.MAV_RESULT_ACCEPTED]
     assert link.rates[mav.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(10.0)

@@ -625,8 +625,9 @@ def draw_category(r: random.Random, phase: str, signing: bool, tcp: bool) -> str
 
 
 FINGERPRINT = ("mode", "armed", "landing", "crashed", "takeoff_alt", "mission_current",
-               "route_items", "last_leg", "upload", "failsafe_from", "velocity_deadline",
-               "outbox", "vtol_takeoff", "mission", "guided_target", "params", "state",
+               "route_items", "last_leg", "upload", "failsafe", "gcs_heard",
+               "velocity_deadline", "outbox", "vtol_takeoff", "new_airspeed", "alt_override",
+               "mission", "guided_target", "params", "state",
                "waypoints", "n_waypoints", "leg", "loop", "alt_ref", "speed_ref", "flying",
                "model_params", "link_rates")
 
@@ -641,8 +642,9 @@ def fingerprint(server, i: int, lid: int) -> tuple[bytes, tuple]:
     g = p.guided_target
     state = (
         int(p.mode), p.armed, p.landing, p.crashed, p.takeoff_alt, p.mission_current,
-        tuple(p.route_items), p.last_leg, repr(p.upload), p.failsafe_from, p.velocity_deadline,
-        len(p.outbox), getattr(p, "vtol_takeoff", None),
+        tuple(p.route_items), p.last_leg, repr(p.upload), p.failsafe, p.gcs_heard,
+        getattr(p, "velocity_deadline", None), len(p.outbox), getattr(p, "vtol_takeoff", None),
+        getattr(p, "new_airspeed", None), getattr(p, "alt_override", None),
         [(m.seq, m.command, m.frame, None if m.position_enu is None else
           tuple(m.position_enu), m.p1, m.p2, m.p3, m.p4, m.autocontinue, m.alt_enu)
          for m in p.mission],
@@ -723,7 +725,7 @@ def scenario(server) -> None:
             items.append(codec.decode_mission_item_int(m, geo, p.home_alt))
         p.mission = items
         p.upload = None
-        p.failsafe_from = None
+        p.failsafe = False
         p.crashed = False
         p.landing = False
         role = i % 3
@@ -738,7 +740,7 @@ def scenario(server) -> None:
         server.air.state[i, model.Z] = p.home[2] + 60.0
         if role == 1:
             p.mode = codec.PlaneMode.GUIDED
-            p.go_to(codec.Target(position_enu=np.array([900.0, 1200.0, 80.0])))
+            p.fly_to(np.array([900.0, 1200.0, 80.0]))
         else:
             p.mode = codec.PlaneMode.AUTO
             p.fly_mission(1)

@@ -380,7 +380,9 @@ def gps_global_origin(frame: GeoFrame, origin_enu, time_usec: int = 0) -> Messag
                                                 _i32(alt * 1e3), int(time_usec))
 
 
-FIRMWARE_VERSION = (4, 5, 0)
+#: The simulated firmware's version: 4.7, whose parameter names it uses (MAV_GCS_SYSID, formerly
+#: SYSID_MYGCS; AIRSPEED_CRUISE, formerly TRIM_ARSPD_CM), as ArduPilot master's source does.
+FIRMWARE_VERSION = (4, 7, 0)
 #: flight_custom_version: ArduPilot sends the first 8 characters of the firmware's git hash
 #: (``AP_FWVersion::fw_hash_str``); the simulator's "build" has this one.
 FIRMWARE_HASH = b"5ky1a4e0"

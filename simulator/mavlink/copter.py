@@ -377,14 +377,18 @@ class CopterAutopilot(Autopilot):
             self.air.vz_limits[self.i, 1] = self.p("LAND_SPEED") / 100.0 if low else \
                 (self.p("LAND_SPEED_HIGH") or self.p("WPNAV_SPEED_DN")) / 100.0
             if z <= self.home[2] + 0.3:
-                if self.mode in (M.AUTO, M.AUTO_RTL) and \
-                        self.mission[self.mission_current].command in LAND_ITEMS:
+                k = self.mission_current
+                if self.mode in (M.AUTO, M.AUTO_RTL) and 0 <= k < len(self.mission) and \
+                        self.mission[k].command in LAND_ITEMS:
                     # ``AP_Mission::update``: the landing item verifies once landed
                     self.outbox.append(codec.mission_item_reached(self.mission_current))
                 self.touch_down(self.home[2])
 
     def _next_item(self) -> None:
         seq = self.mission_current
+        if not 0 <= seq < len(self.mission):
+            self.hold()
+            return
         self.outbox.append(codec.mission_item_reached(seq))
         it = self.mission[seq]
         if it.command == A.MAV_CMD_NAV_LOITER_UNLIM:

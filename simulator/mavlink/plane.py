@@ -425,8 +425,9 @@ class PlaneAutopilot(Autopilot):
         """SET_POSITION_TARGET_GLOBAL_INT (``handle_set_position_target_global_int``): GUIDED
         only, and only its altitude counts (lat/lon, velocity and yaw are ignored); z is used
         unless Z_IGNORE; an unknown frame is reported and dropped."""
-        if self.mode != M.GUIDED or msg.type_mask & A.POSITION_TARGET_TYPEMASK_Z_IGNORE:
-            return
+        if self.mode != M.GUIDED or msg.type_mask & A.POSITION_TARGET_TYPEMASK_Z_IGNORE or \
+                not math.isfinite(msg.alt):
+            return  # (a NaN altitude is dropped, never stored as a target)
         alt = self._frame_altitude(float(msg.alt), msg.coordinate_frame)
         if alt is None:
             self.say(A.MAV_SEVERITY_WARNING, "Invalid coord frame in SET_POSTION_TARGET_GLOBAL_INT")
@@ -520,6 +521,11 @@ class PlaneAutopilot(Autopilot):
         self.last_leg = 0
         self.mission_current = seqs[0]
 
+    def current_item(self) -> int | None:
+        """The MAV_CMD of the mission item being flown (None outside the mission)."""
+        k = self.mission_current
+        return self.mission[k].command if 0 <= k < len(self.mission) else None
+
     def _mission_item_done(self, now: float) -> None:
         """The AUTO take-off item finished: MISSION_ITEM_REACHED and on to the next item."""
         seq, self.auto_item = self.auto_item, None
@@ -595,8 +601,7 @@ class PlaneAutopilot(Autopilot):
             self.set_mode(M.QLAND, now)
         self.mission_progress()
         if self.mode == M.AUTO and self.route_items and not self.landing and \
-                self.mission[self.mission_current].command in LAND_ITEMS and \
-                not self.quadplane:
+                not self.quadplane and self.current_item() in LAND_ITEMS:
             self.landing = True  # the LAND flight stage starts with the approach to NAV_LAND
         if self.landing and z <= self.home[2] + 0.3:
             self.touch_down(self.home[2])
