@@ -47,10 +47,10 @@ from companion.control import (
 )
 from companion.estimation import FleetEstimator
 from companion.mavlink import codec
-from companion.mavlink.drivers import Driver, driver_for, set_mode
+from companion.mavlink.drivers import Driver, driver_for, set_mode, set_param
 from companion.mavlink.frames import Frame, frame_of
 from companion.mavlink.geo import deg_to_e7
-from companion.mavlink.link import COMPANION_COMPID, open_link
+from companion.mavlink.link import COMPANION_COMPID, COMPANION_SYSID, open_link
 from companion.progress import NoProgress
 from companion.routes import Routes
 
@@ -68,14 +68,15 @@ PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TA
 #: and what the frame's driver needs (companion.mavlink.drivers); TKOFF_ALT is read back
 #: after the plane driver sets it
 PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE", "Q_WP_SPEED_UP", "Q_TRANS_DECEL", "WPNAV_ACCEL",
-               "WPNAV_SPEED_UP", "TKOFF_ALT")
+               "WPNAV_SPEED_UP", "TKOFF_ALT", "MAV_GCS_SYSID", "MAV_GCS_SYSID_HI")
 #: Values the companion believes of those parameters (anything else is a corrupt reply).
 PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
                 "TECS_TIME_CONST": (0.05, 60.0), "AIRSPEED_MIN": (0.1, 200.0),
                 "AIRSPEED_MAX": (0.1, 300.0), "Q_ENABLE": (0.0, 2.0),
                 "Q_WP_SPEED_UP": (10.0, 2000.0), "Q_TRANS_DECEL": (0.1, 20.0),
                 "WPNAV_ACCEL": (10.0, 2000.0), "WPNAV_SPEED_UP": (10.0, 2000.0),
-                "TKOFF_ALT": (0.0, 1000.0)}
+                "TKOFF_ALT": (0.0, 1000.0), "MAV_GCS_SYSID": (1.0, 255.0),
+                "MAV_GCS_SYSID_HI": (0.0, 255.0)}
 EXIT_COMMANDS = (192,)  # MAV_CMD_DO_REPOSITION (a holding circle)
 #: An acknowledged DO_REPOSITION counts as the way out only this long [s, wall] after the
 #: last route carrot (a DO_REPOSITION too) was sent: its ACK cannot be the carrot's.
@@ -98,6 +99,7 @@ class Craft:
     speed_sent: float = 0.0
     home_alt: float = 0.0  # [m AMSL]
     rel_alt: float = 0.0  # height above home [m]
+    latlon: tuple[float, float] | None = None  # where it is [deg]
     params: dict = field(default_factory=dict)
     mode: int = -1  # custom_mode of the last heartbeat
     mode_asked: float = -math.inf  # vehicle time of the last mode request
@@ -316,6 +318,7 @@ class CompanionRuntime:
             self.estimator.update(i, t, np.array(p), v)
             c.home_alt = msg.alt / 1000.0 - msg.relative_alt / 1000.0
             c.rel_alt = msg.relative_alt / 1000.0
+            c.latlon = (msg.lat / 1e7, msg.lon / 1e7)
         elif kind == "ATTITUDE":
             self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
         elif kind == "COMMAND_ACK" and msg.command in EXIT_COMMANDS and msg.result == 0:
@@ -326,10 +329,27 @@ class CompanionRuntime:
             lo, hi = PARAM_RANGES[msg.param_id]
             if lo <= msg.param_value <= hi:  # NaN fails too
                 c.params[msg.param_id] = float(msg.param_value)
+                if msg.param_id.startswith("MAV_GCS_SYSID"):
+                    self._join_gcs_ids(c)
                 if msg.param_id == "Q_ENABLE":
                     c.frame = frame_of(c.hb_type, c.params["Q_ENABLE"])
             else:
                 c.rejected += 1
+
+    def _join_gcs_ids(self, c: Craft) -> None:
+        """Make the companion's heartbeat count for the vehicle's GCS failsafe the ArduPilot
+        way (``GCS::sysid_is_gcs``: MAV_GCS_SYSID, or the range up to MAV_GCS_SYSID_HI): when
+        its sysid is outside the vehicle's GCS ids, the range is widened to run from the
+        companion's sysid to the ground station's (255 by default), so both count. Whether the
+        failsafe is on, and what it does, stays the vehicle's own setting."""
+        lo, hi = c.params.get("MAV_GCS_SYSID"), c.params.get("MAV_GCS_SYSID_HI")
+        if lo is None or hi is None:
+            return  # both known first (an older firmware has neither: SYSID_MYGCS)
+        if COMPANION_SYSID == lo or lo <= COMPANION_SYSID <= hi:
+            return
+        top = max(lo, hi)
+        set_param(c, "MAV_GCS_SYSID_HI", top, integer=True)
+        set_param(c, "MAV_GCS_SYSID", COMPANION_SYSID, integer=True)
 
     def _driver(self, i: int) -> Driver:
         """The driver of vehicle i's frame (until it says, what its class says)."""

@@ -103,15 +103,20 @@ def test_sitl_crossing_mission_arrives_without_collisions(tmp_path):
 def test_companion_killed_then_restarted_completes_the_mission(tmp_path):
     sim, base, urls = start_head_on_simulator(tmp_path)
     try:
-        # a silent observer: it sends no heartbeats, so it is no control link
+        # a silent observer: it sends no heartbeats, so it is no control link; the operator
+        # turns the copters' GCS failsafe on (off by default): BRAKE, i.e. hold where it is
+        # (FS_GCS_ENABLE 7, Copter::failsafe_gcs_on_event)
         watch = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=200)
         assert watch.wait_heartbeat(timeout=20)
+        watch.mav.param_set_send(1, 1, b"FS_GCS_ENABLE", 7, mavutil.mavlink.MAV_PARAM_TYPE_INT8)
+        assert watch.recv_match(type="PARAM_VALUE", blocking=True, timeout=10).param_value == 7
         comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.time() + 120
         while time.time() < deadline:  # wait until the companion flies it in GUIDED
             hb = watch.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
-            if hb is not None and hb.get_srcComponent() == 1 and hb.custom_mode == 15:
+            if hb is not None and hb.get_srcComponent() == 1 and hb.custom_mode == 4 and \
+                    hb.system_status == mavutil.mavlink.MAV_STATE_ACTIVE:  # and in the air
                 break
         else:
             raise AssertionError("vehicle never went GUIDED")
@@ -129,10 +134,14 @@ def test_companion_killed_then_restarted_completes_the_mission(tmp_path):
             elif m is not None and "failsafe" in m.text.lower():
                 text = m.text
         assert text is not None, "no failsafe after the companion died"
-        # FS_GCS_TIMEOUT is 3 s of vehicle time (0.75 s of wall time at 4x; more when the
-        # simulator slows its clock on starved CPUs). The first report read was sent at or
-        # before the kill and the last within a report period (0.25 s) of the failsafe.
-        assert len(boot_ms) >= 2 and (boot_ms[-1] - boot_ms[0]) / 1000.0 < 3.0 + 0.5, boot_ms
+        # the companion's heartbeats counted (it joined the vehicle's GCS ids, MAV_GCS_SYSID
+        # 250..255): FS_GCS_TIMEOUT (5 s of vehicle time) after the kill, not before. The
+        # first report read was sent at or before the kill and the last within a report
+        # period (0.25 s) of the failsafe.
+        assert len(boot_ms) >= 2 and (boot_ms[-1] - boot_ms[0]) / 1000.0 < 5.0 + 0.5, boot_ms
+        hb = watch.recv_match(type="HEARTBEAT", blocking=True, timeout=5,
+                              condition="HEARTBEAT.get_srcComponent() == 1")
+        assert hb.custom_mode == 17  # BRAKE
         assert time.time() - killed < 15.0
         again = subprocess.run([*CLI, "companion", str(HEAD_ON), *urls, "--json"],
                                capture_output=True, text=True, timeout=300)

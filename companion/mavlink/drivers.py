@@ -48,6 +48,12 @@ def set_mode(c, mode: int) -> None:
     _command(c, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
 
 
+def set_param(c, name: str, value: float, integer: bool = False) -> None:
+    """PARAM_SET (the vehicle echoes PARAM_VALUE)."""
+    kind = mav.MAV_PARAM_TYPE_INT16 if integer else mav.MAV_PARAM_TYPE_REAL32
+    c.link.mav.param_set_send(c.sysid, 1, name.encode(), float(value), kind)
+
+
 def arm(c) -> None:
     _command(c, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
@@ -58,6 +64,21 @@ def _due(c, key: str, t: float) -> bool:
         return False
     c.sent[key] = t
     return True
+
+
+def _vertical_takeoff(c, climb_to: float, t: float) -> None:
+    """NAV_TAKEOFF from the ground; a vehicle found already in the air (a companion restarted
+    during its climb: NAV_TAKEOFF needs it landed, ``do_user_takeoff``) is raised straight up
+    instead by a target over where it is (a copter's position target; a hovering QuadPlane
+    takes the altitude, ``handle_change_alt_request``)."""
+    if c.rel_alt < 0.5:
+        if _due(c, "takeoff", t):
+            _command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(climb_to))
+    elif "takeoff" not in c.sent and c.latlon is not None and _due(c, "raise", t):
+        lat, lon = c.latlon
+        c.link.mav.set_position_target_global_int_send(
+            0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DF8, deg_to_e7(lat),
+            deg_to_e7(lon), float(climb_to), 0, 0, 0, 0, 0, 0, 0, 0)
 
 
 class Driver:
@@ -120,8 +141,7 @@ class PlaneDriver(Driver):
         """TKOFF_ALT (read back), arm, TAKEOFF (``ModeTakeoff::update``)."""
         if abs(c.params.get("TKOFF_ALT", math.nan) - climb_to) > 0.05:
             if _due(c, "tkoff_alt", t):
-                c.link.mav.param_set_send(c.sysid, 1, b"TKOFF_ALT", float(climb_to),
-                                          mav.MAV_PARAM_TYPE_REAL32)
+                set_param(c, "TKOFF_ALT", climb_to)
             return
         if not c.armed:
             if _due(c, "arm", t):
@@ -152,8 +172,7 @@ class QuadPlaneDriver(PlaneDriver):
             if _due(c, "arm", t):
                 arm(c)
             return
-        if c.rel_alt < 0.5 and _due(c, "takeoff", t):
-            _command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(climb_to))
+        _vertical_takeoff(c, climb_to, t)
 
     def climbed(self, c, climb_to: float) -> bool:
         return c.rel_alt >= climb_to - 1.5
@@ -186,8 +205,7 @@ class CopterDriver(Driver):
             if _due(c, "arm", t):
                 arm(c)
             return
-        if c.rel_alt < 0.5 and _due(c, "takeoff", t):
-            _command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(climb_to))
+        _vertical_takeoff(c, climb_to, t)
 
     def climb_rate(self, c) -> float:
         return self.param(c, "WPNAV_SPEED_UP") / 100.0
