@@ -521,6 +521,14 @@ class PlaneAutopilot(Autopilot):
         self.last_leg = 0
         self.mission_current = seqs[0]
 
+    def _next_nav_item(self, seq: int) -> int | None:
+        """The MAV_CMD of the first navigation item from ``seq`` on (None: none)."""
+        for it in self.mission[seq:]:
+            if it.command in (*NAV_POSITION_ITEMS, *TAKEOFF_ITEMS, *LAND_ITEMS,
+                              A.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+                return it.command
+        return None
+
     def current_item(self) -> int | None:
         """The MAV_CMD of the mission item being flown (None outside the mission)."""
         k = self.mission_current
@@ -585,8 +593,9 @@ class PlaneAutopilot(Autopilot):
         if not self.flying:
             if self.armed and not self.crashed and self.mode == M.TAKEOFF:
                 self.start_takeoff()
-            elif self.armed and not self.crashed and self.mode == M.AUTO and self.mission:
-                self.fly_mission(max(self.mission_current, 1))
+            elif self.armed and not self.crashed and self.mode == M.AUTO and \
+                    self._next_nav_item(max(self.mission_current, 1)) in TAKEOFF_ITEMS:
+                self.fly_mission(max(self.mission_current, 1))  # AUTO starts with a take-off
             return
         z = float(self.air.state[self.i, model.Z])
         if self.takeoff_stage and self.takeoff_alt is not None:
