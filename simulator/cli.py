@@ -98,6 +98,15 @@ def _positive_seconds(flag: str, value: float | None) -> None:
         raise UserError(f"{flag}: must be a positive number of seconds, got {value}")
 
 
+def _workers(text: str) -> int | str:
+    """argparse type: ``auto`` or an integer > 0."""
+    return "auto" if text == "auto" else positive_int(text)
+
+
+WORKERS_HELP = ("simulator processes, vehicles split evenly, one MAVLink network (default auto: "
+                "one per core above 60 vehicles, else 1)")
+
+
 def _register_simulator(groups: dict) -> None:
     sim = groups["root"].add_parser(
         "simulator", help="simulated vehicles that speak ArduPilot-compatible MAVLink")
@@ -122,6 +131,7 @@ def _register_simulator(groups: dict) -> None:
     sim.add_argument("--no-terrain", action="store_true", help="no ground truth terrain")
     sim.add_argument("--log-dir", type=Path, default=None, help="tlogs and ground truth")
     sim.add_argument("--duration", type=float, default=None, help="simulated seconds to run")
+    sim.add_argument("--workers", type=_workers, default="auto", help=WORKERS_HELP)
     add_environment_flags(sim, Environment(), "here: SITL's own")
     add_json_flag(sim)
     sim.set_defaults(handler=_simulator)
@@ -131,11 +141,15 @@ def _register_simulator(groups: dict) -> None:
     run.add_argument("mission", type=Path)
     run.add_argument("--terrain", type=Path, default=None)
     run.add_argument("--speedup", type=float, default=4.0)
+    run.add_argument("--frame", choices=("plane", "quadplane", "copter"), default=None,
+                     help="every vehicle runs this firmware (default: its class's frame)")
     run.add_argument("--log-dir", type=Path, default=None)
     run.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                      help="MAVLink 2 signing on every link (32-byte key file or passphrase)")
     run.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",
                      help="Rerun recording of the companion's view of the flight")
+    run.add_argument("--workers", type=_workers, default="auto",
+                     help="the simulator's processes (see skylane simulator --workers)")
     link = run.add_argument_group("degraded companion-vehicle links (a loopback proxy)")
     link.add_argument("--link-loss", type=float, default=0.0, help="frame loss probability")
     link.add_argument("--link-latency", type=float, default=0.0, help="one-way delay [s]")
@@ -152,6 +166,7 @@ def _register_simulator(groups: dict) -> None:
     bench.add_argument("--vehicles", type=positive_int, default=100)
     bench.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     bench.add_argument("--base-port", type=positive_int, default=16760)
+    bench.add_argument("--workers", type=_workers, default="auto", help=WORKERS_HELP)
     add_json_flag(bench)
     bench.set_defaults(handler=_bench_sitl)
 
@@ -187,7 +202,7 @@ def _bench_cold_start(args: argparse.Namespace) -> int:
 
 def _simulator(args: argparse.Namespace) -> int:
     from companion.mavlink.link import read_signing_key
-    from simulator.mavlink.launch import build_server
+    from simulator.mavlink.launch import build_server, summarise_processes
 
     if not (np.isfinite(args.speedup) and args.speedup > 0):
         raise UserError(f"--speedup: must be > 0, got {args.speedup}")
@@ -198,7 +213,7 @@ def _simulator(args: argparse.Namespace) -> int:
                           base_port=args.base_port, gcs=args.gcs, companion=args.companion,
                           speedup=args.speedup, signing_key=key, terrain=args.terrain,
                           no_terrain=args.no_terrain, log_dir=args.log_dir,
-                          frame=args.frame,
+                          workers=args.workers, frame=args.frame,
                           environment=environment_from_args(args, Environment()))
     import signal
 
@@ -206,15 +221,19 @@ def _simulator(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt  # the loop closes sockets and flushes tlogs on its way out
 
     signal.signal(signal.SIGTERM, _stop)
-    n = len(server.pilots)
+    n = server.n if hasattr(server, "pids") else len(server.pilots)
+    where = f", {len(server.pids)} worker processes (pids {' '.join(map(str, server.pids))})" \
+        if hasattr(server, "pids") else ""
     print(f"simulator: {n} vehicles, sysid 1..{n}, TCP {args.host}:{args.base_port}"
-          f"..{args.base_port + 10 * (n - 1)}", flush=True)
+          f"..{args.base_port + 10 * (n - 1)}{where}", flush=True)
     try:
-        stats = server.run(args.duration)
+        stats = summarise_processes(server.run(args.duration))
     finally:
         server.close()
-    emit(stats, args.json, [f"stopped after {stats['sim_s']} s simulated"])
-    return 0
+    lost = stats.get("worker_errors", [])
+    emit(stats, args.json, [f"stopped after {stats['sim_s']} s simulated",
+                            *(f"simulator worker lost: {e}" for e in lost)])
+    return 1 if lost else 0  # a worker died: its vehicles went silent
 
 
 def _sitl(args: argparse.Namespace) -> int:
@@ -233,7 +252,7 @@ def _sitl(args: argparse.Namespace) -> int:
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
                  speedup=args.speedup, log_dir=args.log_dir,
                  impair=impair if impair.active else None, record=args.record,
-                 signing_key=args.signing_key,
+                 signing_key=args.signing_key, workers=args.workers, frame=args.frame,
                  environment=environment_from_args(args, SITL_DEFAULT),
                  progress=open_progress("none" if args.quiet else args.progress))
     emit(r, args.json, [
@@ -249,10 +268,11 @@ def _bench_sitl(args: argparse.Namespace) -> int:
     from simulator.mavlink.launch import sitl_benchmark
 
     _positive_seconds("--duration", args.duration)
-    result = sitl_benchmark(args.vehicles, args.duration, args.base_port)
-    emit(result, args.json, [f"{result['vehicles']} vehicles: {result['realtime_factor']}x real "
-                             f"time, {result['cpu_percent']} % CPU, "
-                             f"{result['messages_per_s']:.0f} messages/s"])
+    result = sitl_benchmark(args.vehicles, args.duration, args.base_port, args.workers)
+    per = ", ".join(f"{p['process']} {p['cpu_percent']} %" for p in result["cpu_per_process"])
+    emit(result, args.json, [f"{result['vehicles']} vehicles on {result['workers']} worker(s): "
+                             f"{result['realtime_factor']}x real time, {result['cpu_percent']} % "
+                             f"CPU ({per}), {result['messages_per_s']:.0f} messages/s"])
     return 0
 
 

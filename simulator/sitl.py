@@ -72,13 +72,16 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
              log_dir: str | os.PathLike | None = None, timeout_s: float = 1800.0,
              impair=None, record: str | os.PathLike | None = None,
              signing_key: str | os.PathLike | None = None, progress=None,
+             workers: int | str = "auto", frame: str | None = None,
              environment=None) -> dict:
     """Start the simulator and the companion, fly ``mission``, stop both, summarise.
 
     ``impair`` (:class:`simulator.netem.Impairment`) puts a degraded-link proxy between them;
     ``record`` has the companion save a Rerun recording (its estimates and decisions);
     ``signing_key`` (a key file) turns on MAVLink 2 signing on both sides; ``progress``
-    (:mod:`companion.progress`) renders the companion's progress. Both children run in
+    (:mod:`companion.progress`) renders the companion's progress; ``workers``: the
+    simulator's processes (``skylane simulator --workers``); ``frame`` (plane, quadplane,
+    copter) makes every vehicle run that firmware. Both children run in
     their own sessions: a Ctrl-C reaches this process only, which stops the companion with
     SIGTERM (it leaves every airborne vehicle in a safe state and says which), then the
     simulator. ``environment`` (:class:`simulator.environment.Environment`) is the
@@ -94,6 +97,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
     extra = ["--terrain", str(terrain)] if terrain else []
     world = environment_argv(SITL_DEFAULT if environment is None else environment)
+    if frame is not None:
+        extra += ["--frame", frame]
     if signing_key is not None:
         from companion.mavlink.link import read_signing_key
 
@@ -106,8 +111,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     progress.stage(f"starting the simulator: {n} vehicles, {speedup}x real time")
     sim = subprocess.Popen([*cli, "simulator", "--mission", str(mission), "--base-port",
                             str(base), "--speedup", str(speedup), "--log-dir", str(logs),
-                            *extra, *world], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                           text=True, start_new_session=True)
+                            "--workers", str(workers), *extra, *world], stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True, start_new_session=True)
     sim_err: list[str] = []
     _drain(sim.stderr, sim_err, None)
     comp_err: list[str] = []

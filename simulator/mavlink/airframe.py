@@ -100,11 +100,14 @@ class Airframe:
 
     def __init__(self, homes: np.ndarray, headings: np.ndarray, params: np.ndarray,
                  radius: np.ndarray, collider: TerrainCollider | None,
-                 environment: Environment | None = None, dt: float = 0.05) -> None:
+                 environment: Environment | None = None, dt: float = 0.05,
+                 first_index: int = 0) -> None:
         n = len(homes)
         env = environment or Environment()
         self.environment = env
-        rng = np.random.default_rng(env.seed)
+        # a fleet split over worker processes: vehicle k of the slice starting at first_index
+        # draws from its own stream (same seed, same layout: the same vehicles)
+        rng = np.random.default_rng(env.seed if first_index == 0 else [env.seed, first_index])
         tau, limits, rotor = draw_mismatch(n, env.mismatch, rng)
         self.params = params.copy()
         self.truth = FleetTruth(model.initial_state(homes, headings, params[:, model.V_MIN]),
@@ -151,6 +154,10 @@ class Airframe:
         self.next_refresh = 0.0
         self.turbulence = Turbulence(n, rng)
         self.gps = Gps(homes.astype(float), rng, dt)
+        #: (N, 3) reported positions [m] and velocities [m/s] (the GPS-based estimate) as of
+        #: the last step; updated in place (telemetry converts the whole array once a step)
+        self.reported_pos = homes.astype(float).copy()
+        self.reported_vel = np.zeros((n, 3))
         self.wing_nav = {k: np.full(n, v) for k, v in WING_PARAMS.items()}
         self.rotor_nav = {k: np.full(n, d * s) for k, (_, _, d, s) in ROTOR_PARAMS.items()}
         self.sim = {k: np.full(n, v) for k, v in SIM_DEFAULTS.items()}
@@ -303,13 +310,15 @@ class Airframe:
         self.rotor_route[i] = False
 
     def hover_at(self, i: int, xy: np.ndarray, altitude: float, climb: float, descent: float,
-                 speed: float) -> None:
+                 speed: float, climb_anywhere: bool = False) -> None:
         """Vehicle i flies as a multirotor: to ``xy`` (ENU [m]) at up to ``speed`` [m/s], then
         vertically to ``altitude`` at up to ``climb`` / ``descent`` [m/s] — the position-only
         case of :meth:`track`, the vertical move waiting until it is within 1 m of the point
-        (QuadPlane VTOL takeoff and QLAND go straight up and down)."""
+        (QuadPlane VTOL takeoff and QLAND go straight up and down, ``QuadPlane::
+        vtol_position_controller``); with ``climb_anywhere`` it climbs and descends while it
+        moves (a copter's independent Z controller)."""
         self.track(i, np.r_[np.asarray(xy, float)[:2], altitude], None)
-        self.sequenced[i] = True
+        self.sequenced[i] = not climb_anywhere
         self.hold_z[i] = self.state[i, model.Z]
         self.vz_limits[i] = climb, descent
         self.hover_speed[i] = speed
@@ -323,6 +332,7 @@ class Airframe:
         self.velocity[i] = 0.0
         self.hover[i] = False
         self.gps.reset(i, self.state[i, :3])
+        self._report()
 
     # -- what the vehicle reports -----------------------------------------------------------
 
@@ -330,8 +340,15 @@ class Airframe:
         """Vehicle i's state (7,) with the position it reports (the GPS-based estimate, see
         :class:`simulator.environment.Gps`) and its reported velocity (3,) [m/s]."""
         s = self.state[i].copy()
-        s[:3], v = self.gps.estimate(i, self.t)
-        return s, v
+        s[:3] = self.reported_pos[i]
+        return s, self.reported_vel[i].copy()
+
+    def _report(self) -> None:
+        g = self.gps
+        age = self.t - g.fix_valid_time
+        np.multiply(g.fix_vel, age[:, None], out=self.reported_pos)
+        self.reported_pos += g.fix_pos
+        self.reported_vel[:] = g.fix_vel
 
     def gps_fix(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Vehicle i's last raw GPS fix: position (3,) [m], velocity (3,) [m/s]."""
@@ -349,6 +366,7 @@ class Airframe:
         self.velocity[~self.flying] = 0.0
         if not len(fly):
             self.gps.record(self.t, self.state[:, :3], self.velocity, self.sim, self._m_lon())
+            self._report()
             return StepEvents(np.zeros(0, dtype=np.int64), [], set())
         wind = self._wind(fly)
         rotor = self.hover[fly]
@@ -361,6 +379,7 @@ class Airframe:
         if len(r):
             finished = np.concatenate([finished, self._advance_rotor_routes(r)])
         self.gps.record(self.t, self.state[:, :3], self.velocity, self.sim, self._m_lon())
+        self._report()
         return StepEvents(finished, hits, moved.overlaps)
 
     def _m_lon(self) -> float:

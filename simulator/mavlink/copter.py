@@ -77,7 +77,7 @@ class CopterAutopilot(Autopilot):
                           self.position[:2],
                           float(self.target_pos[2]) if self.target_pos is not None else
                           float(self.position[2]), self.p("WPNAV_SPEED_UP") / 100.0, down,
-                          self.speed)
+                          self.speed, climb_anywhere=True)
         self.air.track(self.i, self.target_pos, self.target_vel)
 
     def stop_point(self) -> np.ndarray:
@@ -258,14 +258,14 @@ class CopterAutopilot(Autopilot):
 
     def setpoint_local(self, msg, now) -> None:
         """SET_POSITION_TARGET_LOCAL_NED (``handle_message_set_position_target_local_ned``):
-        GUIDED only; LOCAL_NED from the EKF origin (home here), LOCAL_OFFSET_NED from the
+        GUIDED only; LOCAL_NED from the EKF origin, LOCAL_OFFSET_NED from the
         vehicle, BODY frames rotated by its yaw; anything else stops it."""
         if self.mode != M.GUIDED:
             return
         psi = float(self.air.state[self.i, 3])
-        target = codec.decode_position_target_local(msg, self.position - self.home, psi)
+        target = codec.decode_position_target_local(msg, self.position - self.origin, psi)
         if target is not None and target.position_enu is not None:
-            target = codec.Target(np.asarray(target.position_enu) + self.home,
+            target = codec.Target(np.asarray(target.position_enu) + self.origin,
                                   target.velocity_enu, target.yaw)
         self._guided_setpoint(target, now)
 
@@ -377,10 +377,18 @@ class CopterAutopilot(Autopilot):
             self.air.vz_limits[self.i, 1] = self.p("LAND_SPEED") / 100.0 if low else \
                 (self.p("LAND_SPEED_HIGH") or self.p("WPNAV_SPEED_DN")) / 100.0
             if z <= self.home[2] + 0.3:
+                k = self.mission_current
+                if self.mode in (M.AUTO, M.AUTO_RTL) and 0 <= k < len(self.mission) and \
+                        self.mission[k].command in LAND_ITEMS:
+                    # ``AP_Mission::update``: the landing item verifies once landed
+                    self.outbox.append(codec.mission_item_reached(self.mission_current))
                 self.touch_down(self.home[2])
 
     def _next_item(self) -> None:
         seq = self.mission_current
+        if not 0 <= seq < len(self.mission):
+            self.hold()
+            return
         self.outbox.append(codec.mission_item_reached(seq))
         it = self.mission[seq]
         if it.command == A.MAV_CMD_NAV_LOITER_UNLIM:

@@ -425,8 +425,9 @@ class PlaneAutopilot(Autopilot):
         """SET_POSITION_TARGET_GLOBAL_INT (``handle_set_position_target_global_int``): GUIDED
         only, and only its altitude counts (lat/lon, velocity and yaw are ignored); z is used
         unless Z_IGNORE; an unknown frame is reported and dropped."""
-        if self.mode != M.GUIDED or msg.type_mask & A.POSITION_TARGET_TYPEMASK_Z_IGNORE:
-            return
+        if self.mode != M.GUIDED or msg.type_mask & A.POSITION_TARGET_TYPEMASK_Z_IGNORE or \
+                not math.isfinite(msg.alt):
+            return  # (a NaN altitude is dropped, never stored as a target)
         alt = self._frame_altitude(float(msg.alt), msg.coordinate_frame)
         if alt is None:
             self.say(A.MAV_SEVERITY_WARNING, "Invalid coord frame in SET_POSTION_TARGET_GLOBAL_INT")
@@ -520,6 +521,19 @@ class PlaneAutopilot(Autopilot):
         self.last_leg = 0
         self.mission_current = seqs[0]
 
+    def _next_nav_item(self, seq: int) -> int | None:
+        """The MAV_CMD of the first navigation item from ``seq`` on (None: none)."""
+        for it in self.mission[seq:]:
+            if it.command in (*NAV_POSITION_ITEMS, *TAKEOFF_ITEMS, *LAND_ITEMS,
+                              A.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+                return it.command
+        return None
+
+    def current_item(self) -> int | None:
+        """The MAV_CMD of the mission item being flown (None outside the mission)."""
+        k = self.mission_current
+        return self.mission[k].command if 0 <= k < len(self.mission) else None
+
     def _mission_item_done(self, now: float) -> None:
         """The AUTO take-off item finished: MISSION_ITEM_REACHED and on to the next item."""
         seq, self.auto_item = self.auto_item, None
@@ -579,8 +593,9 @@ class PlaneAutopilot(Autopilot):
         if not self.flying:
             if self.armed and not self.crashed and self.mode == M.TAKEOFF:
                 self.start_takeoff()
-            elif self.armed and not self.crashed and self.mode == M.AUTO and self.mission:
-                self.fly_mission(max(self.mission_current, 1))
+            elif self.armed and not self.crashed and self.mode == M.AUTO and \
+                    self._next_nav_item(max(self.mission_current, 1)) in TAKEOFF_ITEMS:
+                self.fly_mission(max(self.mission_current, 1))  # AUTO starts with a take-off
             return
         z = float(self.air.state[self.i, model.Z])
         if self.takeoff_stage and self.takeoff_alt is not None:
@@ -595,8 +610,7 @@ class PlaneAutopilot(Autopilot):
             self.set_mode(M.QLAND, now)
         self.mission_progress()
         if self.mode == M.AUTO and self.route_items and not self.landing and \
-                self.mission[self.mission_current].command in LAND_ITEMS and \
-                not self.quadplane:
+                not self.quadplane and self.current_item() in LAND_ITEMS:
             self.landing = True  # the LAND flight stage starts with the approach to NAV_LAND
         if self.landing and z <= self.home[2] + 0.3:
             self.touch_down(self.home[2])
