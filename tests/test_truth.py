@@ -401,3 +401,16 @@ def test_prediction_is_the_companion_closed_loop_step_iterated():
         s, lg, _, _ = guidance.closed_loop_step(s, model.velocity(s), wp, n_wp, lg, alt, spd,
                                                 np.zeros(1), gains, params, acc, 0.1)
         assert s[0, :3] == pytest.approx(traj[0, k + 1], abs=1e-12)
+
+
+@pytest.mark.parametrize("flags, names", [
+    (["--wind", "3"], "--wind"), (["--wind", "a,b"], "--wind"),
+    (["--mismatch", "0.7"], "--mismatch"), (["--turbulence", "-1"], "SIM_WIND_TURB"),
+    (["--gps-lag", "5000"], "SIM_GPS1_LAG_MS")])
+def test_bad_disturbance_flags_exit_2_naming_the_flag(flags, names, capsys):
+    """Bad disturbance flags: exit 2, one line on stderr naming the flag or SIM_ parameter."""
+    from companion.cli import main
+
+    assert main(["simulator", "--vehicles", "1", "--no-terrain", *flags]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and names in err[0]
