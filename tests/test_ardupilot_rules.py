@@ -130,7 +130,7 @@ def test_plane_takeoff_mode_climbs_ahead_to_tkoff_alt_and_loiters():
     round the point TKOFF_DIST ahead."""
     v = Vehicle("plane")
     airborne_plane(v, 30.0)
-    assert v.pilot.mode == v.pilot.modes.TAKEOFF and v.air.loop[0]
+    assert v.pilot.mode == v.pilot.modes.TAKEOFF and v.air.loiter_on[0]
     assert "Takeoff complete" in v.texts()
     v.fly(40)
     centre = np.array([0.0, v.pilot.p("TKOFF_DIST")])
@@ -311,8 +311,8 @@ def test_copter_reposition_outside_guided_is_denied():
     v.mode("LOITER")
     assert reposition(v, (50.0, 50.0, 20.0), flags=0) == R.MAV_RESULT_DENIED
     assert reposition(v, (50.0, 50.0, 20.0)) == R.MAV_RESULT_ACCEPTED
-    v.fly(20)
-    assert np.linalg.norm(v.position - [50.0, 50.0, 20.0]) < 1.5
+    v.fly(20)  # there within WPNAV_RADIUS (2 m)
+    assert np.linalg.norm(v.position - [50.0, 50.0, 20.0]) < v.pilot.p("WPNAV_RADIUS") / 100 + 0.5
 
 
 def test_copter_velocity_target_expires_after_guid_timeout():
@@ -320,11 +320,14 @@ def test_copter_velocity_target_expires_after_guid_timeout():
     vehicle when not renewed; a position target holds for ever."""
     v = Vehicle("copter")
     vtol_airborne(v, 20)
-    v.send(mav.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0x0DC7, 0, 0, 0, 5.0, 0, 0, 0, 0, 0, 0, 0))
+    north = mav.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0x0DC7, 0, 0, 0, 5.0, 0, 0, 0, 0, 0, 0, 0)
+    v.send(north)
     v.fly(2.5)
-    assert np.linalg.norm(v.air.velocity[0, :2]) > 3.0  # flying north at 5 m/s
-    v.fly(5)
+    v.send(north)  # renewed within GUID_TIMEOUT: it keeps flying
+    v.fly(2.5)
+    assert np.linalg.norm(v.air.velocity[0, :2]) > 4.0  # flying north at 5 m/s
+    v.fly(12)
     assert np.linalg.norm(v.air.velocity[0]) < 0.5  # timed out: stopped
     x = v.position
     v.fly(10)

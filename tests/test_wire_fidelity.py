@@ -139,7 +139,9 @@ def test_autopilot_version_is_the_frames(vehicle):
     assert v.capabilities & mav.MAV_PROTOCOL_CAPABILITY_FTP
     assert bool(v.capabilities & mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED) == \
         (p.frame is Frame.COPTER)
-    assert v.flight_sw_version == 4 << 24 | 5 << 16 | 0 << 8 | mav.FIRMWARE_VERSION_TYPE_OFFICIAL
+    major, minor, patch = codec.FIRMWARE_VERSION
+    assert v.flight_sw_version == \
+        major << 24 | minor << 16 | patch << 8 | mav.FIRMWARE_VERSION_TYPE_OFFICIAL
     custom = bytes(v.flight_custom_version)
     assert len(custom) == 8 and custom.isalnum() and custom == codec.FIRMWARE_HASH
     assert v.board_version == 0 and v.uid == 0

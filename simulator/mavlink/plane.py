@@ -506,7 +506,10 @@ class PlaneAutopilot(Autopilot):
         pts, seqs = [self.position], []
         for it in items[seq:]:
             if it.command in (*NAV_POSITION_ITEMS, *LAND_ITEMS) and it.position_enu is not None:
-                pts.append(np.array(it.position_enu, float))
+                p = np.array(it.position_enu, float)
+                if it.command in LAND_ITEMS and self._vtol_land(it.command):
+                    p[2] = pts[-1][2]  # a VTOL landing: there at height, then straight down
+                pts.append(p)
                 seqs.append(it.seq)
             if it.command in (*LAND_ITEMS, A.MAV_CMD_NAV_RETURN_TO_LAUNCH,
                               A.MAV_CMD_NAV_LOITER_UNLIM, *TAKEOFF_ITEMS):
@@ -520,6 +523,12 @@ class PlaneAutopilot(Autopilot):
         self.route_items = seqs
         self.last_leg = 0
         self.mission_current = seqs[0]
+
+    def _vtol_land(self, command: int) -> bool:
+        """``QuadPlane::is_vtol_land``: NAV_VTOL_LAND, and NAV_LAND on a QuadPlane unless
+        Q_OPTIONS bit 2."""
+        return self.quadplane and (command == A.MAV_CMD_NAV_VTOL_LAND or
+                                   not int(self.p("Q_OPTIONS")) & 4)
 
     def _next_nav_item(self, seq: int) -> int | None:
         """The MAV_CMD of the first navigation item from ``seq`` on (None: none)."""
@@ -550,9 +559,7 @@ class PlaneAutopilot(Autopilot):
             item = self.mission[last]
             self.route_items = []
             if item.command in LAND_ITEMS:
-                vtol = self.quadplane and (item.command == A.MAV_CMD_NAV_VTOL_LAND or
-                                           not int(self.p("Q_OPTIONS")) & 4)
-                if vtol:  # ``QuadPlane::is_vtol_land``
+                if self._vtol_land(item.command):
                     self.start_vtol_landing(item.position_enu)
                 else:
                     self.fixed_wing_landing()
