@@ -245,7 +245,8 @@ def test_autopilot_version():
     assert (plane.capabilities, copter.capabilities) == (62319, 64495)
     assert plane.capabilities & 32  # FTP
     assert not plane.capabilities & m2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-    assert plane.flight_sw_version == (4 << 24) | (5 << 16) | (0 << 8) | 255
+    major, minor, patch = codec.FIRMWARE_VERSION
+    assert plane.flight_sw_version == (major << 24) | (minor << 16) | (patch << 8) | 255
     assert plane.uid == 0 and bytes(plane.uid2) == b"A1" + bytes(16)
     assert len(bytes(plane.flight_custom_version)) == 8
 

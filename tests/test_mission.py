@@ -177,7 +177,7 @@ BAD_DOCS = [  # (mutation, field path, start of the problem)
     (_set("vehicles", 2, "id", "uav1"), "vehicles[2].id", "duplicate id 'uav1' (also vehicles[0])"),
     (_set("vehicles", 0, "vehicle_class", "blimp"), "vehicles[0].vehicle_class",
      "unknown vehicle class 'blimp' (known: fixed-wing-agile, fixed-wing-small, "
-     "multirotor-delivery)"),
+     "multirotor-delivery, quadplane-small)"),
     (_set("defaults", "vehicle_class", "blimp"), "defaults.vehicle_class", "unknown vehicle class"),
     (_set("vehicles", 0, "speed", 3), "vehicles[0].speed", "unknown field"),
     (_set("defaults", "departure", 3), "defaults.departure", "unknown field"),

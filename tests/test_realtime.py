@@ -277,12 +277,12 @@ def test_sigterm_in_flight_leaves_airborne_vehicles_loitering_and_says_which(tmp
         watch = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=203)
         modes = set()
         end = time.time() + 20
-        while time.time() < end and 12 not in modes:
+        while time.time() < end and 5 not in modes:
             hb = watch.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
             if hb is not None and hb.get_srcComponent() == 1:
                 modes.add(hb.custom_mode)
         watch.close()
-        assert 12 in modes  # LOITER, still armed and flying
+        assert 5 in modes  # the copters' LOITER (ArduCopter/mode.h), still armed and flying
     finally:
         sim.terminate()
         sim.wait(timeout=10)
