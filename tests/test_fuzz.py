@@ -240,14 +240,26 @@ def test_one_read_serves_a_bounded_chunk_of_a_flood(server):
 
 
 def test_physics_is_loaded_before_the_endpoints_open():
-    # found: the first take-off loaded the numba physics and stalled every link 1-3 s
+    # found: the first take-off loaded the numba physics and stalled every link 1-3 s; now:
+    # no kernel gains a signature once the server is built (a plane and a copter take off)
     code = ("from simulator.mavlink.launch import build_server\n"
             "from simulator import sitl\n"
-            "from companion import guidance\n"
-            "s = build_server(vehicles=1, base_port=sitl.free_base_port(1, 37000), "
-            "no_terrain=True)\n"
-            "print(len(guidance.follow_routes.signatures))\n"
-            "s.close()\n")
+            "from companion import readiness\n"
+            "for frame in ('plane', 'copter'):\n"
+            "    s = build_server(vehicles=2, base_port=sitl.free_base_port(2, 37000),\n"
+            "                     frame=frame)\n"
+            "    before = readiness.kernel_signatures()\n"
+            "    for p in s.pilots:\n"
+            "        p.armed = True\n"
+            "        if frame == 'plane':\n"
+            "            p.params['TKOFF_ALT'].value = 200.0\n"
+            "            p.start_takeoff()\n"
+            "        else:\n"
+            "            p.start_takeoff(200.0)\n"
+            "    for _ in range(200):\n"
+            "        s._physics()\n"
+            "    print(frame, sum(s.air.flying), readiness.first_used_since(before))\n"
+            "    s.close()\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120, check=True, cwd=REPO)
-    assert int(out.stdout.strip().splitlines()[-1]) >= 1
+                         timeout=300, check=True, cwd=REPO)
+    assert out.stdout.split("\n")[-3:-1] == ["plane 2 []", "copter 2 []"], out.stdout

@@ -192,6 +192,7 @@ def test_fresh_machine_main_job_with_a_busy_core(tmp_path):
     assert r["arrived"] == r["uavs"] == 4, r
     assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0, r
     assert r["kernels_first_used_in_flight"] == [], r
+    assert r["tlogs"] == [f"vehicle_{i}.tlog" for i in range(1, 5)]
     assert r["ready_s"] > 0 and r["autonomy_cycles"] > 0
     assert os.listdir(cache), "the kernels were not compiled into the empty cache"
     # progress went to stderr (stdout is the JSON alone), the preparation included

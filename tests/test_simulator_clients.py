@@ -17,54 +17,62 @@ import pytest
 from tests.test_simulator_mavlink import connect, start, wait
 
 
-@pytest.fixture()
-def one_vehicle(tmp_path):
-    proc, base = start(tmp_path, vehicles=1)
-    yield base, tmp_path
-    proc.terminate()
-    proc.wait(timeout=10)
-
-
-def test_mavproxy_connects_downloads_parameters_and_changes_mode(one_vehicle):
-    base, tmp = one_vehicle
+@pytest.mark.parametrize("frame,guided", [("plane", 15)])
+def test_mavproxy_connects_downloads_parameters_and_changes_mode(tmp_path, frame, guided):
+    """MAVProxy downloads the frame's parameter table, switches to GUIDED (its own mode table
+    for the reported HEARTBEAT type) and shows a refusal: NAV_TAKEOFF is FAILED on a plain
+    ArduPlane (``handle_command_MAV_CMD_NAV_TAKEOFF``), accepted by an armed copter."""
+    proc, base = start(tmp_path, "--frame", frame, vehicles=1)
     exe = shutil.which("mavproxy.py")
     assert exe, "MAVProxy is a test dependency"
-    proc = subprocess.Popen([sys.executable, exe, f"--master=tcp:127.0.0.1:{base}",
-                             f"--state-basedir={tmp / 'mavproxy'}", "--default-modules=",
-                             "--load-module=param,mode,wp,cmdlong"],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, bufsize=1)
-    os.set_blocking(proc.stdout.fileno(), False)
-    text, sent = "", False
+    mp = subprocess.Popen([sys.executable, exe, f"--master=tcp:127.0.0.1:{base}",
+                           f"--state-basedir={tmp_path / 'mavproxy'}", "--default-modules=",
+                           "--load-module=param,mode,wp,cmdlong"],
+                          stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True, bufsize=1)
+    os.set_blocking(mp.stdout.fileno(), False)
+    text, step = "", 0
+    script = ["mode GUIDED\n", "arm throttle\n", "takeoff 30\n"]
     deadline = time.time() + 60
     try:
-        while time.time() < deadline and "GUIDED>" not in text:
-            ready, _, _ = select.select([proc.stdout], [], [], 0.5)
+        while time.time() < deadline and "NAV_TAKEOFF:" not in text:
+            ready, _, _ = select.select([mp.stdout], [], [], 0.5)
             if ready:
-                text += proc.stdout.read() or ""
-            if "Received" in text and "parameters" in text and not sent:
-                proc.stdin.write("mode GUIDED\n")
-                proc.stdin.flush()
-                sent = True
+                text += mp.stdout.read() or ""
+            due = [("Received" in text and "parameters" in text), "GUIDED>" in text,
+                   "ARM_DISARM: ACCEPTED" in text]
+            if step < len(script) and due[step]:
+                mp.stdin.write(script[step])
+                mp.stdin.flush()
+                step += 1
     finally:
         try:
-            proc.stdin.write("quit\n")
-            proc.stdin.flush()
+            mp.stdin.write("quit\n")
+            mp.stdin.flush()
         except BrokenPipeError:
             pass
         try:
-            proc.wait(timeout=10)
+            mp.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            proc.kill()
-    assert "Detected vehicle 1:1" in text
-    from companion.vehicles import load_vehicle_classes
-    from simulator.mavlink.params import default_params
+            mp.kill()
+    try:
+        assert "Detected vehicle 1:1" in text
+        from companion.mavlink.frames import Frame
+        from companion.vehicles import load_vehicle_classes
+        from simulator.mavlink.launch import FRAME_CLASSES
+        from simulator.mavlink.params import default_params
 
-    count = len(default_params(1, load_vehicle_classes()["fixed-wing-small"], 12.0))
-    assert f"Received {count} parameters" in text
-    assert "DO_SET_MODE: ACCEPTED" in text and "GUIDED>" in text
-    m = connect(base)  # and the vehicle itself says GUIDED
-    assert wait(m, "HEARTBEAT", lambda h: h.custom_mode == 15, 10) is not None
+        cls = load_vehicle_classes()[FRAME_CLASSES[frame]]
+        count = len(default_params(1, cls, 12.0, Frame(frame)))
+        assert f"Received {count} parameters" in text
+        assert "DO_SET_MODE: ACCEPTED" in text and "GUIDED>" in text
+        expected = "FAILED" if frame == "plane" else "ACCEPTED"
+        assert f"NAV_TAKEOFF: {expected}" in text, text[-800:]
+        m = connect(base)  # and the vehicle itself says GUIDED
+        assert wait(m, "HEARTBEAT", lambda h: h.custom_mode == guided, 10) is not None
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
 
 
 @pytest.mark.parametrize("frame", ["copter", "quadplane", "plane"])

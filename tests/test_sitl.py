@@ -16,7 +16,6 @@ from tests.conftest import REPO
 from tests.test_simulator_mavlink import free_base_port
 
 HEAD_ON = REPO / "missions" / "head-on.yaml"
-CROSSING = REPO / "missions" / "crossing.yaml"
 CLI = [sys.executable, "-m", "companion.cli"]
 
 
@@ -90,16 +89,6 @@ def test_sitl_head_on_matches_the_in_process_decision(tmp_path):
     assert max_relative_alt(tmp_path / "vehicle_2.tlog") > 70.0
 
 
-def test_sitl_crossing_mission_arrives_without_collisions(tmp_path):
-    proc = subprocess.run([*CLI, "sitl", str(CROSSING), "--log-dir", str(tmp_path), "--json"],
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
-    r = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert r["arrived"] == 4 and r["terrain_collisions"] == 0
-    assert r["losses_of_separation"] == 0
-    assert r["tlogs"] == [f"vehicle_{i}.tlog" for i in range(1, 5)]
-
-
 def test_companion_killed_then_restarted_completes_the_mission(tmp_path):
     sim, base, urls = start_head_on_simulator(tmp_path)
     try:
@@ -167,23 +156,8 @@ def test_companion_bad_input():
 RUSH_HOUR = REPO / "missions" / "rush-hour-20.yaml"
 
 
-def test_sitl_rush_hour_20_uavs_arrive_without_collisions(tmp_path):
-    """20 UAVs over the default city, two processes on loopback: every one arrives, the
-    ground truth has no terrain contact and no loss of separation, avoidance acted, and each
-    vehicle left the airspace at its goal (landed or holding clear)."""
-    proc = subprocess.run([*CLI, "sitl", str(RUSH_HOUR), "--log-dir", str(tmp_path), "--json"],
-                          capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr
-    r = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert r["arrived"] == 20 and r["vehicles_lost"] == 0
-    assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0
-    assert r["activations"] >= 1 and r["resolution_failures"] == 0
-    assert r["landed_at_goal"] + r["holding_at_goal"] == 20
-    assert len(r["tlogs"]) == 20
-
-
 def test_sitl_rush_hour_over_degraded_links(tmp_path):
-    """The same 20 UAVs at the worst link the issue names: 30 % frame loss, 200 ms latency
+    """20 UAVs over the default city at the worst link the issue names: 30 % frame loss, 200 ms latency
     (+50 ms jitter), 5 % duplicated and 5 % reordered frames between companion and vehicles:
     every vehicle arrives, no ground-truth collision or loss of separation, and each
     resolution is found or reported as a failure."""
@@ -200,6 +174,8 @@ def test_sitl_rush_hour_over_degraded_links(tmp_path):
     assert r["arrived"] == 20 and r["vehicles_lost"] == 0, r
     assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0
     assert r["activations"] >= 1
+    # each vehicle left the airspace at its goal (landed or holding clear)
+    assert r["landed_at_goal"] + r["holding_at_goal"] == 20
 
 
 def test_simulator_killed_mid_flight_companion_reports_lost_links(tmp_path):

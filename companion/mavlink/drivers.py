@@ -132,6 +132,19 @@ class Driver:
         return self.loiter
 
 
+def guided_takeoff(driver: Driver, c, climb_to: float, t: float) -> None:
+    """A QuadPlane's and a copter's departure: GUIDED, arm, then the vertical take-off."""
+    if c.mode != driver.guided:
+        if _due(c, "mode", t):
+            set_mode(c, driver.guided)
+        return
+    if not c.armed:
+        if _due(c, "arm", t):
+            arm(c)
+        return
+    _vertical_takeoff(c, climb_to, t)
+
+
 class PlaneDriver(Driver):
     frame = Frame.PLANE
     guided = PlaneMode.GUIDED
@@ -162,17 +175,7 @@ class QuadPlaneDriver(PlaneDriver):
     frame = Frame.QUADPLANE
     land_mode = PlaneMode.QLAND
 
-    def depart(self, c, climb_to: float, t: float) -> None:
-        """GUIDED, arm, NAV_TAKEOFF with the climb (param7, COMMAND_LONG)."""
-        if c.mode != PlaneMode.GUIDED:
-            if _due(c, "mode", t):
-                set_mode(c, PlaneMode.GUIDED)
-            return
-        if not c.armed:
-            if _due(c, "arm", t):
-                arm(c)
-            return
-        _vertical_takeoff(c, climb_to, t)
+    depart = guided_takeoff  # NAV_TAKEOFF param7 = the climb from where it is
 
     def climbed(self, c, climb_to: float) -> bool:
         return c.rel_alt >= climb_to - 1.5
@@ -194,18 +197,8 @@ class CopterDriver(Driver):
     loiter = CopterMode.LOITER
     land_mode = CopterMode.LAND
 
-    def depart(self, c, climb_to: float, t: float) -> None:
-        """GUIDED, arm, NAV_TAKEOFF to ``climb_to`` above home; re-armed if it disarmed
-        waiting (``Copter::auto_disarm_check``)."""
-        if c.mode != CopterMode.GUIDED:
-            if _due(c, "mode", t):
-                set_mode(c, CopterMode.GUIDED)
-            return
-        if not c.armed:
-            if _due(c, "arm", t):
-                arm(c)
-            return
-        _vertical_takeoff(c, climb_to, t)
+    depart = guided_takeoff  # NAV_TAKEOFF param7 = metres above home; re-armed if it
+    # disarmed while waiting (``Copter::auto_disarm_check``)
 
     def climb_rate(self, c) -> float:
         return self.param(c, "WPNAV_SPEED_UP") / 100.0

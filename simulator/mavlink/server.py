@@ -175,9 +175,16 @@ class SimulatorServer:
                             config.environment, PHYSICS_DT_S, index_offset)
         # load (or compile) the numba physics now: lazily, at the first take-off, it stalled
         # every endpoint of the process for one to three seconds
-        warm = Airframe(homes[:1] + [0.0, 0.0, 1000.0], np.zeros(1), params[:1], np.ones(1),
+        # two vehicles flying, one as a multirotor: every kernel of the step, the separation
+        # check (two airborne) included, is loaded now (a test checks no kernel is first used
+        # at a take-off)
+        warm = Airframe(np.repeat(homes[:1], 2, axis=0) + [[0.0, 0.0, 1000.0],
+                                                            [5.0, 0.0, 1000.0]],
+                        np.zeros(2), np.repeat(params[:1], 2, axis=0), np.ones(2),
                         self.air.collider)
         warm.launch(0)
+        warm.launch(1)
+        warm.hover_at(1, warm.state[1, :2], 1010.0, 2.5, 1.5, 5.0)
         warm.step(PHYSICS_DT_S)
         self.pilots = []
         for i, s in enumerate(specs):
