@@ -157,10 +157,11 @@ RUSH_HOUR = REPO / "missions" / "rush-hour-20.yaml"
 
 
 def test_sitl_rush_hour_over_degraded_links(tmp_path):
-    """20 UAVs over the default city at the worst link the issue names: 30 % frame loss, 200 ms latency
-    (+50 ms jitter), 5 % duplicated and 5 % reordered frames between companion and vehicles:
-    every vehicle arrives, no ground-truth collision or loss of separation, and each
-    resolution is found or reported as a failure."""
+    """20 UAVs over the default city at the worst link the issue names: 30 % frame loss,
+    200 ms latency (+50 ms jitter), 5 % duplicated and 5 % reordered frames between companion
+    and vehicles: every vehicle arrives, no ground-truth collision or loss of separation,
+    each resolution is found or reported as a failure, and each vehicle leaves the airspace
+    at its goal."""
     proc = subprocess.run([*CLI, "sitl", str(RUSH_HOUR), "--log-dir", str(tmp_path), "--json",
                            "--link-loss", "0.3", "--link-latency", "0.2", "--link-jitter",
                            "0.05", "--link-duplicate", "0.05", "--link-reorder", "0.05"],
