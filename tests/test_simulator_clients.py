@@ -27,7 +27,7 @@ def test_mavproxy_connects_downloads_parameters_and_changes_mode(tmp_path, frame
     assert exe, "MAVProxy is a test dependency"
     mp = subprocess.Popen([sys.executable, exe, f"--master=tcp:127.0.0.1:{base}",
                            f"--state-basedir={tmp_path / 'mavproxy'}", "--default-modules=",
-                           "--load-module=param,mode,wp,cmdlong"],
+                           "--load-module=param,mode,wp,cmdlong,arm"],
                           stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                           stderr=subprocess.STDOUT, text=True, bufsize=1)
     os.set_blocking(mp.stdout.fileno(), False)
