@@ -46,12 +46,31 @@ class FleetEstimate:
         Current route leg of each vehicle (its current mission item).
     airborne : (N,) bool
         Vehicles flying their mission now (departed, not arrived, not lost).
+    params : (N, 8) float64 or None
+        Identified model parameters (:mod:`companion.identification`); None: the routes'
+        class parameters.
+    wind : (N, 3) float64 or None
+        Wind drifting each vehicle in prediction, ENU [m/s]; ``state`` is then against the
+        air (:func:`companion.identification.air_state`). None: still air.
+    margin : (N,) float64 or None
+        Extra conflict margin per vehicle from its tracking error [m], added to its radius.
     """
 
     t: float
     state: np.ndarray
     leg: np.ndarray
     airborne: np.ndarray
+    params: np.ndarray | None = None
+    wind: np.ndarray | None = None
+    margin: np.ndarray | None = None
+
+    def model(self, routes: Routes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, 8) params, (N, 3) wind and (N,) radius [m] prediction and detection use."""
+        n = len(routes)
+        params = routes.params if self.params is None else self.params
+        wind = np.zeros((n, 3)) if self.wind is None else self.wind
+        radius = routes.radius if self.margin is None else routes.radius + self.margin
+        return params, wind, radius
 
 
 @dataclass(frozen=True)
@@ -262,22 +281,23 @@ class Autonomy:
         def take(a, rows):
             return np.ascontiguousarray(a[rows])
 
+        params, wind, _ = est.model(r)
         if len(full):
             g = idx[full]
             traj[full], self._pred_end[g], self._pred_end_leg[g] = predict(
                 take(est.state, g), take(r.waypoints, g), take(r.n_waypoints, g),
                 take(est.leg, g), take(r.altitude, g), take(r.cruise_speed, g),
-                take(self.gains, g), take(r.params, g), take(self.accept, g), take(it.t0, g),
+                take(self.gains, g), take(params, g), take(self.accept, g), take(it.t0, g),
                 take(it.t1, g), take(it.dh, g), take(it.dlat, g), take(it.dv, g), est.t,
-                cfg.dt_s, k_all)
+                cfg.dt_s, k_all, take(wind, g))
         if len(part):
             g = idx[part]
             tail, self._pred_end[g], self._pred_end_leg[g] = predict(
                 take(self._pred_end, g), take(r.waypoints, g), take(r.n_waypoints, g),
                 take(self._pred_end_leg, g), take(r.altitude, g), take(r.cruise_speed, g),
-                take(self.gains, g), take(r.params, g), take(self.accept, g), take(it.t0, g),
+                take(self.gains, g), take(params, g), take(self.accept, g), take(it.t0, g),
                 take(it.t1, g), take(it.dh, g), take(it.dlat, g), take(it.dv, g),
-                self._pred_t0 + cfg.horizon_s, cfg.dt_s, shift)
+                self._pred_t0 + cfg.horizon_s, cfg.dt_s, shift, take(wind, g))
             gone = np.isnan(self._pred_traj[g, -1, 0])
             tail[gone] = np.nan  # arrived within the old horizon: stays out of the airspace
             traj[part] = np.concatenate([self._pred_traj[g, shift:], tail[:, 1:]], axis=1)
@@ -314,7 +334,8 @@ class Autonomy:
         it = self.intent
         traj, check_from = self._predict(est, idx)
         clock = self._tick("prediction", clock)
-        radius = np.ascontiguousarray(r.radius[idx])
+        params, wind, radius_all = est.model(r)
+        radius = np.ascontiguousarray(radius_all[idx])
         pairs, first = trajectory_conflicts(traj, radius, cfg.separation_margin_m)
         hits = self._terrain(traj, radius, check_from)
         groups = clusters(len(idx), pairs, np.flatnonzero(hits >= 0))
@@ -334,8 +355,8 @@ class Autonomy:
 
         sit = Situation(est.t, take(est.state), take(r.waypoints), take(r.n_waypoints),
                         take(est.leg), take(r.altitude), take(r.cruise_speed), radius,
-                        take(self.gains), take(r.params), take(self.accept), traj,
-                        self.collider, cfg)
+                        take(self.gains), take(params), take(self.accept), traj,
+                        self.collider, cfg, take(wind))
         table = cfg.actions()
         seg = cfg.horizon_s / cfg.segments
         replanned: list[int] = []

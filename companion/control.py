@@ -50,12 +50,14 @@ def lookahead_distance(speed: np.ndarray) -> np.ndarray:
 
 def lookahead_targets(state: np.ndarray, legs: np.ndarray, speed: np.ndarray, routes: Routes,
                       gains: np.ndarray, params: np.ndarray, accept: np.ndarray,
-                      intent: Intent, t: float, rows: np.ndarray) -> np.ndarray:
+                      intent: Intent, t: float, rows: np.ndarray,
+                      wind: np.ndarray | None = None) -> np.ndarray:
     """(m, 3) where the autonomy's model puts vehicles ``rows`` (m,) one look-ahead from time
     ``t`` [s], flying their routes and ``intent`` (NaN if they arrive before).
 
     Fleet arrays, N rows each: state (N, 7), legs (N,), reference speed (N,) [m/s], gains
-    (N, 6), params (N, 8), accept (N,) acceptance radii [m]. The guided target is that
+    (N, 6), params (N, 8), accept (N,) acceptance radii [m], wind (N, 3) ENU [m/s] or None
+    (still air). The guided target is that
     point: an autopilot flying straight at a point that runs ahead on the predicted path
     follows the path the autonomy checked (corners included), not a chord of it.
     """
@@ -65,10 +67,11 @@ def lookahead_targets(state: np.ndarray, legs: np.ndarray, speed: np.ndarray, ro
     def c(x):
         return np.ascontiguousarray(x[rows])
 
+    wind = np.zeros((len(state), 3)) if wind is None else wind
     traj, _, _ = predict(c(state), c(routes.waypoints), c(routes.n_waypoints), c(legs),
                          c(routes.altitude), c(routes.cruise_speed), c(gains), c(params),
                          c(accept), c(intent.t0), c(intent.t1), c(intent.dh), c(intent.dlat),
-                         c(intent.dv), float(t), AHEAD_DT_S, steps)
+                         c(intent.dv), float(t), AHEAD_DT_S, steps, c(wind))
     k = np.minimum(np.ceil(look / AHEAD_DT_S).astype(np.int64), steps)
     return traj[np.arange(len(rows)), k]
 
@@ -77,13 +80,19 @@ def lookahead_targets(state: np.ndarray, legs: np.ndarray, speed: np.ndarray, ro
 class ControlInput:
     """The fleet as the link loop saw it at vehicle time ``t`` [s] (arrays owned by the
     step): state (N, 7) estimates, legs (N,) current legs, airborne (N,) vehicles flying
-    their route under the autonomy, params (N, 8) the vehicles' own model parameters."""
+    their route under the autonomy, params (N, 8) the vehicles' own model parameters;
+    optionally what :mod:`companion.identification` learnt: identified (N, 8) parameters the
+    autonomy predicts with, wind (N, 3) ENU [m/s] (state then against the air) and margin
+    (N,) extra conflict margins [m] (None: the class model in still air)."""
 
     t: float
     state: np.ndarray
     legs: np.ndarray
     airborne: np.ndarray
     params: np.ndarray
+    identified: np.ndarray | None = None
+    wind: np.ndarray | None = None
+    margin: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -117,7 +126,8 @@ def control_step(autonomy: Autonomy, gains: np.ndarray, inp: ControlInput) -> Co
     targets of the airborne vehicles. ``gains`` (N, 6) route-following gains."""
     w0 = time.perf_counter()
     cycles = autonomy.stats.cycles
-    refs = autonomy.step(FleetEstimate(inp.t, inp.state, inp.legs, inp.airborne))
+    refs = autonomy.step(FleetEstimate(inp.t, inp.state, inp.legs, inp.airborne,
+                                       inp.identified, inp.wind, inp.margin))
     snap = autonomy.snapshot()
     cycled = autonomy.stats.cycles > cycles
     # the cycle record travels only when new (it is the largest part of an output)
@@ -142,14 +152,16 @@ def _follow(routes, gains, accept, snap: IntentSnapshot, refs: References, inp: 
     ahead = np.zeros((len(rows), 3))
     if len(rows):
         s = inp.state[rows]
+        params = inp.params if inp.identified is None else inp.identified
+        wind = np.zeros((len(inp.state), 3)) if inp.wind is None else inp.wind
         _, new_leg, done, _ = guidance.follow_routes(
-            s, model.velocity(s), r.waypoints[rows], r.n_waypoints[rows], inp.legs[rows],
-            refs.altitude[rows], refs.speed[rows], refs.lateral_offset[rows], gains[rows],
-            inp.params[rows], np.full(len(rows), ARRIVE_M))
+            s, model.velocity(s) + wind[rows], r.waypoints[rows], r.n_waypoints[rows],
+            inp.legs[rows], refs.altitude[rows], refs.speed[rows], refs.lateral_offset[rows],
+            gains[rows], params[rows], np.full(len(rows), ARRIVE_M))
         legs = inp.legs.copy()
         legs[rows] = new_leg
-        ahead = lookahead_targets(inp.state, legs, refs.speed, r, gains, inp.params, accept,
-                                  snap.intent, inp.t, rows)
+        ahead = lookahead_targets(inp.state, legs, refs.speed, r, gains, params, accept,
+                                  snap.intent, inp.t, rows, wind)
     return ControlOutput(inp.t, inp.state, rows, refs, new_leg, done, ahead, snap.intent,
                          snap.end, cycled, time.perf_counter() - w0, cycle, stats)
 

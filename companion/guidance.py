@@ -159,20 +159,28 @@ def follow_routes(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_r
 
 @njit(cache=True, nogil=True)
 def closed_loop_step(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_ref,
-                     lateral_offset, gains, params, accept_radius, dt):
+                     lateral_offset, gains, params, accept_radius, dt, wind):
     """One step of the companion's closed loop: :func:`follow_routes` references, then
-    :func:`companion.model.step` of the model — the one copy of that loop, shared by route
-    validation (:mod:`companion.planner.validate`) and prediction
+    :func:`companion.model.step` of the model drifted by the wind — the one copy of that loop,
+    shared by route validation (:mod:`companion.planner.validate`) and prediction
     (:mod:`companion.avoidance.prediction`).
 
     Arguments as :func:`follow_routes` (state (N, 7) is both what the controllers see and what
-    is integrated; params (N, 8) both the controllers' limits and the model's) plus ``dt`` [s].
+    is integrated, against the air; params (N, 8) both the controllers' limits and the
+    model's; velocity (N, 3) the ground velocity, i.e. the air velocity of the state plus
+    ``wind``) plus ``dt`` [s] and ``wind`` (N, 3), the air-mass velocity ENU [m/s] that
+    drifts each vehicle over the step (zeros: still air, as the class model assumes;
+    :mod:`companion.identification` estimates it), as the simulator's truth drifts its own.
     Returns the new state (N, 7), new legs (N,), arrived (N,) bool and the references (N, 3).
     """
     refs, new_leg, arrived, _ = follow_routes(state, velocity, waypoints, n_waypoints, leg,
                                               alt_ref, speed_ref, lateral_offset, gains,
                                               params, accept_radius)
-    return _model_step(state, refs, params, dt), new_leg, arrived, refs
+    new = _model_step(state, refs, params, dt)
+    for i in range(new.shape[0]):
+        for j in range(3):
+            new[i, j] += wind[i, j] * dt
+    return new, new_leg, arrived, refs
 
 
 def initial_heading(waypoints: np.ndarray) -> np.ndarray:

@@ -382,7 +382,8 @@ def test_fleet_and_airframe_step_the_same_truth(monkeypatch):
 
 def test_prediction_is_the_companion_closed_loop_step_iterated():
     """Prediction (`companion.avoidance.prediction.predict`) and route validation reuse
-    `guidance.closed_loop_step`; stepping it by hand gives the predicted trajectory."""
+    `guidance.closed_loop_step`; stepping it by hand gives the predicted trajectory, wind
+    drift included (the ground velocity the controllers see is the air velocity + wind)."""
     cls = CLASSES["fixed-wing-small"]
     params = ModelParams.from_classes([cls]).array
     wp = np.zeros((1, 3, 3))
@@ -394,12 +395,17 @@ def test_prediction_is_the_companion_closed_loop_step_iterated():
     acc = np.array([5.0])
     state = model.initial_state(np.array([[5.0, 0.0, 60.0]]), np.zeros(1), spd)
     z = np.zeros((1, 1))
+    wind = np.array([[2.0, -1.0, 0.0]])
     traj, _, _ = predict(state, wp, n_wp, leg, alt, spd, gains, params, acc, z, z, z, z, z,
-                         0.0, 0.1, 50)
+                         0.0, 0.1, 50, wind)
+    still, _, _ = predict(state, wp, n_wp, leg, alt, spd, gains, params, acc, z, z, z, z, z,
+                          0.0, 0.1, 50, np.zeros((1, 3)))
+    assert np.abs(traj[0, -1] - still[0, -1]).max() > 1.0  # the wind moves the prediction
     s, lg = state, leg
     for k in range(50):
-        s, lg, _, _ = guidance.closed_loop_step(s, model.velocity(s), wp, n_wp, lg, alt, spd,
-                                                np.zeros(1), gains, params, acc, 0.1)
+        s, lg, _, _ = guidance.closed_loop_step(s, model.velocity(s) + wind, wp, n_wp, lg, alt,
+                                                spd, np.zeros(1), gains, params, acc, 0.1,
+                                                wind)
         assert s[0, :3] == pytest.approx(traj[0, k + 1], abs=1e-12)
 
 

@@ -47,7 +47,7 @@ class Intent:
 
 @njit(cache=True, nogil=True)
 def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, accept,
-            seg_t0, seg_t1, seg_dh, seg_dlat, seg_dv, t0, dt, steps):
+            seg_t0, seg_t1, seg_dh, seg_dlat, seg_dv, t0, dt, steps, wind):
     """Predicted centre positions of N vehicles flying their intents.
 
     Parameters
@@ -65,6 +65,9 @@ def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, 
         Start time and step [s].
     steps : int
         Steps to predict (the horizon is ``steps * dt``).
+    wind : (N, 3) float64
+        Air-mass velocity ENU [m/s] drifting each vehicle (zeros: still air); ``state`` is
+        then against the air (:func:`companion.identification.air_state`).
 
     Returns
     -------
@@ -99,8 +102,8 @@ def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, 
             alt_ref[i] = altitude[i] + dh
             spd[i] = speed[i] + dv
             lat[i] = dl
-        s, lg, done, _ = closed_loop_step(s, velocity(s), waypoints, n_waypoints, lg, alt_ref,
-                                          spd, lat, gains, params, accept, dt)
+        s, lg, done, _ = closed_loop_step(s, velocity(s) + wind, waypoints, n_waypoints, lg,
+                                          alt_ref, spd, lat, gains, params, accept, dt, wind)
         for i in range(n):
             gone[i] = gone[i] or done[i]
             if not gone[i]:

@@ -39,6 +39,7 @@ class Situation:
     traj: np.ndarray
     collider: TerrainCollider | None
     config: AvoidanceConfig
+    wind: np.ndarray | None = None  # (n, 3) air-mass velocity ENU [m/s]; None: still air
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,8 @@ def _predict_sequences(sit: Situation, u: int, sequences: list[tuple[int, ...]])
     traj, _, _ = predict(pick(sit.state), pick(sit.waypoints), pick(sit.n_waypoints),
                          pick(sit.leg), pick(sit.altitude), pick(sit.speed), pick(sit.gains),
                          pick(sit.params), pick(sit.accept), t0, t1, dh, dl, dv, sit.t0,
-                         cfg.dt_s, cfg.steps)
+                         cfg.dt_s, cfg.steps,
+                         pick(np.zeros((len(sit.state), 3)) if sit.wind is None else sit.wind))
     return traj
 
 

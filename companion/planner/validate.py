@@ -48,6 +48,7 @@ def fly_routes(
     params: np.ndarray,
     dt: float = 0.1,
     anticipation: float = 1.0,
+    wind: np.ndarray | None = None,
 ) -> FlightCheck:
     """Fly M routes (each (K_i, 2) or (K_i, 3) waypoints [m]) at their altitudes.
 
@@ -61,6 +62,9 @@ def fly_routes(
         Integration and collision-check step [s].
     anticipation : float
         Turn anticipation of the route follower (see :class:`companion.guidance.Gains`).
+    wind : (M, 3) float64 or None
+        Air-mass velocity drifting each route's vehicle, ENU [m/s] (a forecast, or what
+        :mod:`companion.identification` estimated in flight); None: still air.
     """
     m = len(waypoints)
     width = max(len(w) for w in waypoints)
@@ -85,13 +89,15 @@ def fly_routes(
     t_contact = np.full(m, np.nan)
     contact = np.full((m, 3), np.nan)
     accept = np.full(m, ACCEPT_RADIUS_M)
+    wind = np.zeros((m, 3)) if wind is None else np.ascontiguousarray(wind, dtype=np.float64)
     t = 0.0
     while active.any():
         idx = np.flatnonzero(active)
         s = state[idx]
         new, leg[idx], done, _ = guidance.closed_loop_step(
-            s, model.velocity(s), wp[idx], n_wp[idx], leg[idx], altitude[idx], speed[idx],
-            np.zeros(len(idx)), gains[idx], params[idx], accept[idx], dt)
+            s, model.velocity(s) + wind[idx], wp[idx], n_wp[idx], leg[idx], altitude[idx],
+            speed[idx], np.zeros(len(idx)), gains[idx], params[idx], accept[idx], dt,
+            wind[idx])
         hit = collider.sweep_hits(np.ascontiguousarray(s[:, :3]), np.ascontiguousarray(new[:, :3]),
                                   np.ascontiguousarray(radius[idx]), check=False)
         if hit.any():
