@@ -21,7 +21,9 @@ forgetting estimates of what the telemetry shows:
   saturated turns (a steady |phi'| ~ 0 beyond BANK_PLATEAU of the class limit). TAU_PHI is not
   identified: the bank reference of a turn is the autopilot's own (L1) and rarely saturated,
   so the roll lag has no known input; it stays the class value;
-* the speed time constant TAU_V: V_air' = (v_ref - V_air) / tau_v against the commanded speed;
+* the speed time constant TAU_V: V_air' = (v_ref - V_air) / tau_v against the commanded speed,
+  and the achieved speed V_MAX where the speed holds steady below the commanded one (a
+  multirotor chasing a guided target it brakes for flies slower than asked);
 * the route-tracking error: exponentially weighted mean and spread of the cross-track error the
   caller measures, giving an extra conflict margin |mean| + 2 sigma [m].
 
@@ -41,6 +43,8 @@ from companion.model import (
     PHI_MAX,
     TAU_GAMMA,
     TAU_V,
+    V_MAX,
+    V_MIN,
 )
 
 #: Forgetting time of every estimate [s] (a vehicle's response changes slowly; wind too).
@@ -52,13 +56,18 @@ MIN_GAP_S = 0.02
 SATURATED_CLIMB_M = 30.0
 #: A steady bank beyond this fraction of the class limit counts as a saturated turn.
 BANK_PLATEAU = 0.4
-#: Steadiness of a plateau: |gamma'| and |phi'| below this [rad/s].
+#: Steadiness of a plateau: |gamma'| and |phi'| of the low-passed angles below this [rad/s],
+#: |V'| below STEADY_ACCEL [m/s^2]; the low-pass time constant [s] (turbulence shakes the
+#: raw angles by more than a plateau's rate).
 STEADY_RATE = 0.03
+STEADY_ACCEL = 0.1
+SMOOTH_S = np.array([0.5, 0.5, 1.0])  # gamma, |phi|, airspeed
 #: Seconds of excited samples before a quantity replaces its class value.
-MIN_EXCITED_S = {"wind": 3.0, "gamma": 2.0, "tau_gamma": 0.6, "phi": 2.0,
-                 "tau_v": 3.0, "track": 10.0}
+MIN_EXCITED_S = {"wind": 3.0, "gamma": 2.0, "tau_gamma": 0.6, "phi": 1.0,
+                 "tau_v": 3.0, "v_max": 5.0,
+                 "track": 10.0}
 #: Identified values stay within these factors of the class value (sane bounds).
-TAU_BOUNDS = (0.3, 6.0)
+TAU_BOUNDS = (0.3, 2.0)
 LIMIT_BOUNDS = (0.25, 1.25)
 MAX_MARGIN_M = 30.0
 #: Wind filter: prior spread [m/s]; random-walk intensities of the airspeed and the wind
@@ -96,6 +105,7 @@ class Identifier:
         self.gamma = np.zeros(n)  # last flight-path angle against the air [rad]
         self.phi = np.zeros(n)  # last bank [rad]
         self.speed = np.zeros(n)  # last airspeed [m/s]
+        self.smooth = np.full((n, 3), np.nan)  # low-passed gamma, |phi| [rad], airspeed
         self.h_err = np.full(n, np.nan)  # last commanded minus actual altitude [m]
         self.vref = np.full(n, np.nan)  # last commanded airspeed [m/s]
         # wind RLS: theta = (horizontal airspeed [m/s], wind east, wind north [m/s])
@@ -103,7 +113,7 @@ class Identifier:
         self.cov = np.repeat((WIND_PRIOR_MPS**2 * np.eye(3))[None], n, axis=0)
         self.started = np.zeros(n, dtype=bool)
         # weighted sums (decayed by exp(-dt / memory)): value, weight, seconds of data
-        keys = ("gamma_max", "gamma_min", "phi_max")
+        keys = ("gamma_max", "gamma_min", "phi_max", "v_max")
         self.sum = {k: np.zeros(n) for k in keys}
         self.weight = {k: np.zeros(n) for k in keys}
         # regressions y = a x through the origin: sums of x y and x^2
@@ -244,15 +254,27 @@ class Identifier:
         p = self.prior[rows]
         ident = self.params()[rows]
         g_rate = (gamma - self.gamma[rows]) / dt
-        p_rate = (phi - self.phi[rows]) / dt
         g_mid = 0.5 * (gamma + self.gamma[rows])
-        p_mid = 0.5 * (np.abs(phi) + np.abs(self.phi[rows]))
+        # low-passed angles and speed: their rates decide what is a plateau
+        old = self.smooth[rows]
+        old = np.where(np.isfinite(old), old, np.column_stack([self.gamma[rows],
+                                                                np.abs(self.phi[rows]),
+                                                                self.speed[rows]]))
+        a = 1.0 - np.exp(-dt[:, None] / SMOOTH_S)
+        new = old + a * (np.column_stack([gamma, np.abs(phi), speed]) - old)
+        self.smooth[rows] = new
+        rate = (new - old) / dt[:, None]
+        steady_g = np.abs(rate[:, 0]) < STEADY_RATE
+        p_mid = new[:, 1]
         if h_err is not None:
             up = h_err > SATURATED_CLIMB_M
             down = h_err < -SATURATED_CLIMB_M
+            # a multirotor slowed below its speed climbs steeper against its (ground) speed:
+            # only flight near the commanded speed counts
+            fast = speed > 0.7 * (vref if vref is not None else 0.0)
             for key, sel in (("gamma_max", up & (gamma > 0.0)), ("gamma_min", down & (gamma < 0))):
-                steady = sel & (np.abs(g_rate) < STEADY_RATE)
-                self.sum[key][rows[steady]] += gamma[steady]
+                steady = sel & steady_g & fast
+                self.sum[key][rows[steady]] += new[steady, 0]
                 self.weight[key][rows[steady]] += 1.0
                 self.excited[key][rows[steady]] += dt[steady]
             # onset of a saturated climb: gamma' = (limit - gamma) / tau_gamma, once the
@@ -264,15 +286,24 @@ class Identifier:
             onset = (up | down) & known & (np.abs(x) > 0.2 * np.abs(lim))
             self._regress("tau_gamma", rows[onset], x[onset], g_rate[onset], dt[onset])
         # bank: steady saturated turns give the achieved limit; their onset the time constant
-        big = p_mid > BANK_PLATEAU * p[:, PHI_MAX]
-        steady = big & (np.abs(p_rate) < STEADY_RATE)
+        # (wing-borne only: a multirotor's roll is the tilt its position controller needs,
+        # e.g. against the wind, not the bank of a coordinated turn)
+        big = self.wing[rows] & (p_mid > BANK_PLATEAU * p[:, PHI_MAX])
+        steady = big & (np.abs(rate[:, 1]) < STEADY_RATE)
         self.sum["phi_max"][rows[steady]] += p_mid[steady]
         self.weight["phi_max"][rows[steady]] += 1.0
         self.excited["phi_max"][rows[steady]] += dt[steady]
         if vref is not None:
             v_prev = self.speed[rows]
             x = vref - 0.5 * (speed + v_prev)
-            sel = np.isfinite(x) & (np.abs(x) > 0.5) & (v_prev > 0.1)
+            sel = np.isfinite(x) & (v_prev > 0.1)
+            # held below the commanded speed (a carrot too close, a speed limit): the
+            # achieved speed is a limit, not a slow lag
+            held = sel & (x > 0.3) & (np.abs(rate[:, 2]) < STEADY_ACCEL)
+            self.sum["v_max"][rows[held]] += new[held, 2]
+            self.weight["v_max"][rows[held]] += 1.0
+            self.excited["v_max"][rows[held]] += dt[held]
+            sel &= ~held & (np.abs(x) > 1.0)  # a real speed step: the lag shows
             self._regress("tau_v", rows[sel], x[sel], (speed[sel] - v_prev[sel]) / dt[sel],
                           dt[sel])
 
@@ -303,11 +334,14 @@ class Identifier:
         p = self.prior.copy()
         for key, col, need in (("gamma_max", GAMMA_MAX, "gamma"),
                                ("gamma_min", GAMMA_MIN, "gamma"),
-                               ("phi_max", PHI_MAX, "phi")):
+                               ("phi_max", PHI_MAX, "phi"), ("v_max", V_MAX, "v_max")):
             ok = (self.excited[key] >= MIN_EXCITED_S[need]) & (self.weight[key] > 0)
             est = self.sum[key][ok] / self.weight[key][ok]
             lo, hi = LIMIT_BOUNDS[0] * self.prior[ok, col], LIMIT_BOUNDS[1] * self.prior[ok, col]
             p[ok, col] = np.clip(est, np.minimum(lo, hi), np.maximum(lo, hi))
+        # the speed limit: only ever lowered, and kept above the minimum speed
+        p[:, V_MAX] = np.maximum(np.minimum(p[:, V_MAX], self.prior[:, V_MAX]),
+                                 1.05 * self.prior[:, V_MIN])
         for key, col in (("tau_gamma", TAU_GAMMA), ("tau_v", TAU_V)):
             ok = (self.excited[key] >= MIN_EXCITED_S[key]) & (self.sxy[key] > 0)
             tau = self.sxx[key][ok] / self.sxy[key][ok]

@@ -68,6 +68,17 @@ def register(groups: dict) -> None:
                             "(default 0: every step)")
     add_json_flag(bench)
     bench.set_defaults(handler=_bench_sim)
+    pred = groups["bench"].add_parser(
+        "prediction", help="prediction error at t_hor against the simulator's truth, per frame, "
+                           "with the class model and with the identified one")
+    pred.add_argument("--frames", default="plane,quadplane,copter",
+                      help="comma-separated frames (default plane,quadplane,copter)")
+    pred.add_argument("--vehicles", type=positive_int, default=4, help="per frame (default 4)")
+    pred.add_argument("--seconds", type=float, default=240.0, help="flight time [s]")
+    pred.add_argument("--every", type=float, default=5.0, help="prediction period [s]")
+    add_environment_flags(pred, SITL_DEFAULT, "as skylane sitl")
+    add_json_flag(pred)
+    pred.set_defaults(handler=_bench_prediction)
     _register_campaign(groups)
     _register_simulator(groups)
 
@@ -468,4 +479,23 @@ def _bench_sim(args: argparse.Namespace) -> int:
                      f"; scene {result['record_static_s']} s, closing "
                      f"{result['record_close_s']} s")
     emit(result, args.json, lines)
+    return 0
+
+
+def _bench_prediction(args: argparse.Namespace) -> int:
+    from simulator.prediction_bench import prediction_benchmark
+
+    env = environment_from_args(args, SITL_DEFAULT)
+    frames = tuple(f.strip() for f in args.frames.split(",") if f.strip())
+    r = prediction_benchmark(frames, args.vehicles, args.seconds, args.every,
+                             env.seed, env)
+    lines = [f"t_hor {r['t_hor_s']:g} s, wind {env.wind_spd:g} m/s from {env.wind_dir:g} deg, "
+             f"turbulence {env.wind_turb:g}, mismatch {env.mismatch:g}; position error at t_hor "
+             "[m] mean / p95 / max:"]
+    for f, v in r["frames"].items():
+        c, i = v["class_model"], v["identified"]
+        lines.append(f"  {f:9s} ({v['samples']} predictions) class model {c['mean_m']} / "
+                     f"{c['p95_m']} / {c['max_m']}; identified {i['mean_m']} / {i['p95_m']} / "
+                     f"{i['max_m']}")
+    emit(r, args.json, lines)
     return 0

@@ -1,0 +1,242 @@
+"""``skylane bench prediction``: the companion's prediction error at t_hor against the
+simulator's ground truth, per frame, with the class model and with the identified one.
+
+Vehicles of each frame (plane, QuadPlane in cruise, copter) fly in-process with the MAVLink
+simulator's own navigation and truth (:class:`simulator.mavlink.airframe.Airframe`: L1/TECS or
+the position controller, SITL's wind, turbulence, GPS lag/rate and parameter mismatch, as
+``skylane sitl`` defaults) along zig-zag routes with climbs and descents. The companion side
+sees only telemetry derived from the truth as the simulator sends it (GLOBAL_POSITION_INT: the
+GPS-based estimate at 5 Hz; ATTITUDE; VFR_HUD airspeed), feeds its estimator
+(:class:`companion.estimation.FleetEstimator`) and identifier
+(:class:`companion.identification.Identifier`), and every ``every_s`` predicts each vehicle to
+t_hor (:func:`companion.avoidance.prediction.predict`, the autonomy's own prediction) twice:
+with the class model in still air, and with the identified parameters and wind. The error is
+the distance to the true position at t + t_hor. Deterministic for a seed (no wall clock).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion import guidance, model
+from companion.avoidance.config import AvoidanceConfig
+from companion.avoidance.prediction import Intent, predict
+from companion.control import lookahead_distance
+from companion.errors import UserError
+from companion.estimation import FleetEstimator
+from companion.identification import Identifier, air_state, cross_track
+from companion.mavlink.frames import Frame
+from companion.model import ModelParams
+from companion.vehicles import load_vehicle_classes
+from simulator.environment import SITL_DEFAULT, Environment, wind_enu
+from simulator.mavlink.airframe import Airframe
+from simulator.mavlink.params import default_params
+
+#: The vehicle class flown for each frame, and its cruise speed [m/s].
+FRAMES = {"plane": ("fixed-wing-small", 15.0), "quadplane": ("quadplane-small", 15.0),
+          "copter": ("multirotor-delivery", 10.0)}
+PHYSICS_DT_S = 0.05  # the MAVLink simulator's physics step [s]
+TELEMETRY_S = 0.2  # GLOBAL_POSITION_INT / ATTITUDE / VFR_HUD at 5 Hz
+ALTITUDE_M = 120.0
+#: Altitude changes (start [s], end [s], offset [m]) every vehicle is commanded, as the
+#: autonomy's vertical manoeuvres are: the companion predicts them as intent segments.
+CLIMBS = ((30.0, 80.0, 60.0), (110.0, 160.0, -50.0), (190.0, 240.0, 60.0))
+
+
+def _routes(rng: np.random.Generator, n: int, legs: int, speed: float) -> np.ndarray:
+    """(n, legs + 1, 2) zig-zag routes [m]: legs of 20-35 s at ``speed``, turning 50-120 deg
+    alternately left and right."""
+    out = np.zeros((n, legs + 1, 2))
+    for i in range(n):
+        heading = rng.uniform(-np.pi, np.pi)
+        p = rng.uniform(-200.0, 200.0, 2)
+        out[i, 0] = p
+        for k in range(legs):
+            length = speed * rng.uniform(20.0, 35.0)
+            p = p + length * np.array([np.sin(heading), np.cos(heading)])
+            out[i, k + 1] = p
+            heading += (1 if k % 2 else -1) * np.radians(rng.uniform(50.0, 120.0))
+    return out
+
+
+def _stats(err: list[float]) -> dict:
+    e = np.asarray(err, float)
+    if not len(e):
+        return {"mean_m": None, "p95_m": None, "max_m": None}
+    return {"mean_m": round(float(e.mean()), 2), "p95_m": round(float(np.percentile(e, 95)), 2),
+            "max_m": round(float(e.max()), 2)}
+
+
+def prediction_benchmark(frames: tuple[str, ...] = ("plane", "quadplane", "copter"),
+                         vehicles: int = 4, seconds: float = 240.0, every_s: float = 5.0,
+                         seed: int = 0, environment: Environment = SITL_DEFAULT,
+                         config: AvoidanceConfig | None = None) -> dict:
+    """Fly ``vehicles`` of each frame for ``seconds`` and measure the prediction error at t_hor
+    every ``every_s`` [s] (after the first 10 s), without and with identification.
+
+    Returns {"t_hor_s", "seconds", "seed", "environment", "frames": {frame: {"class",
+    "samples", "class_model": {mean_m, p95_m, max_m}, "identified": {...}, "wind_error_mps",
+    "identified_params"}}}.
+    """
+    for f in frames:
+        if f not in FRAMES:
+            raise UserError(f"--frames: unknown frame {f!r} (plane, quadplane, copter)")
+    if not (np.isfinite(seconds) and seconds > 0 and np.isfinite(every_s) and every_s > 0):
+        raise UserError("--seconds and --every: must be positive numbers of seconds")
+    cfg = config or AvoidanceConfig()
+    classes = load_vehicle_classes()
+    rng = np.random.default_rng(seed)
+    kinds = [f for f in frames for _ in range(vehicles)]
+    n = len(kinds)
+    cls = [classes[FRAMES[f][0]] for f in kinds]
+    speed = np.array([FRAMES[f][1] for f in kinds])
+    legs = max(2, int(seconds / 20.0))
+    route = np.concatenate([_routes(rng, vehicles, legs, FRAMES[f][1]) for f in frames])
+    prior = ModelParams.from_classes(cls).array
+    frame_of = [Frame(f) for f in kinds]
+    homes = np.zeros((n, 3))
+    homes[:, :2] = route[:, 0]
+    heading = guidance.initial_heading(np.concatenate([route, np.zeros((n, legs + 1, 1))], 2))
+    env = Environment(**{**{k: getattr(environment, k) for k in
+                            environment.__dataclass_fields__}, "seed": seed})
+    air = Airframe(homes, heading, prior, np.full(n, 2.0), None, env, PHYSICS_DT_S)
+    air.bind_params([default_params(i + 1, c, float(speed[i]), f)
+                     for i, (c, f) in enumerate(zip(cls, frame_of, strict=True))], frame_of)
+    wp3 = np.zeros((n, legs + 1, 3))
+    wp3[:, :, :2] = route
+    wp3[:, :, 2] = ALTITUDE_M
+    for i in range(n):
+        air.state[i, model.Z] = ALTITUDE_M
+        air.launch(i, float(heading[i]))
+        if not air.multirotor[i]:
+            air.state[i, model.V] = speed[i]
+            air.velocity[i] = model.velocity(air.state[i:i + 1])[0]
+    # the companion side
+    est = FleetEstimator(n)
+    ident = Identifier(prior, np.array([f != "copter" for f in kinds]))
+    gains = guidance.design_gains(prior, speed).array
+    intent = Intent.none(n, len(CLIMBS))
+    for j, (t0, t1, dh) in enumerate(CLIMBS):
+        intent.t0[:, j], intent.t1[:, j], intent.dh[:, j] = t0, t1, dh
+    n_wp = np.full(n, legs + 1, dtype=np.int64)
+    leg = np.zeros(n, dtype=np.int64)
+    accept = np.full(n, 5.0)
+    steps = cfg.steps
+    horizon = steps * cfg.dt_s
+    rows = np.arange(n)
+    truth: list[np.ndarray] = []  # true positions every telemetry sample
+    preds: list[tuple[int, np.ndarray, np.ndarray]] = []  # (sample, class, identified)
+    every = max(1, round(every_s / TELEMETRY_S))
+    sub = round(TELEMETRY_S / PHYSICS_DT_S)
+    done = np.zeros(n, dtype=bool)
+    gone_at = np.full(n, np.inf)  # time each vehicle finished its route [s]
+    total = round(seconds / TELEMETRY_S)
+    for k in range(total + 1):
+        t = k * TELEMETRY_S
+        alt = ALTITUDE_M + intent.offsets(t)[0]
+        if k:
+            for _ in range(sub):
+                air.step(PHYSICS_DT_S)
+        truth.append(air.state[:, :3].copy())
+        # telemetry: the reported (GPS-based) position and velocity, attitude, airspeed
+        pos, vel = air.reported_pos.copy(), air.reported_vel.copy()
+        for i in range(n):
+            est.update(i, t, pos[i], vel[i])
+            s = air.state[i]
+            est.set_attitude(i, s[model.PHI], s[model.GAMMA], s[model.PSI])
+        state = np.array([est.state(i, t)[0] for i in range(n)])
+        evel = np.array([est.tracks[i].kf.x[3:] for i in range(n)])
+        _, leg, done_now, _ = guidance.follow_routes(
+            state, evel, wp3, n_wp, leg, alt, speed, np.zeros(n), gains, prior, accept)
+        gone_at[done_now & ~done] = t
+        done |= done_now
+        # guided flight as the companion flies it: a carrot one look-ahead ahead on the
+        # route, re-sent every control period (DO_REPOSITION for a plane, a position target
+        # with DO_CHANGE_SPEED for a copter; companion.mavlink.drivers)
+        ahead = lookahead_distance(speed)
+        for i in np.flatnonzero(~done):
+            target = np.r_[_carrot(route[i], int(leg[i]), state[i, :2], float(ahead[i])),
+                           alt[i]]
+            if air.multirotor[i]:
+                air.track(i, target, None)
+                air.hover_speed[i] = speed[i]
+            else:
+                air.set_route(i, np.stack([air.state[i, :3], target]), float(alt[i]),
+                              float(speed[i]))
+        xt = cross_track(state, wp3[rows, leg], wp3[rows, leg + 1])
+        ident.update(rows, np.full(n, t), evel, air.state[:, [model.PHI, model.GAMMA, model.PSI]],
+                     airspeed=air.state[:, model.V], alt_error=alt - state[:, model.Z],
+                     v_ref=speed, cross_track=xt)
+        if t < 10.0 or k % every or t + horizon > seconds:
+            continue
+        p_cls = _predict(state, np.zeros((n, 3)), wp3, n_wp, leg, speed, gains, prior, accept,
+                         intent, t, cfg)
+        wind = ident.wind()
+        p_id = _predict(air_state(state, evel, wind), wind, wp3, n_wp, leg, speed, gains,
+                        ident.params(), accept, intent, t, cfg)
+        preds.append((k + round(horizon / TELEMETRY_S), p_cls, p_id, t))
+    truth_arr = np.array(truth)
+    out_frames = {}
+    sim = air.sim  # the steady wind at the vehicles' heights (turbulence aside)
+    true_wind = wind_enu(sim["SIM_WIND_SPD"], sim["SIM_WIND_DIR"], sim["SIM_WIND_DIR_Z"],
+                         sim["SIM_WIND_T"], sim["SIM_WIND_T_ALT"], sim["SIM_WIND_T_COEF"],
+                         air.state[:, model.Z] - air.homes[:, 2])
+    for f in frames:
+        sel = np.flatnonzero(np.array(kinds) == f)
+        e_cls, e_id = [], []
+        for kk, p_cls, p_id, t in preds:
+            if kk >= len(truth_arr):
+                continue
+            for i in sel:
+                if t + horizon >= gone_at[i] or not np.isfinite(p_cls[i]).all() or \
+                        not np.isfinite(p_id[i]).all():
+                    continue  # at the end of its route before t_hor: nothing to compare
+                e_cls.append(float(np.linalg.norm(p_cls[i] - truth_arr[kk, i])))
+                e_id.append(float(np.linalg.norm(p_id[i] - truth_arr[kk, i])))
+        w = ident.wind()[sel, :2]
+        p = ident.params()[sel]
+        out_frames[f] = {
+            "class": FRAMES[f][0], "vehicles": len(sel), "samples": len(e_cls),
+            "class_model": _stats(e_cls), "identified": _stats(e_id),
+            "wind_error_mps": round(float(np.abs(w - true_wind[sel, :2]).max()), 2)
+            if f != "copter" else None,
+            "identified_params": {
+                "gamma_max_deg": np.round(np.degrees(p[:, model.GAMMA_MAX]), 1).tolist(),
+                "gamma_min_deg": np.round(np.degrees(p[:, model.GAMMA_MIN]), 1).tolist(),
+                "tau_gamma_s": np.round(p[:, model.TAU_GAMMA], 2).tolist(),
+                "tau_v_s": np.round(p[:, model.TAU_V], 2).tolist(),
+                "phi_max_deg": np.round(np.degrees(p[:, model.PHI_MAX]), 1).tolist(),
+                "v_max_mps": np.round(p[:, model.V_MAX], 1).tolist(),
+                "margin_m": np.round(ident.margin()[sel], 1).tolist()},
+        }
+    return {"t_hor_s": horizon, "seconds": seconds, "every_s": every_s, "seed": seed,
+            "environment": {"wind_spd": env.wind_spd, "wind_dir": env.wind_dir,
+                            "wind_turb": env.wind_turb, "mismatch": env.mismatch},
+            "frames": out_frames}
+
+
+def _carrot(route: np.ndarray, leg: int, p: np.ndarray, ahead: float) -> np.ndarray:
+    """(2,) the point ``ahead`` [m] along ``route`` (K, 2) past the projection of ``p`` on its
+    leg ``leg`` (continuing onto the next legs; at most the route's end)."""
+    k = leg
+    a, b = route[k], route[k + 1]
+    d = b - a
+    length = max(float(np.hypot(*d)), 1e-9)
+    along = float(np.dot(p - a, d / length)) + ahead
+    while along > length and k + 2 < len(route):
+        along -= length
+        k += 1
+        a, b = route[k], route[k + 1]
+        d = b - a
+        length = max(float(np.hypot(*d)), 1e-9)
+    return a + d / length * min(max(along, 0.0), length)
+
+
+def _predict(state, wind, wp, n_wp, leg, speed, gains, params, accept, intent, t, cfg):
+    """(N, 3) predicted positions at t + t_hor (the autonomy's prediction call)."""
+    c = np.ascontiguousarray
+    traj, _, _ = predict(c(state), c(wp), c(n_wp), c(leg), np.full(len(state), ALTITUDE_M),
+                         c(speed), c(gains), c(params), c(accept), c(intent.t0),
+                         c(intent.t1), c(intent.dh), c(intent.dlat), c(intent.dv), float(t),
+                         cfg.dt_s, cfg.steps, c(wind))
+    return traj[:, -1]
