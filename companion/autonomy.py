@@ -53,7 +53,9 @@ class FleetEstimate:
         Wind drifting each vehicle in prediction, ENU [m/s]; ``state`` is then against the
         air (:func:`companion.identification.air_state`). None: still air.
     margin : (N,) float64 or None
-        Extra conflict margin per vehicle from its tracking error [m], added to its radius.
+        Extra conflict margin per vehicle from its tracking error [m], added to its radius
+        for UAV-UAV separation (not against the terrain: a city street is narrower than a
+        plane's tracking spread, and terrain clearance is the route planner's margin).
     """
 
     t: float
@@ -336,8 +338,9 @@ class Autonomy:
         clock = self._tick("prediction", clock)
         params, wind, radius_all = est.model(r)
         radius = np.ascontiguousarray(radius_all[idx])
+        body = np.ascontiguousarray(r.radius[idx])  # against the terrain: no tracking margin
         pairs, first = trajectory_conflicts(traj, radius, cfg.separation_margin_m)
-        hits = self._terrain(traj, radius, check_from)
+        hits = self._terrain(traj, body, check_from)
         groups = clusters(len(idx), pairs, np.flatnonzero(hits >= 0))
         clock = self._tick("detection", clock)
         hit_rows = np.flatnonzero(hits >= 0)
@@ -356,7 +359,7 @@ class Autonomy:
         sit = Situation(est.t, take(est.state), take(r.waypoints), take(r.n_waypoints),
                         take(est.leg), take(r.altitude), take(r.cruise_speed), radius,
                         take(self.gains), take(params), take(self.accept), traj,
-                        self.collider, cfg, take(wind))
+                        self.collider, cfg, take(wind), body)
         table = cfg.actions()
         seg = cfg.horizon_s / cfg.segments
         replanned: list[int] = []

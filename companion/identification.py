@@ -69,7 +69,7 @@ MIN_EXCITED_S = {"wind": 3.0, "gamma": 2.0, "tau_gamma": 0.6, "phi": 1.0,
 #: Identified values stay within these factors of the class value (sane bounds).
 TAU_BOUNDS = (0.3, 2.0)
 LIMIT_BOUNDS = (0.25, 1.25)
-MAX_MARGIN_M = 30.0
+MAX_MARGIN_M = 15.0
 #: Wind filter: prior spread [m/s]; random-walk intensities of the airspeed and the wind
 #: [(m/s)^2/s] (a speed change takes seconds, the wind drifts over minutes); measurement noise
 #: of the GNSS ground velocity (with turbulence) and of the airspeed [m/s] (our choices).

@@ -46,6 +46,7 @@ from companion.control import (
     open_worker,
 )
 from companion.estimation import FleetEstimator
+from companion.identification import Identifier, air_state, cross_track
 from companion.mavlink import codec
 from companion.mavlink.drivers import Driver, driver_for, set_mode, set_param
 from companion.mavlink.frames import Frame, frame_of
@@ -192,6 +193,10 @@ class CompanionRuntime:
         self.collider = collider
         self.holds: list[tuple[arrival.Hold, float]] = []  # taken holding circles
         self.estimator = FleetEstimator(n)
+        # how each vehicle really flies (wind, climb/sink, speed, bank limit, tracking error),
+        # learnt from its telemetry while it flies its route; the autonomy predicts with it
+        self.ident = Identifier(self.params, np.ones(n, dtype=bool))
+        self.airspeed = np.full(n, np.nan)  # VFR_HUD airspeed [m/s]
         self.legs = np.zeros(n, dtype=np.int64)
         self.t = 0.0  # vehicle time [s]
         self.next_control = 0.0
@@ -315,12 +320,15 @@ class CompanionRuntime:
             self.t = max(self.t, t)
             p = self.geo.geodetic_to_enu(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
             v = codec.ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]) / 100.0)
-            self.estimator.update(i, t, np.array(p), v)
+            if self.estimator.update(i, t, np.array(p), v) and c.phase == "enroute":
+                self._identify(i, t, np.array(p), v)
             c.home_alt = msg.alt / 1000.0 - msg.relative_alt / 1000.0
             c.rel_alt = msg.relative_alt / 1000.0
             c.latlon = (msg.lat / 1e7, msg.lon / 1e7)
         elif kind == "ATTITUDE":
             self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
+        elif kind == "VFR_HUD":
+            self.airspeed[i] = msg.airspeed
         elif kind == "COMMAND_ACK" and msg.command in EXIT_COMMANDS and msg.result == 0:
             wall = time.monotonic()
             if wall - c.carrot_wall > CARROT_ACK_S and c.exit_wall > c.carrot_wall:
@@ -429,6 +437,21 @@ class CompanionRuntime:
         for name, col in PARAMS_FOR_MODEL.items():
             if name in self.crafts[i].params:
                 self.params[i, col] = self.crafts[i].params[name]
+        self.ident.prior[i] = self.params[i]  # identification starts from the vehicle's own
+
+    def _identify(self, i: int, t: float, p: np.ndarray, v: np.ndarray) -> None:
+        """Feed vehicle i's sample (ENU position [m], ground velocity [m/s] at vehicle time t)
+        to the identifier, with its attitude, airspeed and the references it flies."""
+        tr = self.estimator.tracks[i]
+        self.ident.wing[i] = self._driver(i).frame is not Frame.COPTER
+        refs = self._intents.references(t)
+        leg = int(self.legs[i])
+        wp = self.routes.waypoints[i]
+        xt = cross_track(p[None], wp[None, leg], wp[None, leg + 1])[0] - \
+            refs.lateral_offset[i]
+        self.ident.update([i], [t], v[None], tr.attitude[None], airspeed=self.airspeed[i:i + 1],
+                          alt_error=[refs.altitude[i] - p[2]], v_ref=[refs.speed[i]],
+                          cross_track=[xt])
 
     def _control_input(self) -> ControlInput:
         """The fleet now, for the next control step (copies: the worker owns them); hands
@@ -452,7 +475,12 @@ class CompanionRuntime:
                 c.speed_sent = 0.0
                 c.mode_asked = self.t
             airborne[i] = c.phase == "enroute" and not stale
-        return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy())
+        velocity = np.array([tr.kf.x[3:] if tr is not None else np.zeros(3)
+                             for tr in self.estimator.tracks])
+        wind = self.ident.wind()
+        state = np.where(airborne[:, None], air_state(state, velocity, wind), state)
+        return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy(),
+                            self.ident.params(), wind, self.ident.margin())
 
     def _first_used(self) -> list[str]:
         """Kernels this process loaded or compiled since ``ready`` (none, if prepared)."""

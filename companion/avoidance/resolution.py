@@ -40,6 +40,9 @@ class Situation:
     collider: TerrainCollider | None
     config: AvoidanceConfig
     wind: np.ndarray | None = None  # (n, 3) air-mass velocity ENU [m/s]; None: still air
+    #: (n,) radius against the terrain [m] where it differs from ``radius`` (which then
+    #: carries each vehicle's tracking margin for UAV-UAV separation); None: ``radius``
+    terrain_radius: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -114,7 +117,8 @@ def plan_vehicle(sit: Situation, u: int, obstacles: np.ndarray, obstacle_radius:
 
     def evaluate(seqs: list[tuple[int, ...]]) -> None:
         trajs = _predict_sequences(sit, u, seqs)
-        hits = terrain_conflicts(sit.collider, trajs, np.full(len(seqs), sit.radius[u])) \
+        r_terrain = sit.radius if sit.terrain_radius is None else sit.terrain_radius
+        hits = terrain_conflicts(sit.collider, trajs, np.full(len(seqs), r_terrain[u])) \
             if sit.collider is not None else np.full(len(seqs), -1)
         for r, seq in enumerate(seqs):
             k = first_conflict_with(trajs[r], sit.radius[u], obstacles, obstacle_radius, margin) \
