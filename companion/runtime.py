@@ -762,7 +762,20 @@ class CompanionRuntime:
                 "landed_at_goal": sum(e["event"] == "landing" for e in self.events),
                 "holding_at_goal": sum(e["event"] == "holding" for e in self.events),
                 "stopped_by": self.stopped_by, "left_safe": self.left_safe,
+                "identified": self._identified_summary(),
                 "events": self.events}
+
+    def _identified_summary(self) -> dict:
+        """{sysid: what identification learnt}: wind [m/s ENU], climb/sink limits [deg],
+        speed limit [m/s], bank limit [deg], tracking margin [m]."""
+        p, w, m = self.ident.params(), self.ident.wind(), self.ident.margin()
+        return {str(c.sysid): {"wind_mps": np.round(w[i, :2], 2).tolist(),
+                               "gamma_max_deg": round(math.degrees(p[i, model.GAMMA_MAX]), 1),
+                               "gamma_min_deg": round(math.degrees(p[i, model.GAMMA_MIN]), 1),
+                               "v_max_mps": round(float(p[i, model.V_MAX]), 1),
+                               "phi_max_deg": round(math.degrees(p[i, model.PHI_MAX]), 1),
+                               "margin_m": round(float(m[i]), 1)}
+                for i, c in enumerate(self.crafts)}
 
     def shutdown(self) -> None:
         """Leave every airborne vehicle in a safe state (never falling out of the sky) and
