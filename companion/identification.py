@@ -70,6 +70,7 @@ MIN_EXCITED_S = {"wind": 3.0, "gamma": 2.0, "tau_gamma": 0.6, "phi": 1.0,
 TAU_BOUNDS = (0.3, 2.0)
 LIMIT_BOUNDS = (0.25, 1.25)
 MAX_MARGIN_M = 15.0
+SETTLED_ALT_M = 10.0  # cross-track samples count within this of the commanded altitude [m]
 #: Wind filter: prior spread [m/s]; random-walk intensities of the airspeed and the wind
 #: [(m/s)^2/s] (a speed change takes seconds, the wind drifts over minutes); measurement noise
 #: of the GNSS ground velocity (with turbulence) and of the airspeed [m/s] (our choices).
@@ -186,7 +187,11 @@ class Identifier:
                            None if h_err is None else self.h_err[r],
                            None if vref is None else self.vref[r])
         if xt is not None:
+            # the spread of settled route flight only: not the convergence of a climb-out or
+            # of a new leg (those are transients the prediction models, not tracking noise)
             on = np.isfinite(xt)
+            if h_err is not None:
+                on &= np.abs(h_err) < SETTLED_ALT_M
             r, x = rows[on], xt[on]
             self.track_m1[r] += x
             self.track_m2[r] += x * x
