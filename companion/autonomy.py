@@ -21,9 +21,15 @@ import numpy as np
 
 from companion import guidance
 from companion.avoidance.config import AvoidanceConfig
-from companion.avoidance.conflicts import clusters, terrain_conflicts, trajectory_conflicts
+from companion.avoidance.conflicts import (
+    clusters,
+    first_conflict_with,
+    terrain_conflicts,
+    trajectory_conflicts,
+)
 from companion.avoidance.prediction import Intent, predict
 from companion.avoidance.resolution import Situation, resolve_cluster
+from companion.avoidance.traffic import Traffic, predict_traffic
 from companion.routes import Routes
 from companion.terrain.collision import TerrainCollider
 
@@ -46,12 +52,16 @@ class FleetEstimate:
         Current route leg of each vehicle (its current mission item).
     airborne : (N,) bool
         Vehicles flying their mission now (departed, not arrived, not lost).
+    traffic : Traffic or None
+        Aircraft it does not control (released vehicles, ADS-B reports) at time t: every
+        airborne vehicle keeps clear of their predicted paths; they never manoeuvre.
     """
 
     t: float
     state: np.ndarray
     leg: np.ndarray
     airborne: np.ndarray
+    traffic: Traffic | None = None
 
 
 @dataclass(frozen=True)
@@ -96,6 +106,10 @@ class CycleRecord:
         Vehicles left without a conflict-free sequence this cycle.
     events : tuple of (t, kind, vehicles, text)
         ``kind`` in "activation", "failure", "reorder"; ``vehicles`` a tuple of global indices.
+    traffic : (T,) int64
+        Vehicles with a predicted conflict with non-cooperative traffic.
+    traffic_predicted : (M, K + 1, 3) float64
+        The non-cooperative traffic's predicted paths [m].
     """
 
     t: float
@@ -110,6 +124,8 @@ class CycleRecord:
     replanned_traj: np.ndarray
     failed: np.ndarray
     events: tuple[tuple[float, str, tuple[int, ...], str], ...] = ()
+    traffic: np.ndarray = field(default_factory=lambda: _NO_INDEX)
+    traffic_predicted: np.ndarray = field(default_factory=lambda: np.zeros((0, 1, 3)))
 
 
 @dataclass(frozen=True)
@@ -317,11 +333,17 @@ class Autonomy:
         radius = np.ascontiguousarray(r.radius[idx])
         pairs, first = trajectory_conflicts(traj, radius, cfg.separation_margin_m)
         hits = self._terrain(traj, radius, check_from)
-        groups = clusters(len(idx), pairs, np.flatnonzero(hits >= 0))
+        traffic = est.traffic if est.traffic is not None else Traffic.none()
+        fixed = predict_traffic(traffic, cfg.dt_s, cfg.steps)
+        fixed_radius = np.ascontiguousarray(traffic.radius, dtype=np.float64)
+        meets = _traffic_conflicts(traj, radius, fixed, fixed_radius, cfg.separation_margin_m)
+        # a conflict with traffic, like one with the terrain, needs no partner to resolve
+        groups = clusters(len(idx), pairs, np.flatnonzero((hits >= 0) | (meets >= 0)))
         clock = self._tick("detection", clock)
         hit_rows = np.flatnonzero(hits >= 0)
         record = dict(t=est.t, dt=cfg.dt_s, vehicles=idx, conflicts=idx[pairs],
-                      conflict_step=first, terrain=idx[hit_rows], terrain_step=hits[hit_rows])
+                      conflict_step=first, terrain=idx[hit_rows], terrain_step=hits[hit_rows],
+                      traffic=idx[np.flatnonzero(meets >= 0)], traffic_predicted=fixed)
         if not groups:
             self.last_cycle = CycleRecord(predicted=traj, replanned=_NO_INDEX,
                                           replanned_traj=np.zeros((0, *traj.shape[1:])),
@@ -335,7 +357,7 @@ class Autonomy:
         sit = Situation(est.t, take(est.state), take(r.waypoints), take(r.n_waypoints),
                         take(est.leg), take(r.altitude), take(r.cruise_speed), radius,
                         take(self.gains), take(r.params), take(self.accept), traj,
-                        self.collider, cfg)
+                        self.collider, cfg, fixed, fixed_radius)
         table = cfg.actions()
         seg = cfg.horizon_s / cfg.segments
         replanned: list[int] = []
@@ -377,6 +399,17 @@ class Autonomy:
 
 _NO_INDEX = np.zeros(0, dtype=np.int64)
 _NO_INDEX.flags.writeable = False
+
+
+def _traffic_conflicts(traj: np.ndarray, radius: np.ndarray, fixed: np.ndarray,
+                       fixed_radius: np.ndarray, margin: float) -> np.ndarray:
+    """(n,) first sample interval at which each predicted trajectory (n, K + 1, 3) meets a
+    traffic path of ``fixed`` (M, K + 1, 3), -1 if none (radii [m], margin [m])."""
+    if not len(fixed):
+        return np.full(len(traj), -1, dtype=np.int64)
+    return np.array([first_conflict_with(traj[u], float(radius[u]), fixed, fixed_radius,
+                                         float(margin)) for u in range(len(traj))],
+                    dtype=np.int64)
 
 
 def _cycle_events(t: float, idx: np.ndarray, group: list[int], res) -> list:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -22,7 +22,9 @@ class Situation:
     """Everything resolution needs at one cycle, for the n active vehicles (local indices).
 
     Arrays are the autonomy's view: estimated states, routes, current legs and the current
-    predicted trajectories ``traj`` (n, K + 1, 3) of every vehicle's present intent.
+    predicted trajectories ``traj`` (n, K + 1, 3) of every vehicle's present intent;
+    ``fixed`` (M, K + 1, 3) the predicted paths of non-cooperative traffic (radii
+    ``fixed_radius`` (M,) [m]), an obstacle to every vehicle whatever its priority.
     """
 
     t0: float
@@ -39,6 +41,8 @@ class Situation:
     traj: np.ndarray
     collider: TerrainCollider | None
     config: AvoidanceConfig
+    fixed: np.ndarray = field(default_factory=lambda: np.zeros((0, 1, 3)))
+    fixed_radius: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 @dataclass(frozen=True)
@@ -150,10 +154,12 @@ def resolve_in_order(sit: Situation, cluster: list[int], order: list[int]
     for u in order:
         done = np.array(list(choices), dtype=np.int64)
         obs_idx = np.concatenate([outside, done]) if len(done) else outside
-        obstacles = [sit.traj[i] for i in outside] + [choices[i].traj for i in done]
+        obstacles = [sit.traj[i] for i in outside] + [choices[i].traj for i in done] + \
+            list(sit.fixed)
         obst = np.ascontiguousarray(np.stack(obstacles)) if obstacles else \
             np.zeros((0, sit.traj.shape[1], 3))
-        choice = plan_vehicle(sit, u, obst, np.ascontiguousarray(sit.radius[obs_idx]))
+        radii = np.concatenate([sit.radius[obs_idx], sit.fixed_radius])
+        choice = plan_vehicle(sit, u, obst, np.ascontiguousarray(radii, dtype=np.float64))
         choices[u] = choice
         failures += not choice.ok
     return choices, failures

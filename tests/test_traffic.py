@@ -1,0 +1,92 @@
+"""Non-cooperative traffic: its prediction (constant turn rate and velocity) and the
+autonomy keeping every cooperative vehicle clear of it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion import model
+from companion.autonomy import Autonomy, FleetEstimate
+from companion.avoidance.config import AvoidanceConfig
+from companion.avoidance.traffic import Traffic, from_states, join, predict_traffic
+from companion.routes import straight_routes
+from companion.vehicles import load_vehicle_classes
+
+MR = load_vehicle_classes()["multirotor-delivery"]
+H = 50.0
+
+
+def one(position, velocity, rate=0.0, radius=10.0):
+    return Traffic(np.array([position], float), np.array([velocity], float),
+                   np.array([rate]), np.array([radius]), ("intruder",))
+
+
+def test_straight_traffic_keeps_its_velocity():
+    path = predict_traffic(one([10, 20, 30], [3, -4, 0.5]), 0.5, 8)
+    assert path.shape == (1, 9, 3)
+    np.testing.assert_allclose(path[0, -1], [10 + 12, 20 - 16, 30 + 2])
+
+
+@settings(max_examples=60, deadline=None)
+@given(speed=st.floats(2, 40), heading=st.floats(-math.pi, math.pi),
+       rate=st.floats(0.05, 0.6) | st.floats(-0.6, -0.05), climb=st.floats(-3, 3))
+def test_turning_traffic_flies_a_circle_of_radius_v_over_omega(speed, heading, rate, climb):
+    v = [speed * math.sin(heading), speed * math.cos(heading), climb]
+    path = predict_traffic(one([0, 0, 100], v, rate), 0.1, 200)[0]
+    step = np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1)
+    np.testing.assert_allclose(step, speed * 0.1, rtol=1e-3)  # constant ground speed
+    # every point lies on one circle of radius v / |omega|
+    r = speed / abs(rate)
+    right = np.array([math.cos(heading), -math.sin(heading)])  # clockwise turn: centre right
+    centre = np.sign(rate) * r * right
+    np.testing.assert_allclose(np.linalg.norm(path[:, :2] - centre, axis=1), r, rtol=1e-6)
+    np.testing.assert_allclose(path[-1, 2], 100 + climb * 20.0)
+
+
+def test_released_vehicle_state_turns_as_it_banks():
+    s = np.zeros((1, 7))
+    s[0, model.V], s[0, model.PHI], s[0, model.PSI] = 20.0, math.radians(30), 0.0
+    t = from_states(s, np.array([5.0]), ("uav",))
+    assert t.turn_rate[0] > 0  # right bank turns clockwise (eq 1: psi' = g tan(phi) / v)
+    np.testing.assert_allclose(t.turn_rate[0], model.G * math.tan(math.radians(30)) / 20)
+    assert len(join(t, Traffic.none(), t)) == 2 and len(join()) == 0
+
+
+def head_on_autonomy():
+    routes = straight_routes(np.array([[0, 0, H]], float), np.array([[800, 0, H]], float),
+                             np.full(1, 10.0), np.full(1, 2.0), [MR])
+    auto = Autonomy(routes, None, AvoidanceConfig())
+    state = np.zeros((1, 7))
+    state[0, :3] = [0, 0, H]
+    state[0, model.PSI], state[0, model.V] = math.pi / 2, 10.0  # east
+    return auto, state
+
+
+def test_cooperative_vehicle_keeps_clear_of_an_intruder_it_does_not_control():
+    auto, state = head_on_autonomy()
+    intruder = one([300, 0, H], [-10, 0, 0], radius=12.0)  # head-on, meets in 15 s
+    est = FleetEstimate(0.0, state, np.zeros(1, np.int64), np.ones(1, bool), intruder)
+    auto.step(est)
+    rec = auto.last_cycle
+    assert rec.traffic.tolist() == [0] and auto.stats.activations == 1
+    assert rec.replanned.tolist() == [0]  # the cooperative vehicle manoeuvres
+    own, fixed = rec.replanned_traj[0], rec.traffic_predicted[0]
+    gap = np.linalg.norm(own - fixed, axis=1).min()
+    assert gap > 2.0 + 12.0  # its new path clears the intruder's predicted path
+    # the intruder itself is never given an intent: the autonomy has one row, its own
+    assert auto.intent.dh.shape[0] == 1
+
+
+def test_no_traffic_no_manoeuvre():
+    auto, state = head_on_autonomy()
+    auto.step(FleetEstimate(0.0, state, np.zeros(1, np.int64), np.ones(1, bool)))
+    assert auto.stats.activations == 0 and not len(auto.last_cycle.traffic)
+    # traffic far off its path changes nothing either
+    auto2, _ = head_on_autonomy()
+    far = one([300, 400, H], [-10, 0, 0])
+    auto2.step(FleetEstimate(0.0, state, np.zeros(1, np.int64), np.ones(1, bool), far))
+    assert auto2.stats.activations == 0
