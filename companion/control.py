@@ -31,6 +31,7 @@ import numpy as np
 from companion import guidance, model
 from companion.autonomy import Autonomy, FleetEstimate, IntentSnapshot, References
 from companion.avoidance.prediction import Intent, predict
+from companion.avoidance.traffic import Traffic
 from companion.routes import Routes
 
 #: Distance before the final waypoint at which a route counts as flown [m].
@@ -77,13 +78,15 @@ def lookahead_targets(state: np.ndarray, legs: np.ndarray, speed: np.ndarray, ro
 class ControlInput:
     """The fleet as the link loop saw it at vehicle time ``t`` [s] (arrays owned by the
     step): state (N, 7) estimates, legs (N,) current legs, airborne (N,) vehicles flying
-    their route under the autonomy, params (N, 8) the vehicles' own model parameters."""
+    their route under the autonomy, params (N, 8) the vehicles' own model parameters;
+    traffic: aircraft it does not control (released vehicles, ADS-B), or None."""
 
     t: float
     state: np.ndarray
     legs: np.ndarray
     airborne: np.ndarray
     params: np.ndarray
+    traffic: Traffic | None = None
 
 
 @dataclass(frozen=True)
@@ -117,7 +120,7 @@ def control_step(autonomy: Autonomy, gains: np.ndarray, inp: ControlInput) -> Co
     targets of the airborne vehicles. ``gains`` (N, 6) route-following gains."""
     w0 = time.perf_counter()
     cycles = autonomy.stats.cycles
-    refs = autonomy.step(FleetEstimate(inp.t, inp.state, inp.legs, inp.airborne))
+    refs = autonomy.step(FleetEstimate(inp.t, inp.state, inp.legs, inp.airborne, inp.traffic))
     snap = autonomy.snapshot()
     cycled = autonomy.stats.cycles > cycles
     # the cycle record travels only when new (it is the largest part of an output)

@@ -231,6 +231,44 @@ class CompanionSpec(_Model):
     timeout_s: _Positive = 3600.0
 
 
+class TrafficSpec(_Model):
+    """One aircraft of the optional ``traffic:`` list: uncontrolled traffic the bundled
+    simulator flies and its vehicles report by ADS-B (ADSB_VEHICLE). The companion is never
+    told of it: it sees the aircraft only as the ADS-B reports it receives.
+
+    Attributes
+    ----------
+    id : str
+        Its callsign (at most 8 characters, as ADS-B carries).
+    icao : int
+        24-bit ICAO address (default: 0xA00000 + its index).
+    start : (x, y)
+        Where it is at ``appear_s`` [m, local ENU].
+    altitude_m : float
+        Its height above the ground [m], held.
+    heading_deg : float
+        Course at ``appear_s``, clockwise from north [deg].
+    speed_mps : float
+        Ground speed [m/s].
+    turn_rate_dps : float
+        Constant turn rate, clockwise positive [deg/s] (0: straight).
+    appear_s : float
+        Simulator time at which it appears [s]; it flies from then on.
+    radius_m : float
+        Its exclusion radius for ground truth (losses of separation) [m].
+    """
+
+    id: Annotated[str, Field(min_length=1, max_length=8, pattern=r"^[A-Za-z0-9-]+$")]
+    icao: Annotated[StrictInt, Field(ge=1, le=0xFFFFFF)] | None = None
+    start: XY
+    altitude_m: Annotated[StrictFloat, Field(gt=0, le=5000)]
+    heading_deg: Annotated[StrictFloat, Field(ge=-360, le=360)] = 0.0
+    speed_mps: Annotated[StrictFloat, Field(ge=0, le=150)]
+    turn_rate_dps: Annotated[StrictFloat, Field(ge=-30, le=30)] = 0.0
+    appear_s: Annotated[StrictFloat, Field(ge=0)] = 0.0
+    radius_m: Annotated[StrictFloat, Field(gt=0, le=200)] = 5.0
+
+
 class Mission(_Model):
     """A validated mission file.
 
@@ -252,6 +290,8 @@ class Mission(_Model):
         Collision avoidance settings (on, vertical manoeuvres, reorder mode by default).
     companion : CompanionSpec
         Endpoints and link settings of the MAVLink companion.
+    traffic : tuple of TrafficSpec
+        Uncontrolled aircraft for the simulator (seen by the companion only by ADS-B).
     """
 
     version: int
@@ -262,6 +302,7 @@ class Mission(_Model):
     vehicles: tuple[VehicleSpec, ...]
     avoidance: AvoidanceSpec = AvoidanceSpec()
     companion: CompanionSpec = CompanionSpec()
+    traffic: tuple[TrafficSpec, ...] = ()
 
     @model_validator(mode="before")
     @classmethod

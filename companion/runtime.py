@@ -37,6 +37,7 @@ import numpy as np
 
 from companion import arrival, guidance, model, readiness
 from companion.autonomy import Autonomy, AvoidanceStats, IntentSnapshot
+from companion.avoidance import traffic as traffic_model
 from companion.avoidance.config import AvoidanceConfig
 from companion.control import (
     ControlInput,
@@ -47,10 +48,12 @@ from companion.control import (
 )
 from companion.estimation import FleetEstimator
 from companion.mavlink import codec
+from companion.mavlink.adsb import decode_adsb_vehicle
 from companion.mavlink.drivers import Driver, driver_for, set_mode, set_param
-from companion.mavlink.frames import Frame, frame_of
+from companion.mavlink.frames import Frame, frame_of, mode_name
 from companion.mavlink.geo import deg_to_e7
 from companion.mavlink.link import COMPANION_COMPID, COMPANION_SYSID, open_link
+from companion.picture import AdsbPicture
 from companion.progress import NoProgress
 from companion.routes import Routes
 
@@ -83,6 +86,13 @@ EXIT_COMMANDS = (192,)  # MAV_CMD_DO_REPOSITION (a holding circle)
 CARROT_ACK_S = 1.0
 MAX_EXIT_TRIES = 30  # the way out at the goal is re-sent at most this often
 PARAM_WAIT_S = 10.0  # wall time to wait for the parameters before taking off anyway
+#: A released vehicle's exclusion radius grows by this [m]: it flies no validated intent.
+RELEASED_MARGIN_M = 5.0
+#: COMMAND_LONG to the companion (target_system COMPANION_SYSID) that releases (param2 = 0)
+#: or re-engages (param2 = 1) the vehicle whose sysid is param1: MAV_CMD_USER_1, the
+#: command id MAVLink leaves to the system's own use (a released vehicle is never taken
+#: back by a mode change alone: only by this explicit command).
+ENGAGE_COMMAND = 31010
 
 
 @dataclass
@@ -91,7 +101,7 @@ class Craft:
 
     sysid: int
     link: object
-    phase: str = "connecting"  # connecting, ready, climbing, enroute, arrived, failed
+    phase: str = "connecting"  # connecting, ready, climbing, enroute, arrived, failed, released
     last_heard: float = -math.inf  # wall clock of the last message (link health)
     lost: bool = False
     target: np.ndarray | None = None
@@ -124,6 +134,7 @@ class Craft:
     handoff: float = 0.0  # height above home at which the route takes over [m]
     setpoint_wall: float = math.nan  # wall clock of the last guided target while en route
     max_setpoint_gap: float = 0.0  # worst wall gap between its guided targets en route [s]
+    in_flight_mode: bool = False  # seen in a mode the companion flies it in, since take-off
 
 
 def plausible_position(msg) -> bool:
@@ -222,6 +233,8 @@ class CompanionRuntime:
         self.next_fallback = 0.0
         self.stopped_by: str | None = None
         self.left_safe: dict[str, str] = {}
+        self.adsb = AdsbPicture()  # ADS-B traffic heard on any link
+        self.adsb_seen: set[int] = set()  # ICAO addresses ever heard
 
     # -- wire ----------------------------------------------------------------------------------
 
@@ -270,11 +283,21 @@ class CompanionRuntime:
                     msg = None
                 if msg is None:
                     break
+                msg._skylane_link = link  # where a reply to it goes
                 self._on_message(msg)
 
     def _on_message(self, msg) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
+            return
+        if kind == "ADSB_VEHICLE":  # from a vehicle or any receiver, on any link
+            report = decode_adsb_vehicle(msg, self.geo)
+            if report is not None:
+                self.adsb.update(report, self.t)
+                self.adsb_seen.add(report.icao)
+            return
+        if kind == "COMMAND_LONG" and msg.target_system == COMPANION_SYSID:
+            self._on_companion_command(msg)
             return
         i = self.index.get(msg.get_srcSystem(), -1)
         if i < 0 or msg.get_srcComponent() != 1:
@@ -292,6 +315,7 @@ class CompanionRuntime:
             c.mode = msg.custom_mode
             c.hb_type = msg.type
             c.frame = frame_of(msg.type, c.params.get("Q_ENABLE"))
+            self._check_released(i)
             armed = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
             c.armed = armed
             if armed and c.phase in ("climbing", "enroute"):
@@ -350,6 +374,93 @@ class CompanionRuntime:
         top = max(lo, hi)
         set_param(c, "MAV_GCS_SYSID_HI", top, integer=True)
         set_param(c, "MAV_GCS_SYSID", COMPANION_SYSID, integer=True)
+
+    def _check_released(self, i: int) -> None:
+        """A flying vehicle seen in one of the modes the companion flies it in, then in any
+        other (switched by a pilot, a ground station or its own failsafe), is released: the
+        companion stops commanding it and it becomes traffic the others keep clear of."""
+        c = self.crafts[i]
+        if c.phase not in ("climbing", "enroute"):
+            return
+        modes = {*self._driver(i).flight_modes, *self._departure_driver(i).flight_modes}
+        if c.mode in modes:
+            c.in_flight_mode = True
+        elif c.in_flight_mode:
+            self._release(i, f"switched to {self._mode_name(i)} by a pilot, a ground station "
+                          "or a failsafe")
+
+    def _mode_name(self, i: int) -> str:
+        c = self.crafts[i]
+        frame = c.frame or self._driver(i).frame
+        modes = codec.CopterMode if frame is Frame.COPTER else codec.PlaneMode
+        try:
+            return mode_name(frame, modes(c.mode))
+        except ValueError:
+            return f"mode {c.mode}"
+
+    def _release(self, i: int, why: str) -> None:
+        c = self.crafts[i]
+        c.phase = "released"
+        c.in_flight_mode = False
+        self.events.append({"t": self.t, "sysid": c.sysid,
+                            "event": f"released: {why}; now traffic the others avoid"})
+
+    def _engage(self, i: int) -> None:
+        """Take a released vehicle back: it flies its route again from where it is (GUIDED
+        is asked for at once, the route's current leg continues)."""
+        c = self.crafts[i]
+        c.phase = "enroute"
+        c.in_flight_mode = False
+        c.target = None
+        c.setpoint_wall = time.monotonic()
+        self.events.append({"t": self.t, "sysid": c.sysid, "event": "re-engaged"})
+
+    def _on_companion_command(self, msg) -> None:
+        """Commands addressed to the companion itself (one COMMAND_ACK each, sent back on the
+        link it came from): ENGAGE_COMMAND releases or re-engages a vehicle."""
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
+        if msg.command != ENGAGE_COMMAND:
+            result = mav.MAV_RESULT_UNSUPPORTED
+        else:
+            i = self.index.get(int(msg.param1), -1)
+            c = self.crafts[i] if i >= 0 else None
+            if c is None or msg.param2 not in (0.0, 1.0):
+                result = mav.MAV_RESULT_DENIED
+            elif msg.param2 == 1.0:
+                ok = c.phase == "released" and c.armed and c.rel_alt > 1.0
+                if ok:
+                    self._engage(i)
+                result = mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_FAILED
+            else:
+                ok = c.phase in ("climbing", "enroute")
+                if ok:
+                    self._release(i, "by command")
+                result = mav.MAV_RESULT_ACCEPTED if ok or c.phase == "released" \
+                    else mav.MAV_RESULT_FAILED
+        link = self._reply_link(msg)
+        if link is not None:
+            link.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                      msg.get_srcComponent())
+
+    def _reply_link(self, msg):
+        """The link a message came in on (pymavlink tags it on receipt), or None."""
+        return getattr(msg, "_skylane_link", None)
+
+    def _traffic(self) -> traffic_model.Traffic:
+        """Released vehicles (from their estimates) and ADS-B aircraft, at vehicle time."""
+        rows = [i for i, c in enumerate(self.crafts) if c.phase == "released"]
+        states, radius, ids = [], [], []
+        for i in rows:
+            est = self.estimator.state(i, self.t)
+            if est is None or est[1]:  # never heard, or stale: nothing to predict from
+                continue
+            states.append(est[0])
+            radius.append(float(self.routes.radius[i]) + RELEASED_MARGIN_M)
+            ids.append(f"sysid {self.crafts[i].sysid} (released)")
+        released = traffic_model.from_states(np.array(states), np.array(radius), tuple(ids)) \
+            if states else traffic_model.Traffic.none()
+        return traffic_model.join(released, self.adsb.traffic(self.t))
 
     def _driver(self, i: int) -> Driver:
         """The driver of vehicle i's frame (until it says, what its class says)."""
@@ -452,7 +563,8 @@ class CompanionRuntime:
                 c.speed_sent = 0.0
                 c.mode_asked = self.t
             airborne[i] = c.phase == "enroute" and not stale
-        return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy())
+        return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy(),
+                            self._traffic())
 
     def _first_used(self) -> list[str]:
         """Kernels this process loaded or compiled since ``ready`` (none, if prepared)."""
@@ -639,7 +751,7 @@ class CompanionRuntime:
 
     def _snapshot(self, wall0: float) -> dict:
         phases = {p: 0 for p in ("preparing", "waiting", "climbing", "en route", "arrived",
-                                 "landed", "lost")}
+                                 "landed", "lost", "released")}
         landing = {e["sysid"] for e in self.events if e["event"] == "landing"}
         for c in self.crafts:
             if c.phase == "failed" or c.lost:
@@ -650,6 +762,8 @@ class CompanionRuntime:
                 phases["waiting"] += 1
             elif c.phase == "arrived":
                 phases["landed" if c.sysid in landing and not c.armed else "arrived"] += 1
+            elif c.phase == "released":
+                phases["released"] += 1
             else:
                 phases["en route" if c.phase == "enroute" else c.phase] += 1
         s = self._stats
@@ -689,8 +803,9 @@ class CompanionRuntime:
                     next_progress = now + PROGRESS_S
                 # done when every vehicle is out of the airspace for good: a way out that a
                 # lossy link ate is re-sent until taken, not left to the vehicle's failsafe
-                if all(c.phase == "failed" or (c.phase == "arrived" and self._exit_settled(c))
-                       for c in self.crafts):
+                # (a released vehicle is someone else's to fly: it does not hold the end up)
+                if all(c.phase in ("failed", "released") or
+                       (c.phase == "arrived" and self._exit_settled(c)) for c in self.crafts):
                     break
         except KeyboardInterrupt:
             self.stopped_by = "SIGINT"
@@ -733,6 +848,8 @@ class CompanionRuntime:
                 "messages_rejected": sum(c.rejected for c in self.crafts),
                 "landed_at_goal": sum(e["event"] == "landing" for e in self.events),
                 "holding_at_goal": sum(e["event"] == "holding" for e in self.events),
+                "released": sum(c.phase == "released" for c in self.crafts),
+                "adsb_aircraft": len(self.adsb_seen),
                 "stopped_by": self.stopped_by, "left_safe": self.left_safe,
                 "events": self.events}
 

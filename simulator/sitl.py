@@ -182,6 +182,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     summary.update({
         "terrain_collisions": sum(e["event"] == "terrain_collision" for e in truth),
         "losses_of_separation": sum(e["event"] == "loss_of_separation" for e in truth),
+        "traffic_losses_of_separation": sum(e["event"] == "traffic_loss_of_separation"
+                                            for e in truth),
         "sitl_wall_s": round(time.monotonic() - wall0, 2),
         "simulator_cpu_s": round(sim_cpu, 2),
         "companion_cpu_s": round(float(summary.get("cpu_s", 0.0)), 2),

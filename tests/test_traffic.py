@@ -90,3 +90,54 @@ def test_no_traffic_no_manoeuvre():
     far = one([300, 400, H], [-10, 0, 0])
     auto2.step(FleetEstimate(0.0, state, np.zeros(1, np.int64), np.ones(1, bool), far))
     assert auto2.stats.activations == 0
+
+
+# --- over MAVLink: the simulator's ADS-B traffic and a vehicle a pilot takes over ----------
+
+HEAD_ON_START, HEAD_ON_GOAL = np.array([-242.4, -437.3]), np.array([242.4, 437.3])
+
+
+def adsb_mission(path, intruder: bool = True):
+    """One copter along the head-on avenue; an aircraft it does not control flies ahead of it
+    on the same line, slower (2 m/s, from 300 m along), so the copter catches up with it
+    whenever it departs."""
+    u = (HEAD_ON_GOAL - HEAD_ON_START) / np.linalg.norm(HEAD_ON_GOAL - HEAD_ON_START)
+    ahead = HEAD_ON_START + 300.0 * u
+    heading = math.degrees(math.atan2(u[0], u[1]))
+    text = f"""version: 1
+name: adsb-intruder
+defaults: {{vehicle_class: multirotor-delivery, cruise_speed_mps: 10, exclusion_radius_m: 3,
+           altitude_m: 60}}
+vehicles:
+  - {{id: uav1, start: {HEAD_ON_START.tolist()}, goal: {HEAD_ON_GOAL.tolist()}}}
+"""
+    if intruder:
+        text += f"""traffic:
+  - {{id: N42HX, start: {ahead.round(1).tolist()}, altitude_m: 60, heading_deg: {heading:.2f},
+     speed_mps: 2, radius_m: 5}}
+"""
+    path.write_text(text)
+    return path
+
+
+def test_an_ads_b_intruder_is_avoided_over_mavlink(tmp_path):
+    """The simulator's vehicle forwards ADSB_VEHICLE (``AP_ADSB::send_adsb_vehicle``); the
+    companion, told nothing of the aircraft, climbs its copter over it: no ground-truth loss
+    of separation with it."""
+    import json
+    import subprocess
+    import sys
+
+    from tests.test_sitl import max_relative_alt
+
+    mission = adsb_mission(tmp_path / "adsb.yaml")
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "sitl", str(mission),
+                           "--log-dir", str(tmp_path), "--json"], capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["arrived"] == 1 and r["terrain_collisions"] == 0
+    assert r["adsb_aircraft"] == 1  # heard, by ADS-B alone
+    assert r["traffic_losses_of_separation"] == 0
+    assert r["activations"] >= 1  # no other vehicle: the intruder caused them
+    assert max_relative_alt(tmp_path / "vehicle_1.tlog") > 70.0  # it went over

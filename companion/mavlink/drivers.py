@@ -87,6 +87,9 @@ class Driver:
     frame: Frame
     guided: int
     loiter: int
+    #: the modes the companion flies it in (departure and route): leaving them for another
+    #: (a pilot, a ground station, a failsafe) releases it from the companion's control
+    flight_modes: tuple[int, ...]
 
     def param(self, c, name: str) -> float:
         return c.params.get(name, DEFAULTS.get(name, math.nan))
@@ -149,6 +152,7 @@ class PlaneDriver(Driver):
     frame = Frame.PLANE
     guided = PlaneMode.GUIDED
     loiter = PlaneMode.LOITER
+    flight_modes = (PlaneMode.TAKEOFF, PlaneMode.GUIDED)
 
     def depart(self, c, climb_to: float, t: float) -> None:
         """TKOFF_ALT (read back), arm, TAKEOFF (``ModeTakeoff::update``)."""
@@ -195,6 +199,7 @@ class CopterDriver(Driver):
     frame = Frame.COPTER
     guided = CopterMode.GUIDED
     loiter = CopterMode.LOITER
+    flight_modes = (CopterMode.GUIDED,)
     land_mode = CopterMode.LAND
 
     depart = guided_takeoff  # NAV_TAKEOFF param7 = metres above home; re-armed if it

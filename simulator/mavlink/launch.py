@@ -10,6 +10,7 @@ import numpy as np
 
 from companion.errors import UserError
 from simulator.mavlink.server import ServerConfig, SimulatorServer, VehicleSpec
+from simulator.traffic import Intruders
 
 #: Spacing of default homes along the street axis [m].
 HOME_SPACING_M = 15.0
@@ -40,8 +41,9 @@ def default_specs(n: int, terrain, frame: str | None = None) -> list[VehicleSpec
     return specs
 
 
-def mission_specs(path) -> tuple[list[VehicleSpec], str | None]:
-    """Vehicles of a mission file, on the ground below their starts, facing their goals."""
+def mission_specs(path) -> tuple[list[VehicleSpec], str | None, Intruders | None]:
+    """Vehicles of a mission file, on the ground below their starts, facing their goals;
+    its terrain file and its uncontrolled traffic."""
     from companion.mission import load_mission
 
     mission = load_mission(path)
@@ -54,7 +56,8 @@ def mission_specs(path) -> tuple[list[VehicleSpec], str | None]:
                                  math.atan2(d[0], d[1]), v.vehicle_class,
                                  v.exclusion_radius_m, v.cruise_speed_mps, sysid))
     terrain = mission.resolved_terrain(path)
-    return specs, None if terrain is None else str(terrain)
+    return specs, None if terrain is None else str(terrain), Intruders.from_mission(
+        mission.traffic)
 
 
 def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=5760, gcs=None,
@@ -69,8 +72,9 @@ def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=576
     from companion.terrain.terrain import load_terrain
 
     terrain_path = None if terrain is None else str(terrain)
+    traffic = None
     if mission is not None:
-        specs, mission_terrain = mission_specs(mission)
+        specs, mission_terrain, traffic = mission_specs(mission)
         terrain_path = terrain_path or mission_terrain
         if frame is not None:
             specs = [dataclasses.replace(s, frame=frame) for s in specs]
@@ -83,7 +87,7 @@ def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=576
     config = ServerConfig(host=host, base_port=base_port, gcs=gcs, companion=companion,
                           speedup=speedup, signing_key=signing_key,
                           log_dir=None if log_dir is None else Path(log_dir),
-                          environment=environment)
+                          environment=environment, traffic=traffic)
     from simulator.mavlink.workers import WorkerFleet, auto_workers
 
     k = auto_workers(len(specs)) if workers == "auto" else int(workers)

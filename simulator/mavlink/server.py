@@ -29,6 +29,7 @@ from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.autopilot import make_autopilot
 from simulator.mavlink.geocache import StepGeo
 from simulator.mavlink.params import default_params
+from simulator.traffic import ADSB_PERIOD_S, Intruders, in_range, too_close
 
 PHYSICS_DT_S = 0.05
 TICK_S = 0.1
@@ -85,6 +86,9 @@ class ServerConfig:
         Where vehicle_<sysid>.tlog and ground_truth.jsonl go.
     environment : simulator.environment.Environment or None
         Wind, turbulence, GPS and parameter mismatch (SIM_* parameters of every vehicle).
+    traffic : simulator.traffic.Intruders or None
+        Uncontrolled aircraft: flown, reported by every vehicle as ADSB_VEHICLE, and checked
+        for losses of separation against the vehicles.
     """
 
     host: str = "127.0.0.1"
@@ -95,6 +99,7 @@ class ServerConfig:
     signing_key: bytes | None = None
     log_dir: Path | None = None
     environment: Environment | None = None  # SITL disturbances (None: SITL's defaults)
+    traffic: Intruders | None = None
 
 
 class _Sink:
@@ -211,6 +216,8 @@ class SimulatorServer:
         self.time_slipped = 0.0  # simulated seconds given up to CPU starvation
         self.messages_sent = 0
         self.overlaps: set[tuple[int, int]] = set()
+        self.traffic_close: set[tuple[int, int]] = set()  # (vehicle, aircraft) too close now
+        self.next_adsb = 0.0
         self.tlogs = []
         self.truth_log = None
         self.truth_events: list[dict] = []
@@ -420,6 +427,8 @@ class SimulatorServer:
                 self._truth({"t": round(self.t, 3), "event": "terrain_collision",
                              "sysid": self.pilots[i].sysid,
                              "position": np.round(where, 3).tolist()})
+        if self.config.traffic is not None:
+            self._traffic_separation()
         if self.step_sink is not None:
             self.step_sink(self)  # it checks separation across the whole fleet
         else:
@@ -429,6 +438,32 @@ class SimulatorServer:
             self.overlaps = ev.overlaps
         for i in ev.route_done:
             self._broadcast(int(i), self.pilots[int(i)].route_done(self.t))
+
+    def _traffic_separation(self) -> None:
+        """Ground truth: a flying vehicle inside an uncontrolled aircraft's exclusion sphere
+        is a loss of separation (recorded once per entry)."""
+        traffic, air = self.config.traffic, self.air
+        pos, _, present = traffic.at(self.t)
+        close = too_close(air.state[:, :3], air.radius, air.flying, pos, traffic.radius,
+                          present)
+        for i, k in sorted(close - self.traffic_close):
+            self._truth({"t": round(self.t, 3), "event": "traffic_loss_of_separation",
+                         "sysid": self.pilots[i].sysid, "aircraft": traffic.callsign[k],
+                         "distance_m": round(float(np.linalg.norm(air.state[i, :3] - pos[k])),
+                                             2)})
+        self.traffic_close = close
+
+    def _adsb(self) -> None:
+        """Every vehicle forwards the aircraft its ADS-B receiver hears (AP_ADSB)."""
+        from companion.mavlink.adsb import adsb_vehicle
+
+        traffic = self.config.traffic
+        pos, vel, present = traffic.at(self.t)
+        for i in range(len(self.pilots)):
+            near = in_range(self.air.state[i, :3], pos, present)
+            if len(near):
+                self._broadcast(i, [adsb_vehicle(traffic.icao[k], pos[k], vel[k], self.geo,
+                                                 traffic.callsign[k]) for k in near])
 
     def _truth(self, record: dict) -> None:
         self.truth_events.append(record)
@@ -462,6 +497,9 @@ class SimulatorServer:
                     self._physics()
                     next_physics += PHYSICS_DT_S
                     steps += 1
+                if self.config.traffic is not None and self.t >= self.next_adsb:
+                    self.next_adsb = self.t + ADSB_PERIOD_S
+                    self._adsb()
                 if self.t >= next_tick:
                     next_tick = self.t + TICK_S
                     for i, p in enumerate(self.pilots):
