@@ -460,6 +460,8 @@ def _companion(args: argparse.Namespace) -> int:
              f"activations, {result['resolution_failures']} resolution failures; ready in "
              f"{result['ready_s']} s, worst heartbeat gap {result['max_heartbeat_gap_s']} s, "
              f"{result['deadline_misses']} deadline misses"]
+    lines += [f"released (no longer commanded): {k}, {why}"
+              for k, why in result["released_why"].items()]
     if result["stopped_by"]:
         lines.append(f"stopped by {result['stopped_by']}; left in a safe state: " +
                      (", ".join(f"{k} ({v})" for k, v in result["left_safe"].items())

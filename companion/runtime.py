@@ -235,6 +235,7 @@ class CompanionRuntime:
         self.left_safe: dict[str, str] = {}
         self.adsb = AdsbPicture()  # ADS-B traffic heard on any link
         self.adsb_seen: set[int] = set()  # ICAO addresses ever heard
+        self.released: dict[str, str] = {}  # vehicle id -> why it was last released
 
     # -- wire ----------------------------------------------------------------------------------
 
@@ -402,6 +403,7 @@ class CompanionRuntime:
         c = self.crafts[i]
         c.phase = "released"
         c.in_flight_mode = False
+        self.released[self.routes.ids[i]] = why
         self.events.append({"t": self.t, "sysid": c.sysid,
                             "event": f"released: {why}; now traffic the others avoid"})
 
@@ -849,6 +851,8 @@ class CompanionRuntime:
                 "landed_at_goal": sum(e["event"] == "landing" for e in self.events),
                 "holding_at_goal": sum(e["event"] == "holding" for e in self.events),
                 "released": sum(c.phase == "released" for c in self.crafts),
+                "released_why": {k: v for k, v in self.released.items()
+                                 if self.crafts[self.routes.ids.index(k)].phase == "released"},
                 "adsb_aircraft": len(self.adsb_seen),
                 "stopped_by": self.stopped_by, "left_safe": self.left_safe,
                 "events": self.events}

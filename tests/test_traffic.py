@@ -141,3 +141,53 @@ def test_an_ads_b_intruder_is_avoided_over_mavlink(tmp_path):
     assert r["traffic_losses_of_separation"] == 0
     assert r["activations"] >= 1  # no other vehicle: the intruder caused them
     assert max_relative_alt(tmp_path / "vehicle_1.tlog") > 70.0  # it went over
+
+
+def test_a_vehicle_a_pilot_switches_out_of_guided_is_released_and_avoided(tmp_path):
+    """A pilot puts uav2 in LOITER mid-route (it stops and holds: ``ModeLoiter``): the
+    companion stops commanding it, says so, and uav1 — the head-on priority vehicle, which
+    never manoeuvres against a cooperative uav2 — now climbs over it."""
+    import json
+    import subprocess
+
+    from pymavlink import mavutil
+
+    from tests.test_sitl import CLI, HEAD_ON, max_relative_alt, start_head_on_simulator
+
+    sim, base, urls = start_head_on_simulator(tmp_path)
+    try:
+        pilot = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base + 10}", source_system=255)
+        assert pilot.wait_heartbeat(timeout=20)
+        comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json"],
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        # uav2 en route in GUIDED (4), then 15 s of its clock further on: released mid-route
+        guided_at = None
+        while True:
+            m = pilot.recv_match(type=["HEARTBEAT", "GLOBAL_POSITION_INT"], blocking=True,
+                                 timeout=120)
+            assert m is not None, "uav2 never flew its route"
+            if m.get_srcComponent() != 1:
+                continue
+            if m.get_type() == "HEARTBEAT":
+                if guided_at is None and m.custom_mode == 4 and \
+                        m.system_status == mavutil.mavlink.MAV_STATE_ACTIVE:
+                    guided_at = -1.0
+            elif guided_at == -1.0 and m.relative_alt > 55_000:
+                guided_at = m.time_boot_ms / 1000.0
+            elif guided_at is not None and guided_at > 0 and \
+                    m.time_boot_ms / 1000.0 > guided_at + 15.0:
+                break
+        pilot.mav.command_long_send(2, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                    mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5, 0,
+                                    0, 0, 0, 0)  # LOITER
+        out, _ = comp.communicate(timeout=600)
+        r = json.loads(out.strip().splitlines()[-1])
+        assert r["released"] == 1 and r["arrived"] == 1
+        assert list(r["released_why"]) == ["uav2"] and "LOITER" in r["released_why"]["uav2"]
+        pilot.close()
+    finally:
+        sim.terminate()
+        sim.wait(timeout=10)
+    truth = [json.loads(line) for line in (tmp_path / "ground_truth.jsonl").open()]
+    assert not [e for e in truth if e["event"] in ("loss_of_separation", "terrain_collision")]
+    assert max_relative_alt(tmp_path / "vehicle_1.tlog") > 70.0  # uav1 went over it
