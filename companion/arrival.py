@@ -9,6 +9,7 @@ the circles already taken by other holding vehicles. Pure geometry on numpy arra
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
@@ -193,8 +194,34 @@ def way_out(collider: TerrainCollider | None, here: np.ndarray, ground: float,
     return holding_circle(collider, here, radius, exclusion, taken, heading, turn)
 
 
+class Exit(enum.Enum):
+    """How an arrived vehicle leaves the airspace."""
+
+    LAND = "land"  # its vertical landing mode, straight down the checked column
+    HOLD = "hold"  # a holding circle clear of the terrain and of the others' circles
+    LOITER = "loiter"  # no clear circle: loiter where it is
+
+
+@dataclass(frozen=True)
+class WayOut:
+    """An arrived vehicle's way out: ``kind`` and, for LAND and HOLD, the column or circle
+    it takes (``Hold``; its ``floor`` is the ground for a landing)."""
+
+    kind: Exit
+    hold: Hold | None = None
+
+    @classmethod
+    def of(cls, hold: Hold | None) -> WayOut:
+        """The way out :func:`way_out` found (None: no circle fits)."""
+        if hold is None:
+            return cls(Exit.LOITER)
+        return cls(Exit.LAND if hold.floor is not None else Exit.HOLD, hold)
+
+
 __all__ = [
+    "Exit",
     "Hold",
+    "WayOut",
     "climb_clear",
     "column_clear",
     "column_free",

@@ -31,14 +31,15 @@ import select
 import socket
 import sys
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from companion import arrival, guidance, model, readiness
+from companion.arrival import Exit
 from companion.autonomy import Autonomy, AvoidanceStats, IntentSnapshot
 from companion.avoidance import traffic as traffic_model
 from companion.avoidance.config import AvoidanceConfig
+from companion.avoidance.traffic import predict_traffic
 from companion.control import (
     ControlInput,
     control_step,
@@ -46,16 +47,17 @@ from companion.control import (
     lookahead_distance,
     open_worker,
 )
+from companion.craft import Craft, Phase, plausible_position
 from companion.estimation import FleetEstimator
 from companion.mavlink import codec
 from companion.mavlink.adsb import decode_adsb_vehicle
 from companion.mavlink.drivers import Driver, driver_for, set_mode, set_param
 from companion.mavlink.frames import Frame, frame_of, mode_name
-from companion.mavlink.geo import deg_to_e7
 from companion.mavlink.link import COMPANION_COMPID, COMPANION_SYSID, open_link
 from companion.picture import AdsbPicture
 from companion.progress import NoProgress
 from companion.routes import Routes
+from companion.setpoints import carrot
 
 CONTROL_PERIOD_S = 0.25  # vehicle time between autonomy steps
 RESEND_S = 1.0  # guided targets are re-sent this often (vehicle time)
@@ -93,75 +95,6 @@ RELEASED_MARGIN_M = 5.0
 #: command id MAVLink leaves to the system's own use (a released vehicle is never taken
 #: back by a mode change alone: only by this explicit command).
 ENGAGE_COMMAND = 31010
-
-
-@dataclass
-class Craft:
-    """Companion-side bookkeeping of one vehicle."""
-
-    sysid: int
-    link: object
-    phase: str = "connecting"  # connecting, ready, climbing, enroute, arrived, failed, released
-    last_heard: float = -math.inf  # wall clock of the last message (link health)
-    lost: bool = False
-    target: np.ndarray | None = None
-    sent_at: float = -math.inf
-    speed_sent: float = 0.0
-    home_alt: float = 0.0  # [m AMSL]
-    rel_alt: float = 0.0  # height above home [m]
-    latlon: tuple[float, float] | None = None  # where it is [deg]
-    params: dict = field(default_factory=dict)
-    mode: int = -1  # custom_mode of the last heartbeat
-    mode_asked: float = -math.inf  # vehicle time of the last mode request
-    params_asked: float = -math.inf  # wall clock of the parameter requests
-    armed_seen: bool = False  # armed since take-off was commanded
-    armed: bool = False  # as the last heartbeat says
-    clock: float = -math.inf  # latest accepted time_boot_ms of its position reports [s]
-    rejected: int = 0  # implausible messages ignored
-    params_again: float = -math.inf  # wall clock of the last repeated parameter request
-    frame: Frame | None = None  # the firmware it runs (HEARTBEAT type, Q_ENABLE)
-    hb_type: int = -1  # HEARTBEAT.type
-    vertical: bool = False  # its departure is a vertical climb over its start
-    sent: dict = field(default_factory=dict)  # departure steps: vehicle time last sent
-    started_at: float = math.inf  # vehicle time take-off was commanded [s]
-    exit_command: object = None  # how it leaves the airspace at the goal (re-sent)
-    exit_sent: float = -math.inf  # vehicle time it was last sent
-    exit_tries: int = 0
-    ground_hold: bool = False  # its departure waits for traffic over its column
-    exit_acked: bool = False
-    exit_wall: float = -math.inf  # wall clock the way out was last sent
-    carrot_wall: float = -math.inf  # wall clock the last route carrot was sent
-    handoff: float = 0.0  # height above home at which the route takes over [m]
-    setpoint_wall: float = math.nan  # wall clock of the last guided target while en route
-    max_setpoint_gap: float = 0.0  # worst wall gap between its guided targets en route [s]
-    in_flight_mode: bool = False  # seen in a mode the companion flies it in, since take-off
-
-
-def plausible_position(msg) -> bool:
-    """A GLOBAL_POSITION_INT on the globe, within 10 km of sea level and home, below 300 m/s."""
-    return (abs(msg.lat) <= 900_000_000 and abs(msg.lon) <= 1_800_000_000
-            and abs(msg.alt) <= 10_000_000 and abs(msg.relative_alt) <= 10_000_000
-            and max(abs(msg.vx), abs(msg.vy), abs(msg.vz)) <= 30_000)
-
-
-def carrot(a: np.ndarray, b: np.ndarray, p: np.ndarray, offset: float, ahead: float
-           ) -> np.ndarray:
-    """Guided target (2,) [m] on leg a->b (shifted ``offset`` m to the right), ``ahead`` m
-    past the projection of position p (2,), at most the leg's end.
-
-    A GUIDED autopilot flies straight at its target; chasing a point on the route (not the
-    leg's end) makes it converge onto the route line the autonomy predicts, instead of flying
-    a line parallel to it from wherever it happens to be.
-    """
-    d = b - a
-    length = float(np.hypot(d[0], d[1]))
-    if length < 1e-9:
-        return b.copy()
-    u = d / length
-    right = np.array([u[1], -u[0]])
-    a_off = a + offset * right
-    s = float(np.clip(np.dot(p - a_off, u), 0.0, length))
-    return a_off + min(s + ahead, length) * u
 
 
 class CompanionRuntime:
@@ -319,14 +252,14 @@ class CompanionRuntime:
             self._check_released(i)
             armed = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
             c.armed = armed
-            if armed and c.phase in ("climbing", "enroute"):
+            if armed and c.phase.flying_mission:
                 c.armed_seen = True
-            elif c.armed_seen and not armed and c.phase in ("climbing", "enroute"):
-                c.phase = "failed"  # disarmed in flight: crashed or landed by someone else
+            elif c.armed_seen and not armed and c.phase.flying_mission:
+                c.phase = Phase.FAILED  # disarmed in flight: crashed or landed by someone else
                 self.events.append({"t": self.t, "sysid": c.sysid,
                                     "event": "disarmed in flight: vehicle lost"})
-            if c.phase == "connecting":
-                c.phase = "ready"
+            if c.phase is Phase.CONNECTING:
+                c.phase = Phase.READY
                 for name in PARAMS_READ:  # the prediction model uses the vehicle's own values
                     c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
                 c.params_asked = time.monotonic()
@@ -381,7 +314,7 @@ class CompanionRuntime:
         other (switched by a pilot, a ground station or its own failsafe), is released: the
         companion stops commanding it and it becomes traffic the others keep clear of."""
         c = self.crafts[i]
-        if c.phase not in ("climbing", "enroute"):
+        if not c.phase.flying_mission:
             return
         modes = {*self._driver(i).flight_modes, *self._departure_driver(i).flight_modes}
         if c.mode in modes:
@@ -401,7 +334,7 @@ class CompanionRuntime:
 
     def _release(self, i: int, why: str) -> None:
         c = self.crafts[i]
-        c.phase = "released"
+        c.phase = Phase.RELEASED
         c.in_flight_mode = False
         self.released[self.routes.ids[i]] = why
         self.events.append({"t": self.t, "sysid": c.sysid,
@@ -411,7 +344,7 @@ class CompanionRuntime:
         """Take a released vehicle back: it flies its route again from where it is (GUIDED
         is asked for at once, the route's current leg continues)."""
         c = self.crafts[i]
-        c.phase = "enroute"
+        c.phase = Phase.ENROUTE
         c.in_flight_mode = False
         c.target = None
         c.setpoint_wall = time.monotonic()
@@ -430,15 +363,15 @@ class CompanionRuntime:
             if c is None or msg.param2 not in (0.0, 1.0):
                 result = mav.MAV_RESULT_DENIED
             elif msg.param2 == 1.0:
-                ok = c.phase == "released" and c.armed and c.rel_alt > 1.0
+                ok = c.phase is Phase.RELEASED and c.armed and c.rel_alt > 1.0
                 if ok:
                     self._engage(i)
                 result = mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_FAILED
             else:
-                ok = c.phase in ("climbing", "enroute")
+                ok = c.phase.flying_mission
                 if ok:
                     self._release(i, "by command")
-                result = mav.MAV_RESULT_ACCEPTED if ok or c.phase == "released" \
+                result = mav.MAV_RESULT_ACCEPTED if ok or c.phase is Phase.RELEASED \
                     else mav.MAV_RESULT_FAILED
         link = self._reply_link(msg)
         if link is not None:
@@ -451,7 +384,7 @@ class CompanionRuntime:
 
     def _traffic(self) -> traffic_model.Traffic:
         """Released vehicles (from their estimates) and ADS-B aircraft, at vehicle time."""
-        rows = [i for i, c in enumerate(self.crafts) if c.phase == "released"]
+        rows = [i for i, c in enumerate(self.crafts) if c.phase is Phase.RELEASED]
         states, radius, ids = [], [], []
         for i in rows:
             est = self.estimator.state(i, self.t)
@@ -477,7 +410,7 @@ class CompanionRuntime:
         self._driver(i).goto(c, lat, lon, alt)
         now = time.monotonic()
         c.carrot_wall = now
-        if c.phase == "enroute":
+        if c.phase is Phase.ENROUTE:
             if not math.isnan(c.setpoint_wall):
                 c.max_setpoint_gap = max(c.max_setpoint_gap, now - c.setpoint_wall)
             c.setpoint_wall = now
@@ -508,7 +441,7 @@ class CompanionRuntime:
         c.vertical = vertical
         c.handoff = alt if vertical else min(HANDOFF_HEIGHT_M, alt)
         c.started_at = self.t
-        c.phase = "climbing"
+        c.phase = Phase.CLIMBING
         self._depart(i)
         self.events.append({"t": self.t, "sysid": c.sysid, "event": "takeoff"})
 
@@ -526,14 +459,21 @@ class CompanionRuntime:
 
     def _climb_clear(self, i: int, xy: np.ndarray, top: float) -> bool:
         """A vertical climb over ``xy`` to ``top`` keeps clear of the airborne vehicles (as the
-        autonomy last predicted them) and of the holding circles and landing columns."""
+        autonomy last predicted them), of the traffic it does not control (predicted now) and
+        of the holding circles and landing columns."""
         exclusion = float(self.routes.radius[i])
         if not arrival.column_free(xy, top, 0.0, exclusion, self.holds):
+            return False
+        rate = self._driver(i).climb_rate(self.crafts[i])
+        cfg = self.autonomy.config
+        traffic = self._traffic()
+        if len(traffic) and not arrival.climb_clear(
+                xy, 0.0, top, rate, exclusion, predict_traffic(traffic, cfg.dt_s, cfg.steps),
+                traffic.radius, cfg.dt_s):
             return False
         rec = self._last_cycle
         if rec is None or not len(rec.vehicles):
             return True
-        rate = self._driver(i).climb_rate(self.crafts[i])
         return arrival.climb_clear(xy, 0.0, top, rate, exclusion, rec.predicted,
                                    self.routes.radius[rec.vehicles], rec.dt,
                                    delay=self.t - rec.t)
@@ -555,16 +495,16 @@ class CompanionRuntime:
             if est is None:
                 continue
             state[i], stale = est
-            if c.phase == "climbing" and self._departure_driver(i).climbed(c, c.handoff):
+            if c.phase is Phase.CLIMBING and self._departure_driver(i).climbed(c, c.handoff):
                 self._apply_params(i)
-                c.phase = "enroute"
+                c.phase = Phase.ENROUTE
                 c.setpoint_wall = time.monotonic()  # the route's setpoint stream starts now
             guided = self._driver(i).guided
-            if c.phase == "enroute" and c.mode != guided and self.t - c.mode_asked > 1.0:
+            if c.phase is Phase.ENROUTE and c.mode != guided and self.t - c.mode_asked > 1.0:
                 set_mode(c, guided)  # setpoints only count in GUIDED
                 c.speed_sent = 0.0
                 c.mode_asked = self.t
-            airborne[i] = c.phase == "enroute" and not stale
+            airborne[i] = c.phase is Phase.ENROUTE and not stale
         return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy(),
                             self._traffic())
 
@@ -592,12 +532,12 @@ class CompanionRuntime:
         refs = out.refs
         for k, i in enumerate(out.rows):
             c = self.crafts[i]
-            if c.phase != "enroute":  # lost or taken over meanwhile
+            if c.phase is not Phase.ENROUTE:  # lost or taken over meanwhile
                 continue
             # legs only advance: a late step may answer for legs the loop has since passed
             self.legs[i] = max(int(self.legs[i]), int(out.new_leg[k]))
             if out.done[k]:
-                c.phase = "arrived"
+                c.phase = Phase.ARRIVED
                 self.events.append({"t": self.t, "sysid": c.sysid, "event": "arrived"})
                 self._leave_airspace(i, out.state[i])
                 continue
@@ -634,7 +574,7 @@ class CompanionRuntime:
             self._apply(out, validated=False)
             self.fallback_steps += 1
         for i, c in enumerate(self.crafts):
-            if c.phase == "enroute" and c.target is not None and \
+            if c.phase is Phase.ENROUTE and c.target is not None and \
                     self.t - c.sent_at >= RESEND_S:
                 self._goto(i, c.target)
                 c.sent_at = self.t
@@ -656,7 +596,7 @@ class CompanionRuntime:
         self._viewed_events = len(self.events)
         if not view.due(self.t):
             return
-        phase = np.array([c.phase for c in self.crafts])
+        phase = np.array([c.phase.value for c in self.crafts])
         lost = np.array([c.lost for c in self.crafts])
         status = scene.fleet_status(
             len(self.crafts), waiting=np.isin(phase, ("connecting", "ready")),
@@ -670,11 +610,15 @@ class CompanionRuntime:
                 "activations": stats.activations, "resolution_failures": stats.failures,
                 "links_lost": int(lost.sum())})
 
-    def _resend_exit(self, c: Craft) -> None:
-        if c.exit_command[0] == "land":
-            set_mode(c, c.exit_command[1])
+    def _resend_exit(self, i: int) -> None:
+        """Send vehicle i's way out at the goal (again: both ways are idempotent)."""
+        c, driver = self.crafts[i], self._driver(i)
+        if c.exit.kind is Exit.HOLD:
+            hold = c.exit.hold
+            lat, lon, alt = self.geo.enu_to_geodetic(*hold.centre)
+            driver.hold(c, lat, lon, float(alt), hold.radius)
         else:
-            c.link.mav.command_int_send(c.sysid, 1, *c.exit_command)
+            set_mode(c, driver.land_mode if c.exit.kind is Exit.LAND else driver.loiter)
         c.exit_sent = self.t
         c.exit_wall = time.monotonic()
         c.exit_tries += 1
@@ -682,26 +626,27 @@ class CompanionRuntime:
     def _retry(self, i: int) -> None:
         """Steps a lossy link may have eaten: the take-off's, and the way out at the goal."""
         c = self.crafts[i]
-        if c.phase == "climbing" and not self._departure_driver(i).climbed(c, c.handoff):
+        if c.phase is Phase.CLIMBING and not self._departure_driver(i).climbed(c, c.handoff):
             self._depart(i)
-        if c.phase == "arrived" and not self._exit_settled(c) and \
+        if c.phase is Phase.ARRIVED and not self._exit_settled(i) and \
                 self.t - c.exit_sent > RESEND_S:
-            self._resend_exit(c)  # both ways out are idempotent
+            self._resend_exit(i)
 
-    @staticmethod
-    def _exit_settled(c: Craft) -> bool:
-        """Its way out at the goal was taken (acknowledged, or the landing mode seen), or
-        given up after MAX_EXIT_TRIES; a vehicle told to loiter has nothing to wait for."""
-        if c.exit_command is None:
+    def _exit_settled(self, i: int) -> bool:
+        """Vehicle i's way out at the goal was taken (the holding circle acknowledged, the
+        landing or loiter mode seen), or given up after MAX_EXIT_TRIES."""
+        c = self.crafts[i]
+        if c.exit is None:
             return True
-        return c.exit_acked or c.exit_tries >= MAX_EXIT_TRIES or (
-            c.exit_command[0] == "land" and c.mode == c.exit_command[1])
+        if c.exit_acked or c.exit_tries >= MAX_EXIT_TRIES:
+            return True
+        driver = self._driver(i)
+        return (c.exit.kind is Exit.LAND and c.mode == driver.land_mode) or (
+            c.exit.kind is Exit.LOITER and c.mode == driver.loiter)
 
     def _leave_airspace(self, i: int, state: np.ndarray) -> None:
         """At the goal: land vertically if the vehicle can and the column is clear, else hold
         on a clear circle (the autonomy no longer protects an arrived vehicle)."""
-        from pymavlink.dialects.v20 import ardupilotmega as mav
-
         c, r = self.crafts[i], self.routes
         driver = self._driver(i)
         here = state[:3].copy()
@@ -710,31 +655,24 @@ class CompanionRuntime:
             psi = float(state[model.PSI])
             here[:2] += stop * np.array([math.sin(psi), math.cos(psi)])
         exclusion = float(r.radius[i])
-        hold = arrival.way_out(self.collider, here, here[2] - c.rel_alt, exclusion,
-                               self._vtol(i), self.holds, float(r.cruise_speed[i]),
-                               float(self.params[i, model.PHI_MAX]), float(state[model.PSI]))
-        if hold is not None and hold.floor is not None:
-            # a landing column clear of the buildings and of the vehicles holding or landing
-            # nearby; it is then taken (a holding circle chosen later keeps clear of it)
-            self.holds.append((hold, exclusion))
-            c.exit_command = ("land", driver.land_mode)  # straight down the checked column
-            self._resend_exit(c)
+        c.exit = arrival.WayOut.of(arrival.way_out(
+            self.collider, here, here[2] - c.rel_alt, exclusion, self._vtol(i), self.holds,
+            float(r.cruise_speed[i]), float(self.params[i, model.PHI_MAX]),
+            float(state[model.PSI])))
+        if c.exit.hold is not None:
+            # a landing column or circle clear of the buildings and of the vehicles holding or
+            # landing nearby; it is then taken (one chosen later keeps clear of it)
+            self.holds.append((c.exit.hold, exclusion))
+        self._resend_exit(i)
+        if c.exit.kind is Exit.LAND:
             self.events.append({"t": self.t, "sysid": c.sysid, "event": "landing"})
-            return
-        if hold is None:
-            set_mode(c, driver.loiter)
+        elif c.exit.kind is Exit.LOITER:
             self.events.append({"t": self.t, "sysid": c.sysid,
                                 "event": "no clear holding circle: loitering"})
-            return
-        self.holds.append((hold, exclusion))
-        lat, lon, alt = self.geo.enu_to_geodetic(*hold.centre)
-        c.exit_command = (mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
-                          mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, hold.radius, 0,
-                          deg_to_e7(lat), deg_to_e7(lon), float(alt))
-        self._resend_exit(c)
-        self.events.append({"t": self.t, "sysid": c.sysid, "event": "holding",
-                            "centre": np.round(hold.centre, 1).tolist(),
-                            "radius": round(hold.radius, 1)})
+        else:
+            self.events.append({"t": self.t, "sysid": c.sysid, "event": "holding",
+                                "centre": np.round(c.exit.hold.centre, 1).tolist(),
+                                "radius": round(c.exit.hold.radius, 1)})
 
     def _service_worker(self) -> None:
         """Collect a finished job, count a late one, start the next step when due."""
@@ -756,18 +694,18 @@ class CompanionRuntime:
                                  "landed", "lost", "released")}
         landing = {e["sysid"] for e in self.events if e["event"] == "landing"}
         for c in self.crafts:
-            if c.phase == "failed" or c.lost:
+            if c.phase is Phase.FAILED or c.lost:
                 phases["lost"] += 1
-            elif c.phase == "connecting":  # no heartbeat or parameters yet
+            elif c.phase is Phase.CONNECTING:  # no heartbeat or parameters yet
                 phases["preparing"] += 1
-            elif c.phase == "ready":  # before its departure time, or held on the ground
+            elif c.phase is Phase.READY:  # before its departure time, or held on the ground
                 phases["waiting"] += 1
-            elif c.phase == "arrived":
+            elif c.phase is Phase.ARRIVED:
                 phases["landed" if c.sysid in landing and not c.armed else "arrived"] += 1
-            elif c.phase == "released":
+            elif c.phase is Phase.RELEASED:
                 phases["released"] += 1
             else:
-                phases["en route" if c.phase == "enroute" else c.phase] += 1
+                phases["en route" if c.phase is Phase.ENROUTE else c.phase] += 1
         s = self._stats
         return {"phases": phases, "activations": s.activations,
                 "resolution_failures": s.failures, "deadline_misses": self.deadline_misses,
@@ -791,7 +729,7 @@ class CompanionRuntime:
                 self._poll(0.01)
                 self._service_worker()
                 for i, c in enumerate(self.crafts):
-                    if c.phase == "ready" and self.t >= self.routes.departure[i]:
+                    if c.phase is Phase.READY and self.t >= self.routes.departure[i]:
                         self._start(i)
                     self._retry(i)
                     if c.last_heard > -math.inf and now - c.last_heard > link_timeout_s \
@@ -806,8 +744,9 @@ class CompanionRuntime:
                 # done when every vehicle is out of the airspace for good: a way out that a
                 # lossy link ate is re-sent until taken, not left to the vehicle's failsafe
                 # (a released vehicle is someone else's to fly: it does not hold the end up)
-                if all(c.phase in ("failed", "released") or
-                       (c.phase == "arrived" and self._exit_settled(c)) for c in self.crafts):
+                if all(c.phase in (Phase.FAILED, Phase.RELEASED) or
+                       (c.phase is Phase.ARRIVED and self._exit_settled(i))
+                       for i, c in enumerate(self.crafts)):
                     break
         except KeyboardInterrupt:
             self.stopped_by = "SIGINT"
@@ -831,7 +770,7 @@ class CompanionRuntime:
         gaps = [c.max_setpoint_gap for c in self.crafts]
         cycles = np.array(self.cycle_ms) if self.cycle_ms else np.zeros(1)
         return {"uavs": len(self.crafts), "cpu_s": round(time.process_time(), 2),
-                "arrived": sum(c.phase == "arrived" for c in self.crafts),
+                "arrived": sum(c.phase is Phase.ARRIVED for c in self.crafts),
                 "vehicle_time_s": round(self.t, 2),
                 "wall_s": round(time.monotonic() - wall0, 2),
                 "ready_s": round(self.ready_s, 2),
@@ -846,13 +785,13 @@ class CompanionRuntime:
                 "kernels_first_used_in_flight": late,
                 "activations": s.activations, "resolution_failures": s.failures,
                 "links_lost": sum(e["event"] == "link lost" for e in self.events),
-                "vehicles_lost": sum(c.phase == "failed" for c in self.crafts),
+                "vehicles_lost": sum(c.phase is Phase.FAILED for c in self.crafts),
                 "messages_rejected": sum(c.rejected for c in self.crafts),
                 "landed_at_goal": sum(e["event"] == "landing" for e in self.events),
                 "holding_at_goal": sum(e["event"] == "holding" for e in self.events),
-                "released": sum(c.phase == "released" for c in self.crafts),
+                "released": sum(c.phase is Phase.RELEASED for c in self.crafts),
                 "released_why": {k: v for k, v in self.released.items()
-                                 if self.crafts[self.routes.ids.index(k)].phase == "released"},
+                                 if self.crafts[self.routes.ids.index(k)].phase is Phase.RELEASED},
                 "adsb_aircraft": len(self.adsb_seen),
                 "stopped_by": self.stopped_by, "left_safe": self.left_safe,
                 "events": self.events}
@@ -862,9 +801,9 @@ class CompanionRuntime:
         record which: a VTOL still climbing vertically over its checked start column lands
         back down it (QLAND); anything else flying loiters where it is (LOITER)."""
         for i, c in enumerate(self.crafts):
-            if c.phase not in ("climbing", "enroute") or (not c.armed and c.rel_alt < 1.0):
+            if not c.phase.flying_mission or (not c.armed and c.rel_alt < 1.0):
                 continue
-            mode = self._driver(i).safe_mode(c.phase == "climbing" and c.vertical)
+            mode = self._driver(i).safe_mode(c.phase is Phase.CLIMBING and c.vertical)
             try:
                 set_mode(c, mode)
             except OSError:
