@@ -51,16 +51,20 @@ def lookahead_distance(speed: np.ndarray) -> np.ndarray:
 
 def lookahead_targets(state: np.ndarray, legs: np.ndarray, speed: np.ndarray, routes: Routes,
                       gains: np.ndarray, params: np.ndarray, accept: np.ndarray,
-                      intent: Intent, t: float, rows: np.ndarray) -> np.ndarray:
+                      intent: Intent, t: float, rows: np.ndarray,
+                      lead_s: np.ndarray | None = None) -> np.ndarray:
     """(m, 3) where the autonomy's model puts vehicles ``rows`` (m,) one look-ahead from time
     ``t`` [s], flying their routes and ``intent`` (NaN if they arrive before).
 
     Fleet arrays, N rows each: state (N, 7), legs (N,), reference speed (N,) [m/s], gains
-    (N, 6), params (N, 8), accept (N,) acceptance radii [m]. The guided target is that
-    point: an autopilot flying straight at a point that runs ahead on the predicted path
-    follows the path the autonomy checked (corners included), not a chord of it.
+    (N, 6), params (N, 8), accept (N,) acceptance radii [m]; ``lead_s`` (N,) each vehicle's
+    own look-ahead time [s] (default LOOKAHEAD_S; a plane's L1 time). The guided target is
+    that point: an autopilot flying straight at a point that runs ahead on the predicted
+    path follows the path the autonomy checked (corners included), not a chord of it.
     """
     look = lookahead_distance(speed[rows]) / np.maximum(speed[rows], 1.0)  # [s]
+    if lead_s is not None:
+        look = np.maximum(look, lead_s[rows])
     steps = max(1, int(np.ceil(look.max(initial=AHEAD_DT_S) / AHEAD_DT_S)))
 
     def c(x):
@@ -79,7 +83,8 @@ class ControlInput:
     """The fleet as the link loop saw it at vehicle time ``t`` [s] (arrays owned by the
     step): state (N, 7) estimates, legs (N,) current legs, airborne (N,) vehicles flying
     their route under the autonomy, params (N, 8) the vehicles' own model parameters;
-    traffic: aircraft it does not control (released vehicles, ADS-B), or None."""
+    traffic: aircraft it does not control (released vehicles, ADS-B), or None; lead_s (N,)
+    each vehicle's guided look-ahead time [s] (None: LOOKAHEAD_S)."""
 
     t: float
     state: np.ndarray
@@ -87,6 +92,7 @@ class ControlInput:
     airborne: np.ndarray
     params: np.ndarray
     traffic: Traffic | None = None
+    lead_s: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -152,7 +158,7 @@ def _follow(routes, gains, accept, snap: IntentSnapshot, refs: References, inp: 
         legs = inp.legs.copy()
         legs[rows] = new_leg
         ahead = lookahead_targets(inp.state, legs, refs.speed, r, gains, inp.params, accept,
-                                  snap.intent, inp.t, rows)
+                                  snap.intent, inp.t, rows, inp.lead_s)
     return ControlOutput(inp.t, inp.state, rows, refs, new_leg, done, ahead, snap.intent,
                          snap.end, cycled, time.perf_counter() - w0, cycle, stats)
 

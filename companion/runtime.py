@@ -73,7 +73,8 @@ PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TA
 #: and what the frame's driver needs (companion.mavlink.drivers); TKOFF_ALT is read back
 #: after the plane driver sets it
 PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE", "Q_WP_SPEED_UP", "Q_TRANS_DECEL", "WPNAV_ACCEL",
-               "WPNAV_SPEED_UP", "TKOFF_ALT", "MAV_GCS_SYSID", "MAV_GCS_SYSID_HI")
+               "WPNAV_SPEED_UP", "TKOFF_ALT", "MAV_GCS_SYSID", "MAV_GCS_SYSID_HI",
+               "NAVL1_PERIOD", "NAVL1_DAMPING")
 #: Values the companion believes of those parameters (anything else is a corrupt reply).
 PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
                 "TECS_TIME_CONST": (0.05, 60.0), "AIRSPEED_MIN": (0.1, 200.0),
@@ -81,7 +82,8 @@ PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
                 "Q_WP_SPEED_UP": (10.0, 2000.0), "Q_TRANS_DECEL": (0.1, 20.0),
                 "WPNAV_ACCEL": (10.0, 2000.0), "WPNAV_SPEED_UP": (10.0, 2000.0),
                 "TKOFF_ALT": (0.0, 1000.0), "MAV_GCS_SYSID": (1.0, 255.0),
-                "MAV_GCS_SYSID_HI": (0.0, 255.0)}
+                "MAV_GCS_SYSID_HI": (0.0, 255.0), "NAVL1_PERIOD": (1.0, 60.0),
+                "NAVL1_DAMPING": (0.6, 1.0)}
 EXIT_COMMANDS = (192,)  # MAV_CMD_DO_REPOSITION (a holding circle)
 #: An acknowledged DO_REPOSITION counts as the way out only this long [s, wall] after the
 #: last route carrot (a DO_REPOSITION too) was sent: its ACK cannot be the carrot's.
@@ -505,8 +507,9 @@ class CompanionRuntime:
                 c.speed_sent = 0.0
                 c.mode_asked = self.t
             airborne[i] = c.phase is Phase.ENROUTE and not stale
+        lead = np.array([self._driver(i).lead_s(c) for i, c in enumerate(self.crafts)])
         return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy(),
-                            self._traffic())
+                            self._traffic(), lead)
 
     def _first_used(self) -> list[str]:
         """Kernels this process loaded or compiled since ``ready`` (none, if prepared)."""
@@ -559,7 +562,8 @@ class CompanionRuntime:
         r, leg = self.routes, int(self.legs[i])
         xy = carrot(r.waypoints[i, leg, :2], r.waypoints[i, leg + 1, :2], state[:2],
                     float(refs.lateral_offset[i]),
-                    float(lookahead_distance(np.array([refs.speed[i]]))[0]))
+                    max(float(lookahead_distance(np.array([refs.speed[i]]))[0]),
+                        self._driver(i).lead_s(self.crafts[i]) * float(refs.speed[i])))
         return np.r_[xy, refs.altitude[i]]
 
     def _stream_setpoints(self) -> None:

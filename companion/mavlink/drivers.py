@@ -35,7 +35,11 @@ from companion.mavlink.geo import deg_to_e7
 RETRY_S = 1.5
 #: Defaults of the parameters the drivers read when a vehicle did not report them.
 DEFAULTS = {"Q_TRANS_DECEL": 2.0, "WPNAV_ACCEL": 250.0, "Q_WP_SPEED_UP": 250.0,
-            "WPNAV_SPEED_UP": 250.0}
+            "WPNAV_SPEED_UP": 250.0, "NAVL1_PERIOD": 17.0, "NAVL1_DAMPING": 0.75}
+#: Guided look-ahead of a copter [s] (its position controller tracks a near target).
+LOOKAHEAD_S = 2.0
+#: L1 distance per (ground speed x damping x period): 1/pi (``AP_L1_Control``).
+L1_TIME_PER_PERIOD = 0.3183099
 
 
 def _command(c, command: int, *params: float) -> None:
@@ -106,6 +110,10 @@ class Driver:
         """Vertical climb rate of a vertical take-off [m/s]."""
         return 2.5
 
+    def lead_s(self, c) -> float:
+        """How far ahead on its route the guided target runs [s of flight]."""
+        return LOOKAHEAD_S
+
     def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
         """The next guided target (a carrot ahead on the route)."""
         c.link.mav.command_int_send(c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT,
@@ -169,6 +177,15 @@ class PlaneDriver(Driver):
 
     def climbed(self, c, climb_to: float) -> bool:
         return c.rel_alt >= climb_to - 3.0  # TAKEOFF ends within 2 m of TKOFF_ALT
+
+    def lead_s(self, c) -> float:
+        """The plane's L1 time: its L1 distance over ground speed, 1/pi NAVL1_DAMPING
+        NAVL1_PERIOD (``AP_L1_Control::update_waypoint``, ``_L1_dist``). A carrot nearer
+        than L1 is chased as a line through it that L1 guidance aims beyond, overshooting
+        every corner; at the L1 distance on the checked path the plane flies L1's own
+        pursuit of that path (and stays out of the loiter radius: ardupilot.md §3)."""
+        return max(LOOKAHEAD_S, L1_TIME_PER_PERIOD * self.param(c, "NAVL1_DAMPING")
+                   * self.param(c, "NAVL1_PERIOD"))
 
     def speed(self, c, mps: float) -> None:
         """DO_CHANGE_SPEED airspeed (within AIRSPEED_MIN..MAX, GUIDED/AUTO only)."""
