@@ -184,6 +184,32 @@ def test_plane_ignores_setpoint_lat_lon_and_takes_the_altitude():
     assert v.position[2] == pytest.approx(80.0, abs=3)
 
 
+@pytest.mark.parametrize("radius", [0.0, 10.0])
+def test_plane_guided_circles_its_target_from_the_start(radius):
+    """``Plane::set_guided_WP`` turns cross-track off, so GUIDED always runs
+    ``AP_L1_Control::update_loiter`` round the target (``Plane::update_loiter``), at the
+    DO_REPOSITION param3 radius or WP_LOITER_RAD (60 m): a target 30 m away is circled at
+    60 m, not reached; with a 10 m radius the plane flies onto it and MISSION_ITEM_REACHED(0)
+    says the loiter started."""
+    v = Vehicle("plane")
+    airborne_plane(v)
+    p, psi = v.position, float(v.air.state[0, 3])
+    target = p + 30.0 * np.array([np.sin(psi), np.cos(psi), 0.0])
+    assert reposition(v, target, radius=radius) == R.MAV_RESULT_ACCEPTED
+    v.out.clear()
+    d = []
+    for _ in range(40):
+        v.fly(1)
+        d.append(np.linalg.norm(v.position[:2] - target[:2]))
+    reached = [m for m in v.out if m.get_type() == "MISSION_ITEM_REACHED"]
+    late = np.array(d[20:])  # on its circle by then
+    if radius == 0.0:
+        assert late.min() > 45.0 and abs(late.mean() - 60.0) < 10.0
+    else:
+        assert abs(late.mean() - 10.0) < 15.0 and late.max() < 45.0
+    assert len(reached) == 1 and reached[0].seq == 0
+
+
 def test_plane_change_speed_rules():
     """``Plane::do_change_speed``: GUIDED/AVOID_ADSB/AUTO only (LOITER → FAILED); airspeed
     within [AIRSPEED_MIN, AIRSPEED_MAX] or FAILED; −2 restores the default; a mode change

@@ -36,6 +36,13 @@ RETRY_S = 1.5
 #: Defaults of the parameters the drivers read when a vehicle did not report them.
 DEFAULTS = {"Q_TRANS_DECEL": 2.0, "WPNAV_ACCEL": 250.0, "Q_WP_SPEED_UP": 250.0,
             "WPNAV_SPEED_UP": 250.0, "NAVL1_PERIOD": 17.0, "NAVL1_DAMPING": 0.75}
+#: Loiter radius of a plane's route carrot [m]: well inside the L1 distance it runs ahead.
+CARROT_RADIUS_M = 10.0
+#: A plane's carrot runs this many L1 distances ahead: ``AP_L1_Control::update_loiter``
+#: captures (heads for) a circle only while farther than about L1 + its radius from it
+#: (the radial PD term err Kx outweighs the inbound speed term v Kv beyond err = L1);
+#: nearer, it flies the circle instead (and says it reached it).
+CARROT_L1S = 1.5
 #: Guided look-ahead of a copter [s] (its position controller tracks a near target).
 LOOKAHEAD_S = 2.0
 #: L1 distance per (ground speed x damping x period): 1/pi (``AP_L1_Control``).
@@ -184,8 +191,19 @@ class PlaneDriver(Driver):
         than L1 is chased as a line through it that L1 guidance aims beyond, overshooting
         every corner; at the L1 distance on the checked path the plane flies L1's own
         pursuit of that path (and stays out of the loiter radius: ardupilot.md §3)."""
-        return max(LOOKAHEAD_S, L1_TIME_PER_PERIOD * self.param(c, "NAVL1_DAMPING")
-                   * self.param(c, "NAVL1_PERIOD"))
+        return max(LOOKAHEAD_S, CARROT_L1S * L1_TIME_PER_PERIOD
+                   * self.param(c, "NAVL1_DAMPING") * self.param(c, "NAVL1_PERIOD"))
+
+    def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
+        """DO_REPOSITION carrot with a CARROT_RADIUS_M loiter radius (param3 > 1:
+        ``handle_command_int_do_reposition`` → ``ModeGuided::set_radius_and_direction``):
+        GUIDED circles its target from the start (``Plane::update_loiter``), so at the
+        default WP_LOITER_RAD (60 m) a carrot one L1 distance ahead would be joined as a
+        circle; outside a small circle L1 heads straight for it."""
+        c.link.mav.command_int_send(c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT,
+                                    mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
+                                    mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, CARROT_RADIUS_M,
+                                    0, deg_to_e7(lat), deg_to_e7(lon), float(alt_amsl))
 
     def speed(self, c, mps: float) -> None:
         """DO_CHANGE_SPEED airspeed (within AIRSPEED_MIN..MAX, GUIDED/AUTO only)."""

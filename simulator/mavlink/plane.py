@@ -37,6 +37,10 @@ SPEED_MODES = (M.GUIDED, M.AVOID_ADSB, M.AUTO)
 CONTINUE_MODES = (M.GUIDED, M.AVOID_ADSB, M.AUTO)
 NO_ACTION_MODES = (M.QLAND, M.QRTL, M.LOITER_ALT_QLAND, M.AUTOLAND)
 #: TKOFF_LVL_PITCH default [deg]: the climb angle of a TAKEOFF-mode departure.
+#: A loiter radius of at most 1 m means this (``LOITER_RADIUS_DEFAULT``, ArduPlane defines.h).
+LOITER_RADIUS_DEFAULT_M = 60.0
+#: On its GUIDED circle within this of the radius: the loiter has started [m].
+REACHED_M = 5.0
 TAKEOFF_TOLERANCE_M = 2.0  # the takeoff stage ends within 2 m of TKOFF_ALT (ModeTakeoff::update)
 NAV_POSITION_ITEMS = (A.MAV_CMD_NAV_WAYPOINT, A.MAV_CMD_NAV_LOITER_UNLIM,
                       A.MAV_CMD_NAV_LOITER_TIME, A.MAV_CMD_NAV_LOITER_TURNS,
@@ -66,6 +70,7 @@ class PlaneAutopilot(Autopilot):
         self.new_airspeed: float | None = None  # DO_CHANGE_SPEED override [m/s]
         self.alt_override: float | None = None  # GUIDED_CHANGE_ALTITUDE target [m ENU]
         self.guided_radius: float | None = None  # DO_REPOSITION param3 [m]
+        self.guided_reached = False  # the GUIDED loiter has started (MISSION_ITEM_REACHED)
         self.vtol_land_after: bool = False  # QRTL / LOITER_ALT_QLAND: descend when there
         self.auto_item: int | None = None  # the AUTO item being flown (take-off or landing)
 
@@ -124,12 +129,21 @@ class PlaneAutopilot(Autopilot):
                            p[2] if altitude is None else altitude, self.cruise())
 
     def fly_to(self, target: np.ndarray, radius: float | None = None) -> None:
-        """Head straight at ``target`` (prev_WP = here: no cross-track), then circle it
-        (``Plane::set_guided_WP``)."""
-        self.guided_target = codec.Target(np.asarray(target, float), loiter_radius=radius)
-        p = self.position
+        """GUIDED to ``target``: circle it at ``radius`` (default WP_LOITER_RAD) from the start.
+
+        ``Plane::set_guided_WP`` turns cross-track off, and GUIDED then runs
+        ``Plane::update_loiter``, which with cross-track off always calls
+        ``AP_L1_Control::update_loiter``: outside the circle the L1 capture heads for it,
+        inside it the plane turns out onto it (a target nearer than the loiter radius is
+        circled, not reached). MISSION_ITEM_REACHED(0) comes once the circle is reached
+        (``reached_loiter_target``: see :meth:`frame_tick`)."""
+        target = np.asarray(target, float)
+        self.guided_target = codec.Target(target, loiter_radius=radius)
+        self.guided_reached = False
         alt = float(target[2]) if self.alt_override is None else self.alt_override
-        self.air.set_route(self.i, np.stack([p, target]), alt, self.cruise())
+        r = abs(self.p("WP_LOITER_RAD")) if radius is None else radius
+        self.air.loiter(self.i, target, r if r > 1.0 else LOITER_RADIUS_DEFAULT_M, alt,
+                        self.cruise())
 
     def start_takeoff(self) -> None:
         """TAKEOFF mode on the ground (``ModeTakeoff::update``): climb along the heading it has
@@ -576,12 +590,7 @@ class PlaneAutopilot(Autopilot):
                 self.loiter_here(self.home, self.home[2] + self.p("RTL_ALTITUDE"),
                                  abs(self.p("RTL_RADIUS")) or None)
         elif self.mode == M.GUIDED and self.guided_target is not None:
-            g = self.guided_target
-            if self.quadplane and self.p("Q_GUIDED_MODE") >= 1:
-                self.hover(g.position_enu, float(g.position_enu[2]))  # ``guided_start``
-            else:
-                self.loiter_here(g.position_enu, radius=g.loiter_radius)
-            return [codec.mission_item_reached(0)]  # ``Plane::update_loiter``
+            return []  # GUIDED circles its target from the start (fly_to)
         else:
             self.loiter_here()
         return []
@@ -616,11 +625,27 @@ class PlaneAutopilot(Autopilot):
             self.vtol_land_after = False
             self.set_mode(M.QLAND, now)
         self.mission_progress()
+        self._guided_progress()
         if self.mode == M.AUTO and self.route_items and not self.landing and \
                 not self.quadplane and self.current_item() in LAND_ITEMS:
             self.landing = True  # the LAND flight stage starts with the approach to NAV_LAND
         if self.landing and z <= self.home[2] + 0.3:
             self.touch_down(self.home[2])
+
+    def _guided_progress(self) -> None:
+        """GUIDED: the loiter round the target starts once the plane is on its circle
+        (``Plane::update_loiter``: MISSION_ITEM_REACHED(0); with Q_GUIDED_MODE a QuadPlane
+        then hovers over the point, ``quadplane.guided_start``)."""
+        g = self.guided_target
+        if self.mode != M.GUIDED or g is None or self.guided_reached or self.landing:
+            return
+        radius = float(self.air.loiter_radius[self.i])
+        if np.linalg.norm(self.position[:2] - g.position_enu[:2]) > radius + REACHED_M:
+            return
+        self.guided_reached = True
+        if self.quadplane and self.p("Q_GUIDED_MODE") >= 1:
+            self.hover(g.position_enu, float(g.position_enu[2]))
+        self.outbox.append(codec.mission_item_reached(0))
 
     def _takeoff_done(self, now: float) -> None:
         top = self.takeoff_alt
