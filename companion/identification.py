@@ -45,6 +45,7 @@ from companion.model import (
     TAU_V,
     V_MAX,
     V_MIN,
+    G,
 )
 
 #: Forgetting time of every estimate [s] (a vehicle's response changes slowly; wind too).
@@ -78,6 +79,7 @@ WIND_PRIOR_MPS = 5.0
 AIRSPEED_WALK = 4.0
 WIND_WALK = 0.01
 VELOCITY_SIGMA = 0.5
+VELOCITY_LAG_S = 0.6  # effective age of a GNSS velocity against its attitude sample [s]
 AIRSPEED_SIGMA = 0.5
 
 
@@ -171,7 +173,7 @@ class Identifier:
         # forgetting over the elapsed time (a first sample: no history to forget)
         lam = np.exp(-np.where(np.isfinite(dt), dt, 0.0) / self.memory_s)
         self._decay(rows, lam)
-        self._wind(rows, vel, att[:, 2], air, dt)
+        self._wind(rows, vel, att[:, 2], att[:, 0], air, dt)
         v_air = vel - self.wind()[rows]
         speed = np.maximum(np.linalg.norm(v_air, axis=1), 0.1)
         if air is not None:  # a measured airspeed beats ground speed minus estimated wind
@@ -210,14 +212,14 @@ class Identifier:
         for a in (self.track_m1, self.track_m2, self.track_w):
             a[rows] *= lam
 
-    def _wind(self, rows, vel, yaw, air, dt) -> None:
+    def _wind(self, rows, vel, yaw, bank, air, dt) -> None:
         """Kalman filter on theta = (horizontal airspeed, wind east, wind north): random walks
         (the airspeed fast, the wind slowly), measured by gx = a sin(yaw) + wx,
         gy = a cos(yaw) + wy and, when known, the airspeed itself; wing-borne rows only."""
         w = self.wing[rows]
         if not w.any():
             return
-        r, vel, yaw, dt = rows[w], vel[w], yaw[w], dt[w]
+        r, vel, yaw, bank, dt = rows[w], vel[w], yaw[w], bank[w], dt[w]
         new = ~self.started[r]
         if new.any():  # prior: all ground speed is airspeed, no wind
             self.theta[r[new]] = np.column_stack([np.hypot(vel[new, 0], vel[new, 1]),
@@ -232,7 +234,10 @@ class Identifier:
         rows_h = [np.column_stack([np.sin(yaw), np.ones(m), np.zeros(m)]),
                   np.column_stack([np.cos(yaw), np.zeros(m), np.ones(m)])]
         ys = [vel[:, 0], vel[:, 1]]
-        noise = [np.full(m, VELOCITY_SIGMA**2)] * 2
+        # in a turn the ground velocity (GNSS, some 0.1-0.3 s late) and the yaw (now) disagree
+        # by the turn over that lag: the velocity rows count less the harder it banks
+        turn = G * np.abs(np.tan(np.clip(bank, -1.4, 1.4))) * VELOCITY_LAG_S
+        noise = [VELOCITY_SIGMA**2 + turn**2] * 2
         if air is not None:
             a = air[w]
             # the horizontal part of the airspeed (no vertical wind: climb against the air

@@ -164,7 +164,7 @@ def prediction_benchmark(frames: tuple[str, ...] = ("plane", "quadplane", "copte
                 air.set_route(i, np.stack([air.state[i, :3], target]), float(alt[i]),
                               float(speed[i]))
         xt = cross_track(state, wp3[rows, leg], wp3[rows, leg + 1])
-        ident.update(rows, np.full(n, t), evel, air.state[:, [model.PHI, model.GAMMA, model.PSI]],
+        ident.update(rows, np.full(n, t), vel, air.state[:, [model.PHI, model.GAMMA, model.PSI]],
                      airspeed=air.state[:, model.V], alt_error=alt - state[:, model.Z],
                      v_ref=speed, cross_track=xt)
         if t < 10.0 or k % every or t + horizon > seconds:
