@@ -106,7 +106,10 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
         extra += ["--signing-key", str(signing_key)]
     logs = Path(log_dir) if log_dir is not None else Path(tempfile.mkdtemp(prefix="skylane-"))
     logs.mkdir(parents=True, exist_ok=True)
-    base = free_base_port(n)
+    # a start of our own: two runs at once on one machine (CI jobs, engineers) both found 23000
+    # free before either simulator bound it, and the second companion flew the first run's
+    # vehicles (a crossing plane sent to head-on's 60 m hit a tower)
+    base = free_base_port(n, start=23000 + 113 * (os.getpid() % 200))
     cli = [sys.executable, "-m", "companion.cli"]
     progress.stage(f"starting the simulator: {n} vehicles, {speedup}x real time")
     sim = subprocess.Popen([*cli, "simulator", "--mission", str(mission), "--base-port",
