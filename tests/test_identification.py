@@ -162,3 +162,22 @@ def test_air_state_and_cross_track():
     assert b[0, model.V] == 15.0
     x = cross_track(np.array([[5.0, 3.0]]), np.zeros((1, 2)), np.array([[0.0, 10.0]]))
     assert x[0] == 5.0
+
+
+def test_route_validation_flies_the_wind(default_city):
+    """Route validation (`companion.planner.validate.fly_routes`) takes the wind the
+    identifier estimates: the same low route across the city reaches its first building
+    sooner with a tailwind and later with a headwind than in still air."""
+    from companion.planner.validate import fly_routes
+
+    cls = CLASSES["fixed-wing-small"]
+    params = ModelParams.from_classes([cls] * 3).array
+    lo, hi = default_city.collider.bvh.node_lo[0], default_city.collider.bvh.node_hi[0]
+    y = 0.5 * (lo[1] + hi[1])
+    route = np.array([[lo[0] - 100.0, y], [hi[0] + 100.0, y]])
+    wind = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [-4.0, 0.0, 0.0]])
+    check = fly_routes(default_city.collider, [route] * 3, np.full(3, 12.0), np.full(3, 15.0),
+                       np.full(3, 2.0), params, wind=wind)
+    assert check.collided.all()
+    still, tail, head = check.t_contact
+    assert tail < still < head

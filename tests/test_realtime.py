@@ -180,7 +180,11 @@ def test_progress_lines_round_trip_through_a_parent():
 def test_fresh_machine_main_job_with_a_busy_core(tmp_path):
     """The README main job in a fresh process, every kernel compiled from an empty numba
     cache, while another process burns a core: 4/4 arrive, no collision, no loss of
-    separation, and no kernel was loaded or compiled for the first time in flight."""
+    separation, and no kernel was loaded or compiled for the first time in flight. On the way
+    the companion identified SITL's default wind (3 m/s from 225 deg: SIM_WIND_DIR is where it
+    blows from, `SIM_Aircraft.cpp` `Aircraft::update_wind`) on the fixed-wings within 0.6 m/s,
+    none for the copter, and the agile plane's climb angle well below its class value (its
+    TECS_CLMB_MAX climb, `AP_TECS::_update_height_demand`)."""
     cache = tempfile.mkdtemp(prefix="numba-", dir=tmp_path)
     env = dict(os.environ, NUMBA_CACHE_DIR=cache)
     with burning_core():
@@ -194,6 +198,11 @@ def test_fresh_machine_main_job_with_a_busy_core(tmp_path):
     assert r["kernels_first_used_in_flight"] == [], r
     assert r["tlogs"] == [f"vehicle_{i}.tlog" for i in range(1, 5)]
     assert r["ready_s"] > 0 and r["autonomy_cycles"] > 0
+    ident = r["identified"]
+    for sysid in ("1", "3", "4"):  # fixed-wings: wind (+2.12, +2.12) ENU
+        assert np.hypot(*(np.array(ident[sysid]["wind_mps"]) - 2.12)) < 0.6, ident
+    assert ident["2"]["wind_mps"] == [0.0, 0.0], ident  # the copter holds its track
+    assert ident["3"]["gamma_max_deg"] < 20.0, ident  # class 25 deg; TECS climbs 5 m/s
     assert os.listdir(cache), "the kernels were not compiled into the empty cache"
     # progress went to stderr (stdout is the JSON alone), the preparation included
     assert "ready in" in proc.stderr and "arrived" in proc.stderr
