@@ -10,9 +10,13 @@ forgetting estimates of what the telemetry shows:
   on ``ground velocity = airspeed_h (sin yaw, cos yaw) + wind`` — heading from ATTITUDE yaw,
   ground velocity from GLOBAL_POSITION_INT, and the horizontal airspeed as a third unknown or,
   when VFR_HUD airspeed is given, measured. Without airspeed only turns make the along-heading
-  wind observable; a straight leg keeps the prior there. A multirotor's position controller
-  holds its ground track and speed against the wind (it shows as tilt, not drift), so its
-  wind for prediction stays zero;
+  wind observable; a straight leg keeps the prior there. That is the autopilot's own idea
+  (`libraries/AP_AHRS/AP_AHRS_DCM.cpp` `AP_AHRS_DCM::estimate_wind`: from changes of the
+  fuselage direction against changes of the GPS velocity, or ground velocity minus airspeed
+  along the fuselage with an airspeed sensor), here as one Kalman filter with random-walk
+  airspeed and wind. A multirotor's position controller holds its ground track and speed
+  against the wind (`AC_PosControl`: it shows as tilt, not drift), so its wind for prediction
+  stays zero;
 * the achieved climb and sink angles (GAMMA_MAX / GAMMA_MIN): the steady flight-path angle
   against the air while far below / above the commanded altitude (a saturated climb);
 * the flight-path time constant TAU_GAMMA from the onset of saturated climbs and descents:
