@@ -333,8 +333,14 @@ def _add_companion(sub) -> None:
                       help="tcp:H:P | udpin:H:P | udpout:H:P; one per vehicle or one shared "
                            "(default: each vehicle's connect: in the mission file)")
     comp.add_argument("--terrain", type=Path, default=None)
-    comp.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
-                      help="forward vehicle traffic to a ground station")
+    comp.add_argument("--gcs", action="append", default=None, metavar="udp:HOST:PORT",
+                      help="a ground station (QGroundControl, MAVProxy: udpin on that port) "
+                           "routed both ways to every vehicle by sysid/compid, as "
+                           "mavlink-router; may be given several times (default: the "
+                           "mission's companion.gcs)")
+    comp.add_argument("--tlog", type=Path, default=None, metavar="PATH",
+                      help="write the companion's own .tlog: every frame it sends and "
+                           "receives, on the vehicle links and the --gcs endpoints")
     comp.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                       help="MAVLink 2 signing: 32-byte key file or passphrase (as the vehicles)")
     comp.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",
@@ -347,6 +353,20 @@ def _add_companion(sub) -> None:
     add_progress_flags(comp)
     add_json_flag(comp)
     comp.set_defaults(handler=_companion)
+
+
+def check_tlog_path(path: Path) -> None:
+    """A .tlog path the companion can append to, checked before the planning (UserError)."""
+    import os
+
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise UserError(f"--tlog: {path} is a directory")
+    if not parent.is_dir():
+        raise UserError(f"--tlog: {parent}: no such directory")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and
+                                                    not os.access(path, os.W_OK)):
+        raise UserError(f"--tlog: {path}: not writable")
 
 
 def add_progress_flags(p: argparse.ArgumentParser) -> None:
@@ -394,16 +414,18 @@ def _companion(args: argparse.Namespace) -> int:
     if len(args.connect) not in (1, len(mission.vehicles)):
         raise UserError(f"--connect: give one URL per vehicle ({len(mission.vehicles)}) or one "
                         f"shared URL, got {len(args.connect)}")
-    gcs = None
+    gcs = []
     if args.gcs is None:
-        args.gcs = mission.companion.gcs
-    if args.gcs is not None:
+        args.gcs = [] if mission.companion.gcs is None else [mission.companion.gcs]
+    for url in args.gcs:
         try:
-            check_gcs(args.gcs)
+            check_gcs(url)
         except ValueError as exc:
             raise UserError(f"--gcs: {exc}") from None
-        host, _, port = args.gcs.partition(":")[2].rpartition(":")
-        gcs = (host, int(port))
+        host, _, port = url.partition(":")[2].rpartition(":")
+        gcs.append((host, int(port)))
+    if args.tlog is not None:
+        check_tlog_path(args.tlog)
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
     if not (timeout > 0 and math.isfinite(timeout)):
         raise UserError(f"--timeout: must be a positive number of seconds, got {timeout}")
@@ -444,7 +466,8 @@ def _companion(args: argparse.Namespace) -> int:
                                    GeoFrame.from_frame(terrain.mesh.frame), terrain.collider,
                                    mission.avoidance.config(), gcs, mission.sysids,
                                    [classes[v.vehicle_class].vtol for v in mission.vehicles],
-                                   view, key, progress, started)
+                                   view, key, progress, started,
+                                   tlog=None if args.tlog is None else str(args.tlog))
     except BaseException:
         if view is not None:  # e.g. a vehicle link that cannot be opened: no partial .rrd
             view.abort()

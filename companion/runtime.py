@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 import select
-import socket
 import sys
 import time
 from dataclasses import dataclass, field
@@ -51,6 +50,8 @@ from companion.mavlink.drivers import Driver, driver_for, set_mode, set_param
 from companion.mavlink.frames import Frame, frame_of
 from companion.mavlink.geo import deg_to_e7
 from companion.mavlink.link import COMPANION_COMPID, COMPANION_SYSID, open_link
+from companion.mavlink.router import GCS, VEHICLE, Router
+from companion.mavlink.tlog import TlogWriter
 from companion.progress import NoProgress
 from companion.routes import Routes
 
@@ -160,7 +161,7 @@ class CompanionRuntime:
                  avoidance: AvoidanceConfig | None = None, gcs: tuple[str, int] | None = None,
                  sysids: list[int] | None = None, vtol: list[bool] | None = None,
                  view=None, signing_key: bytes | None = None, progress=None,
-                 started_at: float | None = None) -> None:
+                 started_at: float | None = None, tlog: str | None = None) -> None:
         n = len(routes)
         self.progress = progress or NoProgress()
         # wall clock the preparation started (the CLI's start: terrain, planning, kernels)
@@ -174,10 +175,16 @@ class CompanionRuntime:
         self.gains = guidance.design_gains(routes.params, routes.cruise_speed).array
         # the compute process forks now: it inherits the prepared autonomy, no vehicle link
         self.worker = open_worker(self._step, self._first_used)
+        # the companion's own .tlog: every frame on every link and GCS endpoint
+        self.tlog = None
         try:
-            links = [open_link(u, signing_key, k) for k, u in enumerate(urls)]
+            self.tlog = TlogWriter(tlog) if tlog is not None else None
+            links = [open_link(u, signing_key, k, self.tlog) for k, u in enumerate(urls)]
+            self._open_gcs(gcs, len(links))
         except BaseException:  # e.g. a refused connection: no compute process left behind
             self.worker.close()
+            if self.tlog is not None:
+                self.tlog.close()
             raise
         sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
         self.crafts = [Craft(sysids[i], links[i] if len(links) == n else links[0])
@@ -195,10 +202,6 @@ class CompanionRuntime:
         self.legs = np.zeros(n, dtype=np.int64)
         self.t = 0.0  # vehicle time [s]
         self.next_control = 0.0
-        self.gcs = None
-        if gcs is not None:
-            self.gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.gcs_addr = gcs
         self.events: list[dict] = [{"t": 0.0, "sysid": 0, "event": "ready",
                                     "ready_s": round(self.ready_s, 2), **ready}]
         self.progress.stage(f"ready in {self.ready_s:.1f} s ({ready['kernels']} kernel "
@@ -225,6 +228,24 @@ class CompanionRuntime:
 
     # -- wire ----------------------------------------------------------------------------------
 
+    def _open_gcs(self, gcs, n_links: int) -> None:
+        """``gcs``: None, one (host, port) or a list of them. Each is a UDP client endpoint
+        (mavlink-router's ``udp`` client): frames go to host:port, replies are read on the same
+        (non-blocking) socket. Endpoints 0..n_links-1 of the router are the vehicle links."""
+        addrs = [] if gcs is None else [gcs] if isinstance(gcs[0], str) else list(gcs)
+        self.gcs_links = [open_link(f"udpout:{h}:{p}", None, 0, self.tlog) for h, p in addrs]
+        self.router = Router([VEHICLE] * n_links + [GCS] * len(self.gcs_links))
+
+    def _route(self, e: int, msg) -> None:
+        """Send the frame ``msg`` heard on endpoint ``e`` on, raw (sequence and signature as
+        received, as a router does), to where the routing table says (companion.mavlink.router)."""
+        if not self.gcs_links:
+            return  # vehicle links only: nothing is forwarded between them untargeted
+        ends = self.links + self.gcs_links
+        buf = msg.get_msgbuf()
+        for d in self.router.route_msg(e, msg):
+            ends[d].write(buf)
+
     def _send_heartbeats(self) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -239,6 +260,9 @@ class CompanionRuntime:
                 self.max_heartbeat_gap = max(self.max_heartbeat_gap,
                                              now - self._heartbeat_wall[k])
             self._heartbeat_wall[k] = now
+        for g in self.gcs_links:  # the GCS sees the companion (router.Router.gcs_endpoints)
+            g.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
+                                 0, 0, mav.MAV_STATE_ACTIVE)
 
     def _poll(self, timeout: float) -> None:
         """Wait up to ``timeout`` [s] for telemetry, then drain the links that have some.
@@ -247,12 +271,12 @@ class CompanionRuntime:
         from a computing worker costs up to a switch interval, so needless reads of idle
         links would add up to a visible stall of this loop with many vehicles."""
         by_fd: dict[int, list] = {}
-        for link in self.links:
+        for e, link in enumerate(self.links + self.gcs_links):  # endpoint e (router)
             try:
                 fd = link.port.fileno()
             except (AttributeError, OSError, ValueError):  # reconnecting
                 fd = -1
-            by_fd.setdefault(fd, []).append(link)
+            by_fd.setdefault(fd, []).append((e, link))
         fds = [fd for fd in by_fd if fd >= 0]
         if fds:
             try:
@@ -262,7 +286,7 @@ class CompanionRuntime:
         else:  # every link down: wait instead of spinning
             time.sleep(timeout)
             ready = []
-        for link in [link for fd in (*ready, -1) for link in by_fd.get(fd, ())]:
+        for e, link in [el for fd in (*ready, -1) for el in by_fd.get(fd, ())]:
             while True:
                 try:
                     msg = link.recv_msg()
@@ -270,7 +294,10 @@ class CompanionRuntime:
                     msg = None
                 if msg is None:
                     break
-                self._on_message(msg)
+                if msg.get_type() != "BAD_DATA":
+                    self._route(e, msg)
+                if e < len(self.links):  # the GCS side is routed, never flown from
+                    self._on_message(msg)
 
     def _on_message(self, msg) -> None:
         kind = msg.get_type()
@@ -284,8 +311,6 @@ class CompanionRuntime:
         if c.lost:
             c.lost = False
             self.events.append({"t": self.t, "sysid": c.sysid, "event": "link regained"})
-        if self.gcs is not None:
-            self.gcs.sendto(msg.get_msgbuf(), self.gcs_addr)
         if kind == "HEARTBEAT":
             if msg.custom_mode != c.mode:
                 c.speed_sent = 0.0  # a mode change resets DO_CHANGE_SPEED (Mode::enter)
@@ -753,8 +778,10 @@ class CompanionRuntime:
         if self.left_safe:
             self.progress.stage("stopped: " + ", ".join(f"{k} {v}" for k, v in
                                                          self.left_safe.items()))
-        if self.gcs is not None:
-            self.gcs.close()
+        for g in self.gcs_links:
+            g.close()
+        if self.tlog is not None:
+            self.tlog.close()  # after the last command above
 
 
 __all__ = ["COMPANION_COMPID", "CompanionRuntime"]

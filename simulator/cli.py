@@ -150,6 +150,9 @@ def _register_simulator(groups: dict) -> None:
                      help="Rerun recording of the companion's view of the flight")
     run.add_argument("--workers", type=_workers, default="auto",
                      help="the simulator's processes (see skylane simulator --workers)")
+    run.add_argument("--gcs", action="append", default=None, metavar="udp:HOST:PORT",
+                     help="a ground station routed both ways through the companion "
+                          "(skylane companion --gcs); may be given several times")
     link = run.add_argument_group("degraded companion-vehicle links (a loopback proxy)")
     link.add_argument("--link-loss", type=float, default=0.0, help="frame loss probability")
     link.add_argument("--link-latency", type=float, default=0.0, help="one-way delay [s]")
@@ -247,13 +250,20 @@ def _sitl(args: argparse.Namespace) -> int:
                                     not args.record.resolve().parent.is_dir()):
         raise UserError(f"--record: {args.record}: expected a .rrd file in an existing folder")
     _check_log_dir(args.log_dir)
+    from companion.mission import check_gcs
+
+    for url in args.gcs or ():
+        try:
+            check_gcs(url)
+        except ValueError as exc:
+            raise UserError(f"--gcs: {exc}") from None
     impair = Impairment(args.link_loss, args.link_latency, args.link_jitter,
                         args.link_duplicate, args.link_reorder, args.link_seed)
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
                  speedup=args.speedup, log_dir=args.log_dir,
                  impair=impair if impair.active else None, record=args.record,
                  signing_key=args.signing_key, workers=args.workers, frame=args.frame,
-                 environment=environment_from_args(args, SITL_DEFAULT),
+                 gcs=args.gcs, environment=environment_from_args(args, SITL_DEFAULT),
                  progress=open_progress("none" if args.quiet else args.progress))
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "

@@ -73,7 +73,7 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
              impair=None, record: str | os.PathLike | None = None,
              signing_key: str | os.PathLike | None = None, progress=None,
              workers: int | str = "auto", frame: str | None = None,
-             environment=None) -> dict:
+             environment=None, gcs: list[str] | None = None) -> dict:
     """Start the simulator and the companion, fly ``mission``, stop both, summarise.
 
     ``impair`` (:class:`simulator.netem.Impairment`) puts a degraded-link proxy between them;
@@ -84,8 +84,11 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     copter) makes every vehicle run that firmware. Both children run in
     their own sessions: a Ctrl-C reaches this process only, which stops the companion with
     SIGTERM (it leaves every airborne vehicle in a safe state and says which), then the
-    simulator. ``environment`` (:class:`simulator.environment.Environment`) is the
-    simulated world's wind, GPS and mismatch; None = :data:`simulator.environment.SITL_DEFAULT`
+    simulator. ``gcs``: ``udp:HOST:PORT`` ground stations routed through the companion
+    (``skylane companion --gcs``). The companion's own tlog is ``companion.tlog`` in the
+    log folder, beside the simulator's ``vehicle_<sysid>.tlog``. ``environment``
+    (:class:`simulator.environment.Environment`) is the simulated world's wind, GPS and
+    mismatch; None = :data:`simulator.environment.SITL_DEFAULT`
     (moderate wind and mismatch: the companion is not flown against its own model).
     """
     from companion.mission import load_mission
@@ -144,6 +147,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
         urls = [a for i in range(n) for a in ("--connect", f"tcp:127.0.0.1:{ports[i]}")]
         if record is not None:
             extra = [*extra, "--record", str(record)]
+        extra += [a for url in gcs or () for a in ("--gcs", url)]
+        extra += ["--tlog", str(logs / "companion.tlog")]
         comp = subprocess.Popen([*cli, "companion", str(mission), *urls, *extra, "--json",
                                  "--progress", "jsonl", "--timeout", str(timeout_s)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

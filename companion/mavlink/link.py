@@ -16,11 +16,15 @@ COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 RECONNECT_S = 2.0  # wall time between reconnection attempts to a lost TCP peer [s]
 
 
-def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0):
+def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0, tlog=None):
     """A pymavlink connection (``tcp:H:P``, ``udpin:H:P``, ``udpout:H:P``) speaking MAVLink 2.
 
     With ``signing_key`` (32 bytes) everything sent is signed and incoming frames that are
     unsigned or badly signed are dropped by the parser (a spoofed vehicle is not heard).
+    With ``tlog`` (:class:`companion.mavlink.tlog.TlogWriter`) every frame written to the link
+    and every frame ``recv_msg`` returns is recorded: the link is the one place all of them
+    pass (pymavlink's ``mav.*_send`` ends in one ``write`` per frame, and forwarded raw frames
+    are written the same way), so nothing the companion sends or hears is missed.
     """
     os.environ.setdefault("MAVLINK20", "1")  # the link layer's choice, made before first use
     from pymavlink import mavutil
@@ -45,6 +49,8 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0):
             return
         try:
             raw_write(buf)
+            if tlog is not None:
+                tlog.record(buf)
         except OSError:  # the vehicle is gone: its silence marks the link lost
             pass
         if getattr(conn, "port", True) is None:
@@ -60,6 +66,16 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0):
             return b""
 
     conn.write, conn.recv = write, recv
+    if tlog is not None:
+        raw_recv_msg = conn.recv_msg
+
+        def recv_msg():
+            msg = raw_recv_msg()
+            if msg is not None and msg.get_type() != "BAD_DATA":
+                tlog.record(msg.get_msgbuf())
+            return msg
+
+        conn.recv_msg = recv_msg
     if signing_key is not None:
         # timestamp: 10 us units since 2015-01-01 (MAVLink 2 signing)
         conn.setup_signing(signing_key, sign_outgoing=True, link_id=link_id & 0xFF,
