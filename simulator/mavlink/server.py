@@ -13,7 +13,6 @@ import json
 import math
 import selectors
 import socket
-import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.errors import UserError
 from companion.mavlink import codec
 from companion.mavlink.frames import Frame
+from companion.mavlink.tlog import TlogWriter
 from simulator.environment import Environment
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.autopilot import make_autopilot
@@ -235,7 +235,7 @@ class SimulatorServer:
         c = self.config
         if c.log_dir is not None:
             c.log_dir.mkdir(parents=True, exist_ok=True)
-            self.tlogs = [open(c.log_dir / f"vehicle_{self.index_offset + i + 1}.tlog", "ab")
+            self.tlogs = [TlogWriter(c.log_dir / f"vehicle_{self.index_offset + i + 1}.tlog")
                           for i in range(len(self.pilots))]
             if self.truth_sink is None:
                 self.truth_log = open(c.log_dir / "ground_truth.jsonl", "a")
@@ -369,10 +369,8 @@ class SimulatorServer:
             self._dispatch(lid, msg)
 
     def _log(self, i: int, frame: bytes) -> None:
-        """One .tlog record: 8-byte big-endian Unix time [us] with the two low bits clear,
-        then the raw frame (pymavlink ``mavutil`` ``mavfile.post_message`` writes the same)."""
-        usec = int(time.time() * 1e6) & ~3
-        self.tlogs[i].write(struct.pack(">Q", usec) + bytes(frame))
+        """One .tlog record (companion.mavlink.tlog: the project's one tlog writer)."""
+        self.tlogs[i].record(frame)
 
     def _dispatch(self, lid: int, msg) -> None:
         link = self.links[lid]
