@@ -1,0 +1,125 @@
+"""A real ground station through the companion: MAVProxy on the companion's ``--gcs``
+endpoint (``skylane sitl --gcs``) sees, reads and commands the vehicles the companion flies,
+and the companion's own .tlog holds what it sent and heard."""
+
+from __future__ import annotations
+
+import os
+import re
+import select
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+from tests.test_sitl import CLI, HEAD_ON
+
+COPTER_LOITER = 5  # ArduCopter Mode::Number::LOITER
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class MAVProxy:
+    """MAVProxy non-interactive on stdin/stdout (as tests/test_simulator_clients.py runs it)."""
+
+    def __init__(self, master: str, state_dir, *args: str) -> None:
+        exe = shutil.which("mavproxy.py")
+        assert exe, "MAVProxy is a test dependency"
+        self.proc = subprocess.Popen(
+            [sys.executable, exe, f"--master={master}", f"--state-basedir={state_dir}",
+             "--default-modules=", "--load-module=param,mode,wp", *args],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True, bufsize=1)
+        os.set_blocking(self.proc.stdout.fileno(), False)
+        self.text = ""
+
+    def send(self, line: str) -> None:
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def until(self, done, timeout: float) -> bool:
+        """Read its output until ``done(text)`` or ``timeout`` wall seconds (a bound on a
+        hung run only: the waits themselves end on what MAVProxy prints)."""
+        deadline = time.monotonic() + timeout
+        while not done(self.text):
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                return False
+            ready, _, _ = select.select([self.proc.stdout], [], [], 0.2)
+            if ready:
+                self.text += self.proc.stdout.read() or ""
+        return True
+
+    def close(self) -> None:
+        try:
+            self.send("quit")
+        except BrokenPipeError:
+            pass
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def test_mavproxy_through_the_companion_sees_reads_and_commands_every_vehicle(tmp_path):
+    """MAVProxy (``--master udpin``) on ``skylane sitl --gcs``: it detects both vehicles and
+    the companion from their heartbeats, downloads vehicle 2's parameters (PARAM_REQUEST_LIST
+    routed to vehicle 2's link only: ``SYSID_THISMAV`` reads 2) and its mission
+    (MISSION_REQUEST_LIST / MISSION_COUNT), and its ``mode LOITER`` reaches vehicle 2
+    (ArduPilot ``MAVLink_routing::check_and_forward`` semantics, companion.mavlink.router).
+    The companion's tlog then holds its own commands, every vehicle's HEARTBEAT, MAVProxy's
+    frames it routed, and vehicle 2 reporting LOITER."""
+    port = free_udp_port()
+    mp = MAVProxy(f"udpin:127.0.0.1:{port}", tmp_path / "mavproxy", "--target-system=2",
+                  "--target-component=1")
+    sitl = subprocess.Popen([*CLI, "sitl", str(HEAD_ON), "--log-dir", str(tmp_path / "logs"),
+                             "--gcs", f"udp:127.0.0.1:{port}", "--json", "--progress", "none"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        seen = mp.until(lambda t: all(f"Detected vehicle {s}:1" in t for s in (1, 2))
+                        and "Received" in t and "parameters" in t, 60)
+        assert seen, mp.text[-1500:]
+        mp.send("param show SYSID_THISMAV")
+        assert mp.until(lambda t: re.search(r"SYSID_THISMAV\s+\S+", t), 10), mp.text[-800:]
+        assert re.search(r"SYSID_THISMAV\s+2(\.0)?\s", mp.text), mp.text[-300:]
+        # a mission up and back down: home + one waypoint (QGC WPL 110, MAVProxy's format)
+        wps = tmp_path / "mission.txt"
+        wps.write_text("QGC WPL 110\n"
+                       "0\t1\t0\t16\t0\t0\t0\t0\t40.7484\t-73.9857\t0\t1\n"
+                       "1\t0\t3\t16\t0\t0\t0\t0\t40.7490\t-73.9850\t60\t1\n")
+        mp.send(f"wp load {wps}")
+        assert mp.until(lambda t: "Sent all 2 waypoints" in t, 15), mp.text[-800:]
+        mp.send("wp list")
+        assert mp.until(lambda t: "Saved 2 waypoints" in t, 15), mp.text[-800:]
+        mp.send("mode LOITER")
+        assert mp.until(lambda t: "LOITER>" in t or "Mode LOITER" in t, 10), mp.text[-800:]
+    finally:
+        mp.close()
+        if sitl.poll() is None:
+            sitl.send_signal(signal.SIGTERM)  # it stops the companion (tlog closed), then sim
+        sitl.communicate(timeout=60)
+    assert "Detected vehicle 250:191" in mp.text  # the companion itself, by its heartbeats
+
+    log = mavutil.mavlink_connection(str(tmp_path / "logs" / "companion.tlog"))
+    own_commands, heartbeats, from_gcs, loiter = 0, set(), 0, False
+    while (m := log.recv_match()) is not None:
+        src = m.get_srcSystem()
+        if src == 250 and m.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+            own_commands += 1
+        elif m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and src in (1, 2):
+            heartbeats.add(src)
+            loiter |= src == 2 and m.custom_mode == COPTER_LOITER
+        elif src == 255:
+            from_gcs += 1
+    assert own_commands > 0 and heartbeats == {1, 2} and from_gcs > 0
+    assert loiter, "vehicle 2 never reported LOITER to the companion"
