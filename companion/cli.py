@@ -356,17 +356,20 @@ def _add_companion(sub) -> None:
 
 
 def check_tlog_path(path: Path) -> None:
-    """A .tlog path the companion can append to, checked before the planning (UserError)."""
-    import os
-
-    parent = path.parent if str(path.parent) else Path(".")
+    """A .tlog path the companion can append to, checked before the planning (UserError):
+    opened for append (an existing log is kept), or created and removed again."""
     if path.is_dir():
         raise UserError(f"--tlog: {path} is a directory")
-    if not parent.is_dir():
-        raise UserError(f"--tlog: {parent}: no such directory")
-    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and
-                                                    not os.access(path, os.W_OK)):
-        raise UserError(f"--tlog: {path}: not writable")
+    if not path.parent.is_dir():
+        raise UserError(f"--tlog: {path.parent}: no such directory")
+    existed = path.exists()
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as exc:
+        raise UserError(f"--tlog: {path}: cannot write ({exc.strerror})") from None
+    if not existed:
+        path.unlink()
 
 
 def add_progress_flags(p: argparse.ArgumentParser) -> None:

@@ -184,7 +184,7 @@ class CompanionRuntime:
         except BaseException:  # e.g. a refused connection: no compute process left behind
             self.worker.close()
             if self.tlog is not None:
-                self.tlog.close()
+                self.tlog.abort()
             raise
         sysids = list(range(1, n + 1)) if sysids is None else list(sysids)
         self.crafts = [Craft(sysids[i], links[i] if len(links) == n else links[0])

@@ -156,6 +156,9 @@ CASES = [
      "--gcs"),
     ("companion-gcs-no-host", "companion {M} --connect tcp:127.0.0.1:{port} --gcs udp::14550",
      "--gcs"),
+    ("companion-gcs-second-bad", "companion {M} --connect tcp:127.0.0.1:{port} --gcs "
+     "udp:127.0.0.1:14550 --gcs udp:127.0.0.1:0", "--gcs"),
+    ("sitl-gcs-not-udp", "sitl {M} --gcs tcp:127.0.0.1:14550", "--gcs"),
     ("simulator-gcs-port-range", "simulator --vehicles 1 --gcs udp:127.0.0.1:70000", "--gcs"),
     ("simulator-companion-bad", "simulator --vehicles 1 --companion 127.0.0.1", "--companion"),
     ("sim-viewer-url-bad", "sim {M} --connect http://127.0.0.1:9876", "--connect"),
@@ -168,6 +171,14 @@ CASES = [
      "companion {M} --connect tcp:127.0.0.1:{port} --record {out}/c.log", "{out}/c.log"),
     ("companion-record-kept-only-if-flown",  # planning done, link refused: no partial .rrd
      "companion {M} --quiet --connect tcp:127.0.0.1:{port} --record {out}/c.rrd", "--connect"),
+    ("companion-tlog-missing-directory",
+     "companion {M} --connect tcp:127.0.0.1:{port} --tlog {out}/nodir/c.tlog", "--tlog"),
+    ("companion-tlog-is-directory", "companion {M} --connect tcp:127.0.0.1:{port} --tlog {out}",
+     "--tlog"),
+    ("companion-tlog-unwritable", "companion {M} --connect tcp:127.0.0.1:{port} --tlog "
+     "/proc/skylane-c.tlog", "--tlog"),
+    ("companion-tlog-kept-only-if-flown",  # planning done, link refused: no empty tlog
+     "companion {M} --quiet --connect tcp:127.0.0.1:{port} --tlog {out}/c.tlog", "--connect"),
     ("sitl-record-missing-directory", "sitl {M} --record {out}/nodir/s.rrd", "--record"),
     ("plan-export-plan-is-file", "plan {M} --export-plan {in}/city.ply", "--export-plan"),
     ("plan-export-plan-missing", "plan {M} --export-plan {out}/plans", "--export-plan"),

@@ -25,6 +25,7 @@ class TlogWriter:
     def __init__(self, path: str | os.PathLike, flush_s: float = 0.5,
                  flush_bytes: int = 1 << 16) -> None:
         self.path = path
+        self._created = not os.path.exists(path)
         self._file = open(path, "ab", buffering=0)
         self._pending = bytearray()
         self.flush_s = flush_s  # wall time between appends [s]
@@ -59,6 +60,16 @@ class TlogWriter:
         self.flush()
         self._file.close()
         self._file = None
+
+    def abort(self) -> None:
+        """Close; remove the file if this writer created it and recorded nothing (a run
+        that never reached a vehicle leaves no empty log behind)."""
+        self.close()
+        if self._created and self.records == 0:
+            try:
+                os.unlink(self.path)
+            except OSError:
+                pass
 
 
 __all__ = ["TlogWriter"]
