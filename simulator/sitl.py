@@ -190,7 +190,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
         "sitl_wall_s": round(time.monotonic() - wall0, 2),
         "simulator_cpu_s": round(sim_cpu, 2),
         "companion_cpu_s": round(float(summary.get("cpu_s", 0.0)), 2),
-        "log_dir": str(logs), "tlogs": sorted(p.name for p in logs.glob("*.tlog")),
+        "log_dir": str(logs), "tlogs": sorted(p.name for p in logs.glob("vehicle_*.tlog")),
+        "companion_tlog": "companion.tlog",
     })
     if proxy is not None:
         summary["link"] = dict(proxy.stats)
