@@ -383,6 +383,7 @@ def add_progress_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _companion(args: argparse.Namespace) -> int:
+    import socket
     import time
 
     from companion.mavlink.geo import GeoFrame
@@ -426,7 +427,10 @@ def _companion(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise UserError(f"--gcs: {exc}") from None
         host, _, port = url.partition(":")[2].rpartition(":")
-        gcs.append((host, int(port)))
+        try:  # resolved once here: the link loop must never wait on a name lookup
+            gcs.append((socket.gethostbyname(host), int(port)))
+        except OSError:
+            raise UserError(f"--gcs: cannot resolve host {host!r} in {url}") from None
     if args.tlog is not None:
         check_tlog_path(args.tlog)
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s

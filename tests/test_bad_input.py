@@ -158,6 +158,8 @@ CASES = [
      "--gcs"),
     ("companion-gcs-second-bad", "companion {M} --connect tcp:127.0.0.1:{port} --gcs "
      "udp:127.0.0.1:14550 --gcs udp:127.0.0.1:0", "--gcs"),
+    ("companion-gcs-unresolvable", "companion {M} --connect tcp:127.0.0.1:{port} --gcs "
+     "udp:no-such-host.invalid:14550", "--gcs"),
     ("sitl-gcs-not-udp", "sitl {M} --gcs tcp:127.0.0.1:14550", "--gcs"),
     ("simulator-gcs-port-range", "simulator --vehicles 1 --gcs udp:127.0.0.1:70000", "--gcs"),
     ("simulator-companion-bad", "simulator --vehicles 1 --companion 127.0.0.1", "--companion"),

@@ -78,11 +78,14 @@ def test_mavproxy_through_the_companion_sees_reads_and_commands_every_vehicle(tm
     (ArduPilot ``MAVLink_routing::check_and_forward`` semantics, companion.mavlink.router).
     The companion's tlog then holds its own commands, every vehicle's HEARTBEAT, MAVProxy's
     frames it routed, and vehicle 2 reporting LOITER."""
-    port = free_udp_port()
+    port, second = free_udp_port(), free_udp_port()
+    # a second ground station, a bare pymavlink listener: every --gcs gets the traffic
+    other = mavutil.mavlink_connection(f"udpin:127.0.0.1:{second}", source_system=254)
     mp = MAVProxy(f"udpin:127.0.0.1:{port}", tmp_path / "mavproxy", "--target-system=2",
                   "--target-component=1")
     sitl = subprocess.Popen([*CLI, "sitl", str(HEAD_ON), "--log-dir", str(tmp_path / "logs"),
-                             "--gcs", f"udp:127.0.0.1:{port}", "--json", "--progress", "none"],
+                             "--gcs", f"udp:127.0.0.1:{port}", "--gcs",
+                             f"udp:127.0.0.1:{second}", "--json", "--progress", "none"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
@@ -90,8 +93,9 @@ def test_mavproxy_through_the_companion_sees_reads_and_commands_every_vehicle(tm
                         and "Received" in t and "parameters" in t, 60)
         assert seen, mp.text[-1500:]
         mp.send("param show SYSID_THISMAV")
-        assert mp.until(lambda t: re.search(r"SYSID_THISMAV\s+\S+", t), 10), mp.text[-800:]
-        assert re.search(r"SYSID_THISMAV\s+2(\.0)?\s", mp.text), mp.text[-300:]
+        shown = r"SYSID_THISMAV\s+(\S+)\s*\n"  # a whole line, as MAVProxy prints it
+        assert mp.until(lambda t: re.search(shown, t), 10), mp.text[-800:]
+        assert float(re.search(shown, mp.text)[1]) == 2.0, mp.text[-300:]
         # a mission up and back down: home + one waypoint (QGC WPL 110, MAVProxy's format)
         wps = tmp_path / "mission.txt"
         wps.write_text("QGC WPL 110\n"
@@ -109,6 +113,11 @@ def test_mavproxy_through_the_companion_sees_reads_and_commands_every_vehicle(tm
             sitl.send_signal(signal.SIGTERM)  # it stops the companion (tlog closed), then sim
         sitl.communicate(timeout=60)
     assert "Detected vehicle 250:191" in mp.text  # the companion itself, by its heartbeats
+    beats = set()  # what the second ground station heard first (its socket buffer's worth)
+    while (m := other.recv_match(type="HEARTBEAT")) is not None:
+        beats.add(m.get_srcSystem())
+    other.close()
+    assert {1, 2, 250} <= beats, beats
 
     log = mavutil.mavlink_connection(str(tmp_path / "logs" / "companion.tlog"))
     own_commands, heartbeats, from_gcs, loiter = 0, set(), 0, False
