@@ -158,7 +158,8 @@ class CompanionRuntime:
     """Fly ``routes`` (planned, validated) with vehicles reachable on ``urls``."""
 
     def __init__(self, routes: Routes, urls: list[str], geo: codec.GeoFrame, collider=None,
-                 avoidance: AvoidanceConfig | None = None, gcs: tuple[str, int] | None = None,
+                 avoidance: AvoidanceConfig | None = None,
+                 gcs: tuple[str, int] | list[tuple[str, int]] | None = None,
                  sysids: list[int] | None = None, vtol: list[bool] | None = None,
                  view=None, signing_key: bytes | None = None, progress=None,
                  started_at: float | None = None, tlog: str | None = None) -> None:
