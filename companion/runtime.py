@@ -230,9 +230,10 @@ class CompanionRuntime:
     # -- wire ----------------------------------------------------------------------------------
 
     def _open_gcs(self, gcs, n_links: int) -> None:
-        """``gcs``: None, one (host, port) or a list of them (maybe empty). Each is a UDP client endpoint
-        (mavlink-router's ``udp`` client): frames go to host:port, replies are read on the same
-        (non-blocking) socket. Endpoints 0..n_links-1 of the router are the vehicle links."""
+        """``gcs``: None, one (host, port) or a list of them (maybe empty). Each is a UDP
+        client endpoint (mavlink-router's ``udp`` client): frames go to host:port, replies are
+        read on the same (non-blocking) socket. Router endpoints 0..n_links-1 are the
+        vehicle links, then the GCS endpoints."""
         addrs = [] if not gcs else [gcs] if isinstance(gcs[0], str) else list(gcs)
         self.gcs_links = [open_link(f"udpout:{h}:{p}", None, 0, self.tlog) for h, p in addrs]
         self.router = Router([VEHICLE] * n_links + [GCS] * len(self.gcs_links))
