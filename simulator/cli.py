@@ -143,7 +143,9 @@ def _register_simulator(groups: dict) -> None:
     run.add_argument("--speedup", type=float, default=4.0)
     run.add_argument("--frame", choices=("plane", "quadplane", "copter"), default=None,
                      help="every vehicle runs this firmware (default: its class's frame)")
-    run.add_argument("--log-dir", type=Path, default=None)
+    run.add_argument("--log-dir", type=Path, default=None,
+                     help="vehicle_<sysid>.tlog, companion.tlog and ground truth (default: a "
+                          "new temporary folder, printed at the end)")
     run.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                      help="MAVLink 2 signing on every link (32-byte key file or passphrase)")
     run.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",
