@@ -340,7 +340,8 @@ def _add_companion(sub) -> None:
                            "mission's companion.gcs)")
     comp.add_argument("--tlog", type=Path, default=None, metavar="PATH",
                       help="write the companion's own .tlog: every frame it sends and "
-                           "receives, on the vehicle links and the --gcs endpoints")
+                           "receives, on the vehicle links and the --gcs endpoints (a frame "
+                           "it routes on is logged once, as received)")
     comp.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                       help="MAVLink 2 signing: 32-byte key file or passphrase (as the vehicles)")
     comp.add_argument("--record", type=Path, default=None, metavar="OUT.rrd",

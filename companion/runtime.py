@@ -195,7 +195,7 @@ class CompanionRuntime:
         ends = self.links + self.gcs_links
         buf = msg.get_msgbuf()
         for d in self.router.route_msg(e, msg):
-            ends[d].write(buf)
+            ends[d].forward(buf)
 
     def _send_heartbeats(self) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mav

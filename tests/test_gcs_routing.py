@@ -77,7 +77,7 @@ def test_mavproxy_through_the_companion_sees_reads_and_commands_every_vehicle(tm
     (MISSION_REQUEST_LIST / MISSION_COUNT), and its ``mode LOITER`` reaches vehicle 2
     (ArduPilot ``MAVLink_routing::check_and_forward`` semantics, companion.mavlink.router).
     The companion's tlog then holds its own commands, every vehicle's HEARTBEAT, MAVProxy's
-    frames it routed, and vehicle 2 reporting LOITER."""
+    frames it routed (each frame once), and vehicle 2 reporting LOITER."""
     port, second = free_udp_port(), free_udp_port()
     # a second ground station, a bare pymavlink listener: every --gcs gets the traffic
     other = mavutil.mavlink_connection(f"udpin:127.0.0.1:{second}", source_system=254)
@@ -121,8 +121,18 @@ def test_mavproxy_through_the_companion_sees_reads_and_commands_every_vehicle(tm
 
     log = mavutil.mavlink_connection(str(tmp_path / "logs" / "companion.tlog"))
     own_commands, heartbeats, from_gcs, loiter = 0, set(), 0, False
+    last: dict[bytes, float] = {}  # raw frame -> when last logged [s, Unix]
+    seq: dict[int, int] = {}  # vehicle sysid -> the sequence number of its last frame
+    skips = 0
     while (m := log.recv_match()) is not None:
-        src = m.get_srcSystem()
+        src, raw = m.get_srcSystem(), bytes(m.get_msgbuf())
+        # each frame heard once: a routed frame is logged as received, not again as sent (the
+        # companion's own heartbeat is sent, byte for byte the same, on each of its links)
+        assert src == 250 or m._timestamp - last.get(raw, -1e9) > 0.05, m
+        last[raw] = m._timestamp
+        if src in (1, 2) and m.get_srcComponent() == 1:  # one TCP channel each: no loss
+            skips += src in seq and m.get_seq() != (seq[src] + 1) % 256
+            seq[src] = m.get_seq()
         if src == 250 and m.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
             own_commands += 1
         elif m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and src in (1, 2):
@@ -132,3 +142,13 @@ def test_mavproxy_through_the_companion_sees_reads_and_commands_every_vehicle(tm
             from_gcs += 1
     assert own_commands > 0 and heartbeats == {1, 2} and from_gcs > 0
     assert loiter, "vehicle 2 never reported LOITER to the companion"
+    assert skips == 0  # a sequence per channel, +1 a frame, as ArduPilot's MAVLink library
+    # and the router passed the vehicles' frames on byte for byte (sequence, CRC as sent)
+    heard = {bytes(r) for r in last}
+    gcs_log = mavutil.mavlink_connection(str(tmp_path / "mavproxy" / "mav.tlog"))
+    routed = 0
+    while (m := gcs_log.recv_match()) is not None:
+        if m.get_srcSystem() in (1, 2):
+            assert bytes(m.get_msgbuf()) in heard, m
+            routed += 1
+    assert routed > 100

@@ -23,8 +23,10 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0, tlog
     unsigned or badly signed are dropped by the parser (a spoofed vehicle is not heard).
     With ``tlog`` (:class:`companion.mavlink.tlog.TlogWriter`) every frame written to the link
     and every frame ``recv_msg`` returns is recorded: the link is the one place all of them
-    pass (pymavlink's ``mav.*_send`` ends in one ``write`` per frame, and forwarded raw frames
-    are written the same way), so nothing the companion sends or hears is missed.
+    pass (pymavlink's ``mav.*_send`` ends in one ``write`` per frame), so nothing the companion
+    sends or hears is missed. ``conn.forward(buf)`` writes a frame routed on from another link
+    without recording it again (it is in the log as received: each frame once, as
+    mavlink-router logs).
     """
     os.environ.setdefault("MAVLINK20", "1")  # the link layer's choice, made before first use
     from pymavlink import mavutil
@@ -44,12 +46,12 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0, tlog
     next_try = [0.0]
     raw_write, raw_recv = conn.write, conn.recv
 
-    def write(buf: bytes) -> None:
+    def write(buf: bytes, log: bool = True) -> None:
         if getattr(conn, "port", True) is None and time.monotonic() < next_try[0]:
             return
         try:
             raw_write(buf)
-            if tlog is not None:
+            if log and tlog is not None:
                 tlog.record(buf)
         except OSError:  # the vehicle is gone: its silence marks the link lost
             pass
@@ -66,6 +68,8 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0, tlog
             return b""
 
     conn.write, conn.recv = write, recv
+    # a frame routed on from another link: already in the tlog as received there
+    conn.forward = lambda buf: write(buf, log=False)
     if tlog is not None:
         raw_recv_msg = conn.recv_msg
 

@@ -297,6 +297,10 @@ class SimulatorServer:
             data = msg.pack(link.parser)
         except Exception:  # a field out of range must never stop the loop
             return
+        # one sequence per channel, +1 a frame (the MAVLink C library ArduPilot sends with,
+        # mavlink_helpers.h _mav_finalize_message_chan_send: current_tx_seq++); pymavlink's
+        # pack() alone leaves it at 0, which a GCS counts as 255 frames lost per frame
+        link.parser.seq = (link.parser.seq + 1) % 256
         self.messages_sent += 1
         if self.tlogs:
             self._log(link.vehicle, data)
