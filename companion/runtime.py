@@ -247,7 +247,10 @@ class CompanionRuntime:
                     break
                 if msg.get_type() != "BAD_DATA":
                     self._route(e, msg)
-                if e < len(self.links):  # the GCS side is routed, never flown from
+                # the GCS side is routed, never flown from: only what it addresses to the
+                # companion itself (ENGAGE_COMMAND) is taken, and answered on its endpoint
+                if e < len(self.links) or \
+                        getattr(msg, "target_system", -1) == COMPANION_SYSID:
                     msg._skylane_link = link  # where a reply to it goes
                     self._on_message(msg)
 

@@ -17,6 +17,7 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
+from companion.runtime import ENGAGE_COMMAND
 from tests.test_sitl import CLI, HEAD_ON
 
 COPTER_LOITER = 5  # ArduCopter Mode::Number::LOITER
@@ -75,12 +76,15 @@ def test_mavproxy_through_the_companion_sees_reads_and_commands_every_vehicle(tm
     the companion from their heartbeats, downloads vehicle 2's parameters (PARAM_REQUEST_LIST
     routed to vehicle 2's link only: ``SYSID_THISMAV`` reads 2) and its mission
     (MISSION_REQUEST_LIST / MISSION_COUNT), and its ``mode LOITER`` reaches vehicle 2
-    (ArduPilot ``MAVLink_routing::check_and_forward`` semantics, companion.mavlink.router).
+    (ArduPilot ``MAVLink_routing::check_and_forward`` semantics, companion.mavlink.router);
+    a second ground station hears every vehicle and the companion, and its command to the
+    companion itself (target 250, re-engage) is answered on its own endpoint.
     The companion's tlog then holds its own commands, every vehicle's HEARTBEAT, MAVProxy's
     frames it routed (each frame once), and vehicle 2 reporting LOITER."""
     port, second = free_udp_port(), free_udp_port()
     # a second ground station, a bare pymavlink listener: every --gcs gets the traffic
     other = mavutil.mavlink_connection(f"udpin:127.0.0.1:{second}", source_system=254)
+    beats = set()  # the senders of the HEARTBEATs the second ground station heard
     mp = MAVProxy(f"udpin:127.0.0.1:{port}", tmp_path / "mavproxy", "--target-system=2",
                   "--target-component=1")
     sitl = subprocess.Popen([*CLI, "sitl", str(HEAD_ON), "--log-dir", str(tmp_path / "logs"),
@@ -107,15 +111,23 @@ def test_mavproxy_through_the_companion_sees_reads_and_commands_every_vehicle(tm
         assert mp.until(lambda t: "Saved 2 waypoints" in t, 15), mp.text[-800:]
         mp.send("mode LOITER")
         assert mp.until(lambda t: "LOITER>" in t or "Mode LOITER" in t, 10), mp.text[-800:]
+        # the second ground station addresses the companion itself: re-engage vehicle 2
+        # (runtime.ENGAGE_COMMAND); its COMMAND_ACK comes back on that endpoint
+        while (m := other.recv_match(type="HEARTBEAT")) is not None:  # what it heard so far
+            beats.add(m.get_srcSystem())
+        other.mav.command_long_send(250, 191, ENGAGE_COMMAND, 0, 2, 1, 0, 0, 0, 0, 0)
+        ack = other.recv_match(type="COMMAND_ACK", blocking=True, timeout=10,
+                               condition=f"COMMAND_ACK.command == {ENGAGE_COMMAND}")
+        assert ack is not None and ack.get_srcSystem() == 250 and ack.target_system == 254
+        # accepted if vehicle 2 was released in the air, failed if still on the ground
+        assert ack.result in (mavutil.mavlink.MAV_RESULT_ACCEPTED,
+                              mavutil.mavlink.MAV_RESULT_FAILED), ack
     finally:
         mp.close()
         if sitl.poll() is None:
             sitl.send_signal(signal.SIGTERM)  # it stops the companion (tlog closed), then sim
         sitl.communicate(timeout=60)
     assert "Detected vehicle 250:191" in mp.text  # the companion itself, by its heartbeats
-    beats = set()  # what the second ground station heard first (its socket buffer's worth)
-    while (m := other.recv_match(type="HEARTBEAT")) is not None:
-        beats.add(m.get_srcSystem())
     other.close()
     assert {1, 2, 250} <= beats, beats
 
