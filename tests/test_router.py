@@ -123,3 +123,17 @@ def test_tlog_reads_back_with_pymavlink_and_survives_a_torn_tail(tmp_path):
         got.append((msg.get_type(), msg.get_srcSystem(), round(msg._timestamp)))
     assert got == [("HEARTBEAT", 1, 1_700_000_000), ("PARAM_REQUEST_LIST", 255, 1_700_000_001),
                    ("HEARTBEAT", 2, 1_700_000_002)]
+
+
+def test_vehicles_sharing_one_link_get_a_broadcast_once_and_their_own_frames_there():
+    """Several vehicles on one link (one endpoint): a GCS broadcast goes out on it once, and a
+    frame for either of them goes there (``check_and_forward``'s ``sent_to_chan``)."""
+    r = Router([VEHICLE, GCS])
+    r.route_msg(0, heartbeat(1))
+    r.route_msg(0, heartbeat(2))
+    r.route_msg(1, heartbeat(255))
+    assert r.route_msg(1, param_request_list(255, 0)) == [0]
+    assert r.route_msg(1, param_request_list(255, 1)) == [0]
+    assert r.route_msg(1, param_request_list(255, 2)) == [0]
+    # and a vehicle's frame never comes back on the link it shares with the others
+    assert r.route_msg(0, frame(1, 1, lambda m: m.command_ack_encode(176, 0, 0, 0, 2, 1))) == []
