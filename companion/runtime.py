@@ -777,8 +777,10 @@ class CompanionRuntime:
                     next_progress = now + PROGRESS_S
                 # done when every vehicle is out of the airspace for good: a way out that a
                 # lossy link ate is re-sent until taken, not left to the vehicle's failsafe
-                # (a released vehicle is someone else's to fly: it does not hold the end up)
-                if all(c.phase in (Phase.FAILED, Phase.RELEASED) or
+                # (a released vehicle is someone else's to fly, but while it is in the air it
+                # may be re-engaged: the end waits until it is on the ground)
+                if all(c.phase is Phase.FAILED or (c.phase is Phase.RELEASED and (
+                        not c.armed or c.rel_alt < 1.0 or c.lost)) or
                        (c.phase is Phase.ARRIVED and self._exit_settled(i))
                        for i, c in enumerate(self.crafts)):
                     break

@@ -143,22 +143,30 @@ def test_an_ads_b_intruder_is_avoided_over_mavlink(tmp_path):
     assert max_relative_alt(tmp_path / "vehicle_1.tlog") > 70.0  # it went over
 
 
-def test_a_vehicle_a_pilot_switches_out_of_guided_is_released_and_avoided(tmp_path):
+def test_a_vehicle_a_pilot_switches_out_of_guided_is_released_avoided_and_re_engaged(
+        tmp_path):
     """A pilot puts uav2 in LOITER mid-route (it stops and holds: ``ModeLoiter``): the
     companion stops commanding it, says so, and uav1 — the head-on priority vehicle, which
-    never manoeuvres against a cooperative uav2 — now climbs over it."""
+    never manoeuvres against a cooperative uav2 — now climbs over it. Once uav1 has passed, a
+    ground station on the companion's ``--gcs`` re-engages uav2 (ENGAGE_COMMAND to the
+    companion, acknowledged): it is put back in GUIDED and flies on to its goal."""
     import json
     import subprocess
 
     from pymavlink import mavutil
 
+    from companion.runtime import ENGAGE_COMMAND
+    from tests.test_gcs_routing import free_udp_port
     from tests.test_sitl import CLI, HEAD_ON, max_relative_alt, start_head_on_simulator
 
     sim, base, urls = start_head_on_simulator(tmp_path)
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254)
     try:
         pilot = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base + 10}", source_system=255)
         assert pilot.wait_heartbeat(timeout=20)
-        comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json"],
+        comp = subprocess.Popen([*CLI, "companion", str(HEAD_ON), *urls, "--json", "--gcs",
+                                 f"udp:127.0.0.1:{port}"],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         # uav2 en route in GUIDED (4), then 15 s of its clock further on: released mid-route
         guided_at = None
@@ -180,12 +188,28 @@ def test_a_vehicle_a_pilot_switches_out_of_guided_is_released_and_avoided(tmp_pa
         pilot.mav.command_long_send(2, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0,
                                     mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5, 0,
                                     0, 0, 0, 0)  # LOITER
+        # the ground station (through the companion) watches uav1 come and go past uav2
+        where: dict[int, np.ndarray] = {}
+        closest = np.inf
+        while True:
+            m = gcs.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=120)
+            assert m is not None, "no telemetry through the companion"
+            where[m.get_srcSystem()] = np.array([m.lat / 1e7, m.lon / 1e7 * 0.76])
+            if len(where) == 2:
+                d = float(np.linalg.norm(where[1] - where[2])) * 111_320
+                closest = min(closest, d)
+                if closest < 40.0 and d > 80.0:
+                    break
+        gcs.mav.command_long_send(250, 191, ENGAGE_COMMAND, 0, 2, 1, 0, 0, 0, 0, 0)
+        ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=20,
+                             condition=f"COMMAND_ACK.command == {ENGAGE_COMMAND}")
+        assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
         out, _ = comp.communicate(timeout=600)
         r = json.loads(out.strip().splitlines()[-1])
-        assert r["released"] == 1 and r["arrived"] == 1
-        assert list(r["released_why"]) == ["uav2"] and "LOITER" in r["released_why"]["uav2"]
+        assert r["arrived"] == 2 and r["released"] == 0  # re-engaged, and home
         pilot.close()
     finally:
+        gcs.close()
         sim.terminate()
         sim.wait(timeout=10)
     truth = [json.loads(line) for line in (tmp_path / "ground_truth.jsonl").open()]
