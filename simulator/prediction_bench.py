@@ -25,6 +25,7 @@ from companion.control import lookahead_distance
 from companion.errors import UserError
 from companion.estimation import FleetEstimator
 from companion.identification import Identifier, air_state, cross_track
+from companion.mavlink.drivers import CARROT_RADIUS_M, DEFAULTS, plane_lead_s
 from companion.mavlink.frames import Frame
 from companion.model import ModelParams
 from companion.vehicles import load_vehicle_classes
@@ -153,16 +154,16 @@ def prediction_benchmark(frames: tuple[str, ...] = ("plane", "quadplane", "copte
         # guided flight as the companion flies it: a carrot one look-ahead ahead on the
         # route, re-sent every control period (DO_REPOSITION for a plane, a position target
         # with DO_CHANGE_SPEED for a copter; companion.mavlink.drivers)
-        ahead = lookahead_distance(speed)
+        ahead = np.where(air.multirotor, lookahead_distance(speed), np.maximum(
+            lookahead_distance(speed), plane_lead_s(*PLANE_L1) * speed))
         for i in np.flatnonzero(~done):
             target = np.r_[_carrot(route[i], int(leg[i]), state[i, :2], float(ahead[i])),
                            alt[i]]
             if air.multirotor[i]:
                 air.track(i, target, None)
                 air.hover_speed[i] = speed[i]
-            else:
-                air.set_route(i, np.stack([air.state[i, :3], target]), float(alt[i]),
-                              float(speed[i]))
+            else:  # GUIDED circles the carrot at its radius (simulator.mavlink.plane.fly_to)
+                air.loiter(i, target, CARROT_RADIUS_M, float(alt[i]), float(speed[i]))
         xt = cross_track(state, wp3[rows, leg], wp3[rows, leg + 1])
         ident.update(rows, np.full(n, t), vel, air.state[:, [model.PHI, model.GAMMA, model.PSI]],
                      airspeed=air.state[:, model.V], alt_error=alt - state[:, model.Z],
@@ -213,6 +214,10 @@ def prediction_benchmark(frames: tuple[str, ...] = ("plane", "quadplane", "copte
             "environment": {"wind_spd": env.wind_spd, "wind_dir": env.wind_dir,
                             "wind_turb": env.wind_turb, "mismatch": env.mismatch},
             "frames": out_frames}
+
+
+#: NAVL1_PERIOD, NAVL1_DAMPING of the benchmark's planes (ArduPlane's defaults).
+PLANE_L1 = (DEFAULTS["NAVL1_PERIOD"], DEFAULTS["NAVL1_DAMPING"])
 
 
 def _carrot(route: np.ndarray, leg: int, p: np.ndarray, ahead: float) -> np.ndarray:

@@ -49,6 +49,12 @@ LOOKAHEAD_S = 2.0
 L1_TIME_PER_PERIOD = 0.3183099
 
 
+def plane_lead_s(period: float, damping: float) -> float:
+    """A plane's carrot lead [s]: CARROT_L1S L1 times for NAVL1_PERIOD [s] and
+    NAVL1_DAMPING (see :meth:`PlaneDriver.lead_s`)."""
+    return max(LOOKAHEAD_S, CARROT_L1S * L1_TIME_PER_PERIOD * damping * period)
+
+
 def _command(c, command: int, *params: float) -> None:
     p = list(params) + [0.0] * (7 - len(params))
     c.link.mav.command_long_send(c.sysid, 1, command, 0, *p)
@@ -191,8 +197,7 @@ class PlaneDriver(Driver):
         than L1 is chased as a line through it that L1 guidance aims beyond, overshooting
         every corner; at the L1 distance on the checked path the plane flies L1's own
         pursuit of that path (and stays out of the loiter radius: ardupilot.md §3)."""
-        return max(LOOKAHEAD_S, CARROT_L1S * L1_TIME_PER_PERIOD
-                   * self.param(c, "NAVL1_DAMPING") * self.param(c, "NAVL1_PERIOD"))
+        return plane_lead_s(self.param(c, "NAVL1_PERIOD"), self.param(c, "NAVL1_DAMPING"))
 
     def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
         """DO_REPOSITION carrot with a CARROT_RADIUS_M loiter radius (param3 > 1:
