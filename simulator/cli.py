@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -132,6 +133,10 @@ def _register_simulator(groups: dict) -> None:
     sim.add_argument("--log-dir", type=Path, default=None, help="tlogs and ground truth")
     sim.add_argument("--duration", type=float, default=None, help="simulated seconds to run")
     sim.add_argument("--workers", type=_workers, default="auto", help=WORKERS_HELP)
+    sim.add_argument("--strict", action="store_true",
+                     help="conformance: print every command or message the real firmware would "
+                          "refuse or ignore to stderr and exit 1 if there was any (they are "
+                          "always counted in the summary and logged to LOG_DIR/conformance.jsonl)")
     add_environment_flags(sim, Environment(), "here: SITL's own")
     add_json_flag(sim)
     sim.set_defaults(handler=_simulator)
@@ -150,6 +155,10 @@ def _register_simulator(groups: dict) -> None:
                      help="Rerun recording of the companion's view of the flight")
     run.add_argument("--workers", type=_workers, default="auto",
                      help="the simulator's processes (see skylane simulator --workers)")
+    run.add_argument("--strict", action="store_true",
+                     help="conformance: exit 1 if the companion sent anything the real firmware "
+                          "would refuse or ignore, one line per kind on stderr (always in the "
+                          "summary's \"conformance\" and LOG_DIR/conformance.jsonl)")
     link = run.add_argument_group("degraded companion-vehicle links (a loopback proxy)")
     link.add_argument("--link-loss", type=float, default=0.0, help="frame loss probability")
     link.add_argument("--link-latency", type=float, default=0.0, help="one-way delay [s]")
@@ -213,7 +222,7 @@ def _simulator(args: argparse.Namespace) -> int:
                           base_port=args.base_port, gcs=args.gcs, companion=args.companion,
                           speedup=args.speedup, signing_key=key, terrain=args.terrain,
                           no_terrain=args.no_terrain, log_dir=args.log_dir,
-                          workers=args.workers, frame=args.frame,
+                          workers=args.workers, frame=args.frame, strict=args.strict,
                           environment=environment_from_args(args, Environment()))
     import signal
 
@@ -233,7 +242,9 @@ def _simulator(args: argparse.Namespace) -> int:
     lost = stats.get("worker_errors", [])
     emit(stats, args.json, [f"stopped after {stats['sim_s']} s simulated",
                             *(f"simulator worker lost: {e}" for e in lost)])
-    return 1 if lost else 0  # a worker died: its vehicles went silent
+    if lost:
+        return 1  # a worker died: its vehicles went silent
+    return 1 if args.strict and _nonconforming(stats["conformance"]) else 0
 
 
 def _sitl(args: argparse.Namespace) -> int:
@@ -260,8 +271,19 @@ def _sitl(args: argparse.Namespace) -> int:
         f"{r['resolution_failures']} failures; ground truth {r['terrain_collisions']} terrain "
         f"collisions, {r['losses_of_separation']} losses of separation",
         f"CPU: simulator {r['simulator_cpu_s']} s, companion {r['companion_cpu_s']} s over "
-        f"{r['sitl_wall_s']} s; tlogs in {r['log_dir']}"])
+        f"{r['sitl_wall_s']} s; tlogs in {r['log_dir']}",
+        f"conformance: {r['conformance']['entries']} commands or messages the firmware would "
+        f"refuse or ignore"])
+    if args.strict and _nonconforming(r["conformance"]):
+        return 1
     return 0 if r["arrived"] == r["uavs"] else 1
+
+
+def _nonconforming(summary: dict) -> bool:
+    """Print one stderr line per kind of conformance entry; True if there was any."""
+    for kind, n in summary["by_kind"].items():
+        print(f"conformance: {n} x {kind}", file=sys.stderr)
+    return summary["entries"] > 0
 
 
 def _bench_sitl(args: argparse.Namespace) -> int:

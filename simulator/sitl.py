@@ -97,8 +97,9 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
     extra = ["--terrain", str(terrain)] if terrain else []
     world = environment_argv(SITL_DEFAULT if environment is None else environment)
-    if frame is not None:
-        extra += ["--frame", frame]
+    # the firmware is the simulator's: the companion learns each vehicle's frame from its
+    # HEARTBEAT (it has no --frame)
+    sim_extra = ["--frame", frame] if frame is not None else []
     if signing_key is not None:
         from companion.mavlink.link import read_signing_key
 
@@ -111,7 +112,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     progress.stage(f"starting the simulator: {n} vehicles, {speedup}x real time")
     sim = subprocess.Popen([*cli, "simulator", "--mission", str(mission), "--base-port",
                             str(base), "--speedup", str(speedup), "--log-dir", str(logs),
-                            "--workers", str(workers), *extra, *world], stdout=subprocess.DEVNULL,
+                            "--workers", str(workers), *extra, *sim_extra, *world],
+                           stdout=subprocess.DEVNULL,
                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     sim_err: list[str] = []
     _drain(sim.stderr, sim_err, None)
@@ -179,7 +181,14 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
             sim_cpu = 0.0
     truth = [json.loads(line) for line in (logs / "ground_truth.jsonl").open()] \
         if (logs / "ground_truth.jsonl").exists() else []
+    from simulator.mavlink.conformance import summarise
+
+    # what the companion sent that the real firmware would refuse or ignore (the simulator
+    # appends every entry to conformance.jsonl as it happens)
+    entries = [json.loads(line) for line in (logs / "conformance.jsonl").open()] \
+        if (logs / "conformance.jsonl").exists() else []
     summary.update({
+        "conformance": summarise(entries),
         "terrain_collisions": sum(e["event"] == "terrain_collision" for e in truth),
         "losses_of_separation": sum(e["event"] == "loss_of_separation" for e in truth),
         "sitl_wall_s": round(time.monotonic() - wall0, 2),

@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink import codec, frames
 from companion.mavlink.frames import Frame
-from simulator.mavlink import ftp
+from simulator.mavlink import conformance, ftp
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.params import Param
 
@@ -84,6 +84,9 @@ class Autopilot:
         self.guided_target: codec.Target | None = None
         self.outbox: list = []
         self.armed_on_ground = math.inf  # when it was armed and still on the ground [s]
+        #: what a peer sent that this firmware refused or ignored (:mod:`.conformance`); the
+        #: server drains it
+        self.conformance: list[dict] = []
 
     # -- helpers -------------------------------------------------------------------------------
 
@@ -161,7 +164,17 @@ class Autopilot:
         if getattr(msg, "target_component", 0) not in (0, 1):
             return []  # for another component of this system (ArduPilot's routing rule)
         handler = getattr(self, f"_on_{kind.lower()}", None)
-        return handler(msg, now) or [] if handler else []
+        replies = handler(msg, now) or [] if handler else []
+        self.conformance += conformance.refusals(msg, replies, t=now, sysid=self.sysid,
+                                                 frame=self.frame.value)
+        return replies
+
+    def ignored(self, msg, now: float, why: str) -> None:
+        """Log that the firmware silently drops ``msg`` (from a peer) because ``why``; the
+        caller cites the ArduPilot source that drops it."""
+        self.conformance.append(conformance.entry(msg, t=now, sysid=self.sysid,
+                                                  frame=self.frame.value,
+                                                  outcome=f"ignored:{why}"))
 
     def is_gcs(self, sysid: int) -> bool:
         """``GCS::sysid_is_gcs``: MAV_GCS_SYSID, or the range up to MAV_GCS_SYSID_HI when that
@@ -194,6 +207,8 @@ class Autopilot:
         mode = codec.mode_from_set_mode(msg.base_mode, msg.custom_mode, self.modes)
         if mode is not None and self.selectable(mode):
             self.set_mode(mode, now)
+        else:  # ``GCS_MAVLINK::handle_set_mode`` → ``_set_mode_common`` fails
+            self.ignored(msg, now, "unknown mode")
 
     def _on_command_long(self, msg, now):
         return self._command(msg, now, None)
@@ -325,6 +340,9 @@ class Autopilot:
         name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else \
             msg.param_id.decode(errors="replace").rstrip("\x00")
         if name not in self.params or not math.isfinite(msg.param_value):
+            # ``GCS_MAVLINK::handle_param_set``: unknown name (or NaN) → no PARAM_VALUE
+            self.ignored(msg, now, "unknown parameter" if name not in self.params
+                         else "value not finite")
             return []
         p = self.params[name]
         value = float(np.clip(msg.param_value, p.lo, p.hi))
@@ -364,10 +382,12 @@ class Autopilot:
         if msg.current in (2, 3) and self.upload is None:
             return self.guided_item(msg, now)
         u = self.upload
-        if u is None:
+        if u is None:  # ``MissionItemProtocol::handle_mission_item``: no upload running
+            self.ignored(msg, now, "no mission upload")
             return []
         expected = len(u["items"])
-        if msg.seq != expected:
+        if msg.seq != expected:  # out of sequence: asked for again
+            self.ignored(msg, now, "mission item out of sequence")
             return [self._request(expected)]
         item = codec.decode_mission_item_int(msg, self.geo, self.home_alt)
         if item is None:
@@ -386,6 +406,7 @@ class Autopilot:
         # a float MISSION_ITEM is converted, then stored like a MISSION_ITEM_INT
         # (GCS_MAVLINK::handle_mission_item, AP_Mission::convert_MISSION_ITEM_to_MISSION_ITEM_INT)
         if self.upload is None:
+            self.ignored(msg, now, "no mission upload")
             return []
         item = codec.mission_item_to_int(msg)
         if isinstance(item, int):

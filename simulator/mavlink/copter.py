@@ -237,16 +237,18 @@ class CopterAutopilot(Autopilot):
 
     # -- setpoints -------------------------------------------------------------------------------
 
-    def _guided_setpoint(self, target: codec.Target | None, now: float) -> None:
+    def _guided_setpoint(self, msg, target: codec.Target | None, now: float) -> None:
         """Pos / vel / pos+vel (acceleration is not modelled); an invalid one stops it
         (``mode_guided.init(true)``). Velocity targets expire after GUID_TIMEOUT."""
         if not self.flying:
+            # landed: ``ModeGuided::run`` keeps it on the ground, the take-off resets the
+            # target (``Mode::do_user_takeoff`` → ``ModeGuided::do_user_takeoff_start``)
+            self.ignored(msg, now, "on the ground")
             return
         self.takeoff_alt = None
-        if target is None:
-            self.hold()
-            return
-        if target.velocity_enu is not None and np.abs(target.velocity_enu).max() > SANE_LIMIT:
+        if target is None or (target.velocity_enu is not None and
+                              np.abs(target.velocity_enu).max() > SANE_LIMIT):
+            self.ignored(msg, now, "invalid target (it stops)")
             self.hold()
             return
         if target.position_enu is None:  # velocity only: from here, ``set_velocity``
@@ -261,18 +263,20 @@ class CopterAutopilot(Autopilot):
         GUIDED only; LOCAL_NED from the EKF origin, LOCAL_OFFSET_NED from the
         vehicle, BODY frames rotated by its yaw; anything else stops it."""
         if self.mode != M.GUIDED:
+            self.ignored(msg, now, "not in GUIDED")
             return
         psi = float(self.air.state[self.i, 3])
         target = codec.decode_position_target_local(msg, self.position - self.origin, psi)
         if target is not None and target.position_enu is not None:
             target = codec.Target(np.asarray(target.position_enu) + self.origin,
                                   target.velocity_enu, target.yaw)
-        self._guided_setpoint(target, now)
+        self._guided_setpoint(msg, target, now)
 
     def setpoint_global(self, msg, now) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT (``handle_message_set_position_target_global_int``):
         GUIDED only; pos+vel refuses the terrain frames; bad lat/lon or mask stops it."""
         if self.mode != M.GUIDED:
+            self.ignored(msg, now, "not in GUIDED")
             return
         target = codec.decode_position_target_global(msg, self.geo, self.home_alt)
         terrain = msg.coordinate_frame in (A.MAV_FRAME_GLOBAL_TERRAIN_ALT,
@@ -280,7 +284,7 @@ class CopterAutopilot(Autopilot):
         if target is not None and terrain and target.position_enu is not None and \
                 target.velocity_enu is not None:
             target = None
-        self._guided_setpoint(target, now)
+        self._guided_setpoint(msg, target, now)
 
     def guided_item(self, msg, now) -> list:
         """MISSION_ITEM_INT current=2 (``ModeAuto::do_guided`` / ``handle_guided_request``):

@@ -60,9 +60,10 @@ def mission_specs(path) -> tuple[list[VehicleSpec], str | None]:
 def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=5760, gcs=None,
                  companion=None, speedup=1.0, signing_key=None, terrain=None, no_terrain=False,
                  log_dir=None, workers: int | str = 1, prepare=None, frame=None,
-                 environment=None):
+                 environment=None, strict: bool = False):
     """The simulator for the CLI's options (vehicles default to 1; ``frame`` overrides every
-    vehicle's firmware; ``environment`` the SITL disturbances): a :class:`SimulatorServer`,
+    vehicle's firmware; ``environment`` the SITL disturbances; ``strict`` prints every
+    conformance entry to stderr): a :class:`SimulatorServer`,
     or with ``workers`` > 1 (``"auto"``: see :func:`~simulator.mavlink.workers.auto_workers`) a
     :class:`~simulator.mavlink.workers.WorkerFleet` with the same ``run``/``close``.
     ``prepare(server)`` runs on each server (in its worker) before the clock starts."""
@@ -83,7 +84,7 @@ def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=576
     config = ServerConfig(host=host, base_port=base_port, gcs=gcs, companion=companion,
                           speedup=speedup, signing_key=signing_key,
                           log_dir=None if log_dir is None else Path(log_dir),
-                          environment=environment)
+                          environment=environment, strict=strict)
     from simulator.mavlink.workers import WorkerFleet, auto_workers
 
     k = auto_workers(len(specs)) if workers == "auto" else int(workers)

@@ -425,12 +425,24 @@ class PlaneAutopilot(Autopilot):
         """SET_POSITION_TARGET_GLOBAL_INT (``handle_set_position_target_global_int``): GUIDED
         only, and only its altitude counts (lat/lon, velocity and yaw are ignored); z is used
         unless Z_IGNORE; an unknown frame is reported and dropped."""
-        if self.mode != M.GUIDED or msg.type_mask & A.POSITION_TARGET_TYPEMASK_Z_IGNORE or \
-                not math.isfinite(msg.alt):
+        if self.mode != M.GUIDED:
+            self.ignored(msg, now, "not in GUIDED")
+            return
+        mask = msg.type_mask
+        if ~mask & (A.POSITION_TARGET_TYPEMASK_X_IGNORE | A.POSITION_TARGET_TYPEMASK_Y_IGNORE):
+            self.ignored(msg, now, "lat/lon (ArduPlane takes the altitude only)")
+        elif ~mask & (A.POSITION_TARGET_TYPEMASK_VX_IGNORE | A.POSITION_TARGET_TYPEMASK_VY_IGNORE |
+                      A.POSITION_TARGET_TYPEMASK_VZ_IGNORE):
+            self.ignored(msg, now, "velocity (ArduPlane takes the altitude only)")
+        if mask & A.POSITION_TARGET_TYPEMASK_Z_IGNORE:
+            return
+        if not math.isfinite(msg.alt):
+            self.ignored(msg, now, "altitude not finite")
             return  # (a NaN altitude is dropped, never stored as a target)
         alt = self._frame_altitude(float(msg.alt), msg.coordinate_frame)
         if alt is None:
             self.say(A.MAV_SEVERITY_WARNING, "Invalid coord frame in SET_POSTION_TARGET_GLOBAL_INT")
+            self.ignored(msg, now, "invalid frame")
             return
         if self.flying:
             self._retarget_altitude(alt)
@@ -440,6 +452,10 @@ class PlaneAutopilot(Autopilot):
         only LOCAL_OFFSET_NED's z counts: the next waypoint's altitude moves by −z."""
         if self.mode != M.GUIDED or msg.coordinate_frame != A.MAV_FRAME_LOCAL_OFFSET_NED or \
                 not math.isfinite(msg.z) or not self.flying:
+            self.ignored(msg, now, "not in GUIDED" if self.mode != M.GUIDED else
+                         "not LOCAL_OFFSET_NED" if msg.coordinate_frame !=
+                         A.MAV_FRAME_LOCAL_OFFSET_NED else
+                         "z not finite" if not math.isfinite(msg.z) else "on the ground")
             return
         alt = float(self.air.alt_ref[self.i]) - float(msg.z)
         self._retarget_altitude(alt)

@@ -14,6 +14,7 @@ import math
 import selectors
 import socket
 import struct
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,7 @@ from companion.errors import UserError
 from companion.mavlink import codec
 from companion.mavlink.frames import Frame
 from simulator.environment import Environment
+from simulator.mavlink import conformance
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.autopilot import make_autopilot
 from simulator.mavlink.geocache import StepGeo
@@ -82,9 +84,12 @@ class ServerConfig:
     signing_key : bytes or None
         32-byte MAVLink 2 signing key: sign everything, drop unsigned/badly signed input.
     log_dir : Path or None
-        Where vehicle_<sysid>.tlog and ground_truth.jsonl go.
+        Where vehicle_<sysid>.tlog, ground_truth.jsonl and conformance.jsonl go.
     environment : simulator.environment.Environment or None
         Wind, turbulence, GPS and parameter mismatch (SIM_* parameters of every vehicle).
+    strict : bool
+        Print every conformance entry (:mod:`simulator.mavlink.conformance`) to stderr as it
+        happens (they are always collected and logged).
     """
 
     host: str = "127.0.0.1"
@@ -95,6 +100,7 @@ class ServerConfig:
     signing_key: bytes | None = None
     log_dir: Path | None = None
     environment: Environment | None = None  # SITL disturbances (None: SITL's defaults)
+    strict: bool = False
 
 
 class _Sink:
@@ -214,6 +220,8 @@ class SimulatorServer:
         self.tlogs = []
         self.truth_log = None
         self.truth_events: list[dict] = []
+        self.conformance_log = None
+        self.conformance: list[dict] = []  # what a peer sent that the firmware refuses/ignores
         self._open_endpoints()
 
     # -- endpoints -----------------------------------------------------------------------------
@@ -239,6 +247,8 @@ class SimulatorServer:
                           for i in range(len(self.pilots))]
             if self.truth_sink is None:
                 self.truth_log = open(c.log_dir / "ground_truth.jsonl", "a")
+            # every worker appends whole lines to the one file
+            self.conformance_log = open(c.log_dir / "conformance.jsonl", "a")
         for i in range(len(self.pilots)):
             port = c.base_port + 10 * (self.index_offset + i)
             srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -384,7 +394,10 @@ class SimulatorServer:
                 for msg_id in group:
                     self._set_rate(lid, msg_id, hz)
             return
-        for reply in pilot.handle(msg, self.t):
+        replies = pilot.handle(msg, self.t)
+        if pilot.conformance:
+            self._conformance(pilot)
+        for reply in replies:
             if isinstance(reply, tuple):
                 if reply[0] == "interval":
                     _, msg_id, us = reply
@@ -397,6 +410,19 @@ class SimulatorServer:
                         self._send(lid, m)
                 continue
             self._send(lid, reply)
+
+    def _conformance(self, pilot) -> None:
+        """Move the pilot's new conformance entries to the log (and stderr when strict)."""
+        new, pilot.conformance = pilot.conformance, []
+        self.conformance += new
+        for e in new:
+            if self.conformance_log is not None:
+                self.conformance_log.write(json.dumps(e) + "\n")
+                self.conformance_log.flush()
+            if self.config.strict:
+                print(f"conformance: t={e['t']} sysid {e['sysid']} ({e['frame']}) from "
+                      f"{e['src_sysid']}/{e['src_compid']}: {conformance.kind(e)}",
+                      file=sys.stderr, flush=True)
 
     def _close(self, lid: int) -> None:
         link = self.links[lid]
@@ -496,7 +522,8 @@ class SimulatorServer:
                 if wall > 0 else 0.0,
                 "messages_per_s": round((self.messages_sent - sent0) / wall, 1)
                 if wall > 0 else 0.0,
-                "ground_truth_events": len(self.truth_events)}
+                "ground_truth_events": len(self.truth_events),
+                "conformance": conformance.summarise(self.conformance)}
 
     def _stream(self) -> None:
         q = self.queue
@@ -531,3 +558,6 @@ class SimulatorServer:
             f.close()
         if self.truth_log is not None:
             self.truth_log.close()
+        if self.conformance_log is not None:
+            self.conformance_log.close()
+            self.conformance_log = None

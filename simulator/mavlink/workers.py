@@ -42,6 +42,7 @@ from multiprocessing.connection import wait as wait_conns
 import numpy as np
 
 from companion.errors import UserError
+from simulator.mavlink import conformance
 from simulator.mavlink.server import MAX_LAG_S, PHYSICS_DT_S, TICK_S, SimulatorServer
 
 #: Vehicles from which ``--workers auto`` uses one worker per core (below, one process keeps
@@ -391,6 +392,8 @@ class WorkerFleet:
                 "cpu_per_process": per,
                 "messages_per_s": round(sum(s["messages_per_s"] for s in got), 1),
                 "ground_truth_events": len(self.truth_events),
+                "conformance": conformance.merge([s["conformance"] for s in got
+                                                  if "conformance" in s]),
                 **({"worker_errors": errors} if errors else {})}
 
     def close(self) -> None:
