@@ -64,11 +64,17 @@ def max_relative_alt(tlog) -> float:
 
 
 def test_sitl_head_on_matches_the_in_process_decision(tmp_path):
+    """Also the copter frame's conformance flight (issue 17 item 2, see
+    ``tests/test_conformance.py``): with ``--strict``, 0 commands or messages ArduCopter
+    would refuse or ignore (``ArduCopter/GCS_MAVLink_Copter.cpp``; ``simulator/mavlink/
+    copter.py``)."""
     rrd = tmp_path / "head-on.rrd"
     proc = subprocess.run([*CLI, "sitl", str(HEAD_ON), "--log-dir", str(tmp_path), "--json",
-                           "--record", str(rrd)], capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
+                           "--strict", "--record", str(rrd)], capture_output=True, text=True,
+                          timeout=600)
     r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["conformance"]["entries"] == 0, r["conformance"]["by_kind"]
+    assert proc.returncode == 0, proc.stderr
     assert r["arrived"] == 2 and r["terrain_collisions"] == 0
     assert r["losses_of_separation"] == 0 and r["activations"] >= 1
     # the companion's Rerun recording: its estimates, its activations, on vehicle time

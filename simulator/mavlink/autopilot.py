@@ -328,21 +328,26 @@ class Autopilot:
         return [self._param_msg(n) for n in self.param_names]
 
     def _on_param_request_read(self, msg, now):
+        # ``GCS_MAVLINK::param_io_timer``: an index or name it has not → no PARAM_VALUE
         if msg.param_index >= 0:
             if msg.param_index < len(self.param_names):
                 return [self._param_msg(self.param_names[msg.param_index])]
+            self.ignored(msg, now, "unknown parameter index")
             return []
         name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else \
             msg.param_id.decode(errors="replace").rstrip("\x00")
-        return [self._param_msg(name)] if name in self.params else []
+        if name not in self.params:
+            self.ignored(msg, now, f"unknown parameter {name}")
+            return []
+        return [self._param_msg(name)]
 
     def _on_param_set(self, msg, now):
         name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else \
             msg.param_id.decode(errors="replace").rstrip("\x00")
         if name not in self.params or not math.isfinite(msg.param_value):
             # ``GCS_MAVLINK::handle_param_set``: unknown name (or NaN) → no PARAM_VALUE
-            self.ignored(msg, now, "unknown parameter" if name not in self.params
-                         else "value not finite")
+            self.ignored(msg, now, f"unknown parameter {name}" if name not in self.params
+                         else f"{name} value not finite")
             return []
         p = self.params[name]
         value = float(np.clip(msg.param_value, p.lo, p.hi))
