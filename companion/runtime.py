@@ -47,7 +47,7 @@ from companion.control import (
 )
 from companion.estimation import FleetEstimator
 from companion.mavlink import codec
-from companion.mavlink.drivers import Driver, driver_for, set_mode, set_param
+from companion.mavlink.drivers import Driver, driver_for, has_param, set_mode, set_param
 from companion.mavlink.frames import Frame, frame_of
 from companion.mavlink.geo import deg_to_e7
 from companion.mavlink.link import COMPANION_COMPID, COMPANION_SYSID, open_link
@@ -302,8 +302,7 @@ class CompanionRuntime:
                                     "event": "disarmed in flight: vehicle lost"})
             if c.phase == "connecting":
                 c.phase = "ready"
-                for name in PARAMS_READ:  # the prediction model uses the vehicle's own values
-                    c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
+                self._read_params(c)  # the prediction model uses the vehicle's own values
                 c.params_asked = time.monotonic()
         elif kind == "GLOBAL_POSITION_INT":
             t = msg.time_boot_ms / 1000.0
@@ -333,8 +332,17 @@ class CompanionRuntime:
                     self._join_gcs_ids(c)
                 if msg.param_id == "Q_ENABLE":
                     c.frame = frame_of(c.hb_type, c.params["Q_ENABLE"])
+                    self._read_params(c)  # a QuadPlane's Q_ parameters exist now
             else:
                 c.rejected += 1
+
+    @staticmethod
+    def _read_params(c: Craft) -> None:
+        """Ask for the PARAMS_READ this firmware has that are not known yet (only those: a
+        real vehicle never answers the others)."""
+        for name in PARAMS_READ:
+            if name not in c.params and has_param(name, c.hb_type, c.params.get("Q_ENABLE")):
+                c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
 
     def _join_gcs_ids(self, c: Craft) -> None:
         """Make the companion's heartbeat count for the vehicle's GCS failsafe the ArduPilot
@@ -376,9 +384,7 @@ class CompanionRuntime:
         if c.frame is None and time.monotonic() - c.params_asked < PARAM_WAIT_S:
             if time.monotonic() - c.params_again > 1.0:  # a lossy link: ask again
                 c.params_again = time.monotonic()
-                for name in PARAMS_READ:
-                    if name not in c.params:
-                        c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
+                self._read_params(c)
             return  # decide how to take off once the vehicle said what it is
         alt = float(self.routes.altitude[i])
         start = self.routes.waypoints[i, 0]

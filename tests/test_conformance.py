@@ -142,3 +142,23 @@ def test_companion_flies_head_on_with_no_refused_or_ignored_command(tmp_path, fr
     log = mavutil.mavlink_connection(str(tmp_path / "vehicle_1.tlog"))
     hb = log.recv_match(type="HEARTBEAT", condition="HEARTBEAT.get_srcSystem() == 1")
     assert hb is not None and hb.type == mav.MAV_TYPE_FIXED_WING
+
+
+def test_companion_asks_only_for_parameters_the_firmware_has():
+    """A read of a parameter the firmware lacks goes unanswered (``GCS_MAVLINK::param_io_timer``
+    in ``GCS_Param.cpp``): the companion asks ArduCopter for no plane or Q_ parameter, ArduPlane
+    for no WPNAV_ one, and a plane for its Q_ group only once Q_ENABLE=1 (``QuadPlane::var_info``,
+    Q_ENABLE is the group's AP_PARAM_FLAG_ENABLE)."""
+    from companion.mavlink.drivers import has_param
+    from companion.runtime import PARAMS_READ
+
+    def asked(hb_type, q_enable):
+        return {n for n in PARAMS_READ if has_param(n, hb_type, q_enable)}
+
+    copter = asked(mav.MAV_TYPE_QUADROTOR, None)
+    assert copter == {"WPNAV_ACCEL", "WPNAV_SPEED_UP", "MAV_GCS_SYSID", "MAV_GCS_SYSID_HI"}
+    plane = asked(mav.MAV_TYPE_FIXED_WING, None)
+    assert "Q_ENABLE" in plane and "TKOFF_ALT" in plane and "AIRSPEED_MIN" in plane
+    assert not {n for n in plane if n.startswith(("WPNAV_", "Q_WP", "Q_TRANS"))}
+    assert asked(mav.MAV_TYPE_FIXED_WING, 0) == plane
+    assert asked(mav.MAV_TYPE_FIXED_WING, 1) - plane == {"Q_WP_SPEED_UP", "Q_TRANS_DECEL"}

@@ -28,7 +28,7 @@ import math
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.codec import CopterMode, PlaneMode
-from companion.mavlink.frames import Frame
+from companion.mavlink.frames import Frame, frame_of
 from companion.mavlink.geo import deg_to_e7
 
 #: A departure step is re-sent after this much vehicle time without its effect [s].
@@ -36,6 +36,27 @@ RETRY_S = 1.5
 #: Defaults of the parameters the drivers read when a vehicle did not report them.
 DEFAULTS = {"Q_TRANS_DECEL": 2.0, "WPNAV_ACCEL": 250.0, "Q_WP_SPEED_UP": 250.0,
             "WPNAV_SPEED_UP": 250.0}
+
+
+#: Parameter prefixes only one firmware has: ArduCopter's (AC_WPNav); ArduPlane's own, and the
+#: QuadPlane Q_ group, which exists only once Q_ENABLE=1 (``QuadPlane::var_info``: Q_ENABLE is
+#: AP_PARAM_FLAG_ENABLE, the rest of the group hidden while it is 0). A read of a parameter the
+#: vehicle does not have goes unanswered (``GCS_MAVLINK::param_io_timer``).
+COPTER_ONLY = ("WPNAV_",)
+PLANE_ONLY = ("RLL2SRV_", "PTCH2SRV_", "TECS_", "AIRSPEED_", "TKOFF_", "Q_")
+
+
+def has_param(name: str, heartbeat_type: int, q_enable: float | None) -> bool:
+    """The vehicle's firmware (HEARTBEAT.type, and Q_ENABLE once read) has parameter ``name``
+    (a Q_ parameter: False until Q_ENABLE is known to be 1; it is asked for then)."""
+    copter = frame_of(heartbeat_type, None) is Frame.COPTER
+    if name.startswith(COPTER_ONLY):
+        return copter
+    if name.startswith(PLANE_ONLY):
+        if name.startswith("Q_") and name != "Q_ENABLE":
+            return not copter and q_enable is not None and q_enable >= 1
+        return not copter
+    return True
 
 
 def _command(c, command: int, *params: float) -> None:
