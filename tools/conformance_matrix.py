@@ -61,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     for mission in args.missions:
         for frame in args.frames.split(","):
             row = run_one(mission, frame, terrains.get(mission.stem), args.timeout)
+            if "Address already in use" in row.get("error", ""):  # another run took the port
+                row = run_one(mission, frame, terrains.get(mission.stem), args.timeout)
             print(json.dumps(row), file=sys.stderr, flush=True)
             rows.append(row)
     print(json.dumps(rows, indent=1))
