@@ -90,9 +90,10 @@ def test_copter_setpoint_outside_guided_and_unknown_parameter_are_logged():
 def test_simulator_strict_logs_refused_and_ignored_and_exits_1(tmp_path):
     """Over TCP to ``skylane simulator --strict``: DO_REPOSITION as COMMAND_LONG is refused
     COMMAND_INT_ONLY (``GCS_MAVLINK::try_command_long_as_command_int``), a SET_MODE to a mode
-    ArduPlane does not have is ignored (``GCS_MAVLINK::handle_set_mode`` →
-    ``_set_mode_common``); exactly those two entries reach conformance.jsonl, the JSON summary
-    and stderr, and the process exits 1."""
+    ArduPlane does not have is FAILED in a COMMAND_ACK for "command" 11
+    (``GCS_MAVLINK::handle_set_mode`` → ``_set_mode_common``), an unknown parameter's
+    PARAM_SET is ignored (``GCS_MAVLINK::handle_param_set``); exactly those three entries reach
+    conformance.jsonl, the JSON summary and stderr, and the process exits 1."""
     proc, base = start(tmp_path, "--frame", "plane", "--strict", "--json", vehicles=1)
     try:
         m = connect(base)
@@ -100,7 +101,10 @@ def test_simulator_strict_logs_refused_and_ignored_and_exits_1(tmp_path):
         ack = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
         assert ack.result == mav.MAV_RESULT_COMMAND_INT_ONLY
         m.mav.set_mode_send(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 99)
-        # an accepted command after it: answered only once the SET_MODE has been handled
+        ack = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
+        assert (ack.command, ack.result) == (mav.MAVLINK_MSG_ID_SET_MODE, mav.MAV_RESULT_FAILED)
+        m.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, mav.MAV_PARAM_TYPE_REAL32)
+        # an accepted command after it: answered only once the PARAM_SET has been handled
         m.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
                                 mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
         ack = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
@@ -111,17 +115,22 @@ def test_simulator_strict_logs_refused_and_ignored_and_exits_1(tmp_path):
         out, err = proc.communicate(timeout=30)
     assert proc.returncode == 1, err
     summary = json.loads(out.strip().splitlines()[-1])["conformance"]
-    assert summary == {"entries": 2, "by_frame": {"plane": 2},
-                       "by_kind": {"ignored:unknown mode SET_MODE": 1,
-                                   "refused:COMMAND_INT_ONLY DO_REPOSITION": 1}}
+    assert summary == {"entries": 3, "by_frame": {"plane": 3},
+                       "by_kind": {"ignored:unknown parameter NO_SUCH_PARAM PARAM_SET": 1,
+                                   "refused:COMMAND_INT_ONLY DO_REPOSITION": 1,
+                                   "refused:FAILED SET_MODE": 1}}
     lines = [json.loads(x) for x in (tmp_path / "conformance.jsonl").read_text().splitlines()]
-    assert [(e["src_sysid"], e["sysid"], e["outcome"]) for e in lines] == \
-        [(255, 1, "refused:COMMAND_INT_ONLY"), (255, 1, "ignored:unknown mode")]
+    assert [(e["src_sysid"], e["sysid"], e["message"], e["command"], e["outcome"])
+            for e in lines] == [
+        (255, 1, "COMMAND_LONG", mav.MAV_CMD_DO_REPOSITION, "refused:COMMAND_INT_ONLY"),
+        (255, 1, "SET_MODE", None, "refused:FAILED"),
+        (255, 1, "PARAM_SET", None, "ignored:unknown parameter NO_SUCH_PARAM")]
     live = [x for x in err.splitlines() if x.startswith("conformance: t=")]
-    assert len(live) == 2 and "from 255/" in live[0]
+    assert len(live) == 3 and "from 255/" in live[0]
     assert sorted(x for x in err.splitlines() if " x " in x) == [
-        "conformance: 1 x ignored:unknown mode SET_MODE",
-        "conformance: 1 x refused:COMMAND_INT_ONLY DO_REPOSITION"]
+        "conformance: 1 x ignored:unknown parameter NO_SUCH_PARAM PARAM_SET",
+        "conformance: 1 x refused:COMMAND_INT_ONLY DO_REPOSITION",
+        "conformance: 1 x refused:FAILED SET_MODE"]
 
 
 @pytest.mark.parametrize("frame", ["plane", "quadplane"])

@@ -204,11 +204,12 @@ class Autopilot:
         self._gcs_traffic(msg, now)
 
     def _on_set_mode(self, msg, now):
-        mode = codec.mode_from_set_mode(msg.base_mode, msg.custom_mode, self.modes)
-        if mode is not None and self.selectable(mode):
-            self.set_mode(mode, now)
-        else:  # ``GCS_MAVLINK::handle_set_mode`` → ``_set_mode_common`` fails
-            self.ignored(msg, now, "unknown mode")
+        """``GCS_MAVLINK::handle_set_mode``: the rules of DO_SET_MODE (``_set_mode_common``),
+        answered by a COMMAND_ACK whose command is the message id, 11 ("extraordinarily
+        improper", says the source, but that is what a GCS gets)."""
+        result = self._set_mode_common(msg.base_mode, msg.custom_mode, now)
+        return [codec.command_ack(mav.MAVLINK_MSG_ID_SET_MODE, result, msg.get_srcSystem(),
+                                  msg.get_srcComponent())]
 
     def _on_command_long(self, msg, now):
         return self._command(msg, now, None)
@@ -262,12 +263,15 @@ class Autopilot:
         return A.MAV_RESULT_ACCEPTED
 
     def _do_set_mode(self, msg, now) -> int:
+        return self._set_mode_common(msg.param1, msg.param2, now)
+
+    def _set_mode_common(self, base_mode: float, custom_mode: float, now) -> int:
         """``GCS_MAVLINK::_set_mode_common``: CUSTOM_MODE_ENABLED with a known mode → set it
         (ACCEPTED) or FAILED if it cannot be entered; anything else DENIED."""
-        if not (math.isfinite(msg.param1) and int(msg.param1) &
+        if not (math.isfinite(base_mode) and int(base_mode) &
                 A.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
             return A.MAV_RESULT_DENIED
-        mode = codec.mode_from_set_mode(msg.param1, msg.param2, self.modes)
+        mode = codec.mode_from_set_mode(base_mode, custom_mode, self.modes)
         if mode is None or not self.selectable(mode) or not self.set_mode(mode, now):
             return A.MAV_RESULT_FAILED
         return A.MAV_RESULT_ACCEPTED

@@ -54,7 +54,9 @@ def refusals(msg, replies, *, t: float, sysid: int, frame: str) -> list[dict]:
     for r in replies:
         kind = r.get_type() if hasattr(r, "get_type") else None
         if kind == "COMMAND_ACK" and r.result not in OK_RESULTS:
-            out.append(entry(msg, t=t, sysid=sysid, frame=frame, command=r.command,
+            # a SET_MODE message is acknowledged as "command" 11, its message id
+            command = r.command if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT") else None
+            out.append(entry(msg, t=t, sysid=sysid, frame=frame, command=command,
                              outcome=f"refused:{RESULT_NAMES.get(r.result, r.result)}"))
         elif kind == "MISSION_ACK" and r.type != mav.MAV_MISSION_ACCEPTED:
             out.append(entry(msg, t=t, sysid=sysid, frame=frame,
