@@ -269,11 +269,10 @@ def _sitl(args: argparse.Namespace) -> int:
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "
         f"{r['resolution_failures']} failures; ground truth {r['terrain_collisions']} terrain "
-        f"collisions, {r['losses_of_separation']} losses of separation",
+        f"collisions, {r['losses_of_separation']} losses of separation; "
+        f"{r['conformance']['entries']} commands or messages the firmware would refuse or ignore",
         f"CPU: simulator {r['simulator_cpu_s']} s, companion {r['companion_cpu_s']} s over "
-        f"{r['sitl_wall_s']} s; tlogs in {r['log_dir']}",
-        f"conformance: {r['conformance']['entries']} commands or messages the firmware would "
-        f"refuse or ignore"])
+        f"{r['sitl_wall_s']} s; tlogs in {r['log_dir']}"])
     if args.strict and _nonconforming(r["conformance"]):
         return 1
     return 0 if r["arrived"] == r["uavs"] else 1

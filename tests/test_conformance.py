@@ -4,7 +4,8 @@ such entries.
 
 The copter frame's flight is ``tests/test_sitl.py::test_sitl_head_on_matches_the_in_process_
 decision`` (head-on is a multirotor mission, flown there with ``--strict``); plane and
-QuadPlane fly the same mission here with ``--frame``.
+QuadPlane fly the crossing mission (fixed-wing classes, and the cheaper of the two on these
+frames) here with ``--frame``.
 """
 
 from __future__ import annotations
@@ -21,8 +22,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from simulator.mavlink import conformance
 from tests.ardupilot_harness import Vehicle
+from tests.conftest import REPO
 from tests.test_simulator_mavlink import connect, start
-from tests.test_sitl import CLI, HEAD_ON
+from tests.test_sitl import CLI
+
+CROSSING = REPO / "missions" / "crossing.yaml"
 
 LATLON_IGNORED = "ignored:lat/lon (ArduPlane takes the altitude only)"
 #: SET_POSITION_TARGET_GLOBAL_INT with only the altitude (x, y, velocity, acceleration, yaw
@@ -134,22 +138,23 @@ def test_simulator_strict_logs_refused_and_ignored_and_exits_1(tmp_path):
 
 
 @pytest.mark.parametrize("frame", ["plane", "quadplane"])
-def test_companion_flies_head_on_with_no_refused_or_ignored_command(tmp_path, frame):
-    """Issue 17 item 2: the companion flies the head-on mission on ``frame`` (wind on, the
+def test_companion_flies_crossing_with_no_refused_or_ignored_command(tmp_path, frame):
+    """Issue 17 item 2: the companion flies the crossing mission on ``frame`` (wind on, the
     sitl default) with ``--strict``: every vehicle arrives, 0 commands or messages the firmware
     would refuse or ignore (rules of ``ArduPlane/GCS_MAVLink_Plane.cpp``, ``quadplane.cpp``;
     see ``simulator/mavlink/plane.py``), 0 terrain collisions, 0 losses of separation."""
-    proc = subprocess.run([*CLI, "sitl", str(HEAD_ON), "--frame", frame, "--strict", "--json",
+    proc = subprocess.run([*CLI, "sitl", str(CROSSING), "--frame", frame, "--strict", "--json",
                            "--log-dir", str(tmp_path)], capture_output=True, text=True,
                           timeout=600)
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     assert r["conformance"]["entries"] == 0, r["conformance"]["by_kind"]
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert r["arrived"] == r["uavs"] == 2
+    assert r["arrived"] == r["uavs"] == 4
     assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0
-    # the mission's multirotors really flew ArduPlane (FIXED_WING for both plane frames)
-    log = mavutil.mavlink_connection(str(tmp_path / "vehicle_1.tlog"))
-    hb = log.recv_match(type="HEARTBEAT", condition="HEARTBEAT.get_srcSystem() == 1")
+    assert (tmp_path / "conformance.jsonl").read_text() == ""
+    # the crossing's multirotor (uav2) really flew ArduPlane too (FIXED_WING for both frames)
+    log = mavutil.mavlink_connection(str(tmp_path / "vehicle_2.tlog"))
+    hb = log.recv_match(type="HEARTBEAT", condition="HEARTBEAT.get_srcSystem() == 2")
     assert hb is not None and hb.type == mav.MAV_TYPE_FIXED_WING
 
 

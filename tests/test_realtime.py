@@ -185,13 +185,14 @@ def test_fresh_machine_main_job_with_a_busy_core(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=cache)
     with burning_core():
         proc = subprocess.run([*CLI, "sitl", str(REPO / "missions" / "crossing.yaml"),
-                               "--json", "--log-dir", str(tmp_path / "logs")], env=env,
+                               "--json", "--strict", "--log-dir", str(tmp_path / "logs")], env=env,
                               capture_output=True, text=True, timeout=1500, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     assert r["arrived"] == r["uavs"] == 4, r
     assert r["terrain_collisions"] == 0 and r["losses_of_separation"] == 0, r
     assert r["kernels_first_used_in_flight"] == [], r
+    assert r["conformance"]["entries"] == 0, r["conformance"]  # nothing ArduPilot refuses
     assert r["tlogs"] == [f"vehicle_{i}.tlog" for i in range(1, 5)]
     assert r["ready_s"] > 0 and r["autonomy_cycles"] > 0
     assert os.listdir(cache), "the kernels were not compiled into the empty cache"
