@@ -97,8 +97,11 @@ def _vertical_takeoff(c, climb_to: float, t: float) -> None:
             _command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(climb_to))
     elif "takeoff" not in c.sent and c.latlon is not None and _due(c, "raise", t):
         lat, lon = c.latlon
+        # position (0x0DF8) for a copter; the altitude alone for a QuadPlane, whose firmware
+        # ignores lat/lon (``GCS_MAVLINK_Plane::handle_set_position_target_global_int``)
+        mask = 0x0DF8 if c.frame is Frame.COPTER else 0x0DFB
         c.link.mav.set_position_target_global_int_send(
-            0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DF8, deg_to_e7(lat),
+            0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, deg_to_e7(lat),
             deg_to_e7(lon), float(climb_to), 0, 0, 0, 0, 0, 0, 0, 0)
 
 
