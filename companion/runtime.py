@@ -113,6 +113,7 @@ class Craft:
     hb_type: int = -1  # HEARTBEAT.type
     vertical: bool = False  # its departure is a vertical climb over its start
     sent: dict = field(default_factory=dict)  # departure steps: vehicle time last sent
+    acks: dict = field(default_factory=dict)  # MAV_CMD -> MAV_RESULT of its last COMMAND_ACK
     started_at: float = math.inf  # vehicle time take-off was commanded [s]
     exit_command: object = None  # how it leaves the airspace at the goal (re-sent)
     exit_sent: float = -math.inf  # vehicle time it was last sent
@@ -320,9 +321,11 @@ class CompanionRuntime:
             c.latlon = (msg.lat / 1e7, msg.lon / 1e7)
         elif kind == "ATTITUDE":
             self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
-        elif kind == "COMMAND_ACK" and msg.command in EXIT_COMMANDS and msg.result == 0:
+        elif kind == "COMMAND_ACK":
+            c.acks[msg.command] = msg.result  # (the drivers do not repeat an accepted step)
             wall = time.monotonic()
-            if wall - c.carrot_wall > CARROT_ACK_S and c.exit_wall > c.carrot_wall:
+            if msg.command in EXIT_COMMANDS and msg.result == 0 and \
+                    wall - c.carrot_wall > CARROT_ACK_S and c.exit_wall > c.carrot_wall:
                 c.exit_acked = True  # the way out at the goal was taken (ACCEPTED)
         elif kind == "PARAM_VALUE" and msg.param_id in PARAMS_READ:
             lo, hi = PARAM_RANGES[msg.param_id]

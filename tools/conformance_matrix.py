@@ -22,10 +22,15 @@ from pathlib import Path
 FRAMES = ("plane", "quadplane", "copter")
 
 
-def run_one(mission: Path, frame: str, terrain: str | None, timeout_s: float) -> dict:
-    """One ``skylane sitl`` run; its row of the table."""
+def run_one(mission: Path, frame: str, terrain: str | None, timeout_s: float,
+            keep: Path | None = None) -> dict:
+    """One ``skylane sitl`` run; its row of the table (its logs kept in ``keep`` if given)."""
     row = {"mission": mission.stem, "frame": frame}
-    with tempfile.TemporaryDirectory(prefix="skylane-conformance-") as logs:
+    if keep is not None:
+        keep.mkdir(parents=True, exist_ok=True)
+        row["logs"] = tempfile.mkdtemp(prefix=f"{mission.stem}-{frame}-", dir=keep)
+    with tempfile.TemporaryDirectory(prefix="skylane-conformance-") as scratch:
+        logs = row.get("logs", scratch)
         cmd = [sys.executable, "-m", "companion.cli", "sitl", str(mission), "--frame", frame,
                "--strict", "--json", "--quiet", "--log-dir", logs]
         if terrain:
@@ -55,14 +60,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--terrain", action="append", default=[], metavar="MISSION=PATH",
                     help="the terrain for the mission of that file stem")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per run [s]")
+    ap.add_argument("--keep-logs", type=Path, default=None, metavar="DIR",
+                    help="keep each run's tlogs and conformance.jsonl under DIR")
     args = ap.parse_args(argv)
     terrains = dict(t.split("=", 1) for t in args.terrain)
     rows = []
     for mission in args.missions:
         for frame in args.frames.split(","):
-            row = run_one(mission, frame, terrains.get(mission.stem), args.timeout)
+            row = run_one(mission, frame, terrains.get(mission.stem), args.timeout,
+                          args.keep_logs)
             if "Address already in use" in row.get("error", ""):  # another run took the port
-                row = run_one(mission, frame, terrains.get(mission.stem), args.timeout)
+                row = run_one(mission, frame, terrains.get(mission.stem), args.timeout,
+                              args.keep_logs)
             print(json.dumps(row), file=sys.stderr, flush=True)
             rows.append(row)
     print(json.dumps(rows, indent=1))

@@ -93,7 +93,11 @@ def _vertical_takeoff(c, climb_to: float, t: float) -> None:
     instead by a target over where it is (a copter's position target; a hovering QuadPlane
     takes the altitude, ``handle_change_alt_request``)."""
     if c.rel_alt < 0.5:
+        if c.acks.get(mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_ACCEPTED and c.armed:
+            return  # climbing already; its telemetry is behind. Again it would be FAILED
+            # ("Already flying": ``Mode::do_user_takeoff`` / ``QuadPlane::do_user_takeoff``)
         if _due(c, "takeoff", t):
+            c.acks.pop(mav.MAV_CMD_NAV_TAKEOFF, None)
             _command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(climb_to))
     elif "takeoff" not in c.sent and c.latlon is not None and _due(c, "raise", t):
         lat, lon = c.latlon
