@@ -96,7 +96,9 @@ def _vertical_takeoff(c, climb_to: float, t: float) -> None:
         if c.acks.get(mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_ACCEPTED and c.armed:
             return  # climbing already; its telemetry is behind. Again it would be FAILED
             # ("Already flying": ``Mode::do_user_takeoff`` / ``QuadPlane::do_user_takeoff``)
-        if _due(c, "takeoff", t):
+        # retried on this vehicle's own clock: by then everything it sent before, the ACK
+        # included, has been read (the fleet's clock runs ahead of a link that is behind)
+        if _due(c, "takeoff", c.clock if math.isfinite(c.clock) else t):
             c.acks.pop(mav.MAV_CMD_NAV_TAKEOFF, None)
             _command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(climb_to))
     elif "takeoff" not in c.sent and c.latlon is not None and _due(c, "raise", t):
