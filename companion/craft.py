@@ -61,6 +61,7 @@ class Craft:
     hb_type: int = -1  # HEARTBEAT.type
     vertical: bool = False  # its departure is a vertical climb over its start
     sent: dict = field(default_factory=dict)  # departure steps: vehicle time last sent
+    acks: dict = field(default_factory=dict)  # MAV_CMD -> MAV_RESULT of its last COMMAND_ACK
     started_at: float = math.inf  # vehicle time take-off was commanded [s]
     exit: WayOut | None = None  # how it leaves the airspace at the goal (re-sent)
     exit_sent: float = -math.inf  # vehicle time it was last sent

@@ -51,7 +51,7 @@ from companion.estimation import FleetEstimator
 from companion.identification import Identifier, air_state, cross_track
 from companion.mavlink import codec
 from companion.mavlink.adsb import decode_adsb_vehicle
-from companion.mavlink.drivers import Driver, driver_for, set_mode, set_param
+from companion.mavlink.drivers import Driver, driver_for, has_param, set_mode, set_param
 from companion.mavlink.frames import Frame, frame_of, mode_name
 from companion.mavlink.link import COMPANION_COMPID, COMPANION_SYSID, open_link
 from companion.mavlink.router import GCS, VEHICLE, Router
@@ -297,8 +297,7 @@ class CompanionRuntime:
                                     "event": "disarmed in flight: vehicle lost"})
             if c.phase is Phase.CONNECTING:
                 c.phase = Phase.READY
-                for name in PARAMS_READ:  # the prediction model uses the vehicle's own values
-                    c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
+                self._read_params(c)  # the prediction model uses the vehicle's own values
                 c.params_asked = time.monotonic()
         elif kind == "GLOBAL_POSITION_INT":
             t = msg.time_boot_ms / 1000.0
@@ -319,9 +318,11 @@ class CompanionRuntime:
             self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
         elif kind == "VFR_HUD":
             self.airspeed[i] = msg.airspeed
-        elif kind == "COMMAND_ACK" and msg.command in EXIT_COMMANDS and msg.result == 0:
+        elif kind == "COMMAND_ACK":
+            c.acks[msg.command] = msg.result  # (the drivers do not repeat an accepted step)
             wall = time.monotonic()
-            if wall - c.carrot_wall > CARROT_ACK_S and c.exit_wall > c.carrot_wall:
+            if msg.command in EXIT_COMMANDS and msg.result == 0 and \
+                    wall - c.carrot_wall > CARROT_ACK_S and c.exit_wall > c.carrot_wall:
                 c.exit_acked = True  # the way out at the goal was taken (ACCEPTED)
         elif kind == "PARAM_VALUE" and msg.param_id in PARAMS_READ:
             lo, hi = PARAM_RANGES[msg.param_id]
@@ -331,8 +332,17 @@ class CompanionRuntime:
                     self._join_gcs_ids(c)
                 if msg.param_id == "Q_ENABLE":
                     c.frame = frame_of(c.hb_type, c.params["Q_ENABLE"])
+                    self._read_params(c)  # a QuadPlane's Q_ parameters exist now
             else:
                 c.rejected += 1
+
+    @staticmethod
+    def _read_params(c: Craft) -> None:
+        """Ask for the PARAMS_READ this firmware has that are not known yet (only those: a
+        real vehicle never answers the others)."""
+        for name in PARAMS_READ:
+            if name not in c.params and has_param(name, c.hb_type, c.params.get("Q_ENABLE")):
+                c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
 
     def _join_gcs_ids(self, c: Craft) -> None:
         """Make the companion's heartbeat count for the vehicle's GCS failsafe the ArduPilot
@@ -462,9 +472,7 @@ class CompanionRuntime:
         if c.frame is None and time.monotonic() - c.params_asked < PARAM_WAIT_S:
             if time.monotonic() - c.params_again > 1.0:  # a lossy link: ask again
                 c.params_again = time.monotonic()
-                for name in PARAMS_READ:
-                    if name not in c.params:
-                        c.link.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
+                self._read_params(c)
             return  # decide how to take off once the vehicle said what it is
         alt = float(self.routes.altitude[i])
         start = self.routes.waypoints[i, 0]

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -143,6 +144,10 @@ def _register_simulator(groups: dict) -> None:
     sim.add_argument("--log-dir", type=Path, default=None, help="tlogs and ground truth")
     sim.add_argument("--duration", type=float, default=None, help="simulated seconds to run")
     sim.add_argument("--workers", type=_workers, default="auto", help=WORKERS_HELP)
+    sim.add_argument("--strict", action="store_true",
+                     help="conformance: print every command or message the real firmware would "
+                          "refuse or ignore to stderr and exit 1 if there was any (they are "
+                          "always counted in the summary and logged to LOG_DIR/conformance.jsonl)")
     add_environment_flags(sim, Environment(), "here: SITL's own")
     add_json_flag(sim)
     sim.set_defaults(handler=_simulator)
@@ -166,6 +171,10 @@ def _register_simulator(groups: dict) -> None:
     run.add_argument("--gcs", action="append", default=None, metavar="udp:HOST:PORT",
                      help="a ground station routed both ways through the companion "
                           "(skylane companion --gcs); may be given several times")
+    run.add_argument("--strict", action="store_true",
+                     help="conformance: exit 1 if the companion sent anything the real firmware "
+                          "would refuse or ignore, one line per kind on stderr (always in the "
+                          "summary's \"conformance\" and LOG_DIR/conformance.jsonl)")
     link = run.add_argument_group("degraded companion-vehicle links (a loopback proxy)")
     link.add_argument("--link-loss", type=float, default=0.0, help="frame loss probability")
     link.add_argument("--link-latency", type=float, default=0.0, help="one-way delay [s]")
@@ -229,7 +238,7 @@ def _simulator(args: argparse.Namespace) -> int:
                           base_port=args.base_port, gcs=args.gcs, companion=args.companion,
                           speedup=args.speedup, signing_key=key, terrain=args.terrain,
                           no_terrain=args.no_terrain, log_dir=args.log_dir,
-                          workers=args.workers, frame=args.frame,
+                          workers=args.workers, frame=args.frame, strict=args.strict,
                           environment=environment_from_args(args, Environment()))
     import signal
 
@@ -249,7 +258,9 @@ def _simulator(args: argparse.Namespace) -> int:
     lost = stats.get("worker_errors", [])
     emit(stats, args.json, [f"stopped after {stats['sim_s']} s simulated",
                             *(f"simulator worker lost: {e}" for e in lost)])
-    return 1 if lost else 0  # a worker died: its vehicles went silent
+    if lost:
+        return 1  # a worker died: its vehicles went silent
+    return 1 if args.strict and _nonconforming(stats["conformance"]) else 0
 
 
 def _sitl(args: argparse.Namespace) -> int:
@@ -281,10 +292,20 @@ def _sitl(args: argparse.Namespace) -> int:
     emit(r, args.json, [
         f"{r['arrived']}/{r['uavs']} arrived; avoidance {r['activations']} activations, "
         f"{r['resolution_failures']} failures; ground truth {r['terrain_collisions']} terrain "
-        f"collisions, {r['losses_of_separation']} losses of separation",
+        f"collisions, {r['losses_of_separation']} losses of separation; "
+        f"{r['conformance']['entries']} commands or messages the firmware would refuse or ignore",
         f"CPU: simulator {r['simulator_cpu_s']} s, companion {r['companion_cpu_s']} s over "
         f"{r['sitl_wall_s']} s; tlogs in {r['log_dir']}"])
+    if args.strict and _nonconforming(r["conformance"]):
+        return 1
     return 0 if r["arrived"] == r["uavs"] else 1
+
+
+def _nonconforming(summary: dict) -> bool:
+    """Print one stderr line per kind of conformance entry; True if there was any."""
+    for kind, n in summary["by_kind"].items():
+        print(f"conformance: {n} x {kind}", file=sys.stderr)
+    return summary["entries"] > 0
 
 
 def _bench_sitl(args: argparse.Namespace) -> int:

@@ -28,7 +28,7 @@ import math
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.codec import CopterMode, PlaneMode
-from companion.mavlink.frames import Frame
+from companion.mavlink.frames import Frame, frame_of
 from companion.mavlink.geo import deg_to_e7
 
 #: A departure step is re-sent after this much vehicle time without its effect [s].
@@ -53,6 +53,27 @@ def plane_lead_s(period: float, damping: float) -> float:
     """A plane's carrot lead [s]: CARROT_L1S L1 times for NAVL1_PERIOD [s] and
     NAVL1_DAMPING (see :meth:`PlaneDriver.lead_s`)."""
     return max(LOOKAHEAD_S, CARROT_L1S * L1_TIME_PER_PERIOD * damping * period)
+
+
+#: Parameter prefixes only one firmware has: ArduCopter's (AC_WPNav); ArduPlane's own, and the
+#: QuadPlane Q_ group, which exists only once Q_ENABLE=1 (``QuadPlane::var_info``: Q_ENABLE is
+#: AP_PARAM_FLAG_ENABLE, the rest of the group hidden while it is 0). A read of a parameter the
+#: vehicle does not have goes unanswered (``GCS_MAVLINK::param_io_timer``).
+COPTER_ONLY = ("WPNAV_",)
+PLANE_ONLY = ("RLL2SRV_", "PTCH2SRV_", "TECS_", "AIRSPEED_", "TKOFF_", "NAVL1_", "Q_")
+
+
+def has_param(name: str, heartbeat_type: int, q_enable: float | None) -> bool:
+    """The vehicle's firmware (HEARTBEAT.type, and Q_ENABLE once read) has parameter ``name``
+    (a Q_ parameter: False until Q_ENABLE is known to be 1; it is asked for then)."""
+    copter = frame_of(heartbeat_type, None) is Frame.COPTER
+    if name.startswith(COPTER_ONLY):
+        return copter
+    if name.startswith(PLANE_ONLY):
+        if name.startswith("Q_") and name != "Q_ENABLE":
+            return not copter and q_enable is not None and q_enable >= 1
+        return not copter
+    return True
 
 
 def _command(c, command: int, *params: float) -> None:
@@ -89,12 +110,21 @@ def _vertical_takeoff(c, climb_to: float, t: float) -> None:
     instead by a target over where it is (a copter's position target; a hovering QuadPlane
     takes the altitude, ``handle_change_alt_request``)."""
     if c.rel_alt < 0.5:
-        if _due(c, "takeoff", t):
+        if c.acks.get(mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_ACCEPTED and c.armed:
+            return  # climbing already; its telemetry is behind. Again it would be FAILED
+            # ("Already flying": ``Mode::do_user_takeoff`` / ``QuadPlane::do_user_takeoff``)
+        # retried on this vehicle's own clock: by then everything it sent before, the ACK
+        # included, has been read (the fleet's clock runs ahead of a link that is behind)
+        if _due(c, "takeoff", c.clock if math.isfinite(c.clock) else t):
+            c.acks.pop(mav.MAV_CMD_NAV_TAKEOFF, None)
             _command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(climb_to))
     elif "takeoff" not in c.sent and c.latlon is not None and _due(c, "raise", t):
         lat, lon = c.latlon
+        # position (0x0DF8) for a copter; the altitude alone for a QuadPlane, whose firmware
+        # ignores lat/lon (``GCS_MAVLINK_Plane::handle_set_position_target_global_int``)
+        mask = 0x0DF8 if c.frame is Frame.COPTER else 0x0DFB
         c.link.mav.set_position_target_global_int_send(
-            0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DF8, deg_to_e7(lat),
+            0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, deg_to_e7(lat),
             deg_to_e7(lon), float(climb_to), 0, 0, 0, 0, 0, 0, 0, 0)
 
 
