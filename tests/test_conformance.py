@@ -137,12 +137,16 @@ def test_simulator_strict_logs_refused_and_ignored_and_exits_1(tmp_path):
         "conformance: 1 x refused:FAILED SET_MODE"]
 
 
-@pytest.mark.parametrize("frame", ["plane", "quadplane"])
+@pytest.mark.parametrize("frame", ["quadplane"])
 def test_companion_flies_crossing_with_no_refused_or_ignored_command(tmp_path, frame):
     """Issue 17 item 2: the companion flies the crossing mission on ``frame`` (wind on, the
     sitl default) with ``--strict``: every vehicle arrives, 0 commands or messages the firmware
     would refuse or ignore (rules of ``ArduPlane/GCS_MAVLink_Plane.cpp``, ``quadplane.cpp``;
-    see ``simulator/mavlink/plane.py``), 0 terrain collisions, 0 losses of separation."""
+    see ``simulator/mavlink/plane.py``), 0 terrain collisions, 0 losses of separation.
+
+    The other frames have their strict flight elsewhere, at no extra cost: plain ArduPlane and
+    ArduCopter in the README main job (crossing by its classes, ``tests/test_realtime.py``),
+    ArduCopter again in the head-on SITL test (``tests/test_sitl.py``)."""
     proc = subprocess.run([*CLI, "sitl", str(CROSSING), "--frame", frame, "--strict", "--json",
                            "--log-dir", str(tmp_path)], capture_output=True, text=True,
                           timeout=600)
