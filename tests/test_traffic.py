@@ -132,8 +132,8 @@ def test_an_ads_b_intruder_is_avoided_over_mavlink(tmp_path):
 
     mission = adsb_mission(tmp_path / "adsb.yaml")
     proc = subprocess.run([sys.executable, "-m", "companion.cli", "sitl", str(mission),
-                           "--log-dir", str(tmp_path), "--json"], capture_output=True, text=True,
-                          timeout=900)
+                           "--log-dir", str(tmp_path), "--json", "--speedup", "8"],
+                          capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     assert r["arrived"] == 1 and r["terrain_collisions"] == 0
@@ -159,7 +159,7 @@ def test_a_vehicle_a_pilot_switches_out_of_guided_is_released_avoided_and_re_eng
     from tests.test_gcs_routing import free_udp_port
     from tests.test_sitl import CLI, HEAD_ON, max_relative_alt, start_head_on_simulator
 
-    sim, base, urls = start_head_on_simulator(tmp_path)
+    sim, base, urls = start_head_on_simulator(tmp_path, "--speedup", "8")
     port = free_udp_port()
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254)
     try:
