@@ -169,7 +169,12 @@ def _follow(routes, gains, accept, snap: IntentSnapshot, refs: References, inp: 
             gains[rows], params[rows], np.full(len(rows), ARRIVE_M))
         legs = inp.legs.copy()
         legs[rows] = new_leg
-        ahead = lookahead_targets(inp.state, legs, refs.speed, r, gains, params, accept,
+        # the carrot runs ahead at the commanded model (the vehicle's own parameters), not
+        # at the identified one: a copter that chases a near target flies slower than asked,
+        # and a carrot placed by its identified (slower) speed would be nearer still — it
+        # slowed rush-hour-20's copters to 4.5 m/s and its passes out of the manoeuvres'
+        # windows (a loss of separation under degraded links)
+        ahead = lookahead_targets(inp.state, legs, refs.speed, r, gains, inp.params, accept,
                                   snap.intent, inp.t, rows, inp.lead_s, wind)
     return ControlOutput(inp.t, inp.state, rows, refs, new_leg, done, ahead, snap.intent,
                          snap.end, cycled, time.perf_counter() - w0, cycle, stats)

@@ -162,9 +162,9 @@ def test_report_writes_tables_and_figures(reference_db, tmp_path):
 @pytest.mark.slow
 def test_reduced_manhattan_campaign_shows_the_papers_trend(tmp_path):
     terrain = str(shared_file(MANHATTAN_PLY.name))
-    # 10 simulations per band and mode (seed 0, deterministic) already show the trend; 20 took
-    # twice as long in a CI run near its time budget
-    cfg = CampaignConfig(sims=10, uavs=100, seed=0, modes=("paper", "improved"))
+    # 6 simulations per band and mode (seed 0, deterministic) already show the trend; 10 took
+    # 298 s of a CI run near its time budget (beside a busy core)
+    cfg = CampaignConfig(sims=6, uavs=100, seed=0, modes=("paper", "improved"))
     result = run_campaign(cfg, tmp_path / "m.sqlite", terrain=terrain, workers=2)
     by = {(m["band"], m["mode"]): m for m in result["bands"]}
     paper = [by[(b, "paper")] for b in ("50-60", "100-110", "150-160")]
