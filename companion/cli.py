@@ -226,6 +226,11 @@ def _add_plan(sub, bench_sub) -> None:
     plan.add_argument("--mode", choices=("paper", "improved"), default="improved")
     plan.add_argument("--alternatives", type=positive_int, default=5)
     plan.add_argument("--plot", type=Path, default=None, help="write a top-view PNG")
+    plan.add_argument("--frame", choices=("plane", "quadplane", "copter"), default=None,
+                      help="plan every vehicle for this firmware, as skylane companion --frame")
+    plan.add_argument("--from-the-ground", action="store_true",
+                      help="plan the take-offs too, as the companion flies them: each plane's "
+                           "climb and the heading it must face to take off")
     plan.add_argument("--export-plan", type=Path, default=None, metavar="DIR",
                       help="write each route as a QGroundControl .plan file into DIR")
     add_json_flag(plan)
@@ -243,7 +248,7 @@ def _add_plan(sub, bench_sub) -> None:
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from companion.mission import check_against_terrain, load_mission
+    from companion.mission import as_frame, check_against_terrain, load_mission
     from companion.planner.planner import PlannerConfig, RoutePlanner, plan_mission, rates
     from companion.terrain.terrain import load_terrain
     from companion.vehicles import load_vehicle_classes
@@ -256,20 +261,21 @@ def _plan(args: argparse.Namespace) -> int:
         if args.plot.is_dir() or not args.plot.resolve().parent.is_dir():
             raise UserError(f"--plot: {args.plot}: expected a .png file in an existing folder")
     classes = load_vehicle_classes()
-    mission = load_mission(args.mission, classes)
+    mission = as_frame(load_mission(args.mission, classes), args.frame, str(args.mission),
+                       classes)
     terrain_path = args.terrain if args.terrain is not None else \
         mission.resolved_terrain(args.mission)
     terrain = load_terrain(terrain_path, seed=mission.seed)
     check_against_terrain(mission, terrain, str(args.mission))
     planner = RoutePlanner(terrain, PlannerConfig(mode=args.mode, alternatives=args.alternatives))
-    results = plan_mission(planner, mission, classes)
+    results = plan_mission(planner, mission, classes, from_the_ground=args.from_the_ground)
     vehicles = [{"id": v.id, **r.as_dict()} for v, r in zip(mission.vehicles, results,
                                                             strict=True)]
     summary = {"mission": str(args.mission), "mode": args.mode, **rates(results),
                "vehicles": vehicles}
     lines = [f"{v['id']}: " + (f"FAILED ({v['reason']})" if v["failed"] else
                                f"{len(v['waypoints'])} waypoints, {v['length_m']:.0f} m, "
-                               f"{v['replans']} replans") for v in vehicles]
+                               f"{v['replans']} replans" + _departure_text(v)) for v in vehicles]
     if args.export_plan is not None:
         from companion.mavlink.geo import GeoFrame
         from companion.qgc_plan import export_plan
@@ -294,6 +300,14 @@ def _plan(args: argparse.Namespace) -> int:
         lines.append(f"wrote {args.plot}")
     emit(summary, args.json, lines)
     return 0
+
+
+def _departure_text(v: dict) -> str:
+    if not v.get("departure"):
+        return ""
+    heading = v.get("launch_heading_deg")
+    return f"; departs {v['departure']}" + ("" if heading is None else
+                                           f", facing {heading:.1f} deg")
 
 
 def _bench_planner(args: argparse.Namespace) -> int:
@@ -351,6 +365,10 @@ def _add_companion(sub) -> None:
                       help="stream to a running Rerun viewer (rerun+http://HOST:PORT/proxy)")
     comp.add_argument("--timeout", type=float, default=None,
                       help="wall seconds (default: the mission's companion.timeout_s)")
+    comp.add_argument("--frame", choices=("plane", "quadplane", "copter"), default=None,
+                      help="plan every vehicle for this firmware (a vehicle whose class flies "
+                           "another frame is planned with the frame's shipped class); a "
+                           "vehicle that reports another frame is not launched")
     add_progress_flags(comp)
     add_json_flag(comp)
     comp.set_defaults(handler=_companion)
@@ -389,12 +407,14 @@ def _companion(args: argparse.Namespace) -> int:
 
     from companion.mavlink.geo import GeoFrame
     from companion.mission import (
+        as_frame,
         check_against_terrain,
         check_endpoint,
         check_gcs,
         load_mission,
         mission_arrays,
     )
+    from companion.planner.departures import DEPARTURE, grounded_plan
     from companion.planner.planner import RoutePlanner, plan_mission
     from companion.progress import open_progress
     from companion.routes import routes_from_mission
@@ -404,7 +424,8 @@ def _companion(args: argparse.Namespace) -> int:
 
     started = time.monotonic()
     classes = load_vehicle_classes()
-    mission = load_mission(args.mission, classes)
+    mission = as_frame(load_mission(args.mission, classes), args.frame, str(args.mission),
+                       classes)
     if args.connect is None:
         missing = [v.id for v in mission.vehicles if v.connect is None]
         if missing:
@@ -453,10 +474,17 @@ def _companion(args: argparse.Namespace) -> int:
     progress.stage(f"preparing: planning and validating {len(mission.vehicles)} routes "
                    f"({time.monotonic() - started:.1f} s)")
     planner = RoutePlanner(terrain)
-    plans = plan_mission(planner, mission, classes)
-    failed = [v.id for v, p in zip(mission.vehicles, plans, strict=True) if p.failed]
+    plans = plan_mission(planner, mission, classes, from_the_ground=True)
+    failed = [(v.id, p.reason) for v, p in zip(mission.vehicles, plans, strict=True)
+              if p.failed and not p.reason.startswith(DEPARTURE)]
     if failed:
-        raise UserError(f"{args.mission}: no flyable route for {', '.join(failed)}")
+        raise UserError(f"{args.mission}: no flyable route for "
+                        f"{', '.join(k for k, _ in failed)} ({failed[0][0]}: {failed[0][1]})")
+    # a plane that cannot climb out of its start stays on the ground; the others fly
+    grounded = {i: p.reason for i, p in enumerate(plans) if p.failed}
+    for i, why in grounded.items():
+        progress.stage(f"not launched: {mission.vehicles[i].id}, {why}")
+        plans[i] = grounded_plan(mission.vehicles[i])
     routes = routes_from_mission(mission_arrays(mission, classes), plans)
     progress.stage(f"preparing: {len(routes)} routes validated "
                    f"({time.monotonic() - started:.1f} s); loading or compiling the flight kernels")
@@ -473,9 +501,11 @@ def _companion(args: argparse.Namespace) -> int:
         runtime = CompanionRuntime(routes, args.connect,
                                    GeoFrame.from_frame(terrain.mesh.frame), terrain.collider,
                                    mission.avoidance.config(), gcs, mission.sysids,
-                                   [classes[v.vehicle_class].vtol for v in mission.vehicles],
+                                   [classes[v.vehicle_class].frame for v in mission.vehicles],
                                    view, key, progress, started,
-                                   tlog=None if args.tlog is None else str(args.tlog))
+                                   tlog=None if args.tlog is None else str(args.tlog),
+                                   launch_headings=[p.launch_heading for p in plans],
+                                   grounded=grounded)
     except BaseException:
         if view is not None:  # e.g. a vehicle link that cannot be opened: no partial .rrd
             view.abort()
@@ -493,6 +523,7 @@ def _companion(args: argparse.Namespace) -> int:
              f"{result['deadline_misses']} deadline misses"]
     lines += [f"released (no longer commanded): {k}, {why}"
               for k, why in result["released_why"].items()]
+    lines += [f"not launched: {k}, {why}" for k, why in result["not_launched_why"].items()]
     if result["stopped_by"]:
         lines.append(f"stopped by {result['stopped_by']}; left in a safe state: " +
                      (", ".join(f"{k} ({v})" for k, v in result["left_safe"].items())

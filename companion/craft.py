@@ -26,6 +26,7 @@ class Phase(enum.StrEnum):
     ARRIVED = "arrived"  # at its goal: landing or holding (out of the autonomy's airspace)
     FAILED = "failed"  # disarmed in flight: crashed, or landed by someone else
     RELEASED = "released"  # taken over by a pilot, a GCS or a failsafe: traffic to avoid
+    REFUSED = "not launched"  # kept on the ground: not the aircraft or heading it was planned for
 
     @property
     def flying_mission(self) -> bool:
@@ -73,6 +74,7 @@ class Craft:
     handoff: float = 0.0  # height above home at which the route takes over [m]
     setpoint_wall: float = math.nan  # wall clock of the last guided target while en route
     max_setpoint_gap: float = 0.0  # worst wall gap between its guided targets en route [s]
+    yaw: float = math.nan  # heading of its last ATTITUDE [rad, compass]
     in_flight_mode: bool = False  # seen in a mode the companion flies it in, since take-off
 
 

@@ -32,7 +32,7 @@ from pydantic_core import PydanticCustomError
 from yaml.constructor import ConstructorError
 
 from companion.errors import UserError
-from companion.vehicles import VehicleClass, load_vehicle_classes
+from companion.vehicles import FRAME_CLASSES, VehicleClass, load_vehicle_classes
 
 if TYPE_CHECKING:
     from companion.terrain.terrain import Terrain
@@ -552,6 +552,29 @@ def _describe(err: Any) -> str:
 
 
 # -- terrain checks -------------------------------------------------------------------------------
+
+
+def as_frame(mission: Mission, frame: str | None, source: str,
+             classes: dict[str, VehicleClass] | None = None) -> Mission:
+    """``mission`` with every vehicle flown on ``frame`` (plane, quadplane or copter; None:
+    unchanged): a vehicle whose class flies another frame takes that frame's shipped class
+    (:data:`companion.vehicles.FRAME_CLASSES`), since its limits, and so its routes, are the
+    aircraft's. Raises UserError when a vehicle's cruise speed is outside the new class."""
+    if frame is None:
+        return mission
+    known = load_vehicle_classes() if classes is None else classes
+    swapped = FRAME_CLASSES[frame]
+    vehicles = []
+    for i, v in enumerate(mission.vehicles):
+        if known[v.vehicle_class].frame != frame:
+            vc = known[swapped]
+            if not vc.v_min <= v.cruise_speed_mps <= vc.v_max:
+                raise UserError(f"{source}: vehicles[{i}].cruise_speed_mps: {v.cruise_speed_mps:g} "
+                                f"m/s is outside [{vc.v_min:g}, {vc.v_max:g}] of {swapped!r}, "
+                                f"the class it flies as a {frame}")
+            v = v.model_copy(update={"vehicle_class": swapped})
+        vehicles.append(v)
+    return mission.model_copy(update={"vehicles": vehicles})
 
 
 def check_against_terrain(mission: Mission, terrain: Terrain, source: str) -> None:

@@ -20,7 +20,8 @@ import time
 from typing import TextIO
 
 #: Phases a vehicle goes through, in the order the panel shows them.
-PHASES = ("preparing", "waiting", "climbing", "en route", "arrived", "landed", "lost")
+PHASES = ("preparing", "waiting", "climbing", "en route", "arrived", "landed", "lost", "released",
+          "not launched")
 PLAIN_EVERY_S = 10.0
 KINDS = ("auto", "plain", "jsonl", "none")
 

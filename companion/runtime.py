@@ -47,6 +47,7 @@ from companion.control import (
     open_worker,
 )
 from companion.craft import Craft, Phase, plausible_position
+from companion.departure import HEADING_TOLERANCE_DEG, heading_error
 from companion.estimation import FleetEstimator
 from companion.identification import Identifier, air_state, cross_track
 from companion.mavlink import codec
@@ -107,9 +108,11 @@ class CompanionRuntime:
     def __init__(self, routes: Routes, urls: list[str], geo: codec.GeoFrame, collider=None,
                  avoidance: AvoidanceConfig | None = None,
                  gcs: tuple[str, int] | list[tuple[str, int]] | None = None,
-                 sysids: list[int] | None = None, vtol: list[bool] | None = None,
+                 sysids: list[int] | None = None, frames: list[str] | None = None,
                  view=None, signing_key: bytes | None = None, progress=None,
-                 started_at: float | None = None, tlog: str | None = None) -> None:
+                 started_at: float | None = None, tlog: str | None = None,
+                 launch_headings: list[float] | None = None,
+                 grounded: dict[int, str] | None = None) -> None:
         n = len(routes)
         self.progress = progress or NoProgress()
         # wall clock the preparation started (the CLI's start: terrain, planning, kernels)
@@ -138,8 +141,16 @@ class CompanionRuntime:
         self.crafts = [Craft(sysids[i], links[i] if len(links) == n else links[0])
                        for i in range(n)]
         self.index = {s: i for i, s in enumerate(sysids)}  # sysid -> vehicle row
-        # what the mission's vehicle classes say, until the vehicle's Q_ENABLE says otherwise
-        self.vtol_class = [False] * n if vtol is None else list(vtol)
+        # the frame each vehicle was planned for (its class's); one that reports another
+        # frame is not launched: its routes and limits are another aircraft's
+        self.planned_frame = [Frame.PLANE] * n if frames is None else [Frame(f) for f in frames]
+        # the heading a plane must face to take off on its planned climb [rad] (NaN: any)
+        self.launch_heading = [math.nan] * n if launch_headings is None else \
+            [float(h) for h in launch_headings]
+        self.not_launched: dict[str, str] = {}  # vehicle id -> why it stayed on the ground
+        for i, why in (grounded or {}).items():  # no departure was found for it
+            self.crafts[i].phase = Phase.REFUSED
+            self.not_launched[routes.ids[i]] = why
         self.links = links
         self.routes = routes
         self.geo = geo
@@ -316,6 +327,8 @@ class CompanionRuntime:
             c.latlon = (msg.lat / 1e7, msg.lon / 1e7)
         elif kind == "ATTITUDE":
             self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
+            if math.isfinite(msg.yaw):
+                c.yaw = msg.yaw % (2 * math.pi)
         elif kind == "VFR_HUD":
             self.airspeed[i] = msg.airspeed
         elif kind == "COMMAND_ACK":
@@ -450,9 +463,7 @@ class CompanionRuntime:
     def _driver(self, i: int) -> Driver:
         """The driver of vehicle i's frame (until it says, what its class says)."""
         c = self.crafts[i]
-        if c.frame is not None:
-            return driver_for(c.frame)
-        return driver_for(Frame.QUADPLANE if self.vtol_class[i] else Frame.PLANE)
+        return driver_for(c.frame if c.frame is not None else self.planned_frame[i])
 
     def _goto(self, i: int, enu: np.ndarray) -> None:
         c = self.crafts[i]
@@ -478,6 +489,15 @@ class CompanionRuntime:
         start = self.routes.waypoints[i, 0]
         vertical = arrival.vertical_departure(self.collider, start[:2], alt, 0.0,
                                               float(self.routes.radius[i]), self._vtol(i))
+        facing = not vertical and math.isfinite(self.launch_heading[i])
+        if facing and math.isnan(c.yaw) and time.monotonic() - c.params_asked < PARAM_WAIT_S:
+            return  # a plane takes off along its heading: wait for its ATTITUDE
+        why = self._launch_refusal(i, facing)
+        if why:
+            c.phase = Phase.REFUSED
+            self.not_launched[self.routes.ids[i]] = why
+            self.events.append({"t": self.t, "sysid": c.sysid, "event": f"not launched: {why}"})
+            return
         if vertical and not self._climb_clear(i, start[:2], alt):
             if not c.ground_hold:  # a ground hold: take off once the column is free
                 c.ground_hold = True
@@ -492,6 +512,26 @@ class CompanionRuntime:
         c.phase = Phase.CLIMBING
         self._depart(i)
         self.events.append({"t": self.t, "sysid": c.sysid, "event": "takeoff"})
+
+    def _launch_refusal(self, i: int, facing: bool) -> str:
+        """Why vehicle i must stay on the ground ("" if it may take off): it reports another
+        frame than it was planned for, or it is a plane facing away from its planned climb
+        (TAKEOFF climbs straight ahead: ``ModeTakeoff::update``)."""
+        c = self.crafts[i]
+        planned = self.planned_frame[i]
+        if c.frame is not None and c.frame is not planned:
+            return (f"planned as a {planned.value}, it reports a {c.frame.value} "
+                    f"(HEARTBEAT type {c.hb_type}, Q_ENABLE {c.params.get('Q_ENABLE', '-')})")
+        want, yaw = self.launch_heading[i], c.yaw
+        if not facing:
+            return ""
+        if math.isnan(yaw):
+            return "its heading is unknown (no ATTITUDE) and a plane takes off along it"
+        if heading_error(yaw, want) > math.radians(HEADING_TOLERANCE_DEG):
+            return (f"faces {math.degrees(yaw):.0f} deg, its planned climb-out is "
+                    f"{math.degrees(want):.0f} deg (turn it to within "
+                    f"{HEADING_TOLERANCE_DEG:g} deg)")
+        return ""
 
     def _departure_driver(self, i: int) -> Driver:
         """A QuadPlane whose start column is not clear takes off as a plane (TAKEOFF)."""
@@ -761,7 +801,7 @@ class CompanionRuntime:
 
     def _snapshot(self, wall0: float) -> dict:
         phases = {p: 0 for p in ("preparing", "waiting", "climbing", "en route", "arrived",
-                                 "landed", "lost", "released")}
+                                 "landed", "lost", "released", "not launched")}
         landing = {e["sysid"] for e in self.events if e["event"] == "landing"}
         for c in self.crafts:
             if c.phase is Phase.FAILED or c.lost:
@@ -772,8 +812,8 @@ class CompanionRuntime:
                 phases["waiting"] += 1
             elif c.phase is Phase.ARRIVED:
                 phases["landed" if c.sysid in landing and not c.armed else "arrived"] += 1
-            elif c.phase is Phase.RELEASED:
-                phases["released"] += 1
+            elif c.phase in (Phase.RELEASED, Phase.REFUSED):
+                phases[c.phase.value] += 1
             else:
                 phases["en route" if c.phase is Phase.ENROUTE else c.phase] += 1
         s = self._stats
@@ -815,7 +855,8 @@ class CompanionRuntime:
                 # lossy link ate is re-sent until taken, not left to the vehicle's failsafe
                 # (a released vehicle is someone else's to fly, but while it is in the air it
                 # may be re-engaged: the end waits until it is on the ground)
-                if all(c.phase is Phase.FAILED or (c.phase is Phase.RELEASED and (
+                if all(c.phase in (Phase.FAILED, Phase.REFUSED) or (
+                        c.phase is Phase.RELEASED and (
                         not c.armed or c.rel_alt < 1.0 or c.lost)) or
                        (c.phase is Phase.ARRIVED and self._exit_settled(i))
                        for i, c in enumerate(self.crafts)):
@@ -864,6 +905,7 @@ class CompanionRuntime:
                 "released": sum(c.phase is Phase.RELEASED for c in self.crafts),
                 "released_why": {k: v for k, v in self.released.items()
                                  if self.crafts[self.routes.ids.index(k)].phase is Phase.RELEASED},
+                "not_launched": len(self.not_launched), "not_launched_why": self.not_launched,
                 "adsb_aircraft": len(self.adsb_seen),
                 "stopped_by": self.stopped_by, "left_safe": self.left_safe,
                 "identified": self._identified_summary(),

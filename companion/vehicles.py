@@ -121,6 +121,9 @@ def _parse(p: Path, name: str, spec: object) -> VehicleClass:
 
 
 FRAMES = ("plane", "quadplane", "copter")
+#: The shipped class each frame flies as when a run picks the frame (``--frame``).
+FRAME_CLASSES = {"plane": "fixed-wing-small", "quadplane": "quadplane-small",
+                 "copter": "multirotor-delivery"}
 
 
 def _frame(where: str, spec: dict) -> str:

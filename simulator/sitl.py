@@ -100,8 +100,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     n = len(load_mission(mission).vehicles)  # fails early, with the file's own error
     extra = ["--terrain", str(terrain)] if terrain else []
     world = environment_argv(SITL_DEFAULT if environment is None else environment)
-    # the firmware is the simulator's: the companion learns each vehicle's frame from its
-    # HEARTBEAT (it has no --frame)
+    # the simulator runs that firmware; the companion plans for it (the frame's class where
+    # a vehicle's class flies another) and checks each vehicle's HEARTBEAT says the same
     sim_extra = ["--frame", frame] if frame is not None else []
     if signing_key is not None:
         from companion.mavlink.link import read_signing_key
@@ -154,7 +154,8 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
             extra = [*extra, "--record", str(record)]
         extra += [a for url in gcs or () for a in ("--gcs", url)]
         extra += ["--tlog", str(logs / "companion.tlog")]
-        comp = subprocess.Popen([*cli, "companion", str(mission), *urls, *extra, "--json",
+        comp = subprocess.Popen([*cli, "companion", str(mission), *urls, *extra, *sim_extra,
+                                 "--json",
                                  "--progress", "jsonl", "--timeout", str(timeout_s)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 start_new_session=True)

@@ -10,10 +10,9 @@ from companion.mavlink import codec
 from companion.mavlink.frames import Frame
 from companion.model import ModelParams
 from companion.terrain.mesh import Frame as MeshFrame
-from companion.vehicles import load_vehicle_classes
+from companion.vehicles import FRAME_CLASSES, load_vehicle_classes
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.autopilot import make_autopilot
-from simulator.mavlink.launch import FRAME_CLASSES
 from simulator.mavlink.params import default_params
 
 DT = 0.05

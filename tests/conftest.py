@@ -36,3 +36,20 @@ def default_city():
     from companion.terrain.terrain import load_terrain
 
     return load_terrain(None, seed=0)
+
+
+def boxes_terrain(boxes):
+    """Terrain from axis-aligned boxes (xmin, ymin, xmax, ymax, top[, bottom = 0])."""
+    import trimesh
+
+    from companion.terrain.mesh import make_mesh
+    from companion.terrain.terrain import Terrain
+
+    parts = []
+    for x0, y0, x1, y1, top, *bottom in boxes:
+        z0 = bottom[0] if bottom else 0.0
+        b = trimesh.creation.box(extents=(x1 - x0, y1 - y0, top - z0))
+        b.apply_translation(((x0 + x1) / 2, (y0 + y1) / 2, (top + z0) / 2))
+        parts.append(b)
+    m = trimesh.util.concatenate(parts)
+    return Terrain.from_mesh(make_mesh(m.vertices, m.faces, source="boxes"))

@@ -15,7 +15,7 @@ from companion.arrival import (
     holding_circle,
     turn_radius,
 )
-from tests.test_planner import boxes_terrain
+from tests.conftest import boxes_terrain
 
 TOWER = boxes_terrain([(0, 0, 20, 20, 80)])
 

@@ -11,7 +11,7 @@ from companion.errors import UserError
 from companion.routes import straight_routes
 from companion.vehicles import load_vehicle_classes
 from simulator.fleet import SimConfig, simulate
-from tests.test_planner import boxes_terrain
+from tests.conftest import boxes_terrain
 
 MR = load_vehicle_classes()["multirotor-delivery"]
 H = 50.0

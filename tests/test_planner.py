@@ -9,7 +9,6 @@ import sys
 import numpy as np
 import pytest
 import shapely
-import trimesh
 
 from companion.errors import UserError
 from companion.model import ModelParams
@@ -17,28 +16,14 @@ from companion.planner.obstacles import build_obstacle_map
 from companion.planner.planner import PlannerConfig, PlanResult, RoutePlanner, Vehicle, rates
 from companion.planner.roadmap import build_roadmap
 from companion.planner.route import polyline_length
-from companion.terrain.mesh import make_mesh
-from companion.terrain.terrain import Terrain
 from companion.vehicles import load_vehicle_classes
-from tests.conftest import REPO, shared_file
+from tests.conftest import REPO, boxes_terrain, shared_file
 
 CLASSES = load_vehicle_classes()
 
 
 def vehicle(cls="multirotor-delivery", speed=10.0, radius=2.0) -> Vehicle:
     return Vehicle(speed, radius, ModelParams.from_classes([CLASSES[cls]]).array[0])
-
-
-def boxes_terrain(boxes) -> Terrain:
-    """Terrain from axis-aligned boxes (xmin, ymin, xmax, ymax, top[, bottom = 0])."""
-    parts = []
-    for x0, y0, x1, y1, top, *bottom in boxes:
-        z0 = bottom[0] if bottom else 0.0
-        b = trimesh.creation.box(extents=(x1 - x0, y1 - y0, top - z0))
-        b.apply_translation(((x0 + x1) / 2, (y0 + y1) / 2, (top + z0) / 2))
-        parts.append(b)
-    m = trimesh.util.concatenate(parts)
-    return Terrain.from_mesh(make_mesh(m.vertices, m.faces, source="boxes"))
 
 
 # the four corner posts fix the map bounds to [-100, 100]^2

@@ -58,8 +58,7 @@ def test_mavproxy_connects_downloads_parameters_and_changes_mode(tmp_path, frame
     try:
         assert "Detected vehicle 1:1" in text
         from companion.mavlink.frames import Frame
-        from companion.vehicles import load_vehicle_classes
-        from simulator.mavlink.launch import FRAME_CLASSES
+        from companion.vehicles import FRAME_CLASSES, load_vehicle_classes
         from simulator.mavlink.params import default_params
 
         cls = load_vehicle_classes()[FRAME_CLASSES[frame]]

@@ -112,14 +112,24 @@ class PlanResult:
     failed: bool
     reason: str = ""
     candidates: int = 0
+    #: How it leaves the ground: "" (not planned from the ground), "vertical", "along its
+    #: route" or "climb-out" (:mod:`companion.departure`).
+    departure: str = ""
+    #: The heading a plane must face to take off [rad, compass] (NaN: any).
+    launch_heading: float = math.nan
 
     def as_dict(self) -> dict:
         """JSON-ready form."""
         wp = None if self.waypoints is None else np.round(self.waypoints, 3).tolist()
-        return {"waypoints": wp,
-                "length_m": None if self.waypoints is None else round(self.length_m, 3),
-                "replans": self.replans, "failed": self.failed, "reason": self.reason,
-                "candidates": self.candidates}
+        out = {"waypoints": wp,
+               "length_m": None if self.waypoints is None else round(self.length_m, 3),
+               "replans": self.replans, "failed": self.failed, "reason": self.reason,
+               "candidates": self.candidates}
+        if self.departure:
+            out["departure"] = self.departure
+            out["launch_heading_deg"] = None if math.isnan(self.launch_heading) else \
+                round(math.degrees(self.launch_heading), 2)
+        return out
 
 
 @dataclass(frozen=True)
@@ -275,11 +285,15 @@ def vehicle_of(spec, classes) -> Vehicle:
                    ModelParams.from_classes([classes[spec.vehicle_class]]).array[0])
 
 
-def plan_mission(planner: RoutePlanner, mission, classes) -> list[PlanResult]:
+def plan_mission(planner: RoutePlanner, mission, classes,
+                 from_the_ground: bool = False) -> list[PlanResult]:
     """Routes for every vehicle of a mission, in mission order.
 
     Vehicles with a ``goal`` are planned; vehicles with explicit ``waypoints`` keep their route,
     which is validated by flight like a planned one (no alternatives: a collision is a failure).
+    ``from_the_ground``: the vehicles take off from their starts (MAVLink flights), so each
+    plane's climb is planned too (:func:`companion.planner.departures.plan_departures`); the
+    in-process simulation starts them in the air at the mission altitude.
     """
     vehicles = [vehicle_of(v, classes) for v in mission.vehicles]
     planned = [i for i, v in enumerate(mission.vehicles) if v.waypoints is None]
@@ -304,4 +318,8 @@ def plan_mission(planner: RoutePlanner, mission, classes) -> list[PlanResult]:
             ok = bool(check.completed[k])
             results[i] = PlanResult(wp, polyline_length(routes[k]), 0, not ok,
                                     "" if ok else "the given waypoints collide with terrain", 1)
+    if from_the_ground:
+        from companion.planner.departures import plan_departures
+
+        results = plan_departures(planner, mission, classes, vehicles, results)
     return results  # type: ignore[return-value]

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
 import numpy as np
 
 from companion.errors import UserError
+from companion.vehicles import FRAME_CLASSES
 from simulator.mavlink.server import ServerConfig, SimulatorServer, VehicleSpec
 from simulator.traffic import Intruders
 
@@ -16,9 +16,6 @@ from simulator.traffic import Intruders
 HOME_SPACING_M = 15.0
 
 
-#: The shipped vehicle class of each frame, for ``--vehicles N --frame F``.
-FRAME_CLASSES = {"plane": "fixed-wing-small", "quadplane": "quadplane-small",
-                 "copter": "multirotor-delivery"}
 
 
 def default_specs(n: int, terrain, frame: str | None = None) -> list[VehicleSpec]:
@@ -41,23 +38,45 @@ def default_specs(n: int, terrain, frame: str | None = None) -> list[VehicleSpec
     return specs
 
 
-def mission_specs(path) -> tuple[list[VehicleSpec], str | None, Intruders | None]:
-    """Vehicles of a mission file, on the ground below their starts, facing their goals;
-    its terrain file and its uncontrolled traffic."""
-    from companion.mission import load_mission
+def mission_specs(path, frame: str | None = None, terrain=None
+                  ) -> tuple[list[VehicleSpec], Intruders | None]:
+    """Vehicles of a mission file flown on ``frame`` (None: each class's frame; another
+    frame's class is swapped as the companion does, :func:`companion.mission.as_frame`), on
+    the ground below their starts, and its uncontrolled traffic.
 
-    mission = load_mission(path)
+    A copter faces its goal. A plane or QuadPlane faces its planned departure: the operator
+    points a plane along the climb its flight plan gives (``skylane plan`` prints it;
+    :mod:`companion.departure`), so the simulator plans the mission as the companion will.
+    """
+    from companion.mission import as_frame, load_mission
+
+    mission = as_frame(load_mission(path), frame, str(path))
+    headings = _launch_headings(mission, terrain)
     specs = []
-    for v, sysid in zip(mission.vehicles, mission.sysids, strict=True):
-        goal = np.array(v.route[1], float)
+    for v, sysid, heading in zip(mission.vehicles, mission.sysids, headings, strict=True):
         start = np.array(v.start, float)
-        d = goal - start
-        specs.append(VehicleSpec((float(start[0]), float(start[1]), 0.0),
-                                 math.atan2(d[0], d[1]), v.vehicle_class,
-                                 v.exclusion_radius_m, v.cruise_speed_mps, sysid))
-    terrain = mission.resolved_terrain(path)
-    return specs, None if terrain is None else str(terrain), Intruders.from_mission(
-        mission.traffic)
+        if not math.isfinite(heading):
+            d = np.array(v.route[1], float) - start
+            heading = math.atan2(d[0], d[1])
+        specs.append(VehicleSpec((float(start[0]), float(start[1]), 0.0), heading,
+                                 v.vehicle_class, v.exclusion_radius_m, v.cruise_speed_mps,
+                                 sysid, frame=frame))
+    return specs, Intruders.from_mission(mission.traffic)
+
+
+def _launch_headings(mission, terrain) -> list[float]:
+    """Each vehicle's planned launch heading [rad, compass] (NaN: copters, failed plans, or
+    no terrain to plan on)."""
+    from companion.planner.planner import RoutePlanner, plan_mission
+    from companion.vehicles import load_vehicle_classes
+
+    classes = load_vehicle_classes()
+    nan = [math.nan] * len(mission.vehicles)
+    if terrain is None or all(classes[v.vehicle_class].frame == "copter"
+                              for v in mission.vehicles):
+        return nan
+    plans = plan_mission(RoutePlanner(terrain), mission, classes, from_the_ground=True)
+    return [p.launch_heading for p in plans]
 
 
 def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=5760, gcs=None,
@@ -73,14 +92,18 @@ def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=576
     from companion.terrain.terrain import load_terrain
 
     terrain_path = None if terrain is None else str(terrain)
-    traffic = None
+    traffic, seed = None, 0
     if mission is not None:
-        specs, mission_terrain, traffic = mission_specs(mission)
-        terrain_path = terrain_path or mission_terrain
-        if frame is not None:
-            specs = [dataclasses.replace(s, frame=frame) for s in specs]
-    world = None if no_terrain else load_terrain(terrain_path)
-    if mission is None:
+        from companion.mission import load_mission
+
+        loaded = load_mission(mission)
+        mission_terrain = loaded.resolved_terrain(mission)
+        terrain_path = terrain_path or (None if mission_terrain is None else str(mission_terrain))
+        seed = loaded.seed
+    world = None if no_terrain else load_terrain(terrain_path, seed=seed)
+    if mission is not None:
+        specs, traffic = mission_specs(mission, frame, world)
+    else:
         specs = default_specs(vehicles or 1, world, frame)
     if base_port + 10 * (len(specs) - 1) > 65535:
         raise UserError(f"--base-port: {len(specs)} vehicles need ports up to "

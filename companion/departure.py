@@ -1,0 +1,137 @@
+"""Fixed-wing departures from the ground: the climb a plane flies before it is on its route.
+
+A copter, or a QuadPlane whose column is clear, climbs straight up over its start to the
+mission altitude (:func:`companion.arrival.vertical_departure`). A plane cannot: ArduPlane's
+TAKEOFF mode climbs straight ahead along the heading it has when it enters the mode
+(``ArduPlane/mode_takeoff.cpp`` ``ModeTakeoff::update``), and under GUIDED it then climbs along
+its route at what TECS gives it. The route was planned and validated at the mission altitude,
+so over a street start the climb below that altitude is checked here, as a sphere of the
+exclusion radius swept along the climb:
+
+1. along the planned route itself, rising at the planning gradient from the ground until it
+   reaches the mission altitude (a start on an avenue that the route follows);
+2. otherwise a straight climb-out: the heading nearest the route's first leg along which a
+   straight climb at that gradient reaches the mission altitude clear of the terrain; the
+   route is then planned from the climb-out's end (an instrument departure's shape).
+
+The plane must face the departure heading before it takes off (ardupilot.md §2: TAKEOFF holds
+the heading of the moment it starts); the operator points it there (``skylane plan`` prints it)
+and the companion refuses to launch a plane that faces elsewhere.
+
+Pure functions on numpy arrays; compass headings in radians clockwise from north, positions in
+metres local ENU.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: The planning gradient is this share of tan(gamma_max): the margin for a tailwind (3 m/s on
+#: 10 m/s airspeed costs a quarter of the ground gradient) and TECS' speed-first climb.
+CLIMB_GRADIENT_SHARE = 0.7
+#: Headings tried for a straight climb-out, this far apart [deg]: a 20 m street seen from
+#: 700 m away is 1.6 deg wide.
+HEADING_STEP_DEG = 0.25
+#: Lateral clearance a climb-out keeps beyond the exclusion radius [m].
+CLEARANCE_M = 2.0
+#: The sphere's centre starts this far above the ground plus its radius [m] (it rests on the
+#: ground otherwise, which a swept sphere touches).
+LIFT_M = 0.5
+#: A plane facing more than this away from its departure heading is not launched [deg]: the
+#: take-off stage runs straight ahead for about 30 m, 1 m off its line at this angle, within
+#: CLEARANCE_M.
+HEADING_TOLERANCE_DEG = 2.0
+
+
+def climb_gradient(gamma_max: float) -> float:
+    """Ground gradient [m/m] a departure is planned at, for a climb limit ``gamma_max`` [rad]."""
+    return CLIMB_GRADIENT_SHARE * math.tan(gamma_max)
+
+
+def climb_profile(route_xy: np.ndarray, ground: float, top: float, radius: float,
+                  gradient: float) -> np.ndarray:
+    """The climb along ``route_xy`` (K, 2) [m]: (M, 3) points from the start, at ground +
+    radius + LIFT_M, rising ``gradient`` [m/m] along the path until ``top`` [m], and ending
+    where it gets there (or at the route's end, still climbing)."""
+    xy = np.asarray(route_xy, float)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    z0 = ground + radius + LIFT_M
+    reach = max(top - z0, 0.0) / gradient  # path length of the climb [m]
+    inside = s < reach
+    pts = [np.column_stack([xy[inside], z0 + gradient * s[inside]])]
+    if reach <= s[-1]:  # the top of the climb, on the leg it falls in
+        k = int(np.searchsorted(s, reach, side="right")) - 1
+        k = min(k, len(xy) - 2)
+        f = (reach - s[k]) / max(s[k + 1] - s[k], 1e-12)
+        pts.append(np.array([[*(xy[k] + f * (xy[k + 1] - xy[k])), top]]))
+    out = np.concatenate(pts)
+    return out if len(out) >= 2 else np.vstack([out, out])
+
+
+def profile_clear(collider, profile: np.ndarray, radius: float) -> bool:
+    """Whether a sphere of ``radius`` [m] swept along the polyline ``profile`` (M, 3) [m]
+    touches no terrain (always, without terrain)."""
+    if collider is None:
+        return True
+    p = np.asarray(profile, float)
+    return not bool(np.any(collider.sweep_hits(p[:-1], p[1:], np.full(len(p) - 1, radius))))
+
+
+def climb_outs(collider, start_xy: np.ndarray, ground: float, top: float, radius: float,
+               gradient: float, preferred: float) -> list[tuple[float, np.ndarray]]:
+    """Straight climb-outs from ``start_xy`` [m]: (heading [rad], end (2,) [m]) of each
+    clear straight climb at ``gradient`` [m/m] to ``top`` [m], nearest ``preferred`` [rad]
+    first; [] when none is clear (no take-off there).
+
+    Headings are swept every HEADING_STEP_DEG with the sphere grown by CLEARANCE_M; each run
+    of neighbouring clear headings gives one climb-out, at the run's middle: the first clear
+    heading next to a wall only grazes it, and a crosswind or a degree of misalignment is
+    then a collision."""
+    start = np.asarray(start_xy, float)
+    z0 = ground + radius + LIFT_M
+    length = max(top - z0, 0.0) / gradient
+    n = round(360.0 / HEADING_STEP_DEG)
+    headings = np.radians(HEADING_STEP_DEG) * np.arange(n)
+    if collider is None:
+        clear = np.ones(n, bool)
+    else:
+        ends = start + length * np.column_stack([np.sin(headings), np.cos(headings)])
+        a = np.repeat(np.array([[start[0], start[1], z0]]), n, axis=0)
+        b = np.column_stack([ends, np.full(n, top)])
+        clear = ~np.asarray(collider.sweep_hits(a, b, np.full(n, radius + CLEARANCE_M)), bool)
+    if clear.all():
+        runs = [float(preferred) % (2 * math.pi)]
+    else:  # runs of clear headings, the circle cut at a blocked one
+        first = int(np.flatnonzero(~clear)[0])
+        order = (first + np.arange(n)) % n
+        runs, k = [], 0
+        while k < n:
+            if not clear[order[k]]:
+                k += 1
+                continue
+            j = k
+            while j < n and clear[order[j]]:
+                j += 1
+            mid = headings[order[k]] + 0.5 * (j - k - 1) * np.radians(HEADING_STEP_DEG)
+            runs.append(float(mid % (2 * math.pi)))
+            k = j
+    runs.sort(key=lambda h: heading_error(h, preferred))
+    return [(h, start + length * np.array([math.sin(h), math.cos(h)])) for h in runs]
+
+
+def leg_heading(route_xy: np.ndarray) -> float:
+    """Compass heading of a route's first leg of non-zero length [rad] (0 for a point)."""
+    xy = np.asarray(route_xy, float)
+    d = np.diff(xy, axis=0)
+    moving = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) > 1e-6)
+    if not len(moving):
+        return 0.0
+    dx, dy = d[moving[0]]
+    return math.atan2(dx, dy) % (2 * math.pi)
+
+
+def heading_error(a: float, b: float) -> float:
+    """Smallest angle between two headings [rad], in [0, pi]."""
+    return abs((a - b + math.pi) % (2 * math.pi) - math.pi)

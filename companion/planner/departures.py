@@ -1,0 +1,133 @@
+"""Departures of a mission flown from the ground: which vehicles climb straight up, and the
+climb every other one flies onto its route (:mod:`companion.departure`)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from companion import model
+from companion.arrival import VTOL_MARGIN_M, column_clear
+from companion.departure import (
+    CLEARANCE_M,
+    climb_gradient,
+    climb_outs,
+    climb_profile,
+    leg_heading,
+    profile_clear,
+)
+from companion.planner.route import polyline_length
+from companion.planner.validate import fly_routes
+
+#: The reason of every plan that failed at its departure starts with this.
+DEPARTURE = "departure: "
+
+
+def grounded_plan(spec):
+    """The plan of a vehicle kept on the ground: its start, twice (it never flies it)."""
+    from companion.planner.planner import PlanResult
+
+    here = np.array([[*spec.start, spec.altitude_m]] * 2, float)
+    return PlanResult(here, 0.0, 0, False, "", 0, departure="not launched")
+
+
+def takes_off_vertically(collider, frame: str, start_xy, altitude: float,
+                         radius: float) -> bool:
+    """A copter, or a QuadPlane whose column over its start is clear (the runtime's rule,
+    :func:`companion.arrival.vertical_departure`, at ground 0)."""
+    return frame == "copter" or (frame == "quadplane" and column_clear(
+        collider, np.asarray(start_xy, float), altitude, 0.0, radius + VTOL_MARGIN_M))
+
+
+#: A climb-out whose top is too near the terrain for the planner's map flies on straight at
+#: the mission altitude, up to this far, to the first point the route can start from [m].
+EXTEND_M = 300.0
+
+
+def _into_the_open(collider, omap, heading: float, end: np.ndarray, alt: float,
+                   radius: float) -> tuple[float, np.ndarray] | None:
+    """(heading, the first point at or beyond ``end`` on the climb-out's line that the
+    obstacle map calls free and that a straight level flight from ``end`` reaches clear)."""
+    d = np.array([np.sin(heading), np.cos(heading)])
+    pts = end + np.arange(0.0, EXTEND_M + 1e-9, 10.0)[:, None] * d
+    free = np.flatnonzero(omap.points_free(pts))
+    if not len(free):
+        return None
+    target = pts[free[0]]
+    if free[0] and collider is not None and collider.sweep_hits(
+            np.array([*end, alt]), np.array([*target, alt]), radius + CLEARANCE_M):
+        return None
+    return heading, target
+
+
+def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
+    """``results`` (mission order) with each vehicle's departure: vertical ones as they are; a
+    plane keeps its route when the climb along it is clear, otherwise it gets a straight
+    climb-out and its route is planned again from the climb-out's end (explicit waypoints
+    cannot be re-planned: that vehicle fails with the reason). The joined route is validated
+    by flight at the mission altitude like any other (the turn onto the route included)."""
+    collider = planner.terrain.collider
+    out = list(results)
+    rerouted = []  # (index, climb-out heading, end xy)
+    for i, (spec, r) in enumerate(zip(mission.vehicles, results, strict=True)):
+        if r.failed:
+            continue
+        alt, radius = float(spec.altitude_m), float(spec.exclusion_radius_m)
+        if takes_off_vertically(collider, classes[spec.vehicle_class].frame, spec.start, alt,
+                                radius):
+            out[i] = dataclasses.replace(r, departure="vertical")
+            continue
+        gradient = climb_gradient(float(vehicles[i].params[model.GAMMA_MAX]))
+        xy = r.waypoints[:, :2]
+        heading = leg_heading(xy)
+        if profile_clear(collider, climb_profile(xy, 0.0, alt, radius, gradient),
+                         radius + CLEARANCE_M):
+            out[i] = dataclasses.replace(r, departure="along its route", launch_heading=heading)
+            continue
+        omap, _ = planner.maps(alt, radius)  # the route is planned from the climb-out's end
+        found = [joined for h, end in climb_outs(collider, xy[0], 0.0, alt, radius, gradient,
+                                                 heading)
+                 if (joined := _into_the_open(collider, omap, h, end, alt, radius))]
+        if not found or spec.waypoints is not None:
+            why = "no straight climb from its start to the mission altitude is clear" \
+                if not found else "the climb along its given waypoints hits terrain"
+            out[i] = dataclasses.replace(r, waypoints=None, length_m=float("nan"),
+                                         failed=True, reason=DEPARTURE + why)
+            continue
+        rerouted.append((i, *found[0]))
+    if not rerouted:
+        return out
+    idx = [k for k, _, _ in rerouted]
+    legs = planner.plan_many([end for _, _, end in rerouted],
+                             [np.array(mission.vehicles[k].goal, float) for k in idx],
+                             [float(mission.vehicles[k].altitude_m) for k in idx],
+                             [vehicles[k] for k in idx])
+    joined = {}
+    for (k, heading, _end), leg in zip(rerouted, legs, strict=True):
+        if leg.failed:
+            out[k] = dataclasses.replace(leg, reason=f"{DEPARTURE}after its climb-out, "
+                                                     f"{leg.reason}")
+            continue
+        start = out[k].waypoints[:1]
+        joined[k] = (np.vstack([start, leg.waypoints]), heading, leg)
+    if joined:
+        ks = list(joined)
+        routes = [joined[k][0][:, :2] for k in ks]
+        check = fly_routes(collider, routes,
+                           np.array([mission.vehicles[k].altitude_m for k in ks], float),
+                           np.array([vehicles[k].speed for k in ks]),
+                           np.array([vehicles[k].radius for k in ks]),
+                           np.stack([vehicles[k].params for k in ks]), dt=planner.config.dt_s)
+        for j, k in enumerate(ks):
+            wp, heading, leg = joined[k]
+            if check.completed[j]:
+                out[k] = dataclasses.replace(leg, waypoints=wp,
+                                             length_m=polyline_length(wp[:, :2]),
+                                             departure="climb-out", launch_heading=heading)
+            else:
+                out[k] = dataclasses.replace(leg, waypoints=None, length_m=float("nan"),
+                                             failed=True,
+                                             reason=DEPARTURE + "the turn from its climb-out "
+                                                                "onto the route hits terrain")
+    return out

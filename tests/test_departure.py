@@ -1,0 +1,119 @@
+"""Fixed-wing departures: the climb profile, the straight climb-out out of a canyon, the plan's
+launch headings over Manhattan, and a companion that will not launch an aircraft that is not
+the one it planned for (real simulator, real companion, real sockets)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.departure import (
+    CLEARANCE_M,
+    HEADING_STEP_DEG,
+    LIFT_M,
+    climb_outs,
+    climb_profile,
+    heading_error,
+    profile_clear,
+)
+from tests.conftest import REPO, boxes_terrain, shared_file
+from tests.test_sitl import CLI, start_head_on_simulator
+
+# a north-south street 20 m wide between 100 m walls, closed 150 m north of the start
+CANYON = [(-30, -600, -10, 600, 100), (10, -600, 30, 600, 100), (-10, 150, 10, 170, 100)]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-500, 500), st.floats(-500, 500)), min_size=2, max_size=6),
+       st.floats(12, 200), st.floats(0.05, 0.6), st.floats(0.5, 10))
+def test_climb_profile_rises_along_the_route_to_the_top(route, top, gradient, radius):
+    xy = np.array(route)  # (a mission altitude is above the sphere resting on the ground)
+    p = climb_profile(xy, 0.0, top, radius, gradient)
+    assert p[0, 2] == radius + LIFT_M and np.allclose(p[0, :2], xy[0])
+    assert np.all(np.diff(p[:, 2]) >= -1e-9) and p[:, 2].max() <= max(top, p[0, 2]) + 1e-9
+    along = np.concatenate([[0], np.cumsum(np.hypot(*np.diff(p[:, :2], axis=0).T))])
+    # the height is the gradient times the distance flown, wherever it is still climbing
+    climbing = p[:, 2] < top - 1e-9
+    assert np.allclose(p[climbing, 2], p[0, 2] + gradient * along[climbing], atol=1e-6)
+    length = np.hypot(*np.diff(xy, axis=0).T).sum()
+    if (top - p[0, 2]) / gradient <= length:
+        assert math.isclose(p[-1, 2], top)
+
+
+def test_the_climb_out_of_a_canyon_is_down_its_middle():
+    terrain = boxes_terrain(CANYON)
+    top, radius, gradient = 60.0, 3.0, 0.25
+    found = climb_outs(terrain.collider, np.zeros(2), 0.0, top, radius, gradient, 0.0)
+    assert found, "the street is open to the south"
+    heading, end = found[0]
+    # north (preferred) is closed by the wall across the street: south, along the centreline
+    assert heading_error(heading, math.pi) < math.radians(2 * HEADING_STEP_DEG)
+    assert np.allclose(end, [0.0, -(top - radius - LIFT_M) / gradient], atol=2.0)
+    straight = np.array([[0, 0, radius + LIFT_M], [*end, top]])
+    assert profile_clear(terrain.collider, straight, radius + CLEARANCE_M)
+    # every climb-out found is clear, and one along the wall's face is not among them
+    for h, e in found:
+        assert profile_clear(terrain.collider, np.array([[0, 0, radius + LIFT_M], [*e, top]]),
+                             radius)
+    assert not any(heading_error(h, 0.0) < math.radians(10) for h, _ in found)
+
+
+def test_open_sky_climbs_out_on_the_preferred_heading():
+    terrain = boxes_terrain([(900, 900, 910, 910, 5)])  # nothing near the start
+    (heading, _), = climb_outs(terrain.collider, np.zeros(2), 0.0, 50.0, 3.0, 0.25, 1.0)
+    assert math.isclose(heading, 1.0)
+
+
+def test_plan_gives_every_plane_a_clear_departure_over_manhattan(tmp_path):
+    """``skylane plan --frame plane --from-the-ground`` on the Midtown mission: each plane
+    departs along its route or on a climb-out whose straight climb is clear of the real mesh
+    (re-checked here), or it is grounded with a reason; none is silently lost."""
+    from companion.departure import climb_gradient
+    from companion.terrain.terrain import load_terrain
+
+    mission = REPO / "missions" / "manhattan-midtown-8.yaml"
+    out = subprocess.run([*CLI, "plan", str(mission), "--frame", "plane", "--from-the-ground",
+                          "--json"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    vehicles = json.loads(out.stdout.strip().splitlines()[-1])["vehicles"]
+    terrain = load_terrain(shared_file("manhattan_midtown_lod1.ply"))
+    gradient = climb_gradient(math.radians(20.0))  # fixed-wing-small: PTCH_LIM_MAX_DEG 20
+    flying = [v for v in vehicles if not v["failed"]]
+    assert len(flying) >= 5
+    assert all(v["reason"].startswith("departure: ") for v in vehicles if v["failed"])
+    for v in flying:
+        wp = np.array(v["waypoints"])
+        assert v["departure"] in ("along its route", "climb-out")
+        h = math.radians(v["launch_heading_deg"])
+        first = wp[1, :2] - wp[0, :2]
+        assert heading_error(math.atan2(first[0], first[1]), h) < 1e-3  # it faces its 1st leg
+        profile = climb_profile(wp[:, :2], 0.0, wp[0, 2], 3.0, gradient)
+        assert profile_clear(terrain.collider, profile, 3.0), v["id"]
+
+
+def test_a_vehicle_that_is_not_the_planned_frame_is_not_launched(tmp_path):
+    """The simulator runs ArduPlanes; the companion plans head-on's multirotor class (no
+    --frame): it learns the frame from HEARTBEAT and Q_ENABLE, keeps both on the ground and
+    says why; neither vehicle is ever armed."""
+    sim, _, urls = start_head_on_simulator(tmp_path, "--frame", "plane")
+    try:
+        out = subprocess.run([*CLI, "companion", str(REPO / "missions" / "head-on.yaml"), *urls,
+                              "--json", "--quiet", "--timeout", "120"], capture_output=True,
+                             text=True, timeout=300)
+    finally:
+        sim.terminate()
+        sim.wait(timeout=30)
+    assert out.returncode == 1, out.stderr
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["not_launched"] == 2 and result["arrived"] == 0
+    assert all("planned as a copter, it reports a plane" in why
+               for why in result["not_launched_why"].values())
+    assert "not launched: uav1, planned as a copter" in out.stdout
+    from tests.test_sitl import max_relative_alt
+
+    assert max(max_relative_alt(tmp_path / f"vehicle_{k}.tlog") for k in (1, 2)) < 1.0
