@@ -143,7 +143,9 @@ class CompanionRuntime:
         self.index = {s: i for i, s in enumerate(sysids)}  # sysid -> vehicle row
         # the frame each vehicle was planned for (its class's); one that reports another
         # frame is not launched: its routes and limits are another aircraft's
-        self.planned_frame = [Frame.PLANE] * n if frames is None else [Frame(f) for f in frames]
+        # (None: not known, any frame is flown as it reports itself)
+        self.planned_frame: list[Frame | None] = [None] * n if frames is None else \
+            [Frame(f) for f in frames]
         # the heading a plane must face to take off on its planned climb [rad] (NaN: any)
         self.launch_heading = [math.nan] * n if launch_headings is None else \
             [float(h) for h in launch_headings]
@@ -463,7 +465,7 @@ class CompanionRuntime:
     def _driver(self, i: int) -> Driver:
         """The driver of vehicle i's frame (until it says, what its class says)."""
         c = self.crafts[i]
-        return driver_for(c.frame if c.frame is not None else self.planned_frame[i])
+        return driver_for(c.frame or self.planned_frame[i] or Frame.PLANE)
 
     def _goto(self, i: int, enu: np.ndarray) -> None:
         c = self.crafts[i]
@@ -519,7 +521,7 @@ class CompanionRuntime:
         (TAKEOFF climbs straight ahead: ``ModeTakeoff::update``)."""
         c = self.crafts[i]
         planned = self.planned_frame[i]
-        if c.frame is not None and c.frame is not planned:
+        if c.frame is not None and planned is not None and c.frame is not planned:
             return (f"planned as a {planned.value}, it reports a {c.frame.value} "
                     f"(HEARTBEAT type {c.hb_type}, Q_ENABLE {c.params.get('Q_ENABLE', '-')})")
         want, yaw = self.launch_heading[i], c.yaw
