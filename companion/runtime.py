@@ -60,7 +60,7 @@ from companion.mavlink.tlog import TlogWriter
 from companion.picture import AdsbPicture
 from companion.progress import NoProgress
 from companion.routes import Routes
-from companion.setpoints import carrot
+from companion.setpoints import route_carrot
 
 CONTROL_PERIOD_S = 0.25  # vehicle time between autonomy steps
 RESEND_S = 1.0  # guided targets are re-sent this often (vehicle time)
@@ -665,13 +665,14 @@ class CompanionRuntime:
                 c.speed_sent = float(refs.speed[i])
 
     def _carrot(self, i: int, state: np.ndarray, refs) -> np.ndarray:
-        """(3,) guided target on vehicle i's current leg, one look-ahead past its estimate,
-        at the reference altitude (cheap: no prediction)."""
+        """(3,) guided target one look-ahead along vehicle i's route past its estimate, at the
+        reference altitude (cheap: no prediction)."""
         r, leg = self.routes, int(self.legs[i])
-        xy = carrot(r.waypoints[i, leg, :2], r.waypoints[i, leg + 1, :2], state[:2],
-                    float(refs.lateral_offset[i]),
-                    max(float(lookahead_distance(np.array([refs.speed[i]]))[0]),
-                        self._driver(i).lead_s(self.crafts[i]) * float(refs.speed[i])))
+        xy = route_carrot(r.waypoints[i], int(r.n_waypoints[i]), leg, state[:2],
+                          float(refs.lateral_offset[i]),
+                          max(float(lookahead_distance(np.array([refs.speed[i]]))[0]),
+                              self._driver(i).lead_s(self.crafts[i]) * float(refs.speed[i])),
+                          past_the_end=self._driver(i).frame is not Frame.COPTER)
         return np.r_[xy, refs.altitude[i]]
 
     def _stream_setpoints(self) -> None:

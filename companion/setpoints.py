@@ -5,21 +5,33 @@ from __future__ import annotations
 import numpy as np
 
 
-def carrot(a: np.ndarray, b: np.ndarray, p: np.ndarray, offset: float, ahead: float
-           ) -> np.ndarray:
-    """Guided target (2,) [m] on leg a->b (shifted ``offset`` m to the right), ``ahead`` m
-    past the projection of position p (2,), at most the leg's end.
+def route_carrot(waypoints: np.ndarray, n_waypoints: int, leg: int, p: np.ndarray,
+                 offset: float, ahead: float, past_the_end: bool = False) -> np.ndarray:
+    """Guided target (2,) [m] ``ahead`` m along the route past the projection of position
+    p (2,) on leg ``leg`` (``waypoints`` (W, 2+), the first ``n_waypoints`` used), carried
+    onto the next legs, at most the route's end (``past_the_end``: on along the last leg's
+    line); shifted ``offset`` m right of its leg.
 
-    A GUIDED autopilot flies straight at its target; chasing a point on the route (not the
-    leg's end) makes it converge onto the route line the autonomy predicts, instead of flying
-    a line parallel to it from wherever it happens to be.
-    """
-    d = b - a
-    length = float(np.hypot(d[0], d[1]))
-    if length < 1e-9:
-        return b.copy()
-    u = d / length
-    right = np.array([u[1], -u[0]])
-    a_off = a + offset * right
-    s = float(np.clip(np.dot(p - a_off, u), 0.0, length))
-    return a_off + min(s + ahead, length) * u
+    A plane needs ``past_the_end``: GUIDED flies a circle round its target
+    (``Plane::update_loiter``), and a target at the goal, nearer than L1 plus the circle's
+    radius, is joined as that circle rather than flown to, with a swing wide of the route;
+    a target on past the goal keeps it on the last leg's line through the goal, where the
+    companion takes it to its way out.
+
+    It does not stop at the current leg's end: a plane's carrot runs
+    an L1 distance ahead, so its leg counter can trail behind it near the end of a route, and
+    a target clipped to that leg's end is behind the aircraft (a GUIDED plane turns back for
+    it: over Midtown, into a building 40 m from its goal)."""
+    wp = np.asarray(waypoints, float)[:n_waypoints, :2]
+    k = leg
+    a, b = wp[k], wp[k + 1]
+    length = max(float(np.hypot(*(b - a))), 1e-9)
+    along = max(float(np.dot(p - a, (b - a) / length)), 0.0) + ahead
+    while along > length and k + 2 < len(wp):
+        along -= length
+        k += 1
+        a, b = wp[k], wp[k + 1]
+        length = max(float(np.hypot(*(b - a))), 1e-9)
+    u = (b - a) / length
+    return a + offset * np.array([u[1], -u[0]]) + (along if past_the_end else
+                                                   min(along, length)) * u

@@ -28,6 +28,7 @@ from companion.identification import Identifier, air_state, cross_track
 from companion.mavlink.drivers import CARROT_RADIUS_M, DEFAULTS, plane_lead_s
 from companion.mavlink.frames import Frame
 from companion.model import ModelParams
+from companion.setpoints import route_carrot
 from companion.vehicles import load_vehicle_classes
 from simulator.environment import SITL_DEFAULT, Environment, wind_enu
 from simulator.mavlink.airframe import Airframe
@@ -157,7 +158,8 @@ def prediction_benchmark(frames: tuple[str, ...] = ("plane", "quadplane", "copte
         ahead = np.where(air.multirotor, lookahead_distance(speed), np.maximum(
             lookahead_distance(speed), plane_lead_s(*PLANE_L1) * speed))
         for i in np.flatnonzero(~done):
-            target = np.r_[_carrot(route[i], int(leg[i]), state[i, :2], float(ahead[i])),
+            target = np.r_[route_carrot(route[i], len(route[i]), int(leg[i]), state[i, :2], 0.0,
+                                        float(ahead[i])),
                            alt[i]]
             if air.multirotor[i]:
                 air.track(i, target, None)
@@ -218,23 +220,6 @@ def prediction_benchmark(frames: tuple[str, ...] = ("plane", "quadplane", "copte
 
 #: NAVL1_PERIOD, NAVL1_DAMPING of the benchmark's planes (ArduPlane's defaults).
 PLANE_L1 = (DEFAULTS["NAVL1_PERIOD"], DEFAULTS["NAVL1_DAMPING"])
-
-
-def _carrot(route: np.ndarray, leg: int, p: np.ndarray, ahead: float) -> np.ndarray:
-    """(2,) the point ``ahead`` [m] along ``route`` (K, 2) past the projection of ``p`` on its
-    leg ``leg`` (continuing onto the next legs; at most the route's end)."""
-    k = leg
-    a, b = route[k], route[k + 1]
-    d = b - a
-    length = max(float(np.hypot(*d)), 1e-9)
-    along = float(np.dot(p - a, d / length)) + ahead
-    while along > length and k + 2 < len(route):
-        along -= length
-        k += 1
-        a, b = route[k], route[k + 1]
-        d = b - a
-        length = max(float(np.hypot(*d)), 1e-9)
-    return a + d / length * min(max(along, 0.0), length)
 
 
 def _predict(state, wind, wp, n_wp, leg, speed, gains, params, accept, intent, t, cfg):

@@ -57,7 +57,7 @@ def test_the_climb_out_of_a_canyon_is_down_its_middle():
     straight = np.array([[0, 0, radius + LIFT_M], [*end, top]])
     assert profile_clear(terrain.collider, straight, radius + CLEARANCE_M)
     # every climb-out found is clear, and one along the wall's face is not among them
-    for h, e in found:
+    for _, e in found:
         assert profile_clear(terrain.collider, np.array([[0, 0, radius + LIFT_M], [*e, top]]),
                              radius)
     assert not any(heading_error(h, 0.0) < math.radians(10) for h, _ in found)
