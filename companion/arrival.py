@@ -26,6 +26,8 @@ MARGIN_M = 5.0
 VTOL_MARGIN_M = 2.0
 #: A holding circle's radius: this many turn radii at cruise speed, and at least HOLD_MIN_M.
 HOLD_TURN_RADII = 1.5
+#: A wing's holding centre is at most this far off its heading [deg].
+AHEAD_DEG = 60.0
 HOLD_MIN_M = 10.0
 #: Holding centres are searched on a grid of this spacing around the goal [m] ...
 GRID_STEP_M = 10.0
@@ -84,7 +86,8 @@ def column_clear(collider: TerrainCollider | None, xy: np.ndarray, top: float, g
 
 def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: float,
                    exclusion: float, taken: list[tuple[Hold, float]],
-                   heading: float | None = None, turn: float = 0.0) -> Hold | None:
+                   heading: float | None = None, turn: float = 0.0,
+                   ahead_deg: float | None = None) -> Hold | None:
     """The holding circle to fly from ``here`` (3,) [m], at its altitude.
 
     First choice: the clockwise circle the vehicle is already on, tangent to its ``heading``
@@ -94,7 +97,10 @@ def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: f
     may swing that far outside the circle), the straight path from ``here`` to it is clear for
     a sphere of ``exclusion + MARGIN_M``, and its circle keeps ``exclusion`` plus margin from
     every circle in ``taken`` (pairs of hold and its vehicle's exclusion radius) at a similar
-    altitude. None if no centre within SEARCH_RADIUS_M does.
+    altitude. None if no centre within SEARCH_RADIUS_M does. ``ahead_deg`` (with a
+    ``heading``): only centres within that angle of the heading, for an aircraft that cannot
+    turn round on the spot — a plane in a street sent to a circle behind it turns back into
+    the buildings, whatever the straight line to the circle clears.
     """
     here = np.asarray(here, float)
     if heading is not None:
@@ -108,6 +114,10 @@ def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: f
     offs = np.column_stack([gx.ravel(), gy.ravel()])
     offs = offs[np.hypot(offs[:, 0], offs[:, 1]) <= SEARCH_RADIUS_M]
     offs = offs[np.argsort(np.hypot(offs[:, 0], offs[:, 1]), kind="stable")]
+    if ahead_deg is not None and heading is not None:
+        fwd = np.array([np.sin(heading), np.cos(heading)])
+        dist = np.hypot(offs[:, 0], offs[:, 1])
+        offs = offs[(dist < 1e-9) | (offs @ fwd >= np.cos(np.radians(ahead_deg)) * dist)]
     centres = np.column_stack([here[:2] + offs, np.full(len(offs), here[2])])
     need = radius + exclusion + MARGIN_M + 2.0 * turn
     ok = np.ones(len(centres), dtype=bool)
@@ -176,14 +186,15 @@ def climb_clear(xy: np.ndarray, ground: float, top: float, climb_rate: float,
 
 def way_out(collider: TerrainCollider | None, here: np.ndarray, ground: float,
             exclusion: float, vtol: bool, taken: list[tuple[Hold, float]], cruise: float,
-            bank_max: float, heading: float) -> Hold | None:
+            bank_max: float, heading: float, wing: bool = False) -> Hold | None:
     """Where a vehicle at its goal ``here`` (3,) [m] leaves the airspace.
 
     A VTOL lands straight down (a :class:`Hold` with ``floor`` = ``ground``, radius 0) when the
     column is clear of the terrain and of the circles and columns already ``taken``; otherwise
     the vehicle holds on a circle of HOLD_TURN_RADII turn radii at ``cruise`` [m/s] and bank
-    limit ``bank_max`` [rad] (:func:`holding_circle`, tangent to ``heading`` first). None if
-    no circle fits. The caller adds the result to ``taken``.
+    limit ``bank_max`` [rad] (:func:`holding_circle`, tangent to ``heading`` first; a
+    ``wing``, which flies its circles on the wing, only ahead: AHEAD_DEG). None if no circle
+    fits. The caller adds the result to ``taken``.
     """
     here = np.asarray(here, float)
     if vtol and column_clear(collider, here[:2], here[2], ground, exclusion + VTOL_MARGIN_M) \
@@ -191,7 +202,8 @@ def way_out(collider: TerrainCollider | None, here: np.ndarray, ground: float,
         return Hold(here.copy(), 0.0, floor=ground)
     turn = turn_radius(cruise, bank_max)
     radius = max(HOLD_TURN_RADII * turn, HOLD_MIN_M)
-    return holding_circle(collider, here, radius, exclusion, taken, heading, turn)
+    return holding_circle(collider, here, radius, exclusion, taken, heading, turn,
+                          AHEAD_DEG if wing else None)
 
 
 class Exit(enum.Enum):

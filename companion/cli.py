@@ -414,7 +414,7 @@ def _companion(args: argparse.Namespace) -> int:
         load_mission,
         mission_arrays,
     )
-    from companion.planner.departures import DEPARTURE, grounded_plan
+    from companion.planner.departures import GROUNDING, grounded_plan
     from companion.planner.planner import RoutePlanner, plan_mission
     from companion.progress import open_progress
     from companion.routes import routes_from_mission
@@ -476,11 +476,12 @@ def _companion(args: argparse.Namespace) -> int:
     planner = RoutePlanner(terrain)
     plans = plan_mission(planner, mission, classes, from_the_ground=True)
     failed = [(v.id, p.reason) for v, p in zip(mission.vehicles, plans, strict=True)
-              if p.failed and not p.reason.startswith(DEPARTURE)]
+              if p.failed and not p.reason.startswith(GROUNDING)]
     if failed:
         raise UserError(f"{args.mission}: no flyable route for "
                         f"{', '.join(k for k, _ in failed)} ({failed[0][0]}: {failed[0][1]})")
-    # a plane that cannot climb out of its start stays on the ground; the others fly
+    # a plane that cannot climb out of its start, or stop at its goal, stays on the ground;
+    # the others fly
     grounded = {i: p.reason for i, p in enumerate(plans) if p.failed}
     for i, why in grounded.items():
         progress.stage(f"not launched: {mission.vehicles[i].id}, {why}")

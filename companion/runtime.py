@@ -768,10 +768,19 @@ class CompanionRuntime:
             psi = float(state[model.PSI])
             here[:2] += stop * np.array([math.sin(psi), math.cos(psi)])
         exclusion = float(r.radius[i])
-        c.exit = arrival.WayOut.of(arrival.way_out(
+        wing = driver.frame is not Frame.COPTER
+        found = arrival.way_out(
             self.collider, here, here[2] - c.rel_alt, exclusion, self._vtol(i), self.holds,
             float(r.cruise_speed[i]), float(self.params[i, model.PHI_MAX]),
-            float(state[model.PSI])))
+            float(state[model.PSI]), wing)
+        if found is None:  # none where it is: the one the plan checked at the goal itself
+            last = int(r.n_waypoints[i]) - 1
+            goal, before = r.waypoints[i, last], r.waypoints[i, last - 1]
+            found = arrival.way_out(
+                self.collider, goal, here[2] - c.rel_alt, exclusion, self._vtol(i), self.holds,
+                float(r.cruise_speed[i]), float(self.params[i, model.PHI_MAX]),
+                math.atan2(goal[0] - before[0], goal[1] - before[1]), wing)
+        c.exit = arrival.WayOut.of(found)
         if c.exit.hold is not None:
             # a landing column or circle clear of the buildings and of the vehicles holding or
             # landing nearby; it is then taken (one chosen later keeps clear of it)

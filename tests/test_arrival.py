@@ -127,3 +127,22 @@ def test_a_vertical_climb_waits_for_traffic_crossing_its_column():
     assert climb_clear(np.zeros(2), 0.0, 40.0, 10.0, 3.0, np.full((1, 81, 3), np.nan), radii,
                        dt)
     assert climb_clear(np.zeros(2), 0.0, 40.0, 10.0, 3.0, np.zeros((0, 81, 3)), radii[:0], dt)
+
+
+def test_a_wing_holds_ahead_never_behind_it():
+    """A plane flying north with a block on its right (the tangent circle is blocked) and
+    open space behind it: a copter may take the nearest circle anywhere, a wing only one
+    within AHEAD_DEG of its heading (turning back in a street is what hit a building in
+    Midtown)."""
+    from companion.arrival import AHEAD_DEG
+
+    # a street north between two blocks, open beyond y = 200 and behind (south-west)
+    terrain = boxes_terrain([(12, -300, 300, 200, 100), (-300, 40, -12, 200, 100),
+                             (-300, -300, -300 + 1, -300 + 1, 5)])
+    here, heading = np.array([0.0, 0.0, 50.0]), 0.0
+    anywhere = holding_circle(terrain.collider, here, 15.0, 3.0, [], heading, 10.0)
+    ahead = holding_circle(terrain.collider, here, 15.0, 3.0, [], heading, 10.0, AHEAD_DEG)
+    assert anywhere is not None and anywhere.centre[1] < 0  # the open space behind
+    assert ahead is not None and ahead.centre[1] > 200  # up the street, in the open
+    off = ahead.centre[:2] - here[:2]
+    assert off[1] >= math.cos(math.radians(AHEAD_DEG)) * np.hypot(*off) - 1e-9

@@ -85,7 +85,8 @@ def test_plan_gives_every_plane_a_clear_departure_over_manhattan(tmp_path):
     gradient = climb_gradient(math.radians(20.0))  # fixed-wing-small: PTCH_LIM_MAX_DEG 20
     flying = [v for v in vehicles if not v["failed"]]
     assert len(flying) >= 5
-    assert all(v["reason"].startswith("departure: ") for v in vehicles if v["failed"])
+    assert all(v["reason"].startswith(("departure: ", "arrival: ")) for v in vehicles
+               if v["failed"])
     for v in flying:
         wp = np.array(v["waypoints"])
         assert v["departure"] in ("along its route", "climb-out")

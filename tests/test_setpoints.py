@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
@@ -13,7 +15,7 @@ coords = st.floats(-300, 300, allow_nan=False)
 
 def _point_at(route: np.ndarray, s: float) -> np.ndarray:
     """The point at path distance s [m] from the route's start (at most its end)."""
-    for a, b in zip(route[:-1], route[1:], strict=True):
+    for a, b in itertools.pairwise(route):
         length = float(np.hypot(*(b - a)))
         if s <= length:
             return a + (b - a) * (s / length)

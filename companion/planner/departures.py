@@ -1,5 +1,5 @@
-"""Departures of a mission flown from the ground: which vehicles climb straight up, and the
-climb every other one flies onto its route (:mod:`companion.departure`)."""
+"""A mission flown from the ground: which vehicles climb straight up, the climb every other one
+flies onto its route (:mod:`companion.departure`), and whether a plane can stop at its goal."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 
 from companion import model
-from companion.arrival import VTOL_MARGIN_M, column_clear
+from companion.arrival import VTOL_MARGIN_M, column_clear, way_out
 from companion.departure import (
     CLEARANCE_M,
     climb_gradient,
@@ -20,8 +20,11 @@ from companion.departure import (
 from companion.planner.route import polyline_length
 from companion.planner.validate import fly_routes
 
-#: The reason of every plan that failed at its departure starts with this.
+#: The reason of every plan that failed at its departure starts with this...
 DEPARTURE = "departure: "
+#: ... and of every plan whose goal has no way out for its aircraft.
+ARRIVAL = "arrival: "
+GROUNDING = (DEPARTURE, ARRIVAL)
 
 
 def grounded_plan(spec):
@@ -62,7 +65,8 @@ def _into_the_open(collider, omap, heading: float, end: np.ndarray, alt: float,
 
 
 def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
-    """``results`` (mission order) with each vehicle's departure: vertical ones as they are; a
+    """``results`` (mission order) with each vehicle's departure and, for a plane or a
+    QuadPlane, its way out at the goal (:func:`check_ways_out`): vertical ones as they are; a
     plane keeps its route when the climb along it is clear, otherwise it gets a straight
     climb-out and its route is planned again from the climb-out's end (explicit waypoints
     cannot be re-planned: that vehicle fails with the reason). The joined route is validated
@@ -97,7 +101,7 @@ def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
             continue
         rerouted.append((i, *found[0]))
     if not rerouted:
-        return out
+        return check_ways_out(collider, mission, classes, vehicles, out)
     idx = [k for k, _, _ in rerouted]
     legs = planner.plan_many([end for _, _, end in rerouted],
                              [np.array(mission.vehicles[k].goal, float) for k in idx],
@@ -130,4 +134,27 @@ def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
                                              failed=True,
                                              reason=DEPARTURE + "the turn from its climb-out "
                                                                 "onto the route hits terrain")
+    return check_ways_out(collider, mission, classes, vehicles, out)
+
+
+def check_ways_out(collider, mission, classes, vehicles, results: list) -> list:
+    """``results`` with every plane and QuadPlane that could not leave the airspace at its
+    goal failed (ARRIVAL): no vertical landing there (a QuadPlane) and no clear holding
+    circle near it (:func:`companion.arrival.way_out`, at the mission altitude, tangent to
+    the last leg). A copter can always hover where it stops."""
+    out = list(results)
+    for i, (spec, r) in enumerate(zip(mission.vehicles, results, strict=True)):
+        frame = classes[spec.vehicle_class].frame
+        if r.failed or frame == "copter":
+            continue
+        wp = r.waypoints
+        d = wp[-1, :2] - wp[-2, :2]
+        heading = float(np.arctan2(d[0], d[1]))
+        exit_ = way_out(collider, wp[-1], 0.0, float(spec.exclusion_radius_m),
+                        frame == "quadplane", [], float(spec.cruise_speed_mps),
+                        float(vehicles[i].params[model.PHI_MAX]), heading, wing=True)
+        if exit_ is None:
+            out[i] = dataclasses.replace(r, waypoints=None, length_m=float("nan"), failed=True,
+                                         reason=ARRIVAL + "no landing column or clear holding "
+                                                          "circle at its goal for a " + frame)
     return out
