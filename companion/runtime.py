@@ -769,16 +769,19 @@ class CompanionRuntime:
             here[:2] += stop * np.array([math.sin(psi), math.cos(psi)])
         exclusion = float(r.radius[i])
         wing = driver.frame is not Frame.COPTER
+        # a wing's circle is sized for its fastest ground speed, downwind: at the cruise
+        # airspeed alone it cannot hold a tight circle in wind and swings out of it
+        speed = float(r.cruise_speed[i]) + (float(np.hypot(*self.ident.wind()[i, :2]))
+                                            if wing else 0.0)
         found = arrival.way_out(
             self.collider, here, here[2] - c.rel_alt, exclusion, self._vtol(i), self.holds,
-            float(r.cruise_speed[i]), float(self.params[i, model.PHI_MAX]),
-            float(state[model.PSI]), wing)
+            speed, float(self.params[i, model.PHI_MAX]), float(state[model.PSI]), wing)
         if found is None:  # none where it is: the one the plan checked at the goal itself
             last = int(r.n_waypoints[i]) - 1
             goal, before = r.waypoints[i, last], r.waypoints[i, last - 1]
             found = arrival.way_out(
                 self.collider, goal, here[2] - c.rel_alt, exclusion, self._vtol(i), self.holds,
-                float(r.cruise_speed[i]), float(self.params[i, model.PHI_MAX]),
+                speed, float(self.params[i, model.PHI_MAX]),
                 math.atan2(goal[0] - before[0], goal[1] - before[1]), wing)
         c.exit = arrival.WayOut.of(found)
         if c.exit.hold is not None:

@@ -4,6 +4,7 @@ flies onto its route (:mod:`companion.departure`), and whether a plane can stop 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -78,15 +79,21 @@ def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
         if r.failed:
             continue
         alt, radius = float(spec.altitude_m), float(spec.exclusion_radius_m)
-        if takes_off_vertically(collider, classes[spec.vehicle_class].frame, spec.start, alt,
-                                radius):
-            out[i] = dataclasses.replace(r, departure="vertical")
+        frame = classes[spec.vehicle_class].frame
+        if takes_off_vertically(collider, frame, spec.start, alt, radius):
+            # a QuadPlane's transition to the wing runs straight ahead from the top of its
+            # climb: it faces its first leg (a copter turns where it hovers)
+            out[i] = dataclasses.replace(r, departure="vertical", launch_heading=math.nan
+                                         if frame == "copter" else leg_heading(r.waypoints[:, :2]))
             continue
         gradient = climb_gradient(float(vehicles[i].params[model.GAMMA_MAX]))
         xy = r.waypoints[:, :2]
         heading = leg_heading(xy)
-        if profile_clear(collider, climb_profile(xy, 0.0, alt, radius, gradient),
-                         radius + CLEARANCE_M):
+        # along the route only when the climb is over within its first leg: a plane's carrot
+        # runs an L1 distance ahead and cuts every corner, low among the buildings
+        climb = climb_profile(xy, 0.0, alt, radius, gradient)
+        if len(climb) == 2 and climb[-1, 2] >= alt - 1e-6 and \
+                profile_clear(collider, climb, radius + CLEARANCE_M):
             out[i] = dataclasses.replace(r, departure="along its route", launch_heading=heading)
             continue
         omap, _ = planner.maps(alt, radius)  # the route is planned from the climb-out's end
