@@ -199,6 +199,10 @@ def guided_takeoff(driver: Driver, c, climb_to: float, t: float) -> None:
     _vertical_takeoff(c, climb_to, t)
 
 
+#: A plane's TAKEOFF climbs to this far above the height it is handed over at [m].
+TAKEOFF_BEYOND_M = 15.0
+
+
 class PlaneDriver(Driver):
     frame = Frame.PLANE
     guided = PlaneMode.GUIDED
@@ -206,10 +210,15 @@ class PlaneDriver(Driver):
     flight_modes = (PlaneMode.TAKEOFF, PlaneMode.GUIDED)
 
     def depart(self, c, climb_to: float, t: float) -> None:
-        """TKOFF_ALT (read back), arm, TAKEOFF (``ModeTakeoff::update``)."""
-        if abs(c.params.get("TKOFF_ALT", math.nan) - climb_to) > 0.05:
+        """TKOFF_ALT (read back), arm, TAKEOFF (``ModeTakeoff::update``). TKOFF_ALT is set
+        TAKEOFF_BEYOND_M above the hand-over height: TAKEOFF flattens its climb into
+        TKOFF_ALT, and a plane levelling off a few metres up in a street, below the climb its
+        departure was checked for, hit the building ahead (Midtown); handed over while
+        still climbing, GUIDED carries the climb on to the mission altitude."""
+        target = climb_to + TAKEOFF_BEYOND_M
+        if abs(c.params.get("TKOFF_ALT", math.nan) - target) > 0.05:
             if _due(c, "tkoff_alt", t):
-                set_param(c, "TKOFF_ALT", climb_to)
+                set_param(c, "TKOFF_ALT", target)
             return
         if not c.armed:
             if _due(c, "arm", t):
@@ -219,7 +228,7 @@ class PlaneDriver(Driver):
             set_mode(c, PlaneMode.TAKEOFF)
 
     def climbed(self, c, climb_to: float) -> bool:
-        return c.rel_alt >= climb_to - 3.0  # TAKEOFF ends within 2 m of TKOFF_ALT
+        return c.rel_alt >= climb_to  # still climbing to TKOFF_ALT, TAKEOFF_BEYOND_M higher
 
     def lead_s(self, c) -> float:
         """The plane's L1 time: its L1 distance over ground speed, 1/pi NAVL1_DAMPING
@@ -245,14 +254,24 @@ class PlaneDriver(Driver):
         _command(c, mav.MAV_CMD_DO_CHANGE_SPEED, 0, float(mps), -1)
 
 
+#: A QuadPlane's vertical take-off climbs this far above the mission altitude [m].
+VTOL_BEYOND_M = 1.5
+
+
 class QuadPlaneDriver(PlaneDriver):
     frame = Frame.QUADPLANE
     land_mode = PlaneMode.QLAND
 
-    depart = guided_takeoff  # NAV_TAKEOFF param7 = the climb from where it is
+    def depart(self, c, climb_to: float, t: float) -> None:
+        """GUIDED, arm, NAV_TAKEOFF (param7: the climb from where it is) to VTOL_BEYOND_M
+        above ``climb_to``: the transition to the wing starts where the climb is handed
+        over, and handed over short of the mission altitude it flew its first leg below it
+        while TECS made up the rest (grazing a roof under a route checked at that altitude,
+        rush-hour-20)."""
+        guided_takeoff(self, c, climb_to + VTOL_BEYOND_M, t)
 
     def climbed(self, c, climb_to: float) -> bool:
-        return c.rel_alt >= climb_to - 1.5
+        return c.rel_alt >= climb_to  # still climbing, VTOL_BEYOND_M short of its top
 
     def climb_rate(self, c) -> float:
         return self.param(c, "Q_WP_SPEED_UP") / 100.0
