@@ -274,8 +274,11 @@ def test_workers_that_always_die_stop_the_campaign(tmp_path, monkeypatch):
 
 def test_ctrl_c_stops_coordinator_and_workers_promptly(tmp_path):
     db = tmp_path / "int.sqlite"
-    proc = subprocess.Popen(_cli("--db", str(db), "--workers", "2"), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    # 40 simulations per mode (80 in all): with a cold kernel cache the first result can
+    # land after most of a small campaign has run (results are stored in order), and a
+    # campaign that has finished cannot be interrupted
+    proc = subprocess.Popen(_cli("--db", str(db), "--workers", "2", "--sims", "40"),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     _wait(lambda: _count(db) >= 1 or proc.poll() is not None, what="a result")
     workers = psutil.Process(proc.pid).children(recursive=True)
     t0 = time.time()
@@ -284,7 +287,7 @@ def test_ctrl_c_stops_coordinator_and_workers_promptly(tmp_path):
     assert time.time() - t0 < 10
     assert "skylane: interrupted" in proc.stderr.read()
     _gone(workers, timeout=5)
-    assert _integrity(db) == "ok" and 1 <= _count(db) < TOTAL
+    assert _integrity(db) == "ok" and 1 <= _count(db) < 80
 
 
 def _first(reference: dict, sims: int) -> dict:

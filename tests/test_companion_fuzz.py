@@ -37,7 +37,7 @@ def _hostile_frames(rng: random.Random, n: int):
         src = rng.choice((1, 2, 1, 2, 77, 250))
         pick = rng.random()
         if k % 25 == 0:
-            msg = mav.MAVLink_heartbeat_message(1, 3, 128 | 1, 15, 4, 3)
+            msg = mav.MAVLink_heartbeat_message(2, 3, 128 | 1, 4, 4, 3)  # the planned copter
             src = 1 + k // 25 % 2
         elif pick < 0.25:
             msg = mav.MAVLink_global_position_int_message(
