@@ -668,11 +668,15 @@ class CompanionRuntime:
         """(3,) guided target one look-ahead along vehicle i's route past its estimate, at the
         reference altitude (cheap: no prediction)."""
         r, leg = self.routes, int(self.legs[i])
-        xy = route_carrot(r.waypoints[i], int(r.n_waypoints[i]), leg, state[:2],
+        # a wing's carrot walks on along the route past its (trailing) leg counter; a
+        # copter's stays on its leg, which it follows closely
+        wing = self._driver(i).frame is not Frame.COPTER
+        xy = route_carrot(r.waypoints[i], int(r.n_waypoints[i]) if wing else leg + 2, leg,
+                          state[:2],
                           float(refs.lateral_offset[i]),
                           max(float(lookahead_distance(np.array([refs.speed[i]]))[0]),
                               self._driver(i).lead_s(self.crafts[i]) * float(refs.speed[i])),
-                          past_the_end=self._driver(i).frame is not Frame.COPTER)
+                          past_the_end=wing)
         return np.r_[xy, refs.altitude[i]]
 
     def _stream_setpoints(self) -> None:

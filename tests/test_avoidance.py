@@ -80,20 +80,6 @@ def test_blocked_vertical_escape_uses_horizontal_or_speed():
 
 
 
-def test_a_failed_resolution_flies_clear_of_the_terrain_first():
-    """With no conflict-free sequence: a terrain-free one beats one that meets its conflict
-    later by flying into a building; then the latest conflict; then the least deviation."""
-    from companion.avoidance.resolution import least_bad
-
-    into_roof = (30, 1.0, (1,), None, True)
-    near_miss = (20, 2.0, (0,), None, False)
-    assert least_bad([into_roof, near_miss]) is near_miss
-    later = (25, 3.0, (2,), None, False)
-    assert least_bad([into_roof, near_miss, later]) is later
-    cheaper = (25, 1.5, (3,), None, False)
-    assert least_bad([later, cheaper]) is cheaper
-
-
 @pytest.mark.manhattan
 def test_dense_crossing_of_50_uavs_over_manhattan(manhattan):
     from simulator.bench import planned_routes

@@ -273,13 +273,19 @@ def test_workers_that_always_die_stop_the_campaign(tmp_path, monkeypatch):
 
 
 def test_ctrl_c_stops_coordinator_and_workers_promptly(tmp_path):
-    db = tmp_path / "int.sqlite"
-    # 40 simulations per mode (80 in all): with a cold kernel cache the first result can
-    # land after most of a small campaign has run (results are stored in order), and a
-    # campaign that has finished cannot be interrupted
-    proc = subprocess.Popen(_cli("--db", str(db), "--workers", "2", "--sims", "40"),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    _wait(lambda: _count(db) >= 1 or proc.poll() is not None, what="a result")
+    for attempt in range(2):
+        db = tmp_path / f"int{attempt}.sqlite"
+        proc = subprocess.Popen(_cli("--db", str(db), "--workers", "2"),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        _wait(lambda db=db, proc=proc: _count(db) >= 1 or proc.poll() is not None,
+              what="a result")
+        if proc.poll() is None:
+            break
+        # with a cold kernel cache the first result can land with the whole campaign
+        # (results are stored in order): it finished before it could be interrupted; again
+        assert proc.returncode == 0 and _count(db) == TOTAL, proc.stderr.read()
+    else:
+        raise AssertionError("the campaign finished twice before it could be interrupted")
     workers = psutil.Process(proc.pid).children(recursive=True)
     t0 = time.time()
     proc.send_signal(signal.SIGINT)
@@ -287,7 +293,7 @@ def test_ctrl_c_stops_coordinator_and_workers_promptly(tmp_path):
     assert time.time() - t0 < 10
     assert "skylane: interrupted" in proc.stderr.read()
     _gone(workers, timeout=5)
-    assert _integrity(db) == "ok" and 1 <= _count(db) < 80
+    assert _integrity(db) == "ok" and 1 <= _count(db) < TOTAL
 
 
 def _first(reference: dict, sims: int) -> dict:

@@ -130,7 +130,7 @@ def plan_vehicle(sit: Situation, u: int, obstacles: np.ndarray, obstacle_radius:
             if hits[r] >= 0 and (k < 0 or hits[r] < k):
                 k = int(hits[r])
             cost = sequence_cost(cfg, seq)
-            evaluated.append((k, cost, seq, trajs[r], bool(hits[r] >= 0)))
+            evaluated.append((k, cost, seq, trajs[r]))
             window = round(len(seq) * steps_per_seg)
             if k < 0:
                 heapq.heappush(heap, (cost, next(counter), seq, trajs[r], True))
@@ -143,17 +143,9 @@ def plan_vehicle(sit: Situation, u: int, obstacles: np.ndarray, obstacle_radius:
         if solved:
             return Choice(seq, traj, key, True)
         evaluate([(*seq, a) for a in range(n_act)])
-    _, total, seq, traj, _ = least_bad(evaluated)
+    # no conflict-free sequence: fly the one that meets the conflict latest (then least cost)
+    _, total, seq, traj = max(evaluated, key=lambda e: (e[0] if e[0] >= 0 else 1 << 30, -e[1]))
     return Choice(seq, traj, total, False)
-
-
-def least_bad(evaluated: list[tuple]) -> tuple:
-    """What to fly when no sequence is conflict-free, of ``evaluated`` entries (first
-    conflict step or -1, cost, sequence, trajectory, hits the terrain): one clear of the
-    terrain if there is one — the other vehicles manoeuvre too, a building does not (a
-    QuadPlane over rush-hour-20 took the descent that met its conflict latest, into a
-    roof) — then the one that meets its conflict latest, then the least deviation."""
-    return max(evaluated, key=lambda e: (not e[4], e[0] if e[0] >= 0 else 1 << 30, -e[1]))
 
 
 def resolve_in_order(sit: Situation, cluster: list[int], order: list[int]
