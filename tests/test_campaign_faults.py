@@ -273,27 +273,30 @@ def test_workers_that_always_die_stop_the_campaign(tmp_path, monkeypatch):
 
 
 def test_ctrl_c_stops_coordinator_and_workers_promptly(tmp_path):
-    for attempt in range(2):
+    for attempt in range(3):
         db = tmp_path / f"int{attempt}.sqlite"
         proc = subprocess.Popen(_cli("--db", str(db), "--workers", "2"),
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         _wait(lambda db=db, proc=proc: _count(db) >= 1 or proc.poll() is not None,
               what="a result")
+        workers = psutil.Process(proc.pid).children(recursive=True) \
+            if proc.poll() is None else []
+        t0 = time.time()
         if proc.poll() is None:
-            break
-        # with a cold kernel cache the first result can land with the whole campaign
-        # (results are stored in order): it finished before it could be interrupted; again
-        assert proc.returncode == 0 and _count(db) == TOTAL, proc.stderr.read()
-    else:
-        raise AssertionError("the campaign finished twice before it could be interrupted")
-    workers = psutil.Process(proc.pid).children(recursive=True)
-    t0 = time.time()
-    proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=30) == 130
-    assert time.time() - t0 < 10
-    assert "skylane: interrupted" in proc.stderr.read()
-    _gone(workers, timeout=5)
-    assert _integrity(db) == "ok" and 1 <= _count(db) < TOTAL
+            proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=30)
+        if code == 0:
+            # results are stored in order, so the first can land with the whole campaign
+            # (a cold kernel cache): it finished before the signal; again
+            assert _count(db) == TOTAL, proc.stderr.read()
+            continue
+        assert code == 130
+        assert time.time() - t0 < 10
+        assert "skylane: interrupted" in proc.stderr.read()
+        _gone(workers, timeout=5)
+        assert _integrity(db) == "ok" and 1 <= _count(db) < TOTAL
+        return
+    raise AssertionError("the campaign finished three times before it could be interrupted")
 
 
 def _first(reference: dict, sims: int) -> dict:
