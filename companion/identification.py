@@ -374,11 +374,18 @@ class Identifier:
         return out
 
 
-def air_state(state: np.ndarray, velocity: np.ndarray, wind: np.ndarray) -> np.ndarray:
+def air_state(state: np.ndarray, velocity: np.ndarray, wind: np.ndarray,
+              min_speed: np.ndarray | None = None) -> np.ndarray:
     """(N, 7) model states against the air: heading, flight-path angle and speed of the air
     velocity ``velocity - wind`` ((N, 3) ground velocity and (N, 3) wind, ENU [m/s]); position
     and bank from ``state`` (N, 7). With zero wind the state is returned unchanged in value
-    (heading from the ground velocity where it moves)."""
+    (heading from the ground velocity where it moves).
+
+    ``min_speed`` (N,) [m/s] or None: the least airspeed each vehicle flies at (a wing's
+    AIRSPEED_MIN; 0 for a multirotor). A QuadPlane handed its route from the hover leaves
+    on the wing at that speed, so predicting it from standstill puts its guided target too
+    near: a carrot nearer than L1 plus its loiter radius is joined as a circle, swung wide
+    to the left of the route (rush-hour-20: into a wall 2.5 s after the transition)."""
     out = state.copy()
     va = velocity - wind
     horiz = np.hypot(va[:, 0], va[:, 1])
@@ -387,6 +394,8 @@ def air_state(state: np.ndarray, velocity: np.ndarray, wind: np.ndarray) -> np.n
     out[moving, 3] = np.arctan2(va[moving, 0], va[moving, 1])
     out[moving, 4] = np.arctan2(va[moving, 2], horiz[moving])
     out[moving, 6] = np.maximum(speed[moving], 0.5)
+    if min_speed is not None:
+        out[:, 6] = np.maximum(out[:, 6], min_speed)
     return out
 
 

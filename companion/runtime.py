@@ -60,7 +60,7 @@ from companion.mavlink.tlog import TlogWriter
 from companion.picture import AdsbPicture
 from companion.progress import NoProgress
 from companion.routes import Routes
-from companion.setpoints import route_carrot
+from companion.setpoints import beyond_capture, route_carrot
 
 CONTROL_PERIOD_S = 0.25  # vehicle time between autonomy steps
 RESEND_S = 1.0  # guided targets are re-sent this often (vehicle time)
@@ -159,6 +159,8 @@ class CompanionRuntime:
         self.params = routes.params.copy()
         self.collider = collider
         self.holds: list[tuple[arrival.Hold, float]] = []  # taken holding circles
+        self.loop_stall: dict[str, float] = {}  # longest link-loop iteration to each stage [s]
+        self._samples: dict[int, tuple] = {}  # identification samples queued this pass
         self.estimator = FleetEstimator(n)
         # how each vehicle really flies (wind, climb/sink, speed, bank limit, tracking error),
         # learnt from its telemetry while it flies its route; the autonomy predicts with it
@@ -575,18 +577,32 @@ class CompanionRuntime:
         self.ident.prior[i] = self.params[i]  # identification starts from the vehicle's own
 
     def _identify(self, i: int, t: float, p: np.ndarray, v: np.ndarray) -> None:
-        """Feed vehicle i's sample (ENU position [m], ground velocity [m/s] at vehicle time t)
-        to the identifier, with its attitude, airspeed and the references it flies."""
+        """Queue vehicle i's sample (ENU position [m], ground velocity [m/s] at vehicle time
+        t) for the identifier, with its attitude and airspeed now; a second sample of the
+        same vehicle sends the queue first (each is fused in order)."""
+        if i in self._samples:
+            self._fuse_samples()
         tr = self.estimator.tracks[i]
-        self.ident.wing[i] = self._driver(i).frame is not Frame.COPTER
-        refs = self._intents.references(t)
-        leg = int(self.legs[i])
-        wp = self.routes.waypoints[i]
-        xt = cross_track(p[None], wp[None, leg], wp[None, leg + 1])[0] - \
-            refs.lateral_offset[i]
-        self.ident.update([i], [t], v[None], tr.attitude[None], airspeed=self.airspeed[i:i + 1],
-                          alt_error=[refs.altitude[i] - p[2]], v_ref=[refs.speed[i]],
-                          cross_track=[xt])
+        self._samples[i] = (t, p, v, tr.attitude.copy(), float(self.airspeed[i]))
+
+    def _fuse_samples(self) -> None:
+        """Feed the queued samples to the identifier in one vectorised update, with the
+        references each vehicle flies. Once per link-loop pass, not once per message: 50
+        vehicles at 4x real time send 2,000 positions a second, and fusing each on its own
+        saturated the loop (Midtown-50 as QuadPlanes: targets went unsent for minutes)."""
+        if not self._samples:
+            return
+        rows = np.fromiter(self._samples, np.int64, len(self._samples))
+        t, p, v, att, air = (np.array(x) for x in zip(*self._samples.values()))
+        self._samples.clear()
+        refs = self._intents.references(float(t.max()))
+        legs = self.legs[rows]
+        wp = self.routes.waypoints[rows]
+        k = np.arange(len(rows))
+        xt = cross_track(p, wp[k, legs], wp[k, legs + 1]) - refs.lateral_offset[rows]
+        self.ident.wing[rows] = [self._driver(i).frame.wing for i in rows]
+        self.ident.update(rows, t, v, att, airspeed=air, alt_error=refs.altitude[rows] - p[:, 2],
+                          v_ref=refs.speed[rows], cross_track=xt)
 
     def _control_input(self) -> ControlInput:
         """The fleet now, for the next control step (copies: the worker owns them); hands
@@ -614,7 +630,10 @@ class CompanionRuntime:
         velocity = np.array([tr.kf.x[3:] if tr is not None else np.zeros(3)
                              for tr in self.estimator.tracks])
         wind = self.ident.wind()
-        state = np.where(airborne[:, None], air_state(state, velocity, wind), state)
+        wing = np.array([self._driver(i).frame.wing for i in range(n)])
+        state = np.where(airborne[:, None],
+                         air_state(state, velocity, wind,
+                                   np.where(wing, self.params[:, model.V_MIN], 0.0)), state)
         return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy(),
                             self._traffic(), lead, self.ident.params(), wind,
                             self.ident.margin())
@@ -656,6 +675,7 @@ class CompanionRuntime:
                 target = np.r_[out.ahead[k, :2], refs.altitude[i]]
             else:  # predicted to arrive within the look-ahead: chase the route's end
                 target = self._carrot(i, out.state[i], refs)
+            target = self._capturable(i, target, float(refs.speed[i]))
             if c.target is None or np.linalg.norm(target - c.target) > 0.5 or \
                     self.t - c.sent_at >= RESEND_S:
                 self._goto(i, target)
@@ -664,13 +684,27 @@ class CompanionRuntime:
                 self._driver(i).speed(c, float(refs.speed[i]))
                 c.speed_sent = float(refs.speed[i])
 
+    def _capturable(self, i: int, target: np.ndarray, speed: float) -> np.ndarray:
+        """Vehicle i's guided target moved out along its bearing from where the vehicle is
+        now, to the driver's capture reach at its ground speed (or ``speed`` [m/s], its
+        reference, if more: a QuadPlane leaving the hover is about to fly at it)."""
+        est, tr = self.estimator.state(i, self.t), self.estimator.tracks[i]
+        if est is None or tr is None:
+            return target
+        here = est[0][:2]
+        ground_speed = max(float(np.hypot(*tr.kf.x[3:5])), speed)
+        reach = self._driver(i).capture_reach(self.crafts[i], ground_speed)
+        if reach <= 0.0:
+            return target
+        return np.r_[beyond_capture(target[:2], here, reach), target[2]]
+
     def _carrot(self, i: int, state: np.ndarray, refs) -> np.ndarray:
         """(3,) guided target one look-ahead along vehicle i's route past its estimate, at the
         reference altitude (cheap: no prediction)."""
         r, leg = self.routes, int(self.legs[i])
         # a wing's carrot walks on along the route past its (trailing) leg counter; a
         # copter's stays on its leg, which it follows closely
-        wing = self._driver(i).frame is not Frame.COPTER
+        wing = self._driver(i).frame.wing
         xy = route_carrot(r.waypoints[i], int(r.n_waypoints[i]) if wing else leg + 2, leg,
                           state[:2],
                           float(refs.lateral_offset[i]),
@@ -772,7 +806,7 @@ class CompanionRuntime:
             psi = float(state[model.PSI])
             here[:2] += stop * np.array([math.sin(psi), math.cos(psi)])
         exclusion = float(r.radius[i])
-        wing = driver.frame is not Frame.COPTER
+        wing = driver.frame.wing
         # a wing's circle is sized for its fastest ground speed, downwind: at the cruise
         # airspeed alone it cannot hold a tight circle in wind and swings out of it
         speed = float(r.cruise_speed[i]) + (float(np.hypot(*self.ident.wind()[i, :2]))
@@ -840,6 +874,13 @@ class CompanionRuntime:
                 "resolution_failures": s.failures, "deadline_misses": self.deadline_misses,
                 "vehicle_time_s": round(self.t, 1), "wall_s": round(time.monotonic() - wall0, 1)}
 
+    def _timed(self, stage: str, since: float) -> None:
+        """Keep the longest wall time [s] a link-loop iteration took up to the end of
+        ``stage`` (summary ``loop_stall_s``: what kept the loop from the vehicles)."""
+        took = time.monotonic() - since
+        if took > self.loop_stall.get(stage, 0.0):
+            self.loop_stall[stage] = took
+
     def run(self, timeout_s: float = 3600.0, link_timeout_s: float = 3.0) -> dict:
         """Fly until every vehicle has arrived (or failed), ``timeout_s`` of wall time, or a
         stop (SIGINT, or SystemExit from a SIGTERM handler): airborne vehicles are then left
@@ -856,7 +897,10 @@ class CompanionRuntime:
                     self._send_heartbeats()
                     next_hb = now + HEARTBEAT_S
                 self._poll(0.01)
+                self._fuse_samples()
+                self._timed("poll", now)
                 self._service_worker()
+                self._timed("worker", now)
                 for i, c in enumerate(self.crafts):
                     if c.phase is Phase.READY and self.t >= self.routes.departure[i]:
                         self._start(i)
@@ -866,10 +910,12 @@ class CompanionRuntime:
                         c.lost = True
                         self.events.append({"t": self.t, "sysid": c.sysid,
                                             "event": "link lost"})
+                self._timed("vehicles", now)
                 self._stream_setpoints()
                 if now >= next_progress:
                     self.progress.update(self._snapshot(wall0))
                     next_progress = now + PROGRESS_S
+                self._timed("loop", now)
                 # done when every vehicle is out of the airspace for good: a way out that a
                 # lossy link ate is re-sent until taken, not left to the vehicle's failsafe
                 # (a released vehicle is someone else's to fly, but while it is in the air it
@@ -907,6 +953,7 @@ class CompanionRuntime:
                 "wall_s": round(time.monotonic() - wall0, 2),
                 "ready_s": round(self.ready_s, 2),
                 "max_heartbeat_gap_s": round(self.max_heartbeat_gap, 3),
+                "loop_stall_s": {k: round(v, 3) for k, v in self.loop_stall.items()},
                 "max_setpoint_gap_s": round(max(gaps, default=0.0), 3),
                 "autonomy_cycle_ms_p50": round(float(np.percentile(cycles, 50)), 2),
                 "autonomy_cycle_ms_p99": round(float(np.percentile(cycles, 99)), 2),

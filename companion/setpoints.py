@@ -35,3 +35,19 @@ def route_carrot(waypoints: np.ndarray, n_waypoints: int, leg: int, p: np.ndarra
     u = (b - a) / length
     return a + offset * np.array([u[1], -u[0]]) + (along if past_the_end else
                                                    min(along, length)) * u
+
+
+def beyond_capture(target: np.ndarray, position: np.ndarray, reach: float) -> np.ndarray:
+    """(2,) ``target`` [m] moved out along its bearing from ``position`` (2,) [m] to at least
+    ``reach`` [m] from it (unchanged if already that far, or if on the position itself).
+
+    A GUIDED plane heads for a target by its bearing alone while outside its loiter capture
+    (:meth:`companion.mavlink.drivers.PlaneDriver.capture_reach`): moved out along that
+    bearing, the target asks for the same heading and is flown in capture, never joined as
+    a circle."""
+    target, position = np.asarray(target, float), np.asarray(position, float)
+    d = target - position
+    chord = float(np.hypot(*d))
+    if chord >= reach or chord < 1e-6:
+        return target.copy()
+    return position + d * (reach / chord)

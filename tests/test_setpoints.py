@@ -54,3 +54,59 @@ def test_a_planes_carrot_runs_on_past_the_goal_along_the_last_leg():
     assert np.allclose(route_carrot(route, 2, 0, here, 0.0, 60.0), [100.0, 0.0])
     assert np.allclose(route_carrot(route, 2, 0, here, 0.0, 60.0, past_the_end=True),
                        [140.0, 0.0])
+
+
+def test_a_wing_handed_its_route_from_the_hover_gets_a_target_beyond_its_loiter_capture():
+    """A QuadPlane whose vertical climb ends hovers, ground speed 0. Predicted from that
+    standstill, its guided target fell about 31 m ahead: nearer than L1 plus the target's
+    loiter radius, where GUIDED joins the circle round the target instead of heading for
+    it and swings to the left of the route (rush-hour-20 as QuadPlanes: two vehicles into
+    walls 2.5 s after their transitions). Predicted at AIRSPEED_MIN, which its transition
+    leaves at, the target lies beyond that distance; a hovering copter's stays near."""
+    from companion import guidance, model
+    from companion.avoidance.prediction import Intent
+    from companion.control import lookahead_targets
+    from companion.identification import air_state
+    from companion.mavlink.drivers import CARROT_RADIUS_M, L1_TIME_PER_PERIOD, plane_lead_s
+    from companion.routes import straight_routes
+    from companion.vehicles import load_vehicle_classes
+
+    classes = load_vehicle_classes()
+    routes = straight_routes([[0.0, 0.0, 80.0]] * 2, [[800.0, -400.0, 80.0]] * 2, [10.0] * 2,
+                             [3.0] * 2, [classes["quadplane-small"], classes["multirotor-delivery"]])
+    hover = model.initial_state(routes.waypoints[:, 0], np.full(2, 2.0), np.full(2, 0.5))
+    v_min = np.array([routes.params[0, model.V_MIN], 0.0])
+    state = air_state(hover, np.zeros((2, 3)), np.zeros((2, 3)), v_min)
+    gains = guidance.design_gains(routes.params, routes.cruise_speed, 1.0).array
+    lead = np.array([plane_lead_s(17.0, 0.75), 2.0])
+    ahead = lookahead_targets(state, np.zeros(2, np.int64), routes.cruise_speed, routes,
+                              gains, routes.params, np.full(2, 5.0), Intent.none(2, 2), 0.0,
+                              np.arange(2), lead)
+    reach = np.hypot(*(ahead[:, :2] - routes.waypoints[:, 0, :2]).T)
+    l1 = L1_TIME_PER_PERIOD * 0.75 * 17.0 * routes.cruise_speed[0]
+    assert reach[0] > l1 + CARROT_RADIUS_M
+    assert reach[1] < 25.0
+    slow = lookahead_targets(hover, np.zeros(2, np.int64), routes.cruise_speed, routes, gains,
+                             routes.params, np.full(2, 5.0), Intent.none(2, 2), 0.0,
+                             np.arange(2), lead)
+    assert np.hypot(*(slow[0, :2] - routes.waypoints[0, 0, :2])) < l1 + CARROT_RADIUS_M
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.tuples(coords, coords), st.tuples(coords, coords), st.floats(0, 150))
+def test_a_planes_target_moved_out_keeps_its_bearing_and_clears_the_capture(target, here, reach):
+    """beyond_capture moves a near target out to ``reach`` along the same bearing (the one
+    thing GUIDED's capture steers by) and leaves a far one where it is."""
+    from companion.setpoints import beyond_capture
+
+    target, here = np.array(target), np.array(here)
+    moved = beyond_capture(target, here, reach)
+    chord = np.hypot(*(target - here))
+    assume(chord > 1e-3)
+    assert np.hypot(*(moved - here)) >= reach - 1e-6
+    if chord >= reach:
+        assert np.array_equal(moved, target)
+    else:
+        assert abs(np.hypot(*(moved - here)) - reach) < 1e-6
+        d0, d1 = (target - here) / chord, (moved - here) / reach
+        assert np.allclose(d0, d1, atol=1e-9)

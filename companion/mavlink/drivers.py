@@ -43,6 +43,8 @@ CARROT_RADIUS_M = 10.0
 #: (the radial PD term err Kx outweighs the inbound speed term v Kv beyond err = L1);
 #: nearer, it flies the circle instead (and says it reached it).
 CARROT_L1S = 1.5
+#: A plane's carrot stays at least this far outside L1 plus its loiter radius [m].
+CAPTURE_MARGIN_M = 10.0
 #: Guided look-ahead of a copter [s] (its position controller tracks a near target).
 LOOKAHEAD_S = 2.0
 #: L1 distance per (ground speed x damping x period): 1/pi (``AP_L1_Control``).
@@ -157,6 +159,11 @@ class Driver:
         """How far ahead on its route the guided target runs [s of flight]."""
         return LOOKAHEAD_S
 
+    def capture_reach(self, c, ground_speed: float) -> float:
+        """The least distance [m] of a guided target from the vehicle at ``ground_speed``
+        [m/s] (0: none; a copter's position controller flies to a near target)."""
+        return 0.0
+
     def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
         """The next guided target (a carrot ahead on the route)."""
         c.link.mav.command_int_send(c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT,
@@ -237,6 +244,20 @@ class PlaneDriver(Driver):
         every corner; at the L1 distance on the checked path the plane flies L1's own
         pursuit of that path (and stays out of the loiter radius: ardupilot.md §3)."""
         return plane_lead_s(self.param(c, "NAVL1_PERIOD"), self.param(c, "NAVL1_DAMPING"))
+
+    def capture_reach(self, c, ground_speed: float) -> float:
+        """GUIDED heads straight for its target only while farther than L1 plus the loiter
+        radius from it (``AP_L1_Control::update_loiter``: the circle's radial PD term
+        err Kx outweighs the inbound v Kv beyond err = L1, L1 = 1/pi NAVL1_DAMPING
+        NAVL1_PERIOD ground speed); nearer, it turns out onto the circle, to the left of a
+        clockwise one. A carrot the route's corner or the model's slow start brings nearer
+        (Midtown as QuadPlanes: 11 of 13 terrain contacts came 31-56 m from their target)
+        is moved out along its bearing to CARROT_L1S L1 distances, at least
+        CAPTURE_MARGIN_M beyond the circle: the capture's heading depends on that bearing
+        alone, so the plane steers as the target asked, in capture."""
+        l1 = L1_TIME_PER_PERIOD * self.param(c, "NAVL1_DAMPING") * \
+            self.param(c, "NAVL1_PERIOD") * ground_speed
+        return max(CARROT_L1S * l1, l1 + CARROT_RADIUS_M + CAPTURE_MARGIN_M)
 
     def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
         """DO_REPOSITION carrot with a CARROT_RADIUS_M loiter radius (param3 > 1:

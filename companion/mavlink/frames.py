@@ -39,6 +39,12 @@ class Frame(enum.Enum):
         return m2.MAV_TYPE_QUADROTOR if self is Frame.COPTER else m2.MAV_TYPE_FIXED_WING
 
     @property
+    def wing(self) -> bool:
+        """It cruises on a wing (ArduPlane, QuadPlane included): never slower than
+        AIRSPEED_MIN in forward flight, steered by L1 round GUIDED's loiter circle."""
+        return self is not Frame.COPTER
+
+    @property
     def vtol(self) -> bool:
         """It can take off, hover and land vertically."""
         return self is not Frame.PLANE
