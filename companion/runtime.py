@@ -64,6 +64,8 @@ from companion.setpoints import beyond_capture, route_carrot
 
 CONTROL_PERIOD_S = 0.25  # vehicle time between autonomy steps
 RESEND_S = 1.0  # guided targets are re-sent this often (vehicle time)
+POLL_BUDGET_S = 0.05  # wall time one pass of the link loop spends reading telemetry
+MESSAGES_PER_TURN = 16  # messages read from one link before the next link's turn
 #: Heartbeats go out this often [s, wall]: 1 Hz of vehicle time at the simulator's default 4x
 #: speed-up, and well inside every failsafe timeout at real time.
 HEARTBEAT_S = 0.25
@@ -161,6 +163,7 @@ class CompanionRuntime:
         self.holds: list[tuple[arrival.Hold, float]] = []  # taken holding circles
         self.loop_stall: dict[str, float] = {}  # longest link-loop iteration to each stage [s]
         self._samples: dict[int, tuple] = {}  # identification samples queued this pass
+        self._backlog: list = []  # (endpoint, link) cut off by the last pass's read budget
         self.estimator = FleetEstimator(n)
         # how each vehicle really flies (wind, climb/sink, speed, bank limit, tracking error),
         # learnt from its telemetry while it flies its route; the autonomy predicts with it
@@ -236,11 +239,16 @@ class CompanionRuntime:
                                  0, 0, mav.MAV_STATE_ACTIVE)
 
     def _poll(self, timeout: float) -> None:
-        """Wait up to ``timeout`` [s] for telemetry, then drain the links that have some.
+        """Wait up to ``timeout`` [s] for telemetry, then read the links that have some.
 
         Only readable links are read: each socket call releases the GIL, and taking it back
         from a computing worker costs up to a switch interval, so needless reads of idle
-        links would add up to a visible stall of this loop with many vehicles."""
+        links would add up to a visible stall of this loop with many vehicles.
+
+        Reading is round-robin, MESSAGES_PER_TURN per link, for at most POLL_BUDGET_S: a
+        backlog (a burst, a busy core) is worked off over several passes while heartbeats
+        and guided targets go out between them. Drained to the end in one go, a backlog of
+        50 planes at 4x real time held this loop for 2-3.4 s (10+ s of vehicle time)."""
         by_fd: dict[int, list] = {}
         for e, link in enumerate(self.links + self.gcs_links):  # endpoint e (router)
             try:
@@ -249,30 +257,49 @@ class CompanionRuntime:
                 fd = -1
             by_fd.setdefault(fd, []).append((e, link))
         fds = [fd for fd in by_fd if fd >= 0]
+        wait = 0.0 if self._backlog else timeout
         if fds:
             try:
-                ready, _, _ = select.select(fds, [], [], timeout)
+                ready, _, _ = select.select(fds, [], [], wait)
             except (OSError, ValueError):  # a socket closed under us: read them all
                 ready = fds
         else:  # every link down: wait instead of spinning
-            time.sleep(timeout)
+            time.sleep(wait)
             ready = []
-        for e, link in [el for fd in (*ready, -1) for el in by_fd.get(fd, ())]:
-            while True:
-                try:
-                    msg = link.recv_msg()
-                except Exception:  # a broken frame or a dropped link must not stop the loop
-                    msg = None
-                if msg is None:
-                    break
-                if msg.get_type() != "BAD_DATA":
-                    self._route(e, msg)
-                # the GCS side is routed, never flown from: only what it addresses to the
-                # companion itself (ENGAGE_COMMAND) is taken, and answered on its endpoint
-                if e < len(self.links) or \
-                        getattr(msg, "target_system", -1) == COMPANION_SYSID:
-                    msg._skylane_link = link  # where a reply to it goes
-                    self._on_message(msg)
+        # links cut off last pass first: what they had parsed ahead is not on their socket
+        turn = list(dict.fromkeys([*self._backlog, *(el for fd in (*ready, -1)
+                                                      for el in by_fd.get(fd, ()))]))
+        self._backlog = []
+        deadline = time.monotonic() + POLL_BUDGET_S
+        while turn:
+            more = []
+            for e, link in turn:
+                for _ in range(MESSAGES_PER_TURN):
+                    if not self._read_one(e, link):
+                        break
+                else:
+                    more.append((e, link))
+            turn = more
+            if time.monotonic() >= deadline:
+                self._backlog = turn
+                break
+
+    def _read_one(self, e: int, link) -> bool:
+        """Read and handle one message from endpoint ``e``; False when none was waiting."""
+        try:
+            msg = link.recv_msg()
+        except Exception:  # a broken frame or a dropped link must not stop the loop
+            msg = None
+        if msg is None:
+            return False
+        if msg.get_type() != "BAD_DATA":
+            self._route(e, msg)
+        # the GCS side is routed, never flown from: only what it addresses to the
+        # companion itself (ENGAGE_COMMAND) is taken, and answered on its endpoint
+        if e < len(self.links) or getattr(msg, "target_system", -1) == COMPANION_SYSID:
+            msg._skylane_link = link  # where a reply to it goes
+            self._on_message(msg)
+        return True
 
     def _on_message(self, msg) -> None:
         kind = msg.get_type()
