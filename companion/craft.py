@@ -77,6 +77,14 @@ class Craft:
     yaw: float = math.nan  # heading of its last ATTITUDE [rad, compass]
     in_flight_mode: bool = False  # seen in a mode the companion flies it in, since take-off
 
+    @property
+    def traffic(self) -> bool:
+        """In the air but not steered by the autonomy, which must keep clear of it: released
+        (someone else flies it), or still climbing to its route, or holding or landing at
+        its goal (the companion flies those itself, but not along a predicted route)."""
+        return self.phase is Phase.RELEASED or (
+            self.phase in (Phase.CLIMBING, Phase.ARRIVED) and self.armed and self.rel_alt > 1.0)
+
 
 def plausible_position(msg) -> bool:
     """A GLOBAL_POSITION_INT on the globe, within 10 km of sea level and home, below 300 m/s."""

@@ -477,8 +477,12 @@ class CompanionRuntime:
         return getattr(msg, "_skylane_link", None)
 
     def _traffic(self) -> traffic_model.Traffic:
-        """Released vehicles (from their estimates) and ADS-B aircraft, at vehicle time."""
-        rows = [i for i, c in enumerate(self.crafts) if c.phase is Phase.RELEASED]
+        """Aircraft the autonomy does not steer, from their estimates at vehicle time:
+        released vehicles, the fleet's own vehicles still climbing to their route or in the
+        air at their goal (holding, landing), and ADS-B aircraft. (The climbs were missing:
+        rush-hour-20 as QuadPlanes lost separation between a vehicle leaving on its route
+        and one climbing 36 m from it.)"""
+        rows = [i for i, c in enumerate(self.crafts) if c.traffic]
         states, radius, ids = [], [], []
         for i in rows:
             est = self.estimator.state(i, self.t)
@@ -486,7 +490,7 @@ class CompanionRuntime:
                 continue
             states.append(est[0])
             radius.append(float(self.routes.radius[i]) + RELEASED_MARGIN_M)
-            ids.append(f"sysid {self.crafts[i].sysid} (released)")
+            ids.append(f"sysid {self.crafts[i].sysid} ({self.crafts[i].phase.value})")
         released = traffic_model.from_states(np.array(states), np.array(radius), tuple(ids)) \
             if states else traffic_model.Traffic.none()
         return traffic_model.join(released, self.adsb.traffic(self.t))

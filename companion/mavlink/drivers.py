@@ -43,8 +43,10 @@ CARROT_RADIUS_M = 10.0
 #: (the radial PD term err Kx outweighs the inbound speed term v Kv beyond err = L1);
 #: nearer, it flies the circle instead (and says it reached it).
 CARROT_L1S = 1.5
-#: A plane's carrot stays at least this far outside L1 plus its loiter radius [m].
-CAPTURE_MARGIN_M = 10.0
+#: A plane's carrot is sent at least this many L1 distances (plus its loiter radius) from
+#: the vehicle: one L1 more than the circle's capture needs, for the way the vehicle flies
+#: before it arrives (the telemetry it was computed from is a link and a loop pass old).
+CAPTURE_L1S = 2.0
 #: Guided look-ahead of a copter [s] (its position controller tracks a near target).
 LOOKAHEAD_S = 2.0
 #: L1 distance per (ground speed x damping x period): 1/pi (``AP_L1_Control``).
@@ -252,12 +254,14 @@ class PlaneDriver(Driver):
         NAVL1_PERIOD ground speed); nearer, it turns out onto the circle, to the left of a
         clockwise one. A carrot the route's corner or the model's slow start brings nearer
         (Midtown as QuadPlanes: 11 of 13 terrain contacts came 31-56 m from their target)
-        is moved out along its bearing to CARROT_L1S L1 distances, at least
-        CAPTURE_MARGIN_M beyond the circle: the capture's heading depends on that bearing
-        alone, so the plane steers as the target asked, in capture."""
+        is moved out along its bearing to CAPTURE_L1S L1 distances beyond the circle: the
+        capture's heading depends on that bearing alone, so the plane steers as the target
+        asked, in capture. (Sent from telemetry a second of vehicle time old, at 4x real
+        time with 50 planes, a target 1.5 L1 out arrived 42-47 m away: inside the circle's
+        reach, and the plane bore off the turn it was asked for into a building.)"""
         l1 = L1_TIME_PER_PERIOD * self.param(c, "NAVL1_DAMPING") * \
             self.param(c, "NAVL1_PERIOD") * ground_speed
-        return max(CARROT_L1S * l1, l1 + CARROT_RADIUS_M + CAPTURE_MARGIN_M)
+        return CAPTURE_L1S * l1 + CARROT_RADIUS_M
 
     def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
         """DO_REPOSITION carrot with a CARROT_RADIUS_M loiter radius (param3 > 1:
