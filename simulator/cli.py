@@ -153,7 +153,10 @@ def _register_simulator(groups: dict) -> None:
     sim.set_defaults(handler=_simulator)
 
     run = groups["root"].add_parser("sitl", help="simulator + companion processes over MAVLink, "
-                                                 "flying a mission end to end")
+                                                 "flying a mission end to end",
+                                    description="Exit 0 only if every vehicle arrived and the "
+                                    "ground truth has no terrain collision and no loss of "
+                                    "separation (with the fleet or with traffic); else 1.")
     run.add_argument("mission", type=Path)
     run.add_argument("--terrain", type=Path, default=None)
     run.add_argument("--speedup", type=float, default=4.0)
@@ -298,7 +301,14 @@ def _sitl(args: argparse.Namespace) -> int:
         f"{r['sitl_wall_s']} s; tlogs in {r['log_dir']}"])
     if args.strict and _nonconforming(r["conformance"]):
         return 1
-    return 0 if r["arrived"] == r["uavs"] else 1
+    return 0 if _flown_safely(r) else 1
+
+
+def _flown_safely(r: dict) -> bool:
+    """Every vehicle arrived, and the ground truth saw it done safely: a run that lost
+    separation is not a success whatever arrived."""
+    return r["arrived"] == r["uavs"] and r["terrain_collisions"] == 0 and \
+        r["losses_of_separation"] == 0 and r.get("traffic_losses_of_separation", 0) == 0
 
 
 def _nonconforming(summary: dict) -> bool:
