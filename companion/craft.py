@@ -68,6 +68,7 @@ class Craft:
     exit_sent: float = -math.inf  # vehicle time it was last sent
     exit_tries: int = 0
     ground_hold: bool = False  # its departure waits for traffic over its column
+    spacing_hold: bool = False  # its departure waits for a vehicle climbing near its start
     exit_acked: bool = False
     exit_wall: float = -math.inf  # wall clock the way out was last sent
     carrot_wall: float = -math.inf  # wall clock the last route carrot was sent

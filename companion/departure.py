@@ -135,3 +135,23 @@ def leg_heading(route_xy: np.ndarray) -> float:
 def heading_error(a: float, b: float) -> float:
     """Smallest angle between two headings [rad], in [0, pi]."""
     return abs((a - b + math.pi) % (2 * math.pi) - math.pi)
+
+
+#: Vehicles starting nearer each other than this take off one at a time [m].
+DEPARTURE_SPACING_M = 150.0
+
+
+def climbing_near(starts: np.ndarray, climbing: np.ndarray, i: int,
+                  spacing: float = DEPARTURE_SPACING_M) -> bool:
+    """Another vehicle than ``i`` that is ``climbing`` (N,) bool starts within ``spacing`` [m]
+    of vehicle i's start (``starts`` (N, 2) ENU [m]).
+
+    Departures near each other go one at a time: a climb is flown by the autopilot alone
+    (TAKEOFF, NAV_TAKEOFF) and the autonomy takes each vehicle over only at its top, so two
+    climbing together reach their routes together, too close to resolve (rush-hour-20:
+    starts 36 m apart, routes crossing 30 m out, separation lost on every frame). One at a
+    time, the first is on its route and keeps clear of the second's climb and hand-over."""
+    others = np.asarray(climbing, bool).copy()
+    others[i] = False
+    d = np.hypot(*(np.asarray(starts, float)[:, :2] - np.asarray(starts, float)[i, :2]).T)
+    return bool((others & (d < spacing)).any())

@@ -47,7 +47,7 @@ from companion.control import (
     open_worker,
 )
 from companion.craft import Craft, Phase, plausible_position
-from companion.departure import HEADING_TOLERANCE_DEG, heading_error
+from companion.departure import HEADING_TOLERANCE_DEG, climbing_near, heading_error
 from companion.estimation import FleetEstimator
 from companion.identification import Identifier, air_state, cross_track
 from companion.mavlink import codec
@@ -58,7 +58,7 @@ from companion.mavlink.link import COMPANION_COMPID, COMPANION_SYSID, open_link
 from companion.mavlink.router import GCS, VEHICLE, Router
 from companion.mavlink.tlog import TlogWriter
 from companion.picture import AdsbPicture
-from companion.progress import NoProgress
+from companion.progress import PHASES, NoProgress
 from companion.routes import Routes
 from companion.setpoints import beyond_capture, route_carrot
 
@@ -533,6 +533,14 @@ class CompanionRuntime:
             self.not_launched[self.routes.ids[i]] = why
             self.events.append({"t": self.t, "sysid": c.sysid, "event": f"not launched: {why}"})
             return
+        if climbing_near(self.routes.waypoints[:, 0, :2],
+                         [o.phase is Phase.CLIMBING for o in self.crafts], i):
+            if not c.spacing_hold:
+                c.spacing_hold = True
+                self.events.append({"t": self.t, "sysid": c.sysid,
+                                    "event": "departure held: a vehicle near its start is "
+                                             "still climbing"})
+            return
         if vertical and not self._climb_clear(i, start[:2], alt):
             if not c.ground_hold:  # a ground hold: take off once the column is free
                 c.ground_hold = True
@@ -884,8 +892,7 @@ class CompanionRuntime:
                                deadline=self.t + self.autonomy.config.cycle_s)
 
     def _snapshot(self, wall0: float) -> dict:
-        phases = {p: 0 for p in ("preparing", "waiting", "climbing", "en route", "arrived",
-                                 "landed", "lost", "released", "not launched")}
+        phases = dict.fromkeys(PHASES, 0)
         landing = {e["sysid"] for e in self.events if e["event"] == "landing"}
         for c in self.crafts:
             if c.phase is Phase.FAILED or c.lost:

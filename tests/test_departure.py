@@ -118,3 +118,22 @@ def test_a_vehicle_that_is_not_the_planned_frame_is_not_launched(tmp_path):
     from tests.test_sitl import max_relative_alt
 
     assert max(max_relative_alt(tmp_path / f"vehicle_{k}.tlog") for k in (1, 2)) < 1.0
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.floats(-500, 500), st.floats(-500, 500), st.booleans()),
+                min_size=1, max_size=8), st.data())
+def test_a_departure_waits_only_for_another_vehicle_climbing_near_its_start(rows, data):
+    """climbing_near is true exactly when some other vehicle that is climbing starts within
+    the spacing; a vehicle never waits for itself."""
+    from companion.departure import DEPARTURE_SPACING_M, climbing_near
+
+    starts = np.array([r[:2] for r in rows])
+    climbing = np.array([r[2] for r in rows])
+    i = data.draw(st.integers(0, len(rows) - 1))
+    expected = any(climbing[j] and np.hypot(*(starts[j] - starts[i])) < DEPARTURE_SPACING_M
+                   for j in range(len(rows)) if j != i)
+    assert climbing_near(starts, climbing, i) == expected
+    alone = np.zeros(len(rows), bool)
+    alone[i] = True
+    assert not climbing_near(starts, alone, i)
