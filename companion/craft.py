@@ -81,10 +81,13 @@ class Craft:
     @property
     def traffic(self) -> bool:
         """In the air but not steered by the autonomy, which must keep clear of it: released
-        (someone else flies it), or still climbing to its route, or holding or landing at
-        its goal (the companion flies those itself, but not along a predicted route)."""
+        (someone else flies it) or still climbing to its route. (Vehicles holding or
+        landing at their goal are left out, as the paper takes arrived vehicles out of the
+        airspace: as traffic too, Midtown-50 as QuadPlanes went from 29 to 271 activations,
+        its control steps from 1.3 s to 12.7 s apart at worst, and 4 vehicles into
+        buildings.)"""
         return self.phase is Phase.RELEASED or (
-            self.phase in (Phase.CLIMBING, Phase.ARRIVED) and self.armed and self.rel_alt > 1.0)
+            self.phase is Phase.CLIMBING and self.armed and self.rel_alt > 1.0)
 
 
 def plausible_position(msg) -> bool:

@@ -478,8 +478,8 @@ class CompanionRuntime:
 
     def _traffic(self) -> traffic_model.Traffic:
         """Aircraft the autonomy does not steer, from their estimates at vehicle time:
-        released vehicles, the fleet's own vehicles still climbing to their route or in the
-        air at their goal (holding, landing), and ADS-B aircraft. (The climbs were missing:
+        released vehicles, the fleet's own vehicles still climbing to their route
+        (:attr:`Craft.traffic`), and ADS-B aircraft. (The climbs were missing:
         rush-hour-20 as QuadPlanes lost separation between a vehicle leaving on its route
         and one climbing 36 m from it.)"""
         rows = [i for i, c in enumerate(self.crafts) if c.traffic]

@@ -143,22 +143,22 @@ def test_an_ads_b_intruder_is_avoided_over_mavlink(tmp_path):
     assert max_relative_alt(tmp_path / "vehicle_1.tlog") > 70.0  # it went over
 
 
-def test_the_fleets_own_climbs_and_arrivals_in_the_air_are_traffic():
+def test_the_fleets_own_climbs_in_the_air_are_traffic():
     """What the autonomy does not steer along a predicted route but is in the air is
     traffic to keep clear of: a released vehicle, one climbing to its route (rush-hour-20 as
     QuadPlanes lost separation between a vehicle leaving on its route and one climbing 36 m
-    from it), one holding or landing at its goal. On the ground, en route, or lost on the
-    ground after a crash, it is not."""
+    from it). On the ground, en route, arrived (out of the airspace, as in the paper) or
+    lost after a crash, it is not."""
     from companion.craft import Craft, Phase
 
     def craft(phase, armed=True, rel_alt=30.0):
         return Craft(1, None, phase=phase, armed=armed, rel_alt=rel_alt)
 
     assert craft(Phase.RELEASED).traffic and craft(Phase.RELEASED, armed=False).traffic
-    assert craft(Phase.CLIMBING).traffic and craft(Phase.ARRIVED).traffic
+    assert craft(Phase.CLIMBING).traffic
     assert not craft(Phase.CLIMBING, rel_alt=0.5).traffic  # still on the ground
-    assert not craft(Phase.ARRIVED, armed=False, rel_alt=0.0).traffic  # landed
-    for phase in (Phase.ENROUTE, Phase.READY, Phase.FAILED, Phase.REFUSED, Phase.CONNECTING):
+    for phase in (Phase.ENROUTE, Phase.ARRIVED, Phase.READY, Phase.FAILED, Phase.REFUSED,
+                  Phase.CONNECTING):
         assert not craft(phase).traffic
 
 
