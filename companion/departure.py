@@ -52,21 +52,24 @@ def climb_gradient(gamma_max: float) -> float:
 
 def climb_profile(route_xy: np.ndarray, ground: float, top: float, radius: float,
                   gradient: float) -> np.ndarray:
-    """The climb along ``route_xy`` (K, 2) [m]: (M, 3) points from the start, at ground +
-    radius + LIFT_M, rising ``gradient`` [m/m] along the path until ``top`` [m], and ending
-    where it gets there (or at the route's end, still climbing)."""
+    """The climb along ``route_xy`` (K, 2) [m]: (M, 3) points of the sphere's centre from the
+    start, rising ``gradient`` [m/m] from the ``ground`` [m] along the path until ``top``
+    [m], and ending where it gets there (or at the route's end, still climbing). Where the
+    climb is still lower than radius + LIFT_M above the ground (its first metres) the centre
+    is held there, lest the sphere touch the ground it takes off from; above, the profile is
+    the climb itself. (Checked from radius + LIFT_M up all the way, it ran 3.5 m above the
+    plane, and a climb-out checked clear over Midtown met a roof 80 m out at 19 m.)"""
     xy = np.asarray(route_xy, float)
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
     z0 = ground + radius + LIFT_M
-    reach = max(top - z0, 0.0) / gradient  # path length of the climb [m]
-    inside = s < reach
-    pts = [np.column_stack([xy[inside], z0 + gradient * s[inside]])]
-    if reach <= s[-1]:  # the top of the climb, on the leg it falls in
-        k = int(np.searchsorted(s, reach, side="right")) - 1
-        k = min(k, len(xy) - 2)
-        f = (reach - s[k]) / max(s[k + 1] - s[k], 1e-12)
-        pts.append(np.array([[*(xy[k] + f * (xy[k + 1] - xy[k])), top]]))
-    out = np.concatenate(pts)
+    reach = max(top - ground, 0.0) / gradient  # path length of the climb [m]
+    floor = min((z0 - ground) / gradient, reach)  # where the climb rises above z0 [m]
+    at = np.unique(np.concatenate([s[s < reach], [floor, min(reach, s[-1])]]))
+    k = np.clip(np.searchsorted(s, at, side="right") - 1, 0, len(xy) - 2)
+    f = (at - s[k]) / np.maximum(s[k + 1] - s[k], 1e-12)
+    pts = xy[k] + f[:, None] * (xy[k + 1] - xy[k])
+    z = np.clip(ground + gradient * at, z0, max(top, z0))
+    out = np.column_stack([pts, z])
     return out if len(out) >= 2 else np.vstack([out, out])
 
 
@@ -91,16 +94,20 @@ def climb_outs(collider, start_xy: np.ndarray, ground: float, top: float, radius
     then a collision."""
     start = np.asarray(start_xy, float)
     z0 = ground + radius + LIFT_M
-    length = max(top - z0, 0.0) / gradient
+    length = max(top - ground, 0.0) / gradient  # as climb_profile: from the ground
+    floor = min((z0 - ground) / gradient, length)
     n = round(360.0 / HEADING_STEP_DEG)
     headings = np.radians(HEADING_STEP_DEG) * np.arange(n)
     if collider is None:
         clear = np.ones(n, bool)
     else:
-        ends = start + length * np.column_stack([np.sin(headings), np.cos(headings)])
+        unit = np.column_stack([np.sin(headings), np.cos(headings)])
         a = np.repeat(np.array([[start[0], start[1], z0]]), n, axis=0)
-        b = np.column_stack([ends, np.full(n, top)])
-        clear = ~np.asarray(collider.sweep_hits(a, b, np.full(n, radius + CLEARANCE_M)), bool)
+        f = np.column_stack([start + floor * unit, np.full(n, z0)])
+        b = np.column_stack([start + length * unit, np.full(n, max(top, z0))])
+        r = np.full(n, radius + CLEARANCE_M)
+        clear = ~(np.asarray(collider.sweep_hits(a, f, r), bool) |
+                  np.asarray(collider.sweep_hits(f, b, r), bool))
     if clear.all():
         runs = [float(preferred) % (2 * math.pi)]
     else:  # runs of clear headings, the circle cut at a blocked one

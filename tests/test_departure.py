@@ -38,10 +38,12 @@ def test_climb_profile_rises_along_the_route_to_the_top(route, top, gradient, ra
     assert np.all(np.diff(p[:, 2]) >= -1e-9) and p[:, 2].max() <= max(top, p[0, 2]) + 1e-9
     along = np.concatenate([[0], np.cumsum(np.hypot(*np.diff(p[:, :2], axis=0).T))])
     # the height is the gradient times the distance flown, wherever it is still climbing
+    # from the ground, held at radius + LIFT_M above it until the climb gets there
     climbing = p[:, 2] < top - 1e-9
-    assert np.allclose(p[climbing, 2], p[0, 2] + gradient * along[climbing], atol=1e-6)
+    assert np.allclose(p[climbing, 2], np.maximum(gradient * along[climbing], p[0, 2]),
+                       atol=1e-6)
     length = np.hypot(*np.diff(xy, axis=0).T).sum()
-    if (top - p[0, 2]) / gradient <= length:
+    if top / gradient <= length:
         assert math.isclose(p[-1, 2], top)
 
 
@@ -53,8 +55,8 @@ def test_the_climb_out_of_a_canyon_is_down_its_middle():
     heading, end = found[0]
     # north (preferred) is closed by the wall across the street: south, along the centreline
     assert heading_error(heading, math.pi) < math.radians(2 * HEADING_STEP_DEG)
-    assert np.allclose(end, [0.0, -(top - radius - LIFT_M) / gradient], atol=2.0)
-    straight = np.array([[0, 0, radius + LIFT_M], [*end, top]])
+    assert np.allclose(end, [0.0, -top / gradient], atol=2.0)
+    straight = climb_profile(np.array([[0.0, 0.0], end]), 0.0, top, radius, gradient)
     assert profile_clear(terrain.collider, straight, radius + CLEARANCE_M)
     # every climb-out found is clear, and one along the wall's face is not among them
     for _, e in found:

@@ -92,7 +92,7 @@ def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
         # along the route only when the climb is over within its first leg: a plane's carrot
         # runs an L1 distance ahead and cuts every corner, low among the buildings
         climb = climb_profile(xy, 0.0, alt, radius, gradient)
-        if len(climb) == 2 and climb[-1, 2] >= alt - 1e-6 and \
+        if alt / gradient <= float(np.hypot(*(xy[1] - xy[0]))) and \
                 profile_clear(collider, climb, radius + CLEARANCE_M):
             out[i] = dataclasses.replace(r, departure="along its route", launch_heading=heading)
             continue
