@@ -162,3 +162,34 @@ def climbing_near(starts: np.ndarray, climbing: np.ndarray, i: int,
     others[i] = False
     d = np.hypot(*(np.asarray(starts, float)[:, :2] - np.asarray(starts, float)[i, :2]).T)
     return bool((others & (d < spacing)).any())
+
+
+#: A plane's carrot runs about this far ahead [s of flight]: two L1 times at ArduPlane's
+#: NAVL1_PERIOD 17 s and NAVL1_DAMPING 0.75 (``PlaneDriver.capture_reach``), so it cuts
+#: a corner of its route by a chord of up to that length on either side.
+CORNER_CUT_S = 8.1
+
+
+def corners_clear(collider, route_xy: np.ndarray, ground: float, top: float, radius: float,
+                  gradient: float, cut: float) -> bool:
+    """Whether the climb along ``route_xy`` (K, 2) [m] stays clear of the terrain at the
+    corners it turns below ``top`` [m], flown as a pursuit of a target ``cut`` [m] ahead
+    flies them: the chord from ``cut`` before each such corner to ``cut`` after it, at the
+    climb's heights there (:func:`climb_profile`), swept with a sphere of ``radius`` [m]."""
+    xy = np.asarray(route_xy, float)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    z0 = ground + radius + LIFT_M
+
+    def at(d: float) -> np.ndarray:
+        d = min(max(d, 0.0), s[-1])
+        k = min(int(np.searchsorted(s, d, side="right")) - 1, len(xy) - 2)
+        f = (d - s[k]) / max(s[k + 1] - s[k], 1e-12)
+        z = min(max(ground + gradient * d, z0), max(top, z0))
+        return np.r_[xy[k] + f * (xy[k + 1] - xy[k]), z]
+
+    low = [k for k in range(1, len(xy) - 1) if ground + gradient * s[k] < top]
+    if collider is None or not low:
+        return True
+    a = np.array([at(s[k] - cut) for k in low])
+    b = np.array([at(s[k] + cut) for k in low])
+    return not bool(np.any(collider.sweep_hits(a, b, np.full(len(low), radius))))

@@ -632,7 +632,7 @@ class CompanionRuntime:
         if not self._samples:
             return
         rows = np.fromiter(self._samples, np.int64, len(self._samples))
-        t, p, v, att, air = (np.array(x) for x in zip(*self._samples.values()))
+        t, p, v, att, air = (np.array(x) for x in zip(*self._samples.values(), strict=True))
         self._samples.clear()
         refs = self._intents.references(float(t.max()))
         legs = self.legs[rows]

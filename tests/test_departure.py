@@ -139,3 +139,20 @@ def test_a_departure_waits_only_for_another_vehicle_climbing_near_its_start(rows
     alone = np.zeros(len(rows), bool)
     alone[i] = True
     assert not climbing_near(starts, alone, i)
+
+
+def test_a_climb_round_a_corner_is_checked_as_the_plane_cuts_it():
+    """A plane's carrot runs ahead and it cuts the corners of its route: a climb whose route
+    polyline keeps clear of a block inside a corner is still refused there if the chord it
+    cuts crosses the block below its roof (corners_clear), and accepted with a short cut."""
+    from companion.departure import corners_clear
+
+    terrain = boxes_terrain([(10, 130, 60, 190, 100)])  # inside the corner, 10 m off both legs
+    route = np.array([[0.0, 0.0], [0.0, 200.0], [200.0, 200.0]])
+    radius, top, gradient = 5.0, 150.0, 0.25
+    assert profile_clear(terrain.collider, climb_profile(route, 0.0, top, radius, gradient),
+                         radius)
+    assert not corners_clear(terrain.collider, route, 0.0, top, radius, gradient, 100.0)
+    assert corners_clear(terrain.collider, route, 0.0, top, radius, gradient, 5.0)
+    # once the climb is above the roof at the corner, the cut is flown over it
+    assert corners_clear(terrain.collider, route, 0.0, top, radius, 0.8, 100.0)

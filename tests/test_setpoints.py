@@ -73,7 +73,8 @@ def test_a_wing_handed_its_route_from_the_hover_gets_a_target_beyond_its_loiter_
 
     classes = load_vehicle_classes()
     routes = straight_routes([[0.0, 0.0, 80.0]] * 2, [[800.0, -400.0, 80.0]] * 2, [10.0] * 2,
-                             [3.0] * 2, [classes["quadplane-small"], classes["multirotor-delivery"]])
+                             [3.0] * 2,
+                             [classes["quadplane-small"], classes["multirotor-delivery"]])
     hover = model.initial_state(routes.waypoints[:, 0], np.full(2, 2.0), np.full(2, 0.5))
     v_min = np.array([routes.params[0, model.V_MIN], 0.0])
     state = air_state(hover, np.zeros((2, 3)), np.zeros((2, 3)), v_min)

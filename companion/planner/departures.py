@@ -12,9 +12,11 @@ from companion import model
 from companion.arrival import VTOL_MARGIN_M, column_clear, way_out
 from companion.departure import (
     CLEARANCE_M,
+    CORNER_CUT_S,
     climb_gradient,
     climb_outs,
     climb_profile,
+    corners_clear,
     leg_heading,
     profile_clear,
 )
@@ -89,11 +91,12 @@ def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
         gradient = climb_gradient(float(vehicles[i].params[model.GAMMA_MAX]))
         xy = r.waypoints[:, :2]
         heading = leg_heading(xy)
-        # along the route only when the climb is over within its first leg: a plane's carrot
-        # runs an L1 distance ahead and cuts every corner, low among the buildings
+        # along the route when it is clear, corners included as the plane flies them: its
+        # carrot runs two L1 distances ahead and cuts every corner, low among the buildings
         climb = climb_profile(xy, 0.0, alt, radius, gradient)
-        if alt / gradient <= float(np.hypot(*(xy[1] - xy[0]))) and \
-                profile_clear(collider, climb, radius + CLEARANCE_M):
+        cut = CORNER_CUT_S * float(vehicles[i].speed)
+        if profile_clear(collider, climb, radius + CLEARANCE_M) and corners_clear(
+                collider, xy, 0.0, alt, radius + CLEARANCE_M, gradient, cut):
             out[i] = dataclasses.replace(r, departure="along its route", launch_heading=heading)
             continue
         omap, _ = planner.maps(alt, radius)  # the route is planned from the climb-out's end
