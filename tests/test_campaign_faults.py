@@ -272,10 +272,19 @@ def test_workers_that_always_die_stop_the_campaign(tmp_path, monkeypatch):
     assert _integrity(db) == "ok" and not _stored(db)
 
 
-def test_ctrl_c_stops_coordinator_and_workers_promptly(tmp_path):
+def test_ctrl_c_stops_coordinator_and_workers_promptly(tmp_path, reference):
+    """SIGINT mid-campaign: exit 130 within 10 s, every worker gone, the database sound with
+    the results so far. The campaign is 80 simulations on kernels the ``reference`` run
+    already compiled: a 12-simulation one on a cold cache finished before the signal three
+    times in a row (results are stored in order, so the first landed with the last), and an
+    interrupt during the workers' compilation waits for the compiler."""
+    sims = ARGS.index("--sims") + 1
+    args = [*ARGS[:sims], "40", *ARGS[sims + 1:]]
+    total = 80
     for attempt in range(3):
         db = tmp_path / f"int{attempt}.sqlite"
-        proc = subprocess.Popen(_cli("--db", str(db), "--workers", "2"),
+        proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "montecarlo", *args,
+                                 "--db", str(db), "--workers", "2"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         _wait(lambda db=db, proc=proc: _count(db) >= 1 or proc.poll() is not None,
               what="a result")
@@ -288,13 +297,13 @@ def test_ctrl_c_stops_coordinator_and_workers_promptly(tmp_path):
         if code == 0:
             # results are stored in order, so the first can land with the whole campaign
             # (a cold kernel cache): it finished before the signal; again
-            assert _count(db) == TOTAL, proc.stderr.read()
+            assert _count(db) == total, proc.stderr.read()
             continue
         assert code == 130
         assert time.time() - t0 < 10
         assert "skylane: interrupted" in proc.stderr.read()
         _gone(workers, timeout=5)
-        assert _integrity(db) == "ok" and 1 <= _count(db) < TOTAL
+        assert _integrity(db) == "ok" and 1 <= _count(db) < total
         return
     raise AssertionError("the campaign finished three times before it could be interrupted")
 
