@@ -65,12 +65,19 @@ def climb_profile(route_xy: np.ndarray, ground: float, top: float, radius: float
     reach = max(top - ground, 0.0) / gradient  # path length of the climb [m]
     floor = min((z0 - ground) / gradient, reach)  # where the climb rises above z0 [m]
     at = np.unique(np.concatenate([s[s < reach], [floor, min(reach, s[-1])]]))
-    k = np.clip(np.searchsorted(s, at, side="right") - 1, 0, len(xy) - 2)
-    f = (at - s[k]) / np.maximum(s[k + 1] - s[k], 1e-12)
-    pts = xy[k] + f[:, None] * (xy[k + 1] - xy[k])
-    z = np.clip(ground + gradient * at, z0, max(top, z0))
-    out = np.column_stack([pts, z])
+    out = _climb_at(xy, s, at, z0, ground, top, gradient)
     return out if len(out) >= 2 else np.vstack([out, out])
+
+
+def _climb_at(xy: np.ndarray, s: np.ndarray, d: np.ndarray, z0: float, ground: float,
+              top: float, gradient: float) -> np.ndarray:
+    """(M, 3) points of the climb at path distances ``d`` (M,) [m] along ``xy`` (K, 2) with
+    cumulative lengths ``s`` (K,): on the path, at the climb's height, never below z0."""
+    d = np.clip(np.asarray(d, float), 0.0, s[-1])
+    k = np.clip(np.searchsorted(s, d, side="right") - 1, 0, len(xy) - 2)
+    f = (d - s[k]) / np.maximum(s[k + 1] - s[k], 1e-12)
+    z = np.clip(ground + gradient * d, z0, max(top, z0))
+    return np.column_stack([xy[k] + f[:, None] * (xy[k + 1] - xy[k]), z])
 
 
 def profile_clear(collider, profile: np.ndarray, radius: float) -> bool:
@@ -179,17 +186,9 @@ def corners_clear(collider, route_xy: np.ndarray, ground: float, top: float, rad
     xy = np.asarray(route_xy, float)
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
     z0 = ground + radius + LIFT_M
-
-    def at(d: float) -> np.ndarray:
-        d = min(max(d, 0.0), s[-1])
-        k = min(int(np.searchsorted(s, d, side="right")) - 1, len(xy) - 2)
-        f = (d - s[k]) / max(s[k + 1] - s[k], 1e-12)
-        z = min(max(ground + gradient * d, z0), max(top, z0))
-        return np.r_[xy[k] + f * (xy[k + 1] - xy[k]), z]
-
-    low = [k for k in range(1, len(xy) - 1) if ground + gradient * s[k] < top]
-    if collider is None or not low:
+    corners = s[1:-1][ground + gradient * s[1:-1] < top]  # turned while still climbing
+    if collider is None or not len(corners):
         return True
-    a = np.array([at(s[k] - cut) for k in low])
-    b = np.array([at(s[k] + cut) for k in low])
-    return not bool(np.any(collider.sweep_hits(a, b, np.full(len(low), radius))))
+    a = _climb_at(xy, s, corners - cut, z0, ground, top, gradient)
+    b = _climb_at(xy, s, corners + cut, z0, ground, top, gradient)
+    return not bool(np.any(collider.sweep_hits(a, b, np.full(len(corners), radius))))
