@@ -76,6 +76,7 @@ class Craft:
     setpoint_wall: float = math.nan  # wall clock of the last guided target while en route
     max_setpoint_gap: float = 0.0  # worst wall gap between its guided targets en route [s]
     yaw: float = math.nan  # heading of its last ATTITUDE [rad, compass]
+    telemetry_trimmed: bool = False  # asked to stop the telemetry the companion never reads
     in_flight_mode: bool = False  # seen in a mode the companion flies it in, since take-off
 
     @property

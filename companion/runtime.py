@@ -52,7 +52,14 @@ from companion.estimation import FleetEstimator
 from companion.identification import Identifier, air_state, cross_track
 from companion.mavlink import codec
 from companion.mavlink.adsb import decode_adsb_vehicle
-from companion.mavlink.drivers import Driver, driver_for, has_param, set_mode, set_param
+from companion.mavlink.drivers import (
+    Driver,
+    driver_for,
+    has_param,
+    set_mode,
+    set_param,
+    stop_unread_telemetry,
+)
 from companion.mavlink.frames import Frame, frame_of, mode_name
 from companion.mavlink.link import COMPANION_COMPID, COMPANION_SYSID, open_link
 from companion.mavlink.router import GCS, VEHICLE, Router
@@ -66,6 +73,9 @@ CONTROL_PERIOD_S = 0.25  # vehicle time between autonomy steps
 RESEND_S = 1.0  # guided targets are re-sent this often (vehicle time)
 POLL_BUDGET_S = 0.05  # wall time one pass of the link loop spends reading telemetry
 MESSAGES_PER_TURN = 16  # messages read from one link before the next link's turn
+#: Telemetry that only its newest sample matters for, handled once per vehicle per pass (in
+#: this order: the position's identification sample takes the attitude and airspeed of now).
+LATEST_ONLY = ("ATTITUDE", "VFR_HUD", "GLOBAL_POSITION_INT")
 #: Heartbeats go out this often [s, wall]: 1 Hz of vehicle time at the simulator's default 4x
 #: speed-up, and well inside every failsafe timeout at real time.
 HEARTBEAT_S = 0.25
@@ -163,6 +173,7 @@ class CompanionRuntime:
         self.holds: list[tuple[arrival.Hold, float]] = []  # taken holding circles
         self.loop_stall: dict[str, float] = {}  # longest link-loop iteration to each stage [s]
         self._samples: dict[int, tuple] = {}  # identification samples queued this pass
+        self._latest: dict[tuple[int, str], object] = {}  # (sysid, kind) -> newest this pass
         self._backlog: list = []  # (endpoint, link) cut off by the last pass's read budget
         self.estimator = FleetEstimator(n)
         # how each vehicle really flies (wind, climb/sink, speed, bank limit, tracking error),
@@ -283,6 +294,22 @@ class CompanionRuntime:
             if time.monotonic() >= deadline:
                 self._backlog = turn
                 break
+        self._handle_latest()
+
+    def _handle_latest(self) -> None:
+        """Handle the newest LATEST_ONLY message of each vehicle read this pass.
+
+        A pass reads several of one vehicle only while the loop works off a backlog; each
+        handled on its own (estimator, geodetic conversion, identification) cost the loop
+        more than reading them, and 50 planes at 4x then kept it 10-15 s of vehicle time
+        behind the telemetry (Midtown-50: targets frozen fleet-wide for up to 16 s, planes
+        circling stale carrots into buildings). The estimator takes any gap."""
+        if not self._latest:
+            return
+        latest = sorted(self._latest.items(), key=lambda kv: LATEST_ONLY.index(kv[0][1]))
+        self._latest.clear()
+        for _, msg in latest:
+            self._on_message(msg)
 
     def _read_one(self, e: int, link) -> bool:
         """Read and handle one message from endpoint ``e``; False when none was waiting."""
@@ -298,7 +325,11 @@ class CompanionRuntime:
         # companion itself (ENGAGE_COMMAND) is taken, and answered on its endpoint
         if e < len(self.links) or getattr(msg, "target_system", -1) == COMPANION_SYSID:
             msg._skylane_link = link  # where a reply to it goes
-            self._on_message(msg)
+            kind = msg.get_type()
+            if e < len(self.links) and kind in LATEST_ONLY:
+                self._latest[(msg.get_srcSystem(), kind)] = msg  # handled after the pass
+            else:
+                self._on_message(msg)
         return True
 
     def _on_message(self, msg) -> None:
@@ -327,6 +358,9 @@ class CompanionRuntime:
                 c.speed_sent = 0.0  # a mode change resets DO_CHANGE_SPEED (Mode::enter)
             c.mode = msg.custom_mode
             c.hb_type = msg.type
+            if not c.telemetry_trimmed and not self.gcs_links:  # a GCS behind us may want it
+                c.telemetry_trimmed = True
+                stop_unread_telemetry(c)
             c.frame = frame_of(msg.type, c.params.get("Q_ENABLE"))
             self._check_released(i)
             armed = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
@@ -617,10 +651,11 @@ class CompanionRuntime:
 
     def _identify(self, i: int, t: float, p: np.ndarray, v: np.ndarray) -> None:
         """Queue vehicle i's sample (ENU position [m], ground velocity [m/s] at vehicle time
-        t) for the identifier, with its attitude and airspeed now; a second sample of the
-        same vehicle sends the queue first (each is fused in order)."""
-        if i in self._samples:
-            self._fuse_samples()
+        t) for the identifier, with its attitude and airspeed now. A newer sample of the same
+        vehicle in the same pass replaces it: a pass reads several only while the loop
+        catches up a backlog, and fusing the queue at each repeat made identification a third
+        of the loop's time (Midtown-50 planes at 4x, which then ran seconds behind them); the
+        identifier takes any gap up to MAX_GAP_S between samples."""
         tr = self.estimator.tracks[i]
         self._samples[i] = (t, p, v, tr.attitude.copy(), float(self.airspeed[i]))
 

@@ -85,6 +85,23 @@ def _command(c, command: int, *params: float) -> None:
     c.link.mav.command_long_send(c.sysid, 1, command, 0, *p)
 
 
+#: Telemetry the companion reads (``CompanionRuntime._on_message``); with no ground station
+#: behind it, it stops the rest on its own link. ArduPilot keeps message intervals per
+#: channel (``GCS_MAVLINK::set_mavlink_message_id_interval``, −1 = stop), so a GCS on another
+#: port keeps its streams. (50 planes at 4x real time send ~5,000 messages a second; the
+#: unread 43 % of them kept the link loop seconds behind the vehicles.)
+UNREAD_TELEMETRY = ("LOCAL_POSITION_NED", "GPS_RAW_INT", "SYS_STATUS", "BATTERY_STATUS",
+                    "SYSTEM_TIME", "MISSION_CURRENT", "EXTENDED_SYS_STATE")
+
+
+def stop_unread_telemetry(c) -> None:
+    """SET_MESSAGE_INTERVAL −1 for each of UNREAD_TELEMETRY on vehicle ``c``'s link
+    (``handle_command_set_message_interval``: param3 must be 0)."""
+    for name in UNREAD_TELEMETRY:
+        msg_id = getattr(mav, f"MAVLINK_MSG_ID_{name}")
+        _command(c, mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)
+
+
 def set_mode(c, mode: int) -> None:
     """DO_SET_MODE with CUSTOM_MODE_ENABLED (``GCS_MAVLINK::_set_mode_common``)."""
     _command(c, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
