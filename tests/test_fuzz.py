@@ -263,3 +263,21 @@ def test_physics_is_loaded_before_the_endpoints_open():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300, check=True, cwd=REPO)
     assert out.stdout.split("\n")[-3:-1] == ["plane 2 []", "copter 2 []"], out.stdout
+
+
+def test_a_client_that_never_reads_gets_gaps_not_a_queue(server):
+    """ArduPilot sends only what fits its port's 16 KiB write buffer (AP_HAL_SITL UARTDriver
+    ``txspace``): a client that stops reading later sees fresh telemetry after a gap, never
+    minutes of queued frames (a 1 MiB queue here once kept a busy companion 120 s behind)."""
+    from simulator.mavlink.server import TX_BUFFER_BYTES
+
+    w = Wire(server)
+    link = server.links[w.lid]
+    link.sock.setblocking(False)
+    frame = w.enc.pack(mav.MAVLink_param_request_list_message(1, 1))
+    for _ in range(40):  # each asks for every parameter: far more than the buffer holds
+        w.peer.sendall(frame)
+        server._read(w.lid)
+    assert 0 < len(link.outbuf) <= TX_BUFFER_BYTES
+    assert server.frames_not_sent > 0
+    w.close()

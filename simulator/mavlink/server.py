@@ -41,6 +41,8 @@ MAX_STEPS_PER_LOOP = 4  # physics steps between two rounds of I/O
 #: Bytes read from one TCP client per loop turn: a client flooding requests (each a burst of
 #: replies) must not hold up the other links' telemetry and replies for long
 READ_CHUNK = 8192
+#: A TCP link's write buffer [bytes]: AP_HAL_SITL's UARTDriver ``_writebuffer`` (16 KiB).
+TX_BUFFER_BYTES = 16384
 
 
 def _msg_id(name: str) -> int:
@@ -221,6 +223,7 @@ class SimulatorServer:
         self.t = 0.0
         self.time_slipped = 0.0  # simulated seconds given up to CPU starvation
         self.messages_sent = 0
+        self.frames_not_sent = 0  # frames a TCP client's full write buffer had no room for
         self.overlaps: set[tuple[int, int]] = set()
         self.traffic_close: set[tuple[int, int]] = set()  # (vehicle, aircraft) too close now
         self.next_adsb = 0.0
@@ -307,6 +310,13 @@ class SimulatorServer:
             data = msg.pack(link.parser)
         except Exception:  # a field out of range must never stop the loop
             return
+        if link.kind != "udp" and len(link.outbuf) + len(data) > TX_BUFFER_BYTES:
+            # a client that does not keep up: the frame is not sent, as ArduPilot sends only
+            # what fits its port's write buffer (``HALSITL::UARTDriver::write`` takes at most
+            # ``txspace()``, and GCS_MAVLINK checks the payload space before each message):
+            # it sees gaps, never telemetry queued for minutes
+            self.frames_not_sent += 1
+            return
         # one sequence per channel, +1 a frame (the MAVLink C library ArduPilot sends with,
         # mavlink_helpers.h _mav_finalize_message_chan_send: current_tx_seq++); pymavlink's
         # pack() alone leaves it at 0, which a GCS counts as 255 frames lost per frame
@@ -321,8 +331,6 @@ class SimulatorServer:
                 pass
         else:
             link.outbuf += data
-            if len(link.outbuf) > 1 << 20:  # a stalled client: drop the oldest backlog
-                del link.outbuf[: len(link.outbuf) // 2]
 
     def _broadcast(self, i: int, msgs) -> None:
         for lid, link in enumerate(self.links):
