@@ -53,7 +53,7 @@ def lookahead_targets(state: np.ndarray, legs: np.ndarray, speed: np.ndarray, ro
                       gains: np.ndarray, params: np.ndarray, accept: np.ndarray,
                       intent: Intent, t: float, rows: np.ndarray,
                       lead_s: np.ndarray | None = None,
-                      wind: np.ndarray | None = None) -> np.ndarray:
+                      wind: np.ndarray | None = None, tangents: bool = False):
     """(m, 3) where the autonomy's model puts vehicles ``rows`` (m,) one look-ahead from time
     ``t`` [s], flying their routes and ``intent`` (NaN if they arrive before).
 
@@ -63,6 +63,8 @@ def lookahead_targets(state: np.ndarray, legs: np.ndarray, speed: np.ndarray, ro
     or None (still air). The guided target is
     that point: an autopilot flying straight at a point that runs ahead on the predicted
     path follows the path the autonomy checked (corners included), not a chord of it.
+    With ``tangents``, also (m, 2) the path's horizontal direction at each point (not unit;
+    NaN with the point).
     """
     look = lookahead_distance(speed[rows]) / np.maximum(speed[rows], 1.0)  # [s]
     if lead_s is not None:
@@ -78,7 +80,12 @@ def lookahead_targets(state: np.ndarray, legs: np.ndarray, speed: np.ndarray, ro
                          c(accept), c(intent.t0), c(intent.t1), c(intent.dh), c(intent.dlat),
                          c(intent.dv), float(t), AHEAD_DT_S, steps, c(wind))
     k = np.minimum(np.ceil(look / AHEAD_DT_S).astype(np.int64), steps)
-    return traj[np.arange(len(rows)), k]
+    m = np.arange(len(rows))
+    if not tangents:
+        return traj[m, k]
+    # the path's horizontal direction there (a central difference; one-sided at the end)
+    tangent = traj[m, np.minimum(k + 1, steps), :2] - traj[m, np.maximum(k - 1, 0), :2]
+    return traj[m, k], tangent
 
 
 @dataclass(frozen=True)
@@ -110,7 +117,8 @@ class ControlOutput:
 
     refs: the references of all N vehicles at ``t``; new_leg (m,) legs after route following;
     done (m,) bool routes flown; ahead (m, 3) guided targets [m] (NaN: arrives within the
-    look-ahead); intent, intents_end: the manoeuvre segments as of this step and the latest
+    look-ahead), ahead_dir (m, 2) the predicted path's direction there (or None); intent,
+    intents_end: the manoeuvre segments as of this step and the latest
     end of any (:class:`companion.autonomy.IntentSnapshot` without the routes, which the
     receiver has); cycled: an avoidance cycle ran; compute_s: wall time the step took [s].
     """
@@ -128,6 +136,7 @@ class ControlOutput:
     compute_s: float
     cycle: object = None  # the CycleRecord of the cycle this step ran (None: no cycle)
     stats: object = None  # the autonomy's AvoidanceStats after this step
+    ahead_dir: np.ndarray | None = None
 
 
 def control_step(autonomy: Autonomy, gains: np.ndarray, inp: ControlInput) -> ControlOutput:
@@ -158,7 +167,7 @@ def _follow(routes, gains, accept, snap: IntentSnapshot, refs: References, inp: 
     r = routes
     rows = np.flatnonzero(inp.airborne)
     new_leg, done = inp.legs[rows], np.zeros(len(rows), dtype=bool)
-    ahead = np.zeros((len(rows), 3))
+    ahead, ahead_dir = np.zeros((len(rows), 3)), np.full((len(rows), 2), np.nan)
     if len(rows):
         s = inp.state[rows]
         params = inp.params if inp.identified is None else inp.identified
@@ -174,10 +183,11 @@ def _follow(routes, gains, accept, snap: IntentSnapshot, refs: References, inp: 
         # and a carrot placed by its identified (slower) speed would be nearer still — it
         # slowed rush-hour-20's copters to 4.5 m/s and its passes out of the manoeuvres'
         # windows (a loss of separation under degraded links)
-        ahead = lookahead_targets(inp.state, legs, refs.speed, r, gains, inp.params, accept,
-                                  snap.intent, inp.t, rows, inp.lead_s, wind)
+        ahead, ahead_dir = lookahead_targets(inp.state, legs, refs.speed, r, gains,
+                                             inp.params, accept, snap.intent, inp.t, rows,
+                                             inp.lead_s, wind, tangents=True)
     return ControlOutput(inp.t, inp.state, rows, refs, new_leg, done, ahead, snap.intent,
-                         snap.end, cycled, time.perf_counter() - w0, cycle, stats)
+                         snap.end, cycled, time.perf_counter() - w0, cycle, stats, ahead_dir)
 
 
 class ControlWorker:

@@ -67,7 +67,7 @@ from companion.mavlink.tlog import TlogWriter
 from companion.picture import AdsbPicture
 from companion.progress import PHASES, NoProgress
 from companion.routes import Routes
-from companion.setpoints import beyond_capture, route_carrot
+from companion.setpoints import along_path_to_capture, beyond_capture, route_carrot
 
 CONTROL_PERIOD_S = 0.25  # vehicle time between autonomy steps
 RESEND_S = 1.0  # guided targets are re-sent this often (vehicle time)
@@ -745,11 +745,14 @@ class CompanionRuntime:
                 self.events.append({"t": self.t, "sysid": c.sysid, "event": "arrived"})
                 self._leave_airspace(i, out.state[i])
                 continue
+            direction = None
             if np.isfinite(out.ahead[k, 0]):
                 target = np.r_[out.ahead[k, :2], refs.altitude[i]]
+                if out.ahead_dir is not None:
+                    direction = out.ahead_dir[k]
             else:  # predicted to arrive within the look-ahead: chase the route's end
                 target = self._carrot(i, out.state[i], refs)
-            target = self._capturable(i, target, float(refs.speed[i]))
+            target = self._capturable(i, target, float(refs.speed[i]), direction)
             if c.target is None or np.linalg.norm(target - c.target) > 0.5 or \
                     self.t - c.sent_at >= RESEND_S:
                 self._goto(i, target)
@@ -758,10 +761,13 @@ class CompanionRuntime:
                 self._driver(i).speed(c, float(refs.speed[i]))
                 c.speed_sent = float(refs.speed[i])
 
-    def _capturable(self, i: int, target: np.ndarray, speed: float) -> np.ndarray:
-        """Vehicle i's guided target moved out along its bearing from where the vehicle is
-        now, to the driver's capture reach at its ground speed (or ``speed`` [m/s], its
-        reference, if more: a QuadPlane leaving the hover is about to fly at it)."""
+    def _capturable(self, i: int, target: np.ndarray, speed: float,
+                    direction: np.ndarray | None = None) -> np.ndarray:
+        """Vehicle i's guided target moved out to the driver's capture reach at its ground
+        speed (or ``speed`` [m/s], its reference, if more: a QuadPlane leaving the hover is
+        about to fly at it): on along the predicted path's ``direction`` there (2,) when
+        given (:func:`companion.setpoints.along_path_to_capture`), else along its bearing
+        from where the vehicle is now."""
         est, tr = self.estimator.state(i, self.t), self.estimator.tracks[i]
         if est is None or tr is None:
             return target
@@ -770,6 +776,8 @@ class CompanionRuntime:
         reach = self._driver(i).capture_reach(self.crafts[i], ground_speed)
         if reach <= 0.0:
             return target
+        if direction is not None:
+            return np.r_[along_path_to_capture(target[:2], direction, here, reach), target[2]]
         return np.r_[beyond_capture(target[:2], here, reach), target[2]]
 
     def _carrot(self, i: int, state: np.ndarray, refs) -> np.ndarray:

@@ -51,3 +51,31 @@ def beyond_capture(target: np.ndarray, position: np.ndarray, reach: float) -> np
     if chord >= reach or chord < 1e-6:
         return target.copy()
     return position + d * (reach / chord)
+
+
+def along_path_to_capture(target: np.ndarray, direction: np.ndarray, position: np.ndarray,
+                          reach: float) -> np.ndarray:
+    """(2,) ``target`` [m], a point on the path the autonomy checked, moved on along that
+    path's ``direction`` there (2,) until at least ``reach`` [m] from ``position`` (2,)
+    (unchanged if already that far; moved along its bearing, as :func:`beyond_capture`, if
+    ``direction`` is not finite or zero).
+
+    GUIDED heads for a target by its bearing (``AP_L1_Control::update_loiter`` capture:
+    lateral acceleration 4 zeta^2 v^2 sin(nu) / L1, whatever the distance). Pushed out along
+    its bearing from the plane, a target some seconds ahead on the path sets the plane on the
+    chord to it, and every corner is cut by that chord (Midtown-50 planes: into the corner
+    building 60 m inside a turn). Pushed on along the path's tangent, the bearing is the
+    path's heading a short lead ahead: the plane turns with the path, not across it."""
+    target, position = np.asarray(target, float), np.asarray(position, float)
+    u = np.asarray(direction, float)
+    norm = float(np.hypot(*u)) if np.isfinite(u).all() else 0.0
+    if norm < 1e-9:
+        return beyond_capture(target, position, reach)
+    u = u / norm
+    d = target - position
+    dist2 = float(d @ d)
+    if dist2 >= reach * reach:
+        return target.copy()
+    along = float(d @ u)  # |d + s u| = reach, s >= 0
+    s = -along + np.sqrt(max(along * along - dist2 + reach * reach, 0.0))
+    return target + s * u

@@ -62,13 +62,15 @@ def test_a_wing_handed_its_route_from_the_hover_gets_a_target_beyond_its_loiter_
     loiter radius, where GUIDED joins the circle round the target instead of heading for
     it and swings to the left of the route (rush-hour-20 as QuadPlanes: two vehicles into
     walls 2.5 s after their transitions). Predicted at AIRSPEED_MIN, which its transition
-    leaves at, the target lies beyond that distance; a hovering copter's stays near."""
+    leaves at, and pushed on along the predicted path to the capture reach, the target lies
+    beyond that distance on the route's heading; a hovering copter's stays near."""
     from companion import guidance, model
     from companion.avoidance.prediction import Intent
     from companion.control import lookahead_targets
     from companion.identification import air_state
     from companion.mavlink.drivers import CARROT_RADIUS_M, L1_TIME_PER_PERIOD, plane_lead_s
     from companion.routes import straight_routes
+    from companion.setpoints import along_path_to_capture
     from companion.vehicles import load_vehicle_classes
 
     classes = load_vehicle_classes()
@@ -80,13 +82,18 @@ def test_a_wing_handed_its_route_from_the_hover_gets_a_target_beyond_its_loiter_
     state = air_state(hover, np.zeros((2, 3)), np.zeros((2, 3)), v_min)
     gains = guidance.design_gains(routes.params, routes.cruise_speed, 1.0).array
     lead = np.array([plane_lead_s(17.0, 0.75), 2.0])
-    ahead = lookahead_targets(state, np.zeros(2, np.int64), routes.cruise_speed, routes,
-                              gains, routes.params, np.full(2, 5.0), Intent.none(2, 2), 0.0,
-                              np.arange(2), lead)
-    reach = np.hypot(*(ahead[:, :2] - routes.waypoints[:, 0, :2]).T)
+    ahead, tangent = lookahead_targets(state, np.zeros(2, np.int64), routes.cruise_speed,
+                                       routes, gains, routes.params, np.full(2, 5.0),
+                                       Intent.none(2, 2), 0.0, np.arange(2), lead,
+                                       tangents=True)
+    start = routes.waypoints[0, 0, :2]
     l1 = L1_TIME_PER_PERIOD * 0.75 * 17.0 * routes.cruise_speed[0]
-    assert reach[0] > l1 + CARROT_RADIUS_M
-    assert reach[1] < 25.0
+    reach = 2.0 * l1 + CARROT_RADIUS_M  # PlaneDriver.capture_reach
+    target = along_path_to_capture(ahead[0, :2], tangent[0], start, reach)
+    assert np.hypot(*(target - start)) >= reach - 1e-6
+    route_dir = np.array([800.0, -400.0]) / np.hypot(800.0, 400.0)
+    assert (target - start) @ route_dir / np.hypot(*(target - start)) > np.cos(np.radians(5))
+    assert np.hypot(*(ahead[1, :2] - start)) < 25.0  # the copter's stays near
     slow = lookahead_targets(hover, np.zeros(2, np.int64), routes.cruise_speed, routes, gains,
                              routes.params, np.full(2, 5.0), Intent.none(2, 2), 0.0,
                              np.arange(2), lead)
@@ -111,3 +118,24 @@ def test_a_planes_target_moved_out_keeps_its_bearing_and_clears_the_capture(targ
         assert abs(np.hypot(*(moved - here)) - reach) < 1e-6
         d0, d1 = (target - here) / chord, (moved - here) / reach
         assert np.allclose(d0, d1, atol=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.tuples(coords, coords), st.floats(-np.pi, np.pi), st.tuples(coords, coords),
+       st.floats(0, 150))
+def test_a_planes_target_pushed_along_its_path_stays_on_the_tangent_and_clears_the_capture(
+        target, heading, here, reach):
+    """along_path_to_capture moves a near target on along the path's direction to exactly
+    ``reach`` from the vehicle (never backwards), and leaves a far one where it is."""
+    from companion.setpoints import along_path_to_capture
+
+    target, here = np.array(target), np.array(here)
+    u = np.array([np.sin(heading), np.cos(heading)])
+    out = along_path_to_capture(target, 3.0 * u, here, reach)
+    moved = out - target
+    if np.hypot(*(target - here)) >= reach:
+        assert np.allclose(out, target)
+    else:
+        assert abs(np.hypot(*(out - here)) - reach) < 1e-6 * max(1.0, reach)
+        assert abs(moved[0] * u[1] - moved[1] * u[0]) < 1e-6 * max(1.0, reach)  # on the line
+        assert moved @ u >= -1e-9  # forwards

@@ -38,11 +38,16 @@ DEFAULTS = {"Q_TRANS_DECEL": 2.0, "WPNAV_ACCEL": 250.0, "Q_WP_SPEED_UP": 250.0,
             "WPNAV_SPEED_UP": 250.0, "NAVL1_PERIOD": 17.0, "NAVL1_DAMPING": 0.75}
 #: Loiter radius of a plane's route carrot [m]: well inside the L1 distance it runs ahead.
 CARROT_RADIUS_M = 10.0
-#: A plane's carrot runs this many L1 distances ahead: ``AP_L1_Control::update_loiter``
-#: captures (heads for) a circle only while farther than about L1 + its radius from it
-#: (the radial PD term err Kx outweighs the inbound speed term v Kv beyond err = L1);
-#: nearer, it flies the circle instead (and says it reached it).
-CARROT_L1S = 1.5
+#: A plane's carrot is the predicted path's point this many L1 times ahead, then pushed on
+#: along the path's tangent there beyond the capture reach (CAPTURE_L1S): GUIDED's capture
+#: steers by the target's bearing (``AP_L1_Control::update_loiter``), which then leads the
+#: plane's heading by the path's turn over about that lead, while the point itself keeps
+#: the plane drawn onto the path. Measured on Midtown-50 planes at 4x (one run each): 1.5
+#: L1 times pushed along the bearing cut corners by the chord (into corner buildings 60 m
+#: inside their turns); 0.5 along the tangent lost the pull onto the path (tracking margins
+#: 0.95 -> 1.55 m median, 36 -> 212 activations, 3 collisions); 1.0 along the tangent: 28
+#: activations, 0 collisions.
+CARROT_L1S = 1.0
 #: A plane's carrot is sent at least this many L1 distances (plus its loiter radius) from
 #: the vehicle: one L1 more than the circle's capture needs, for the way the vehicle flies
 #: before it arrives (the telemetry it was computed from is a link and a loop pass old).
