@@ -161,6 +161,38 @@ def vertical_departure(collider: TerrainCollider | None, start_xy: np.ndarray,
                                  exclusion + VTOL_MARGIN_M)
 
 
+def remaining_route_m(waypoints: np.ndarray, n_waypoints: np.ndarray, legs: np.ndarray,
+                      positions: np.ndarray) -> np.ndarray:
+    """(n,) horizontal distance [m] still to fly: from ``positions`` (n, 2+) to the end of
+    each vehicle's leg ``legs`` (n,), then along its remaining legs (``waypoints`` (n, W, 2+),
+    the first ``n_waypoints`` (n,) used)."""
+    wp = np.asarray(waypoints, float)[:, :, :2]
+    n = len(wp)
+    seg = np.hypot(*np.diff(wp, axis=1).transpose(2, 0, 1))  # (n, W - 1)
+    k = np.arange(seg.shape[1])[None]
+    legs = np.asarray(legs, np.int64)
+    later = (k > legs[:, None]) & (k < np.asarray(n_waypoints)[:, None] - 1)
+    to_end = np.hypot(*(wp[np.arange(n), legs + 1] - np.asarray(positions, float)[:, :2]).T)
+    return to_end + np.where(later, seg, 0.0).sum(axis=1)
+
+
+def arriving_columns(goals: np.ndarray, altitudes: np.ndarray, radii: np.ndarray,
+                     remaining_m: np.ndarray, speeds: np.ndarray, within_s: float
+                     ) -> list[tuple[Hold, float]]:
+    """Landing columns over the goals (n, 2) [m] of the vehicles that reach them within
+    ``within_s`` [s] (``remaining_m`` (n,) [m] to fly at ``speeds`` (n,) [m/s]), from their
+    ``altitudes`` (n,) [m] down, with their exclusion ``radii`` (n,) [m].
+
+    The autonomy's prediction of a vehicle ends at its goal (out of the airspace, as in the
+    paper), but it lands or holds there: a QuadPlane 11 m from another's goal took off 46 s
+    before that one arrived and was still climbing through its altitude when it came in to
+    land (Midtown-50, uav028 and uav024). A vertical departure's column is checked against
+    these, for the time its climb takes, as against the holds already taken."""
+    eta = np.asarray(remaining_m, float) / np.maximum(np.asarray(speeds, float), 0.5)
+    return [(Hold(np.array([goals[j][0], goals[j][1], float(altitudes[j])]), 0.0, floor=0.0),
+             float(radii[j])) for j in np.flatnonzero(eta <= within_s)]
+
+
 def climb_clear(xy: np.ndarray, ground: float, top: float, climb_rate: float,
                 exclusion: float, predicted: np.ndarray, radii: np.ndarray, dt: float,
                 delay: float = 0.0, margin: float = MARGIN_M) -> bool:

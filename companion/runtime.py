@@ -72,6 +72,9 @@ from companion.setpoints import along_path_to_capture, beyond_capture, route_car
 CONTROL_PERIOD_S = 0.25  # vehicle time between autonomy steps
 RESEND_S = 1.0  # guided targets are re-sent this often (vehicle time)
 POLL_BUDGET_S = 0.05  # wall time one pass of the link loop spends reading telemetry
+#: A vertical departure keeps clear of a goal reached this long after its climb's end [s]
+#: (the hand-over to the route, and a landing's own descent, are not in the climb's time).
+ARRIVAL_SLACK_S = 20.0
 MESSAGES_PER_TURN = 16  # messages read from one link before the next link's turn
 #: Telemetry that only its newest sample matters for, handled once per vehicle per pass (in
 #: this order: the position's identification sample takes the attitude and airspeed of now).
@@ -170,7 +173,8 @@ class CompanionRuntime:
         self.geo = geo
         self.params = routes.params.copy()
         self.collider = collider
-        self.holds: list[tuple[arrival.Hold, float]] = []  # taken holding circles
+        # vehicle -> (its holding circle or landing column, its exclusion radius)
+        self.holds: dict[int, tuple[arrival.Hold, float]] = {}
         self.loop_stall: dict[str, float] = {}  # longest link-loop iteration to each stage [s]
         self._samples: dict[int, tuple] = {}  # identification samples queued this pass
         self._latest: dict[tuple[int, str], object] = {}  # (sysid, kind) -> newest this pass
@@ -627,7 +631,7 @@ class CompanionRuntime:
         autonomy last predicted them), of the traffic it does not control (predicted now) and
         of the holding circles and landing columns."""
         exclusion = float(self.routes.radius[i])
-        if not arrival.column_free(xy, top, 0.0, exclusion, self.holds):
+        if not arrival.column_free(xy, top, 0.0, exclusion, self._taken()):
             return False
         rate = self._driver(i).climb_rate(self.crafts[i])
         cfg = self.autonomy.config
@@ -639,9 +643,40 @@ class CompanionRuntime:
         rec = self._last_cycle
         if rec is None or not len(rec.vehicles):
             return True
+        if not arrival.column_free(xy, top, 0.0, exclusion, self._arriving(i, top / rate)):
+            return False
         return arrival.climb_clear(xy, 0.0, top, rate, exclusion, rec.predicted,
                                    self.routes.radius[rec.vehicles], rec.dt,
                                    delay=self.t - rec.t)
+
+    def _taken(self) -> list[tuple[arrival.Hold, float]]:
+        """The holding circles and landing columns of the vehicles still in the air (a
+        vehicle landed and disarmed gives its column back: a departure next to it may go),
+        and the columns of the vertical climbs under way (a vehicle arriving next to one
+        holds instead of landing through it)."""
+        taken = [h for j, h in self.holds.items()
+                 if self.crafts[j].armed or self.crafts[j].rel_alt > 1.0]
+        for j, c in enumerate(self.crafts):
+            if c.phase is Phase.CLIMBING and c.vertical:
+                start = self.routes.waypoints[j, 0]
+                top = np.array([start[0], start[1], float(self.routes.altitude[j])])
+                taken.append((arrival.Hold(top, 0.0, floor=0.0), float(self.routes.radius[j])))
+        return taken
+
+    def _arriving(self, i: int, climb_s: float) -> list[tuple[arrival.Hold, float]]:
+        """Goal columns of the other vehicles flying their routes that reach their goals
+        within ``climb_s`` [s] plus the hand-over's settling (:func:`arrival.arriving_columns`)."""
+        r = self.routes
+        rows = [j for j, c in enumerate(self.crafts)
+                if j != i and c.phase is Phase.ENROUTE and self.estimator.state(j, self.t)]
+        if not rows:
+            return []
+        v = np.array(rows)
+        here = np.array([self.estimator.state(j, self.t)[0][:2] for j in rows])
+        left = arrival.remaining_route_m(r.waypoints[v], r.n_waypoints[v], self.legs[v], here)
+        return arrival.arriving_columns(r.waypoints[v, r.n_waypoints[v] - 1, :2],
+                                        r.altitude[v], r.radius[v], left, r.cruise_speed[v],
+                                        climb_s + ARRIVAL_SLACK_S)
 
     def _apply_params(self, i: int) -> None:
         for name, col in PARAMS_FOR_MODEL.items():
@@ -894,20 +929,21 @@ class CompanionRuntime:
         speed = float(r.cruise_speed[i]) + (float(np.hypot(*self.ident.wind()[i, :2]))
                                             if wing else 0.0)
         found = arrival.way_out(
-            self.collider, here, here[2] - c.rel_alt, exclusion, self._vtol(i), self.holds,
+            self.collider, here, here[2] - c.rel_alt, exclusion, self._vtol(i), self._taken(),
             speed, float(self.params[i, model.PHI_MAX]), float(state[model.PSI]), wing)
         if found is None:  # none where it is: the one the plan checked at the goal itself
             last = int(r.n_waypoints[i]) - 1
             goal, before = r.waypoints[i, last], r.waypoints[i, last - 1]
             found = arrival.way_out(
-                self.collider, goal, here[2] - c.rel_alt, exclusion, self._vtol(i), self.holds,
+                self.collider, goal, here[2] - c.rel_alt, exclusion, self._vtol(i),
+                self._taken(),
                 speed, float(self.params[i, model.PHI_MAX]),
                 math.atan2(goal[0] - before[0], goal[1] - before[1]), wing)
         c.exit = arrival.WayOut.of(found)
         if c.exit.hold is not None:
             # a landing column or circle clear of the buildings and of the vehicles holding or
             # landing nearby; it is then taken (one chosen later keeps clear of it)
-            self.holds.append((c.exit.hold, exclusion))
+            self.holds[i] = (c.exit.hold, exclusion)
         self._resend_exit(i)
         if c.exit.kind is Exit.LAND:
             self.events.append({"t": self.t, "sysid": c.sysid, "event": "landing"})

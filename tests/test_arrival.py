@@ -146,3 +146,23 @@ def test_a_wing_holds_ahead_never_behind_it():
     assert ahead is not None and ahead.centre[1] > 200  # up the street, in the open
     off = ahead.centre[:2] - here[:2]
     assert off[1] >= math.cos(math.radians(AHEAD_DEG)) * np.hypot(*off) - 1e-9
+
+
+def test_a_vehicle_arriving_during_a_climb_keeps_its_goal_column_from_that_departure():
+    """Its prediction ends at its goal, but it lands or holds there: a departure 11 m from
+    that goal waits while the other arrives within the climb's time (Midtown-50 uav028
+    climbed into uav024 landing next to it); a column 40 m off, or a vehicle still far from
+    its goal, does not."""
+    from companion.arrival import arriving_columns, column_free, remaining_route_m
+
+    wp = np.array([[[0.0, -600.0], [0.0, -100.0], [0.0, 0.0]],
+                   [[500.0, 2000.0], [500.0, 100.0], [500.0, 0.0]]])
+    here = np.array([[0.0, -300.0], [500.0, 1800.0]])
+    rem = remaining_route_m(wp, np.array([3, 3]), np.array([0, 0]), here)
+    assert np.allclose(rem, [300.0, 1800.0])
+    taken = arriving_columns(wp[:, -1], np.array([120.0, 120.0]), np.array([3.0, 3.0]), rem,
+                             np.array([12.0, 12.0]), within_s=60.0)  # 25 s and 150 s away
+    assert len(taken) == 1 and np.allclose(taken[0][0].centre, [0.0, 0.0, 120.0])
+    assert not column_free(np.array([9.3, 5.8]), 120.0, 0.0, 3.0, taken)  # 11 m away
+    assert column_free(np.array([40.0, 0.0]), 120.0, 0.0, 3.0, taken)
+    assert column_free(np.array([500.0, 0.0]), 120.0, 0.0, 3.0, taken)  # 150 s off
