@@ -663,20 +663,27 @@ class CompanionRuntime:
                 taken.append((arrival.Hold(top, 0.0, floor=0.0), float(self.routes.radius[j])))
         return taken
 
-    def _arriving(self, i: int, climb_s: float) -> list[tuple[arrival.Hold, float]]:
-        """Goal columns of the other vehicles flying their routes that reach their goals
-        within ``climb_s`` [s] plus the hand-over's settling (:func:`arrival.arriving_columns`)."""
+    def _arriving(self, i: int, within_s: float) -> list[tuple[arrival.Hold, float]]:
+        """Goal columns of the other vehicles still to reach their goals that reach them
+        within ``within_s`` [s] plus ARRIVAL_SLACK_S (:func:`arrival.arriving_columns`): en
+        route from their estimates, the others (waiting or climbing) from their starts."""
         r = self.routes
-        rows = [j for j, c in enumerate(self.crafts)
-                if j != i and c.phase is Phase.ENROUTE and self.estimator.state(j, self.t)]
+        rows, here = [], []
+        for j, c in enumerate(self.crafts):
+            if j == i or c.phase not in (Phase.CONNECTING, Phase.READY, Phase.CLIMBING,
+                                         Phase.ENROUTE):
+                continue
+            est = self.estimator.state(j, self.t) if c.phase is Phase.ENROUTE else None
+            rows.append(j)
+            here.append(r.waypoints[j, 0, :2] if est is None else est[0][:2])
         if not rows:
             return []
         v = np.array(rows)
-        here = np.array([self.estimator.state(j, self.t)[0][:2] for j in rows])
-        left = arrival.remaining_route_m(r.waypoints[v], r.n_waypoints[v], self.legs[v], here)
+        legs = np.where([self.crafts[j].phase is Phase.ENROUTE for j in rows], self.legs[v], 0)
+        left = arrival.remaining_route_m(r.waypoints[v], r.n_waypoints[v], legs, np.array(here))
         return arrival.arriving_columns(r.waypoints[v, r.n_waypoints[v] - 1, :2],
                                         r.altitude[v], r.radius[v], left, r.cruise_speed[v],
-                                        climb_s + ARRIVAL_SLACK_S)
+                                        within_s + ARRIVAL_SLACK_S)
 
     def _apply_params(self, i: int) -> None:
         for name, col in PARAMS_FOR_MODEL.items():
@@ -928,15 +935,18 @@ class CompanionRuntime:
         # airspeed alone it cannot hold a tight circle in wind and swings out of it
         speed = float(r.cruise_speed[i]) + (float(np.hypot(*self.ident.wind()[i, :2]))
                                             if wing else 0.0)
+        # clear of the circles and columns taken, and of the goals still to be reached (their
+        # vehicles come in to land or hold there: rush-hour-20 planes, goals 36 m apart, one
+        # came in through the other's circle)
+        taken = self._taken() + self._arriving(i, math.inf)
         found = arrival.way_out(
-            self.collider, here, here[2] - c.rel_alt, exclusion, self._vtol(i), self._taken(),
+            self.collider, here, here[2] - c.rel_alt, exclusion, self._vtol(i), taken,
             speed, float(self.params[i, model.PHI_MAX]), float(state[model.PSI]), wing)
         if found is None:  # none where it is: the one the plan checked at the goal itself
             last = int(r.n_waypoints[i]) - 1
             goal, before = r.waypoints[i, last], r.waypoints[i, last - 1]
             found = arrival.way_out(
-                self.collider, goal, here[2] - c.rel_alt, exclusion, self._vtol(i),
-                self._taken(),
+                self.collider, goal, here[2] - c.rel_alt, exclusion, self._vtol(i), taken,
                 speed, float(self.params[i, model.PHI_MAX]),
                 math.atan2(goal[0] - before[0], goal[1] - before[1]), wing)
         c.exit = arrival.WayOut.of(found)
