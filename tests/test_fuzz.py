@@ -266,18 +266,24 @@ def test_physics_is_loaded_before_the_endpoints_open():
 
 
 def test_a_client_that_never_reads_gets_gaps_not_a_queue(server):
-    """ArduPilot sends only what fits its port's 16 KiB write buffer (AP_HAL_SITL UARTDriver
-    ``txspace``): a client that stops reading later sees fresh telemetry after a gap, never
-    minutes of queued frames (a 1 MiB queue here once kept a busy companion 120 s behind)."""
+    """ArduPilot streams only what fits its port's 16 KiB write buffer (AP_HAL_SITL
+    UARTDriver ``txspace``): a client that stops reading later sees fresh telemetry after a
+    gap, never minutes of queued frames (a 1 MiB queue here once kept a busy companion 120 s
+    behind); a reply it asked for is still queued (ArduPilot defers those)."""
     from simulator.mavlink.server import TX_BUFFER_BYTES
 
     w = Wire(server)
     link = server.links[w.lid]
-    link.sock.setblocking(False)
-    frame = w.enc.pack(mav.MAVLink_param_request_list_message(1, 1))
-    for _ in range(40):  # each asks for every parameter: far more than the buffer holds
-        w.peer.sendall(frame)
-        server._read(w.lid)
+    for msg_id in (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
+        server._set_rate(w.lid, msg_id, 50.0)
+    for _ in range(2000):  # 40 s of streams at 50 Hz, nobody reading, nothing flushed
+        server.t += 0.02
+        server._stream()
     assert 0 < len(link.outbuf) <= TX_BUFFER_BYTES
-    assert server.frames_not_sent > 0
+    assert server.frames_not_sent > 1000
+    full = len(link.outbuf)
+    w.peer.sendall(w.enc.pack(mav.MAVLink_param_request_read_message(1, 1, b"SYSID_THISMAV",
+                                                                     -1)))
+    server._read(w.lid)
+    assert len(link.outbuf) > full  # the reply is queued
     w.close()

@@ -144,8 +144,9 @@ def _run(config, db, con, terrain, workers, client, dask_address, resume, progre
     records = []
     given_up: list[str] = []
     bar = _Progress(len(todo), enabled=progress)
+    results = _results(todo, workers, client, given_up, sim_timeout_s)
     try:
-        for rec in _results(todo, workers, client, given_up, sim_timeout_s):
+        for rec in results:
             store.save(con, config, rec)
             records.append(rec)
             bar.advance()
@@ -154,6 +155,9 @@ def _run(config, db, con, terrain, workers, client, dask_address, resume, progre
                         f"simulations are saved in {db}: run again with --resume to finish"
                         ) from None
     finally:
+        # a Ctrl-C while a result is being saved leaves the generator suspended, its pool
+        # running until the traceback lets go of it: stop the workers now
+        results.close()
         bar.close()
     if given_up:
         n = len(given_up)
@@ -186,6 +190,9 @@ def _results(todo: list[SimTask], workers: int, client, given_up: list[str],
     else:
         yield from _pool_results(todo, workers, given_up, sim_timeout_s)
 
+
+#: The coordinator wakes at least this often while simulations run [s] (see _pool_batch).
+WAKE_S = 0.25
 
 def _pool_results(todo: list[SimTask], workers: int, given_up: list[str],
                   sim_timeout_s: float | None = None):
@@ -248,8 +255,11 @@ def _pool_batch(batch: list[SimTask], width: int, alone: bool,
             pending = set(futures)
             broken = None
             while pending and broken is None:
-                done, pending = wait(pending, timeout=None if watch is None else watch.poll_s,
-                                     return_when=FIRST_COMPLETED)
+                # never an untimed wait: Ctrl-C may be delivered to one of the pool's threads,
+                # and the main thread only raises it when it next runs Python (blocked until
+                # the next result, it took 18-30 s to stop with two busy workers)
+                done, pending = wait(pending, timeout=WAKE_S if watch is None else
+                                     min(watch.poll_s, WAKE_S), return_when=FIRST_COMPLETED)
                 for fut in done:
                     try:
                         rec = fut.result()

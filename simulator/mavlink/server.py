@@ -302,7 +302,7 @@ class SimulatorServer:
 
     # -- sending ---------------------------------------------------------------------------------
 
-    def _send(self, lid: int, msg) -> None:
+    def _send(self, lid: int, msg, stream: bool = False) -> None:
         link = self.links[lid]
         if link.closed:
             return
@@ -310,11 +310,13 @@ class SimulatorServer:
             data = msg.pack(link.parser)
         except Exception:  # a field out of range must never stop the loop
             return
-        if link.kind != "udp" and len(link.outbuf) + len(data) > TX_BUFFER_BYTES:
-            # a client that does not keep up: the frame is not sent, as ArduPilot sends only
-            # what fits its port's write buffer (``HALSITL::UARTDriver::write`` takes at most
-            # ``txspace()``, and GCS_MAVLINK checks the payload space before each message):
-            # it sees gaps, never telemetry queued for minutes
+        if stream and link.kind != "udp" and len(link.outbuf) + len(data) > TX_BUFFER_BYTES:
+            # a client that does not keep up: the stream message is not sent, as ArduPilot
+            # sends streams only while they fit its port's write buffer
+            # (``HALSITL::UARTDriver::write`` takes at most ``txspace()``, and
+            # ``GCS_MAVLINK::update_send`` checks the payload space before each message):
+            # it sees gaps, never telemetry queued for minutes. (Replies, parameters and
+            # acknowledgements are queued: ArduPilot defers them, ``send_queued_parameters``.)
             self.frames_not_sent += 1
             return
         # one sequence per channel, +1 a frame (the MAVLink C library ArduPilot sends with,
@@ -582,7 +584,7 @@ class SimulatorServer:
                 continue
             m = self._telemetry(link.vehicle, msg_id)
             if m is not None:
-                self._send(lid, m)
+                self._send(lid, m, stream=True)
             nxt = due + 1.0 / link.rates[msg_id]
             heapq.heappush(q, (max(nxt, self.t), lid, msg_id, gen))
 
