@@ -64,6 +64,11 @@ def _count(db: Path) -> int:
         return 0
 
 
+def _sigint_default() -> None:
+    """In a child before exec: SIGINT back to its default disposition."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _wait(predicate, timeout: float = 180.0, what: str = "condition") -> None:
     deadline = time.time() + timeout
     while not predicate():
@@ -283,9 +288,13 @@ def test_ctrl_c_stops_coordinator_and_workers_promptly(tmp_path, reference):
     total = 80
     for attempt in range(3):
         db = tmp_path / f"int{attempt}.sqlite"
+        # as a terminal's Ctrl-C finds it: a suite started as a shell's background job
+        # inherits SIGINT ignored, and Python keeps an ignored SIGINT ignored (so the
+        # campaign ran to its end: this test's failures in the last fresh-clone runs)
         proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "montecarlo", *args,
                                  "--db", str(db), "--workers", "2"],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=_sigint_default)
         _wait(lambda db=db, proc=proc: _count(db) >= 1 or proc.poll() is not None,
               what="a result")
         workers = psutil.Process(proc.pid).children(recursive=True) \

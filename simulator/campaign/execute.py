@@ -255,9 +255,8 @@ def _pool_batch(batch: list[SimTask], width: int, alone: bool,
             pending = set(futures)
             broken = None
             while pending and broken is None:
-                # never an untimed wait: Ctrl-C may be delivered to one of the pool's threads,
-                # and the main thread only raises it when it next runs Python (blocked until
-                # the next result, it took 18-30 s to stop with two busy workers)
+                # never an untimed wait: the kernel may deliver Ctrl-C to one of the pool's
+                # threads, and the main thread raises it only when it next runs Python
                 done, pending = wait(pending, timeout=WAKE_S if watch is None else
                                      min(watch.poll_s, WAKE_S), return_when=FIRST_COMPLETED)
                 for fut in done:
