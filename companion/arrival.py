@@ -38,18 +38,25 @@ SEARCH_RADIUS_M = 400.0
 @dataclass(frozen=True)
 class Hold:
     """Airspace taken by an arrived vehicle: a holding circle (centre (3,) ENU [m], z = its
-    altitude; radius [m]) or, with ``floor`` [m], a vertical landing column (radius 0) from the
-    centre's altitude down to ``floor``."""
+    altitude; radius [m] > 0) or a vertical landing column (radius 0). ``floor`` [m] is the
+    bottom of the band it occupies: the ground under a landing column, the altitude a circle
+    is climbed from (None: the circle's altitude alone)."""
 
     centre: np.ndarray
     radius: float
     floor: float | None = None
 
-    def vertical_gap(self, z: float) -> float:
-        """Height [m] between altitude ``z`` and the band this hold occupies (0 inside it)."""
+    @property
+    def column(self) -> bool:
+        """A vertical landing column, not a holding circle."""
+        return self.radius == 0.0
+
+    def vertical_gap(self, z: float, z_top: float | None = None) -> float:
+        """Height [m] between the band ``z`` .. ``z_top`` (default: altitude ``z`` alone) and
+        the band this hold occupies (0 where they overlap)."""
         top = float(self.centre[2])
         bottom = top if self.floor is None else float(self.floor)
-        return max(bottom - z, z - top, 0.0)
+        return max(bottom - (z if z_top is None else z_top), z - top, 0.0)
 
 
 def column_free(xy: np.ndarray, top: float, floor: float, exclusion: float,
@@ -58,14 +65,26 @@ def column_free(xy: np.ndarray, top: float, floor: float, exclusion: float,
     ``exclusion`` + the other vehicle's exclusion + MARGIN_M from every circle and column in
     ``taken`` whose band it crosses."""
     for hold, other in taken:
-        hold_top = float(hold.centre[2])
-        hold_bottom = hold_top if hold.floor is None else float(hold.floor)
-        if max(floor - hold_top, hold_bottom - top) >= exclusion + other + MARGIN_M:
+        if hold.vertical_gap(floor, top) >= exclusion + other + MARGIN_M:
             continue  # far enough above or below
         d = float(np.hypot(*(np.asarray(xy[:2], float) - hold.centre[:2])))
         if abs(d - hold.radius) < exclusion + other + MARGIN_M:
             return False
     return True
+
+
+def holding_level(altitudes: np.ndarray, radii: np.ndarray, climb_m: float) -> float:
+    """The lowest altitude [m] a holding circle can be flown at clear of every vehicle still
+    cruising: the highest route altitude of the fleet (``altitudes``, any shape [m]) plus the
+    avoidance's climb manoeuvre ``climb_m`` [m], plus two of the largest exclusion ``radii``
+    [m] and MARGIN_M.
+
+    Holds are out of the autonomy's airspace (it ends each prediction at the goal, as the
+    paper does), so one flown at the cruise altitudes is met by the traffic still en route:
+    over Midtown, planes passing 30-80 m from a plane holding near its goal, at about its
+    altitude, lost separation about once a run. Held above the band the traffic cruises and
+    manoeuvres in, a holder shares it only while it climbs to its circle, inside the circle."""
+    return float(np.max(altitudes)) + climb_m + 2.0 * float(np.max(radii)) + MARGIN_M
 
 
 def turn_radius(speed: float, bank_max: float) -> float:
@@ -87,8 +106,10 @@ def column_clear(collider: TerrainCollider | None, xy: np.ndarray, top: float, g
 def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: float,
                    exclusion: float, taken: list[tuple[Hold, float]],
                    heading: float | None = None, turn: float = 0.0,
-                   ahead_deg: float | None = None) -> Hold | None:
-    """The holding circle to fly from ``here`` (3,) [m], at its altitude.
+                   ahead_deg: float | None = None, top: float | None = None) -> Hold | None:
+    """The holding circle to fly from ``here`` (3,) [m], at its altitude or, with ``top``
+    [m] above it, at ``top``: climbed to on the circle, which then takes the band from
+    ``here``'s altitude up (its ``floor``).
 
     First choice: the clockwise circle the vehicle is already on, tangent to its ``heading``
     (compass [rad]), so no transition is flown. Otherwise the nearest centre on a grid: it
@@ -97,17 +118,21 @@ def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: f
     may swing that far outside the circle), the straight path from ``here`` to it is clear for
     a sphere of ``exclusion + MARGIN_M``, and its circle keeps ``exclusion`` plus margin from
     every circle in ``taken`` (pairs of hold and its vehicle's exclusion radius) at a similar
-    altitude. None if no centre within SEARCH_RADIUS_M does. ``ahead_deg`` (with a
-    ``heading``): only centres within that angle of the heading, for an aircraft that cannot
-    turn round on the spot — a plane in a street sent to a circle behind it turns back into
+    altitude (over the band, for a climbed circle, whose whole column must be clear). None
+    if no centre within SEARCH_RADIUS_M does. ``ahead_deg`` (with a ``heading``): only
+    centres within that angle of the heading, for an aircraft that cannot turn round on the
+    spot — a plane in a street sent to a circle behind it turns back into
     the buildings, whatever the straight line to the circle clears.
     """
     here = np.asarray(here, float)
+    low = float(here[2])
+    high = low if top is None else max(float(top), low)
+    floor = None if high == low else low
     if heading is not None:
         right = np.array([np.cos(heading), -np.sin(heading)])  # compass heading: x east
-        tangent = np.r_[here[:2] + radius * right, here[2]]
-        if _fits(collider, tangent, radius, exclusion, taken, 0.0):
-            return Hold(tangent, float(radius))
+        tangent = np.r_[here[:2] + radius * right, high]
+        if _fits(collider, tangent, radius, exclusion, taken, 0.0, low):
+            return Hold(tangent, float(radius), floor)
     n = int(SEARCH_RADIUS_M // GRID_STEP_M)
     g = np.arange(-n, n + 1) * GRID_STEP_M
     gx, gy = np.meshgrid(g, g)
@@ -118,11 +143,11 @@ def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: f
         fwd = np.array([np.sin(heading), np.cos(heading)])
         dist = np.hypot(offs[:, 0], offs[:, 1])
         offs = offs[(dist < 1e-9) | (offs @ fwd >= np.cos(np.radians(ahead_deg)) * dist)]
-    centres = np.column_stack([here[:2] + offs, np.full(len(offs), here[2])])
+    centres = np.column_stack([here[:2] + offs, np.full(len(offs), low)])
     need = radius + exclusion + MARGIN_M + 2.0 * turn
     ok = np.ones(len(centres), dtype=bool)
     for hold, other in taken:
-        if hold.vertical_gap(float(here[2])) >= exclusion + other + MARGIN_M:
+        if hold.vertical_gap(low, high) >= exclusion + other + MARGIN_M:
             continue
         d = np.hypot(*(centres[:, :2] - hold.centre[:2]).T)
         ok &= d >= radius + hold.radius + exclusion + other + MARGIN_M
@@ -131,16 +156,29 @@ def holding_circle(collider: TerrainCollider | None, here: np.ndarray, radius: f
         dist, _ = collider.clearance(centres[cand], max_distance=need + 1.0)
         ok[cand[dist < need]] = False
     for k in np.flatnonzero(ok):  # nearest first
-        if collider is None or not collider.sweep_hits(
-                here[None], centres[k][None], np.array([exclusion + MARGIN_M]))[0]:
-            return Hold(centres[k], float(radius))
+        if collider is not None and (collider.sweep_hits(
+                here[None], centres[k][None], np.array([exclusion + MARGIN_M]))[0] or
+                not _band_clear(collider, centres[k], high, need)):
+            continue
+        return Hold(np.r_[centres[k][:2], high], float(radius), floor)
     return None
 
 
+def _band_clear(collider, centre: np.ndarray, high: float, need: float) -> bool:
+    """The column of radius ``need`` [m] over ``centre`` (3,) [m], from its altitude up to
+    ``high`` [m], touches no terrain (a climbed circle's whole band)."""
+    if high <= centre[2]:
+        return True
+    return not bool(collider.sweep_hits(centre[None], np.array([[*centre[:2], high]]),
+                                        np.array([need]))[0])
+
+
 def _fits(collider, centre: np.ndarray, radius: float, exclusion: float,
-          taken: list[tuple[Hold, float]], extra: float) -> bool:
+          taken: list[tuple[Hold, float]], extra: float, low: float) -> bool:
+    """The circle about ``centre`` (3,) [m], climbed to from ``low`` [m], keeps clear of the
+    holds ``taken`` and (radius + exclusion + MARGIN_M + ``extra``) of the terrain."""
     for hold, other in taken:
-        if hold.vertical_gap(float(centre[2])) >= exclusion + other + MARGIN_M:
+        if hold.vertical_gap(low, float(centre[2])) >= exclusion + other + MARGIN_M:
             continue
         if np.hypot(*(centre[:2] - hold.centre[:2])) < \
                 radius + hold.radius + exclusion + other + MARGIN_M:
@@ -148,8 +186,9 @@ def _fits(collider, centre: np.ndarray, radius: float, exclusion: float,
     if collider is None:
         return True
     need = radius + exclusion + MARGIN_M + extra
-    dist, _ = collider.clearance(centre[None], max_distance=need + 1.0)
-    return bool(dist[0] >= need)
+    bottom = np.r_[centre[:2], low]
+    dist, _ = collider.clearance(bottom[None], max_distance=need + 1.0)
+    return bool(dist[0] >= need) and _band_clear(collider, bottom, float(centre[2]), need)
 
 
 def vertical_departure(collider: TerrainCollider | None, start_xy: np.ndarray,
@@ -218,7 +257,8 @@ def climb_clear(xy: np.ndarray, ground: float, top: float, climb_rate: float,
 
 def way_out(collider: TerrainCollider | None, here: np.ndarray, ground: float,
             exclusion: float, vtol: bool, taken: list[tuple[Hold, float]], cruise: float,
-            bank_max: float, heading: float, wing: bool = False) -> Hold | None:
+            bank_max: float, heading: float, wing: bool = False,
+            level: float | None = None) -> Hold | None:
     """Where a vehicle at its goal ``here`` (3,) [m] leaves the airspace.
 
     A VTOL lands straight down (a :class:`Hold` with ``floor`` = ``ground``, radius 0) when the
@@ -226,7 +266,8 @@ def way_out(collider: TerrainCollider | None, here: np.ndarray, ground: float,
     the vehicle holds on a circle of HOLD_TURN_RADII turn radii at ``cruise`` [m/s] and bank
     limit ``bank_max`` [rad] (:func:`holding_circle`, tangent to ``heading`` first; a
     ``wing``, which flies its circles on the wing, only ahead: AHEAD_DEG). None if no circle
-    fits. The caller adds the result to ``taken``.
+    fits. With ``level`` [m] (:func:`holding_level`) the circle is flown there, climbed to
+    from ``here``, when ``here`` is lower. The caller adds the result to ``taken``.
     """
     here = np.asarray(here, float)
     if vtol and column_clear(collider, here[:2], here[2], ground, exclusion + VTOL_MARGIN_M) \
@@ -235,7 +276,7 @@ def way_out(collider: TerrainCollider | None, here: np.ndarray, ground: float,
     turn = turn_radius(cruise, bank_max)
     radius = max(HOLD_TURN_RADII * turn, HOLD_MIN_M)
     return holding_circle(collider, here, radius, exclusion, taken, heading, turn,
-                          AHEAD_DEG if wing else None)
+                          AHEAD_DEG if wing else None, top=level)
 
 
 class Exit(enum.Enum):
@@ -259,7 +300,7 @@ class WayOut:
         """The way out :func:`way_out` found (None: no circle fits)."""
         if hold is None:
             return cls(Exit.LOITER)
-        return cls(Exit.LAND if hold.floor is not None else Exit.HOLD, hold)
+        return cls(Exit.LAND if hold.column else Exit.HOLD, hold)
 
 
 __all__ = [
@@ -270,6 +311,7 @@ __all__ = [
     "column_clear",
     "column_free",
     "holding_circle",
+    "holding_level",
     "turn_radius",
     "vertical_departure",
     "way_out",

@@ -131,7 +131,7 @@ def warm_up(routes: Routes, collider, config: AvoidanceConfig,
     for vtol in (True, False):
         arrival.vertical_departure(collider, here[:2], float(here[2]), 0.0, radius, vtol)
         arrival.way_out(collider, here, 0.0, radius, vtol, [], float(routes.cruise_speed[0]),
-                        bank, 0.0)
+                        bank, 0.0, level=float(here[2]) + 30.0)
     arrival.climb_clear(here[:2], 0.0, float(here[2]), 2.5, radius, np.zeros((1, 3, 3)),
                         np.ones(1), 0.25)
     stages.append("estimation and arrival")

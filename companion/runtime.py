@@ -175,6 +175,10 @@ class CompanionRuntime:
         self.collider = collider
         # vehicle -> (its holding circle or landing column, its exclusion radius)
         self.holds: dict[int, tuple[arrival.Hold, float]] = {}
+        # holding circles are flown above the band the fleet cruises and manoeuvres in [m]
+        flown = np.arange(routes.waypoints.shape[1])[None] < routes.n_waypoints[:, None]
+        self.hold_level = arrival.holding_level(routes.waypoints[..., 2][flown],
+                                                routes.radius, config.climb_m)
         self.loop_stall: dict[str, float] = {}  # longest link-loop iteration to each stage [s]
         self._samples: dict[int, tuple] = {}  # identification samples queued this pass
         self._latest: dict[tuple[int, str], object] = {}  # (sysid, kind) -> newest this pass
@@ -643,7 +647,8 @@ class CompanionRuntime:
         rec = self._last_cycle
         if rec is None or not len(rec.vehicles):
             return True
-        if not arrival.column_free(xy, top, 0.0, exclusion, self._arriving(i, top / rate)):
+        if not arrival.column_free(xy, top, 0.0, exclusion,
+                                   self._arriving(i, top / rate, waiting=True)):
             return False
         return arrival.climb_clear(xy, 0.0, top, rate, exclusion, rec.predicted,
                                    self.routes.radius[rec.vehicles], rec.dt,
@@ -663,15 +668,35 @@ class CompanionRuntime:
                 taken.append((arrival.Hold(top, 0.0, floor=0.0), float(self.routes.radius[j])))
         return taken
 
-    def _arriving(self, i: int, within_s: float) -> list[tuple[arrival.Hold, float]]:
+    def _parked(self) -> list[tuple[arrival.Hold, float]]:
+        """Columns over the vehicles still on the ground at their starts (waiting to take
+        off, or not launched): a vehicle arriving there holds instead of landing on one
+        (rush-hour-20 pairs each start at the other's goal)."""
+        r = self.routes
+        # one that may still take off takes its climb's column; one that never will, the
+        # ground it stands on
+        return [(arrival.Hold(np.r_[r.waypoints[j, 0, :2], float(
+            r.radius[j] if c.phase is Phase.REFUSED else r.altitude[j])], 0.0, floor=0.0),
+                 float(r.radius[j]))
+                for j, c in enumerate(self.crafts)
+                if c.phase in (Phase.CONNECTING, Phase.READY, Phase.REFUSED)]
+
+    def _arriving(self, i: int, within_s: float, waiting: bool = False
+                  ) -> list[tuple[arrival.Hold, float]]:
         """Goal columns of the other vehicles still to reach their goals that reach them
         within ``within_s`` [s] plus ARRIVAL_SLACK_S (:func:`arrival.arriving_columns`): en
-        route from their estimates, the others (waiting or climbing) from their starts."""
+        route from their estimates, the others (waiting or climbing) from their starts. A
+        vehicle on the ground counts once it is heard and while its link is up, and, for a
+        vehicle ``waiting`` to take off itself, only when it goes first (departure time, then
+        mission order): two vehicles each starting under the other's goal (rush-hour-20's
+        pairs) otherwise waited for each other for ever over a lossy link."""
         r = self.routes
         rows, here = [], []
         for j, c in enumerate(self.crafts):
-            if j == i or c.phase not in (Phase.CONNECTING, Phase.READY, Phase.CLIMBING,
-                                         Phase.ENROUTE):
+            if j == i or c.phase not in (Phase.READY, Phase.CLIMBING, Phase.ENROUTE):
+                continue
+            if c.phase is Phase.READY and (c.lost or (
+                    waiting and (r.departure[j], j) > (r.departure[i], i))):
                 continue
             est = self.estimator.state(j, self.t) if c.phase is Phase.ENROUTE else None
             rows.append(j)
@@ -938,17 +963,19 @@ class CompanionRuntime:
         # clear of the circles and columns taken, and of the goals still to be reached (their
         # vehicles come in to land or hold there: rush-hour-20 planes, goals 36 m apart, one
         # came in through the other's circle)
-        taken = self._taken() + self._arriving(i, math.inf)
+        taken = self._taken() + self._arriving(i, math.inf) + self._parked()
         found = arrival.way_out(
             self.collider, here, here[2] - c.rel_alt, exclusion, self._vtol(i), taken,
-            speed, float(self.params[i, model.PHI_MAX]), float(state[model.PSI]), wing)
+            speed, float(self.params[i, model.PHI_MAX]), float(state[model.PSI]), wing,
+            level=self.hold_level)
         if found is None:  # none where it is: the one the plan checked at the goal itself
             last = int(r.n_waypoints[i]) - 1
             goal, before = r.waypoints[i, last], r.waypoints[i, last - 1]
             found = arrival.way_out(
                 self.collider, goal, here[2] - c.rel_alt, exclusion, self._vtol(i), taken,
                 speed, float(self.params[i, model.PHI_MAX]),
-                math.atan2(goal[0] - before[0], goal[1] - before[1]), wing)
+                math.atan2(goal[0] - before[0], goal[1] - before[1]), wing,
+                level=self.hold_level)
         c.exit = arrival.WayOut.of(found)
         if c.exit.hold is not None:
             # a landing column or circle clear of the buildings and of the vehicles holding or

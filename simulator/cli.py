@@ -160,6 +160,9 @@ def _register_simulator(groups: dict) -> None:
     run.add_argument("mission", type=Path)
     run.add_argument("--terrain", type=Path, default=None)
     run.add_argument("--speedup", type=float, default=4.0)
+    run.add_argument("--timeout", type=float, default=1800.0,
+                     help="wall seconds the companion flies before it gives up and leaves "
+                          "the vehicles in a safe state (default 1800)")
     run.add_argument("--frame", choices=("plane", "quadplane", "copter"), default=None,
                      help="every vehicle runs this firmware (default: its class's frame)")
     run.add_argument("--log-dir", type=Path, default=None,
@@ -276,6 +279,7 @@ def _sitl(args: argparse.Namespace) -> int:
     if args.record is not None and (args.record.suffix != ".rrd" or
                                     not args.record.resolve().parent.is_dir()):
         raise UserError(f"--record: {args.record}: expected a .rrd file in an existing folder")
+    _positive_seconds("--timeout", args.timeout)
     _check_log_dir(args.log_dir)
     from companion.mission import check_gcs
 
@@ -287,7 +291,7 @@ def _sitl(args: argparse.Namespace) -> int:
     impair = Impairment(args.link_loss, args.link_latency, args.link_jitter,
                         args.link_duplicate, args.link_reorder, args.link_seed)
     r = run_sitl(args.mission, terrain=None if args.terrain is None else str(args.terrain),
-                 speedup=args.speedup, log_dir=args.log_dir,
+                 speedup=args.speedup, log_dir=args.log_dir, timeout_s=args.timeout,
                  impair=impair if impair.active else None, record=args.record,
                  signing_key=args.signing_key, workers=args.workers, frame=args.frame,
                  gcs=args.gcs, environment=environment_from_args(args, SITL_DEFAULT),

@@ -166,3 +166,42 @@ def test_a_vehicle_arriving_during_a_climb_keeps_its_goal_column_from_that_depar
     assert not column_free(np.array([9.3, 5.8]), 120.0, 0.0, 3.0, taken)  # 11 m away
     assert column_free(np.array([40.0, 0.0]), 120.0, 0.0, 3.0, taken)
     assert column_free(np.array([500.0, 0.0]), 120.0, 0.0, 3.0, taken)  # 150 s off
+
+
+def test_holds_are_flown_above_the_band_the_fleet_cruises_and_manoeuvres_in():
+    from companion.arrival import holding_level, way_out
+
+    level = holding_level(np.array([[80.0, 95.0], [120.0, 100.0]]), np.array([3.0, 5.0]),
+                          15.0)
+    assert level == 120.0 + 15.0 + 2 * 5.0 + MARGIN_M
+    bank = math.radians(30)
+    here = np.array([60.0, 10.0, 50.0])
+    hold = way_out(TOWER.collider, here, 0.0, 3.0, False, [], 12.0, bank, 0.0, level=level)
+    # the circle is at the level, and takes the band it is climbed through
+    assert hold.centre[2] == level and hold.floor == 50.0 and not hold.column
+    assert hold.vertical_gap(50.0) == 0.0 and hold.vertical_gap(level + 10.0) == 10.0
+    # already above the level: the circle stays where the vehicle is
+    up = way_out(TOWER.collider, np.array([60.0, 10.0, 200.0]), 0.0, 3.0, False, [], 12.0,
+                 bank, 0.0, level=level)
+    assert up.centre[2] == 200.0 and up.floor is None
+
+
+def test_a_climbed_circle_keeps_its_whole_band_clear_of_terrain_and_of_other_holds():
+    # beside the 80 m tower: a circle at 50 m fits where the vehicle is, but one climbed
+    # from 90 m (above the roof) to 100 m is checked there too, and one climbed from 50 m to
+    # 100 m must keep the tower's wall clear over the whole band
+    here = np.array([50.0, 10.0, 50.0])
+    low = holding_circle(TOWER.collider, here, 12.0, 3.0, [], 0.0, 5.0, top=100.0)
+    assert low is not None and low.floor == 50.0
+    d, _ = TOWER.collider.clearance(np.r_[low.centre[:2], 50.0][None], 200.0)
+    assert d[0] >= 12.0 + 3.0 + MARGIN_M + 10.0
+    # a hold taken higher up, in the band this one climbs through, is kept clear of
+    above = Hold(np.r_[low.centre[:2], 80.0], 12.0)
+    other = holding_circle(TOWER.collider, here, 12.0, 3.0, [(above, 3.0)], 0.0, 5.0,
+                           top=100.0)
+    assert other is not None
+    assert np.hypot(*(other.centre[:2] - above.centre[:2])) >= 12 + 12 + 3 + 3 + MARGIN_M
+    # ... but not when the vehicle holds where it is, below that band
+    level = holding_circle(TOWER.collider, here, 12.0, 3.0, [(Hold(
+        np.r_[low.centre[:2], 100.0], 12.0), 3.0)], 0.0, 5.0)
+    assert level is not None and level.floor is None

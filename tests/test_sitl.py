@@ -169,8 +169,9 @@ def test_sitl_rush_hour_over_degraded_links(tmp_path):
     each resolution is found or reported as a failure, and each vehicle leaves the airspace
     at its goal."""
     proc = subprocess.run([*CLI, "sitl", str(RUSH_HOUR), "--log-dir", str(tmp_path), "--json",
-                           "--link-loss", "0.3", "--link-latency", "0.2", "--link-jitter",
-                           "0.05", "--link-duplicate", "0.05", "--link-reorder", "0.05"],
+                           "--timeout", "600", "--link-loss", "0.3", "--link-latency", "0.2",
+                           "--link-jitter", "0.05", "--link-duplicate", "0.05",
+                           "--link-reorder", "0.05"],
                           capture_output=True, text=True, timeout=900)
     r = json.loads(proc.stdout.strip().splitlines()[-1]) if proc.stdout.strip() else {}
     r.pop("tlogs", None)

@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from companion import model
-from companion.arrival import VTOL_MARGIN_M, column_clear, way_out
+from companion.arrival import VTOL_MARGIN_M, column_clear, holding_level, way_out
 from companion.departure import (
     CLEARANCE_M,
     CORNER_CUT_S,
@@ -150,9 +150,16 @@ def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
 def check_ways_out(collider, mission, classes, vehicles, results: list) -> list:
     """``results`` with every plane and QuadPlane that could not leave the airspace at its
     goal failed (ARRIVAL): no vertical landing there (a QuadPlane) and no clear holding
-    circle near it (:func:`companion.arrival.way_out`, at the mission altitude, tangent to
-    the last leg). A copter can always hover where it stops."""
+    circle near it (:func:`companion.arrival.way_out`, tangent to the last leg, at the
+    holding level the runtime flies: :func:`companion.arrival.holding_level` of the routes
+    planned). A copter can always hover where it stops."""
     out = list(results)
+    flown = [r for r in results if not r.failed]
+    if not flown:
+        return out
+    level = holding_level(np.concatenate([r.waypoints[:, 2] for r in flown]),
+                          np.array([s.exclusion_radius_m for s in mission.vehicles]),
+                          mission.avoidance.config().climb_m)
     for i, (spec, r) in enumerate(zip(mission.vehicles, results, strict=True)):
         frame = classes[spec.vehicle_class].frame
         if r.failed or frame == "copter":
@@ -162,7 +169,8 @@ def check_ways_out(collider, mission, classes, vehicles, results: list) -> list:
         heading = float(np.arctan2(d[0], d[1]))
         exit_ = way_out(collider, wp[-1], 0.0, float(spec.exclusion_radius_m),
                         frame == "quadplane", [], float(spec.cruise_speed_mps),
-                        float(vehicles[i].params[model.PHI_MAX]), heading, wing=True)
+                        float(vehicles[i].params[model.PHI_MAX]), heading, wing=True,
+                        level=level)
         if exit_ is None:
             out[i] = dataclasses.replace(r, waypoints=None, length_m=float("nan"), failed=True,
                                          reason=ARRIVAL + "no landing column or clear holding "
