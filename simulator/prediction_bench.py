@@ -21,14 +21,21 @@ import numpy as np
 from companion import guidance, model
 from companion.avoidance.config import AvoidanceConfig
 from companion.avoidance.prediction import Intent, predict
-from companion.control import lookahead_distance
+from companion.control import ARRIVE_M, lookahead_targets
 from companion.errors import UserError
 from companion.estimation import FleetEstimator
 from companion.identification import Identifier, air_state, cross_track
-from companion.mavlink.drivers import CARROT_RADIUS_M, DEFAULTS, plane_lead_s
+from companion.mavlink.drivers import (
+    CARROT_RADIUS_M,
+    DEFAULTS,
+    LOOKAHEAD_S,
+    plane_capture_reach,
+    plane_lead_s,
+)
 from companion.mavlink.frames import Frame
 from companion.model import ModelParams
-from companion.setpoints import route_carrot
+from companion.routes import Routes
+from companion.setpoints import along_path_to_capture, route_carrot
 from companion.vehicles import load_vehicle_classes
 from simulator.environment import SITL_DEFAULT, Environment, wind_enu
 from simulator.mavlink.airframe import Airframe
@@ -117,6 +124,10 @@ def prediction_benchmark(frames: tuple[str, ...] = ("plane", "quadplane", "copte
     est = FleetEstimator(n)
     ident = Identifier(prior, np.array([f != "copter" for f in kinds]))
     gains = guidance.design_gains(prior, speed).array
+    routes = Routes(tuple(f"v{i}" for i in range(n)), wp3, np.full(n, legs + 1, np.int64),
+                    np.full(n, ALTITUDE_M), speed, np.full(n, 2.0), np.zeros(n), prior)
+    # each vehicle's guided lead [s] (the drivers' lead_s)
+    lead = np.where(air.multirotor, LOOKAHEAD_S, plane_lead_s(*PLANE_L1))
     intent = Intent.none(n, len(CLIMBS))
     for j, (t0, t1, dh) in enumerate(CLIMBS):
         intent.t0[:, j], intent.t1[:, j], intent.dh[:, j] = t0, t1, dh
@@ -152,15 +163,28 @@ def prediction_benchmark(frames: tuple[str, ...] = ("plane", "quadplane", "copte
             state, evel, wp3, n_wp, leg, alt, speed, np.zeros(n), gains, prior, accept)
         gone_at[done_now & ~done] = t
         done |= done_now
-        # guided flight as the companion flies it: a carrot one look-ahead ahead on the
-        # route, re-sent every control period (DO_REPOSITION for a plane, a position target
-        # with DO_CHANGE_SPEED for a copter; companion.mavlink.drivers)
-        ahead = np.where(air.multirotor, lookahead_distance(speed), np.maximum(
-            lookahead_distance(speed), plane_lead_s(*PLANE_L1) * speed))
-        for i in np.flatnonzero(~done):
-            target = np.r_[route_carrot(route[i], len(route[i]), int(leg[i]), state[i, :2], 0.0,
-                                        float(ahead[i])),
-                           alt[i]]
+        # guided flight as the companion flies it (CompanionRuntime._apply): the point the
+        # model puts one lead ahead on the path (companion.control.lookahead_targets, in the
+        # identified wind), a plane's pushed on along the path to its capture reach; the
+        # route's carrot once the model arrives within the lead (DO_REPOSITION for a plane,
+        # a position target with DO_CHANGE_SPEED for a copter; companion.mavlink.drivers)
+        wind = ident.wind()
+        flying = np.flatnonzero(~done)
+        ahead, ahead_dir = lookahead_targets(
+            air_state(state, evel, wind, np.where(air.multirotor, 0.0, prior[:, model.V_MIN])),
+            leg, speed, routes, gains, prior, np.full(n, ARRIVE_M), intent, t, flying, lead,
+            wind, tangents=True)
+        for m, i in enumerate(flying):
+            if np.isfinite(ahead[m, 0]):
+                xy = ahead[m, :2]
+                if not air.multirotor[i]:
+                    reach = plane_capture_reach(*PLANE_L1, max(float(np.hypot(*evel[i, :2])),
+                                                               float(speed[i])))
+                    xy = along_path_to_capture(xy, ahead_dir[m], state[i, :2], reach)
+            else:
+                xy = route_carrot(route[i], len(route[i]), int(leg[i]), state[i, :2], 0.0,
+                                  float(lead[i] * speed[i]))
+            target = np.r_[xy, alt[i]]
             if air.multirotor[i]:
                 air.track(i, target, None)
                 air.hover_speed[i] = speed[i]

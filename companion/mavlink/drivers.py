@@ -64,6 +64,14 @@ def plane_lead_s(period: float, damping: float) -> float:
     return max(LOOKAHEAD_S, CARROT_L1S * L1_TIME_PER_PERIOD * damping * period)
 
 
+def plane_capture_reach(period: float, damping: float, ground_speed: float) -> float:
+    """The least distance [m] of a plane's guided target at ``ground_speed`` [m/s]:
+    CAPTURE_L1S L1 distances (NAVL1_PERIOD [s], NAVL1_DAMPING) beyond its loiter circle
+    (see :meth:`PlaneDriver.capture_reach`)."""
+    return CAPTURE_L1S * L1_TIME_PER_PERIOD * damping * period * ground_speed + \
+        CARROT_RADIUS_M
+
+
 #: Parameter prefixes only one firmware has: ArduCopter's (AC_WPNav); ArduPlane's own, and the
 #: QuadPlane Q_ group, which exists only once Q_ENABLE=1 (``QuadPlane::var_info``: Q_ENABLE is
 #: AP_PARAM_FLAG_ENABLE, the rest of the group hidden while it is 0). A read of a parameter the
@@ -281,9 +289,8 @@ class PlaneDriver(Driver):
         asked, in capture. (Sent from telemetry a second of vehicle time old, at 4x real
         time with 50 planes, a target 1.5 L1 out arrived 42-47 m away: inside the circle's
         reach, and the plane bore off the turn it was asked for into a building.)"""
-        l1 = L1_TIME_PER_PERIOD * self.param(c, "NAVL1_DAMPING") * \
-            self.param(c, "NAVL1_PERIOD") * ground_speed
-        return CAPTURE_L1S * l1 + CARROT_RADIUS_M
+        return plane_capture_reach(self.param(c, "NAVL1_PERIOD"),
+                                   self.param(c, "NAVL1_DAMPING"), ground_speed)
 
     def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
         """DO_REPOSITION carrot with a CARROT_RADIUS_M loiter radius (param3 > 1:
