@@ -98,6 +98,21 @@ class FleetEstimator:
         if tr is not None and np.isfinite([roll, pitch, yaw]).all():
             tr.attitude = np.array([roll, pitch, yaw])
 
+    def position_sigma(self, t: float) -> np.ndarray:
+        """(N,) 1-sigma uncertainty [m] of each track's position extrapolated to time ``t``
+        [s] (its largest axis: the filter's covariance carried forward by the extrapolation
+        :meth:`state` makes; 0 for a vehicle never heard)."""
+        out = np.zeros(len(self.tracks))
+        for i, tr in enumerate(self.tracks):
+            if tr is None:
+                continue
+            dt = max(0.0, t - tr.t)
+            p = tr.kf.P
+            k = np.arange(3)
+            var = p[k, k] + 2.0 * dt * p[k, k + 3] + dt * dt * p[k + 3, k + 3]
+            out[i] = float(np.sqrt(max(float(var.max()), 0.0)))
+        return out
+
     def state(self, i: int, t: float) -> tuple[np.ndarray, bool] | None:
         """(7,) model state of vehicle i extrapolated to time t, and whether it is stale.
 

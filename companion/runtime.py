@@ -102,6 +102,10 @@ PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
                 "TKOFF_ALT": (0.0, 1000.0), "MAV_GCS_SYSID": (1.0, 255.0),
                 "MAV_GCS_SYSID_HI": (0.0, 255.0), "NAVL1_PERIOD": (1.0, 60.0),
                 "NAVL1_DAMPING": (0.6, 1.0)}
+#: UAV-UAV conflict margins add this many sigmas of each vehicle's position estimate: the
+#: autonomy separates estimates, the sky separates true positions. With 1 m of margin, two
+#: copters of rush-hour-20 over a lossy link passed 5.9 m apart where 7 m was predicted.
+NAV_SIGMAS = 2.0
 EXIT_COMMANDS = (192,)  # MAV_CMD_DO_REPOSITION (a holding circle)
 #: An acknowledged DO_REPOSITION counts as the way out only this long [s, wall] after the
 #: last route carrot (a DO_REPOSITION too) was sent: its ACK cannot be the carrot's.
@@ -777,7 +781,8 @@ class CompanionRuntime:
                                    np.where(wing, self.params[:, model.V_MIN], 0.0)), state)
         return ControlInput(self.t, state, self.legs.copy(), airborne, self.params.copy(),
                             self._traffic(), lead, self.ident.params(), wind,
-                            self.ident.margin())
+                            self.ident.margin() +
+                            NAV_SIGMAS * self.estimator.position_sigma(self.t))
 
     def _first_used(self) -> list[str]:
         """Kernels this process loaded or compiled since ``ready`` (none, if prepared)."""
