@@ -48,7 +48,10 @@ def overlap_pairs(p: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _boxes(traj, reach):
+def trajectory_boxes(traj, reach):
+    """Axis-aligned bounds (lo, hi), each (N, 3) [m], of each predicted trajectory (N, K + 1,
+    3) grown by ``reach`` (N,) [m], NaN samples skipped (+inf / -inf for none): two
+    piecewise-linear paths that come within reach_i + reach_j have overlapping boxes."""
     n = traj.shape[0]
     lo = np.full((n, 3), np.inf)
     hi = np.full((n, 3), -np.inf)
@@ -103,7 +106,7 @@ def trajectory_conflicts(traj, radius, margin):
     """
     n = traj.shape[0]
     half = radius + 0.5 * margin
-    lo, hi = _boxes(traj, half)
+    lo, hi = trajectory_boxes(traj, half)
     order = np.argsort(lo[:, 0])
     pairs = []
     first = []

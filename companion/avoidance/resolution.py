@@ -12,7 +12,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.avoidance.config import AvoidanceConfig
-from companion.avoidance.conflicts import first_conflict_with, terrain_conflicts
+from companion.avoidance.conflicts import (
+    first_conflict_with,
+    terrain_conflicts,
+    trajectory_boxes,
+)
 from companion.avoidance.prediction import predict
 from companion.terrain.collision import TerrainCollider
 
@@ -100,8 +104,51 @@ def sequence_cost(config: AvoidanceConfig, seq: tuple[int, ...]) -> float:
                      for a in seq))
 
 
-def plan_vehicle(sit: Situation, u: int, obstacles: np.ndarray, obstacle_radius: np.ndarray
-                 ) -> Choice:
+@dataclass
+class Obstacles:
+    """The trajectories a vehicle plans around: ``traj`` (M, K + 1, 3) [m] with radii
+    ``radius`` (M,) [m], the rows in force ``active`` (M,) and each row's bounds grown by its
+    radius plus half the margin (``lo``, ``hi`` (M, 3), :func:`trajectory_boxes`). Only rows
+    whose bounds meet a candidate's are tested against it: a vehicle's manoeuvres are
+    checked against its neighbours, not the whole fleet."""
+
+    traj: np.ndarray
+    radius: np.ndarray
+    active: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    margin: float
+
+    @classmethod
+    def of(cls, traj: np.ndarray, radius: np.ndarray, margin: float,
+           active: np.ndarray | None = None) -> Obstacles:
+        traj = np.ascontiguousarray(traj, dtype=np.float64)
+        radius = np.ascontiguousarray(radius, dtype=np.float64)
+        lo, hi = trajectory_boxes(traj, radius + 0.5 * margin)
+        return cls(traj, radius, np.ones(len(traj), bool) if active is None else active,
+                   lo, hi, margin)
+
+    def replace(self, row: int, traj: np.ndarray) -> None:
+        """Row ``row`` now flies ``traj`` (K + 1, 3) and is in force."""
+        self.traj[row] = traj
+        lo, hi = trajectory_boxes(traj[None], self.radius[row:row + 1] + 0.5 * self.margin)
+        self.lo[row], self.hi[row] = lo[0], hi[0]
+        self.active[row] = True
+
+    def near(self, trajs: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        """The rows in force whose bounds meet those of ``trajs`` (C, K + 1, 3) grown by
+        ``reach`` [m]: (their trajectories, their radii)."""
+        pts = trajs.reshape(-1, 3)
+        pts = pts[np.isfinite(pts[:, 0])]
+        if not len(pts) or not self.active.any():
+            return np.zeros((0, *self.traj.shape[1:])), np.zeros(0)
+        lo, hi = pts.min(axis=0) - reach, pts.max(axis=0) + reach
+        rows = np.flatnonzero(self.active & (self.lo <= hi).all(axis=1) &
+                              (self.hi >= lo).all(axis=1))
+        return np.ascontiguousarray(self.traj[rows]), np.ascontiguousarray(self.radius[rows])
+
+
+def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
     """A* over manoeuvre sequences for vehicle u against fixed obstacle trajectories.
 
     Nodes are prefixes of actions (one per segment) keyed by their cumulative deviation
@@ -124,9 +171,10 @@ def plan_vehicle(sit: Situation, u: int, obstacles: np.ndarray, obstacle_radius:
         r_terrain = sit.radius if sit.terrain_radius is None else sit.terrain_radius
         hits = terrain_conflicts(sit.collider, trajs, np.full(len(seqs), r_terrain[u])) \
             if sit.collider is not None else np.full(len(seqs), -1)
+        near, near_radius = obstacles.near(trajs, sit.radius[u] + 0.5 * margin)
         for r, seq in enumerate(seqs):
-            k = first_conflict_with(trajs[r], sit.radius[u], obstacles, obstacle_radius, margin) \
-                if len(obstacles) else -1
+            k = first_conflict_with(trajs[r], sit.radius[u], near, near_radius, margin) \
+                if len(near) else -1
             if hits[r] >= 0 and (k < 0 or hits[r] < k):
                 k = int(hits[r])
             cost = sequence_cost(cfg, seq)
@@ -153,20 +201,19 @@ def resolve_in_order(sit: Situation, cluster: list[int], order: list[int]
     """Decoupled resolution: each vehicle of ``order`` plans around the fixed trajectories of
     everyone outside the cluster and of the cluster members already planned (higher priority);
     lower-priority members are ignored. Returns the choices and the number of failures."""
-    members = set(cluster)
-    outside = np.array([i for i in range(len(sit.traj)) if i not in members], dtype=np.int64)
+    n = len(sit.traj)
+    active = np.ones(n + len(sit.fixed), dtype=bool)
+    active[list(cluster)] = False  # members count once planned, with their new trajectory
+    fixed = sit.fixed.reshape(-1, *sit.traj.shape[1:])  # (0, 1, 3) when there is none
+    obstacles = Obstacles.of(np.concatenate([sit.traj, fixed]),
+                             np.concatenate([sit.radius, sit.fixed_radius]),
+                             sit.config.separation_margin_m, active)
     choices: dict[int, Choice] = {}
     failures = 0
     for u in order:
-        done = np.array(list(choices), dtype=np.int64)
-        obs_idx = np.concatenate([outside, done]) if len(done) else outside
-        obstacles = [sit.traj[i] for i in outside] + [choices[i].traj for i in done] + \
-            list(sit.fixed)
-        obst = np.ascontiguousarray(np.stack(obstacles)) if obstacles else \
-            np.zeros((0, sit.traj.shape[1], 3))
-        radii = np.concatenate([sit.radius[obs_idx], sit.fixed_radius])
-        choice = plan_vehicle(sit, u, obst, np.ascontiguousarray(radii, dtype=np.float64))
+        choice = plan_vehicle(sit, u, obstacles)
         choices[u] = choice
+        obstacles.replace(u, choice.traj)
         failures += not choice.ok
     return choices, failures
 
