@@ -28,7 +28,7 @@ from companion.avoidance.conflicts import (
     trajectory_conflicts,
 )
 from companion.avoidance.prediction import Intent, predict
-from companion.avoidance.resolution import Situation, resolve_cluster
+from companion.avoidance.resolution import Obstacles, Situation, resolve_cluster
 from companion.avoidance.traffic import Traffic, predict_traffic
 from companion.routes import Routes
 from companion.terrain.collision import TerrainCollider
@@ -387,8 +387,9 @@ class Autonomy:
         replanned: list[int] = []
         failed: list[int] = []
         events: list[tuple[float, str, tuple[int, ...], str]] = []
+        obstacles = Obstacles.of(sit)  # kept with each cluster's choices, for the next
         for group in groups:
-            res = resolve_cluster(sit, group)
+            res = resolve_cluster(sit, group, obstacles)
             self.stats.activations += 1
             self.stats.failures += res.failures > 0
             self.stats.decoupled_failures += res.decoupled_failures > 0

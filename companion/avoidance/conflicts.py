@@ -145,6 +145,42 @@ def first_conflict_with(own, own_radius, others, other_radius, margin):
     return best
 
 
+@njit(cache=True, nogil=True)
+def first_conflicts_near(trajs, own_radius, others, other_radius, active, lo, hi, margin):
+    """(C,) first sample interval at which each trajectory of ``trajs`` (C, K + 1, 3) comes
+    closer than own_radius + r_m + margin [m] to a row m of ``others`` (M, K + 1, 3) in force
+    (``active`` (M,)), -1 if none. Only rows whose bounds ``lo``, ``hi`` (M, 3) (each grown by
+    r_m + margin / 2, :func:`trajectory_boxes`) meet the trajectory's own bounds grown by
+    own_radius + margin / 2 are tested: the same answer as testing all of them."""
+    n_c, k1 = trajs.shape[0], trajs.shape[1]
+    out = np.full(n_c, -1, dtype=np.int64)
+    grow = own_radius + 0.5 * margin
+    for c in range(n_c):
+        clo = np.full(3, np.inf)
+        chi = np.full(3, -np.inf)
+        for k in range(k1):
+            if np.isnan(trajs[c, k, 0]):
+                continue
+            for d in range(3):
+                clo[d] = min(clo[d], trajs[c, k, d] - grow)
+                chi[d] = max(chi[d], trajs[c, k, d] + grow)
+        if not np.isfinite(clo[0]):
+            continue
+        best = -1
+        for m in range(others.shape[0]):
+            if not active[m]:
+                continue
+            if lo[m, 0] > chi[0] or hi[m, 0] < clo[0] or lo[m, 1] > chi[1] or \
+                    hi[m, 1] < clo[1] or lo[m, 2] > chi[2] or hi[m, 2] < clo[2]:
+                continue
+            reach = own_radius + other_radius[m] + margin
+            k = _first_close(trajs[c], others[m], reach * reach)
+            if k >= 0 and (best < 0 or k < best):
+                best = k
+        out[c] = best
+    return out
+
+
 def terrain_conflicts(collider: TerrainCollider, traj: np.ndarray, radius: np.ndarray
                       ) -> np.ndarray:
     """(N,) first sample interval whose swept segment touches the terrain, -1 if none.

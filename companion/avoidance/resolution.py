@@ -13,7 +13,7 @@ import numpy as np
 
 from companion.avoidance.config import AvoidanceConfig
 from companion.avoidance.conflicts import (
-    first_conflict_with,
+    first_conflicts_near,
     terrain_conflicts,
     trajectory_boxes,
 )
@@ -106,11 +106,13 @@ def sequence_cost(config: AvoidanceConfig, seq: tuple[int, ...]) -> float:
 
 @dataclass
 class Obstacles:
-    """The trajectories a vehicle plans around: ``traj`` (M, K + 1, 3) [m] with radii
-    ``radius`` (M,) [m], the rows in force ``active`` (M,) and each row's bounds grown by its
-    radius plus half the margin (``lo``, ``hi`` (M, 3), :func:`trajectory_boxes`). Only rows
-    whose bounds meet a candidate's are tested against it: a vehicle's manoeuvres are
-    checked against its neighbours, not the whole fleet."""
+    """The trajectories vehicles plan around in one cycle: ``traj`` (M, K + 1, 3) [m] of the
+    fleet (then non-cooperative traffic) with radii ``radius`` (M,) [m], the rows in force
+    ``active`` (M,) and each row's bounds grown by its radius plus half the margin (``lo``,
+    ``hi`` (M, 3), :func:`trajectory_boxes`). A candidate is tested only against the rows
+    whose bounds meet its own (:func:`first_conflicts_near`): against its neighbours, not
+    the whole fleet. Built once a cycle; a cluster's members are withdrawn while it is
+    resolved and put back with their chosen trajectories."""
 
     traj: np.ndarray
     radius: np.ndarray
@@ -120,13 +122,15 @@ class Obstacles:
     margin: float
 
     @classmethod
-    def of(cls, traj: np.ndarray, radius: np.ndarray, margin: float,
-           active: np.ndarray | None = None) -> Obstacles:
-        traj = np.ascontiguousarray(traj, dtype=np.float64)
-        radius = np.ascontiguousarray(radius, dtype=np.float64)
+    def of(cls, sit: Situation) -> Obstacles:
+        """The fleet's trajectories of ``sit`` and its traffic, all in force."""
+        fixed = sit.fixed.reshape(-1, *sit.traj.shape[1:])  # (0, 1, 3) when there is none
+        traj = np.ascontiguousarray(np.concatenate([sit.traj, fixed]), dtype=np.float64)
+        radius = np.ascontiguousarray(np.concatenate([sit.radius, sit.fixed_radius]),
+                                      dtype=np.float64)
+        margin = sit.config.separation_margin_m
         lo, hi = trajectory_boxes(traj, radius + 0.5 * margin)
-        return cls(traj, radius, np.ones(len(traj), bool) if active is None else active,
-                   lo, hi, margin)
+        return cls(traj, radius, np.ones(len(traj), bool), lo, hi, margin)
 
     def replace(self, row: int, traj: np.ndarray) -> None:
         """Row ``row`` now flies ``traj`` (K + 1, 3) and is in force."""
@@ -135,17 +139,23 @@ class Obstacles:
         self.lo[row], self.hi[row] = lo[0], hi[0]
         self.active[row] = True
 
-    def near(self, trajs: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
-        """The rows in force whose bounds meet those of ``trajs`` (C, K + 1, 3) grown by
-        ``reach`` [m]: (their trajectories, their radii)."""
-        pts = trajs.reshape(-1, 3)
-        pts = pts[np.isfinite(pts[:, 0])]
-        if not len(pts) or not self.active.any():
-            return np.zeros((0, *self.traj.shape[1:])), np.zeros(0)
-        lo, hi = pts.min(axis=0) - reach, pts.max(axis=0) + reach
-        rows = np.flatnonzero(self.active & (self.lo <= hi).all(axis=1) &
-                              (self.hi >= lo).all(axis=1))
-        return np.ascontiguousarray(self.traj[rows]), np.ascontiguousarray(self.radius[rows])
+    def withdraw(self, rows: list[int]) -> tuple:
+        """Take ``rows`` out of force; returns what :meth:`restore` puts back."""
+        rows = np.asarray(rows, dtype=np.int64)
+        saved = (rows, self.traj[rows].copy(), self.lo[rows].copy(), self.hi[rows].copy(),
+                 self.active[rows].copy())
+        self.active[rows] = False
+        return saved
+
+    def restore(self, saved: tuple) -> None:
+        rows, traj, lo, hi, active = saved
+        self.traj[rows], self.lo[rows], self.hi[rows], self.active[rows] = traj, lo, hi, active
+
+    def first_conflicts(self, trajs: np.ndarray, radius: float) -> np.ndarray:
+        """(C,) first conflict interval of each of ``trajs`` (C, K + 1, 3), exclusion
+        ``radius`` [m], with the rows in force (-1: none)."""
+        return first_conflicts_near(np.ascontiguousarray(trajs), float(radius), self.traj,
+                                    self.radius, self.active, self.lo, self.hi, self.margin)
 
 
 def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
@@ -161,7 +171,6 @@ def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
     cfg = sit.config
     n_act = len(cfg.actions())
     steps_per_seg = cfg.steps / cfg.segments
-    margin = cfg.separation_margin_m
     evaluated: list[tuple[int, float, tuple[int, ...], np.ndarray]] = []
     heap: list = []
     counter = itertools.count()
@@ -171,10 +180,9 @@ def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
         r_terrain = sit.radius if sit.terrain_radius is None else sit.terrain_radius
         hits = terrain_conflicts(sit.collider, trajs, np.full(len(seqs), r_terrain[u])) \
             if sit.collider is not None else np.full(len(seqs), -1)
-        near, near_radius = obstacles.near(trajs, sit.radius[u] + 0.5 * margin)
+        ks = obstacles.first_conflicts(trajs, sit.radius[u])
         for r, seq in enumerate(seqs):
-            k = first_conflict_with(trajs[r], sit.radius[u], near, near_radius, margin) \
-                if len(near) else -1
+            k = int(ks[r])
             if hits[r] >= 0 and (k < 0 or hits[r] < k):
                 k = int(hits[r])
             cost = sequence_cost(cfg, seq)
@@ -196,25 +204,24 @@ def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
     return Choice(seq, traj, total, False)
 
 
-def resolve_in_order(sit: Situation, cluster: list[int], order: list[int]
-                     ) -> tuple[dict[int, Choice], int]:
+def resolve_in_order(sit: Situation, cluster: list[int], order: list[int],
+                     obstacles: Obstacles | None = None) -> tuple[dict[int, Choice], int]:
     """Decoupled resolution: each vehicle of ``order`` plans around the fixed trajectories of
     everyone outside the cluster and of the cluster members already planned (higher priority);
-    lower-priority members are ignored. Returns the choices and the number of failures."""
-    n = len(sit.traj)
-    active = np.ones(n + len(sit.fixed), dtype=bool)
-    active[list(cluster)] = False  # members count once planned, with their new trajectory
-    fixed = sit.fixed.reshape(-1, *sit.traj.shape[1:])  # (0, 1, 3) when there is none
-    obstacles = Obstacles.of(np.concatenate([sit.traj, fixed]),
-                             np.concatenate([sit.radius, sit.fixed_radius]),
-                             sit.config.separation_margin_m, active)
+    lower-priority members are ignored. Returns the choices and the number of failures.
+    ``obstacles`` (default: built from ``sit``) is left as it was given."""
+    obstacles = Obstacles.of(sit) if obstacles is None else obstacles
+    saved = obstacles.withdraw(cluster)  # members count once planned, with their new path
     choices: dict[int, Choice] = {}
     failures = 0
-    for u in order:
-        choice = plan_vehicle(sit, u, obstacles)
-        choices[u] = choice
-        obstacles.replace(u, choice.traj)
-        failures += not choice.ok
+    try:
+        for u in order:
+            choice = plan_vehicle(sit, u, obstacles)
+            choices[u] = choice
+            obstacles.replace(u, choice.traj)
+            failures += not choice.ok
+    finally:
+        obstacles.restore(saved)
     return choices, failures
 
 
@@ -244,15 +251,19 @@ class Resolution:
     orders_tried: int
 
 
-def resolve_cluster(sit: Situation, cluster: list[int]) -> Resolution:
+def resolve_cluster(sit: Situation, cluster: list[int],
+                    obstacles: Obstacles | None = None) -> Resolution:
     """Resolve one conflict cluster; the priority order is the cluster's index order.
 
     In "reorder" mode a failed decoupled pass is retried with other orders (bounded) until one
     has no failures; the best order found is used for this activation only, so the fixed
-    priorities are restored for the next one.
+    priorities are restored for the next one. ``obstacles`` (the cycle's, :meth:`Obstacles.of`;
+    default: built from ``sit``) then holds the members' chosen trajectories, for the
+    clusters resolved after this one.
     """
+    obstacles = Obstacles.of(sit) if obstacles is None else obstacles
     base = sorted(cluster)
-    choices, failures = resolve_in_order(sit, base, base)
+    choices, failures = resolve_in_order(sit, base, base, obstacles)
     decoupled = failures
     tried = 1
     if failures and sit.config.mode == "reorder" and len(base) > 1:
@@ -260,11 +271,13 @@ def resolve_cluster(sit: Situation, cluster: list[int]) -> Resolution:
         best = (failures, sum(c.cost for c in choices.values()), choices)
         for order in candidate_orders(base, failed, sit.config.max_orders - 1):
             tried += 1
-            alt, f = resolve_in_order(sit, base, order)
+            alt, f = resolve_in_order(sit, base, order, obstacles)
             cost = sum(c.cost for c in alt.values())
             if (f, cost) < best[:2]:
                 best = (f, cost, alt)
             if f == 0:
                 break
         failures, _, choices = best
+    for u, choice in choices.items():
+        obstacles.replace(u, choice.traj)
     return Resolution(choices, failures, decoupled, tried)
