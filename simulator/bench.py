@@ -29,6 +29,7 @@ def sim_benchmark(
     record: str | os.PathLike | bool = False,
     repeats: int = 3,
     record_every_s: float = 0.0,
+    hold_departures: bool = False,
 ) -> dict:
     """Time the fleet simulation over a terrain.
 
@@ -42,6 +43,9 @@ def sim_benchmark(
     also flown, alternately, without and while recording a Rerun view every step
     (:mod:`companion.telemetry.rerun_view`): ``record_overhead`` = fastest recorded / fastest
     unrecorded wall time of the simulation loop (see :func:`_record_overhead`).
+    ``hold_departures`` (with avoidance): a UAV due to depart is held while its first t_hor
+    of flight meets the traffic (``SimConfig.hold_departures``), as the companion holds it;
+    False starts each at its departure time, as the paper does.
     """
     if not (np.isfinite(sim_seconds) and sim_seconds > 0):
         raise UserError(f"sim_seconds: must be > 0, got {sim_seconds}")
@@ -51,7 +55,8 @@ def sim_benchmark(
     rng = np.random.default_rng(seed)
     if avoidance:
         routes = planned_routes(terrain, uavs, rng)
-        config = SimConfig(t_max=sim_seconds, seed=seed, avoidance=AvoidanceConfig())
+        config = SimConfig(t_max=sim_seconds, seed=seed, avoidance=AvoidanceConfig(),
+                           hold_departures=hold_departures)
     else:
         routes = bench_routes(terrain, uavs, rng)
         config = SimConfig(t_max=sim_seconds, stop_on_collision=False, seed=seed)

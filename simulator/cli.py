@@ -59,6 +59,10 @@ def register(groups: dict) -> None:
     bench.add_argument("--seed", type=int, default=0)
     bench.add_argument("--no-avoidance", action="store_true",
                        help="pure flight: straight routes at 50-160 m, no avoidance")
+    bench.add_argument("--hold-departures", action="store_true",
+                       help="hold a UAV due to depart while its first t_hor of flight meets "
+                            "traffic, as the companion does (default: each takes off at its "
+                            "departure time, as in the paper)")
     bench.add_argument("--record", nargs="?", const=True, default=False, metavar="OUT.rrd",
                        help="also fly it while recording a Rerun view every step and report "
                             "record_overhead (the recording is kept only if OUT.rrd is given)")
@@ -516,7 +520,8 @@ def _bench_sim(args: argparse.Namespace) -> int:
         check_record_path(args.record)  # before the (long) planning
     result = sim_benchmark(args.terrain, uavs=args.uavs, sim_seconds=args.sim_seconds,
                            seed=args.seed, avoidance=not args.no_avoidance, record=args.record,
-                           repeats=args.repeats, record_every_s=args.record_every)
+                           repeats=args.repeats, record_every_s=args.record_every,
+                           hold_departures=args.hold_departures)
     lines = [f"{result['uavs']} UAVs x {result['sim_s']} s on {result['terrain']}: "
              f"{result['realtime_factor']}x real time, {result['uav_steps_per_s']:,} UAV-steps/s"]
     if "record_overhead" in result:

@@ -20,6 +20,8 @@ from companion import guidance, model
 from companion.autonomy import Autonomy, AvoidanceStats, FleetEstimate
 from companion.avoidance.config import AvoidanceConfig
 from companion.avoidance.conflicts import overlap_pairs
+from companion.avoidance.prediction import predict
+from companion.avoidance.release import release_departures
 from companion.errors import UserError
 from companion.routes import Routes, straight_routes
 from companion.terrain.terrain import Terrain
@@ -49,6 +51,10 @@ class SimConfig:
         ``enabled=False`` flies the routes without collision avoidance.
     record_track : bool
         Keep every step's true positions in :attr:`SimResult.track`.
+    hold_departures : bool
+        Hold a vehicle due to depart while its first t_hor of flight meets the traffic in
+        the air (:func:`companion.avoidance.release.release_departures`, checked at each
+        avoidance cycle). Off by default: the paper starts every UAV at its departure time.
     """
 
     dt: float = 0.1
@@ -59,6 +65,7 @@ class SimConfig:
     truth: TruthConfig = field(default_factory=TruthConfig)
     avoidance: AvoidanceConfig = field(default_factory=lambda: AvoidanceConfig(enabled=False))
     record_track: bool = False
+    hold_departures: bool = False
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt) and 0 < self.dt <= 1.0):
@@ -89,6 +96,11 @@ class SimResult:
     avoidance_enabled: bool
     track: np.ndarray | None = None  # (steps + 1, N, 3) true positions [m] if recorded
     avoidance_events: list[dict] = field(default_factory=list)
+    #: (N,) how long after its departure time each vehicle took off [s] (inf: never; the
+    #: first check waits for an avoidance cycle) and (N,) whether a check held it; None
+    #: without ``hold_departures``
+    departure_delay: np.ndarray | None = None
+    departure_held: np.ndarray | None = None
 
     def summary(self) -> dict:
         """JSON-ready summary (the ``skylane sim --json`` object)."""
@@ -110,6 +122,12 @@ class SimResult:
             "resolution_failures": a.failures,
             "decoupled_failures": a.decoupled_failures,
         }
+        if self.departure_delay is not None:
+            d, held = self.departure_delay, self.departure_held
+            out["departures_held"] = int(held.sum())
+            late = d[held & np.isfinite(d)]
+            out["departure_hold_s_max"] = round(float(late.max()), 2) if len(late) else 0.0
+            out["never_departed"] = int((~np.isfinite(d)).sum())
         total = sum(a.seconds.values())
         if total > 0:
             out["avoidance_s"] = {k: round(v, 4) for k, v in a.seconds.items()}
@@ -159,9 +177,20 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
     hook = SimView(view, routes, autonomy) if view is not None else None
     if hook is not None:
         hook.step(t, state, arrived, crashed, collisions, conflicts)
+    hold = config.hold_departures and config.avoidance.enabled
+    launched = np.zeros(n, dtype=bool)  # departed (with hold: released)
+    launch_time = np.full(n, np.inf)
+    held = np.zeros(n, dtype=bool)  # a check kept it on the ground
     wall0 = time.perf_counter()
     while t < t_max - 1e-9:
-        active = (routes.departure <= t + 1e-9) & ~arrived & ~crashed
+        due = (routes.departure <= t + 1e-9) & ~launched
+        if due.any() and (not hold or not (launched & ~arrived & ~crashed).any()):
+            # nothing in the air (or no hold): the due vehicles go, clear of one another
+            go = _released(routes, autonomy, state, due, t, None) if hold else due
+            launched |= go
+            launch_time[go] = t
+            held |= due & ~go
+        active = launched & ~arrived & ~crashed
         if not active.any():
             if (routes.departure > t).any():
                 t = float(routes.departure[routes.departure > t].min())  # skip idle time
@@ -180,6 +209,12 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
                                  for te, kind, who, text in cycle.events]
             if hook is not None:
                 hook.cycle(cycle)
+            due = (routes.departure <= t + 1e-9) & ~launched
+            if hold and due.any():
+                go = _released(routes, autonomy, state, due, t, cycle)
+                launched |= go
+                launch_time[go] = t + config.dt  # they fly from the next step
+                held |= due & ~go
         ground_vel = dist.observe_velocity(model.velocity(state[sel]) + wind_now[sel])
         cmd, new_leg, done, _ = guidance.follow_routes(
             observed[sel], ground_vel, routes.waypoints[sel], routes.n_waypoints[sel],
@@ -214,7 +249,38 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
         hook.finish()
     return SimResult(routes.ids, t, steps, time.perf_counter() - wall0, arrived, arrival_time,
                      state, collisions, conflicts, autonomy.stats, config.avoidance.enabled,
-                     np.array(track) if track is not None else None, avoidance_events)
+                     np.array(track) if track is not None else None, avoidance_events,
+                     launch_time - routes.departure if hold else None, held if hold else None)
+
+
+def _released(routes: Routes, autonomy: Autonomy, state: np.ndarray, due: np.ndarray,
+              t: float, cycle) -> np.ndarray:
+    """(N,) the ``due`` vehicles released now: each one's route flight from its start over
+    the horizon clear of the traffic ``cycle`` (the avoidance cycle at ``t``, its chosen
+    intents; None: nothing in the air) and of those released before it."""
+    cfg = autonomy.config
+    rows = np.flatnonzero(due)
+    z = np.zeros((len(rows), cfg.segments))
+
+    def c(a):
+        return np.ascontiguousarray(a[rows])
+
+    cand, _, _ = predict(c(state), c(routes.waypoints), c(routes.n_waypoints),
+                         np.zeros(len(rows), np.int64), c(routes.altitude),
+                         c(routes.cruise_speed), c(autonomy.gains), c(routes.params),
+                         c(autonomy.accept), z, z, z, z, z, t, cfg.dt_s, cfg.steps,
+                         np.zeros((len(rows), 3)))
+    if cycle is None:
+        traffic, radius = np.zeros((0, cfg.steps + 1, 3)), np.zeros(0)
+    else:
+        traffic = cycle.predicted.copy()
+        traffic[np.searchsorted(cycle.vehicles, cycle.replanned)] = cycle.replanned_traj
+        radius = routes.radius[cycle.vehicles]
+    go = release_departures(cand, routes.radius[rows], traffic, radius,
+                            cfg.separation_margin_m)
+    out = np.zeros(len(due), dtype=bool)
+    out[rows[go]] = True
+    return out
 
 
 def _record_conflicts(state, routes: Routes, now: set, t, in_conflict: set, events) -> None:

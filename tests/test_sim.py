@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from companion.avoidance.config import AvoidanceConfig
 from companion.errors import UserError
 from companion.vehicles import load_vehicle_classes
 from simulator.fleet import SimConfig, overlap_pairs, simulate, straight_routes
@@ -108,3 +109,35 @@ def test_bad_sim_config(kwargs, field):
 def test_bad_truth_config(kwargs, field):
     with pytest.raises(UserError, match=field):
         TruthConfig(**kwargs)
+
+
+def test_release_holds_a_departure_into_traffic_and_one_onto_another_released_now():
+    from companion.avoidance.release import release_departures
+
+    k = np.arange(81)[:, None] * 0.25
+    through = np.hstack([-100.0 + 10.0 * k, 0.0 * k, 50.0 + 0.0 * k])  # east along y = 0
+    east = np.hstack([0.0 * k, 500.0 + 10.0 * k, 50.0 + 0.0 * k])  # far north, no one near
+    cands = np.stack([np.hstack([0.0 * k, -30.0 + 0.0 * k, 50.0 + 0.0 * k]) +  # on its path
+                      np.hstack([0.0 * k, 3.0 * k, 0.0 * k]),
+                      east, east])
+    go = release_departures(cands, np.full(3, 3.0), through[None], np.array([3.0]), 1.0)
+    # the first meets the traffic at x = 0 (10 s in); the second is clear; the third starts
+    # where the second does, which was released before it
+    assert go.tolist() == [False, True, False]
+    assert release_departures(cands[1:2], np.full(1, 3.0), np.zeros((0, 81, 3)), np.zeros(0),
+                              1.0).tolist() == [True]
+
+
+def test_held_departures_wait_for_the_traffic_and_then_fly():
+    # B departs 2 s after A from a point on A's path 40 m ahead, flying back along it: at
+    # its departure time A is 10 m away, head-on, too near for any manoeuvre
+    r = routes(np.array([[-40.0, 0.0, 60.0], [0.0, 0.0, 60.0]]),
+               np.array([[800.0, 0.0, 60.0], [-800.0, 0.0, 60.0]]),
+               departure=np.array([0.0, 2.0]))
+    held = simulate(r, None, SimConfig(t_max=90.0, avoidance=AvoidanceConfig(),
+                                       hold_departures=True)).summary()
+    assert held["departures_held"] == 1 and held["never_departed"] == 0
+    assert held["departure_hold_s_max"] > 1.0
+    assert held["losses_of_separation"] == 0 and held["arrived"] == 2
+    paper = simulate(r, None, SimConfig(t_max=90.0, avoidance=AvoidanceConfig())).summary()
+    assert "departures_held" not in paper and paper["losses_of_separation"] == 1
