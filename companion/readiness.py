@@ -26,6 +26,7 @@ import numpy as np
 from companion import arrival, guidance, model
 from companion.autonomy import Autonomy
 from companion.avoidance.config import AvoidanceConfig
+from companion.avoidance.traffic import Traffic
 from companion.control import ControlInput, control_step
 from companion.estimation import FleetEstimator
 from companion.routes import Routes
@@ -80,10 +81,12 @@ def _states_on_routes(r: Routes) -> np.ndarray:
     return state
 
 
-def _fly(routes: Routes, collider, config: AvoidanceConfig, cycles: int) -> None:
+def _fly(routes: Routes, collider, config: AvoidanceConfig, cycles: int,
+         traffic=None) -> None:
     """Run ``cycles`` control steps (:func:`companion.control.control_step`, as the flight
     does) of ``routes``, all airborne, moving each vehicle along its prediction in between
-    (so the prediction-reuse path runs too)."""
+    (so the prediction-reuse path runs too), with ``traffic`` (a
+    :class:`companion.avoidance.traffic.Traffic`, or None) in the sky."""
     auto = Autonomy(routes, collider, config)
     n = len(routes)
     state = _states_on_routes(routes)
@@ -92,7 +95,7 @@ def _fly(routes: Routes, collider, config: AvoidanceConfig, cycles: int) -> None
     for k in range(cycles):
         out = control_step(auto, gains, ControlInput(k * config.cycle_s, state.copy(), legs,
                                                      np.ones(n, dtype=bool),
-                                                     routes.params.copy()))
+                                                     routes.params.copy(), traffic))
         legs = legs.copy()
         legs[out.rows] = out.new_leg
         rec = auto.last_cycle
@@ -115,7 +118,14 @@ def warm_up(routes: Routes, collider, config: AvoidanceConfig,
     say = say or (lambda text: None)
     stages = []
     say("compiling: prediction, conflicts and resolution (a head-on encounter)")
-    _fly(_head_on(routes, collider), collider, config, cycles=3)
+    head_on = _head_on(routes, collider)
+    _fly(head_on, collider, config, cycles=3)
+    # and with an aircraft it does not control crossing the encounter (released, ADS-B):
+    # resolution meets the traffic test only then (crossing.yaml compiled it in flight)
+    mid = head_on.waypoints[:, 0].mean(axis=0)
+    _fly(head_on, collider, config, cycles=1, traffic=Traffic(
+        np.array([mid - [0.0, 60.0, 0.0]]), np.array([[0.0, 10.0, 0.0]]), np.zeros(1),
+        np.array([float(head_on.radius[0])]), ("warm-traffic",)))
     stages.append("head-on encounter")
     say("compiling: the mission's own routes (terrain checks at mission altitude)")
     _fly(routes, collider, config, cycles=2)
