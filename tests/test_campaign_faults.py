@@ -270,9 +270,11 @@ def test_a_hung_simulation_is_stopped_and_given_up_and_the_rest_saved(
 def test_workers_that_always_die_stop_the_campaign(tmp_path, monkeypatch):
     db = tmp_path / "dead.sqlite"
     monkeypatch.setattr(execute, "run_simulation", _always_dies)
+    # the cause is named when the pool saw the worker's exit; under load it sometimes only
+    # sees the pool break ("terminated abruptly"), as in a CI run with a core busy
     with pytest.raises(UserError, match=rf"died {execute.MAX_BARREN_BREAKS} times in a row "
-                                        r".*killed by SIGKILL.*0 of 12 simulations are saved "
-                                        r".*--resume"):
+                                        r".*(killed by SIGKILL|terminated abruptly).*0 of 12 "
+                                        r"simulations are saved .*--resume"):
         run_campaign(CONFIG, db, workers=2)
     assert _integrity(db) == "ok" and not _stored(db)
 
