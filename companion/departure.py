@@ -91,20 +91,24 @@ def profile_clear(collider, profile: np.ndarray, radius: float) -> bool:
 
 def climb_outs(collider, start_xy: np.ndarray, ground: float, top: float, radius: float,
                gradient: float, preferred: float) -> list[tuple[float, np.ndarray]]:
-    """Straight climb-outs from ``start_xy`` [m]: (heading [rad], end (2,) [m]) of each
-    clear straight climb at ``gradient`` [m/m] to ``top`` [m], nearest ``preferred`` [rad]
-    first; [] when none is clear (no take-off there).
+    """Straight climb-outs from ``start_xy`` [m]: (heading [rad], end (2,) [m]) of clear
+    straight climbs at ``gradient`` [m/m] to ``top`` [m], nearest ``preferred`` [rad] first;
+    [] when none is clear (no take-off there).
 
-    Headings are swept every HEADING_STEP_DEG with the sphere grown by CLEARANCE_M; each run
-    of neighbouring clear headings gives one climb-out, at the run's middle: the first clear
-    heading next to a wall only grazes it, and a crosswind or a degree of misalignment is
-    then a collision."""
+    Headings are swept every HEADING_STEP_DEG with the sphere grown by CLEARANCE_M. A run
+    of neighbouring clear headings gives its middle when it is narrow (the first clear
+    heading next to a wall only grazes it: a crosswind or a degree of misalignment is then
+    a collision); a wide one (open water, a square) gives every heading at least
+    HEADING_TOLERANCE_DEG inside its edges that is nearest ``preferred`` or on a
+    RUN_SAMPLE_DEG grid, so a climb-out whose end the route cannot start from (off the map,
+    against a tower) has neighbours to fall back on."""
     start = np.asarray(start_xy, float)
     z0 = ground + radius + LIFT_M
     length = max(top - ground, 0.0) / gradient  # as climb_profile: from the ground
     floor = min((z0 - ground) / gradient, length)
     n = round(360.0 / HEADING_STEP_DEG)
-    headings = np.radians(HEADING_STEP_DEG) * np.arange(n)
+    step = math.radians(HEADING_STEP_DEG)
+    headings = step * np.arange(n)
     if collider is None:
         clear = np.ones(n, bool)
     else:
@@ -115,24 +119,50 @@ def climb_outs(collider, start_xy: np.ndarray, ground: float, top: float, radius
         r = np.full(n, radius + CLEARANCE_M)
         clear = ~(np.asarray(collider.sweep_hits(a, f, r), bool) |
                   np.asarray(collider.sweep_hits(f, b, r), bool))
-    if clear.all():
-        runs = [float(preferred) % (2 * math.pi)]
-    else:  # runs of clear headings, the circle cut at a blocked one
-        first = int(np.flatnonzero(~clear)[0])
-        order = (first + np.arange(n)) % n
-        runs, k = [], 0
-        while k < n:
-            if not clear[order[k]]:
-                k += 1
-                continue
-            j = k
-            while j < n and clear[order[j]]:
-                j += 1
-            mid = headings[order[k]] + 0.5 * (j - k - 1) * np.radians(HEADING_STEP_DEG)
-            runs.append(float(mid % (2 * math.pi)))
-            k = j
-    runs.sort(key=lambda h: heading_error(h, preferred))
-    return [(h, start + length * np.array([math.sin(h), math.cos(h)])) for h in runs]
+    found = [float(preferred) % (2 * math.pi)] if clear.all() else [
+        h for lo, count in _clear_runs(clear) for h in _run_headings(
+            lo * step, count * step, float(preferred))]
+    found.sort(key=lambda h: heading_error(h, preferred))
+    return [(h, start + length * np.array([math.sin(h), math.cos(h)])) for h in found]
+
+
+#: A wide run of clear climb-out headings is also offered every this many degrees [deg].
+RUN_SAMPLE_DEG = 5.0
+
+
+def _clear_runs(clear: np.ndarray) -> list[tuple[int, int]]:
+    """(first index, length) of each run of True in the circular ``clear`` (n,), which
+    has at least one False."""
+    n = len(clear)
+    first = int(np.flatnonzero(~clear)[0])
+    order = (first + np.arange(n)) % n
+    runs, k = [], 0
+    while k < n:
+        if not clear[order[k]]:
+            k += 1
+            continue
+        j = k
+        while j < n and clear[order[j]]:
+            j += 1
+        runs.append((int(order[k]), j - k))
+        k = j
+    return runs
+
+
+def _run_headings(lo: float, width: float, preferred: float) -> list[float]:
+    """Headings [rad] offered from a run of clear ones from ``lo`` spanning ``width`` [rad]
+    (its last clear heading at lo + width - one step): the middle of a narrow run; in a
+    wide one, inside HEADING_TOLERANCE_DEG of each edge, the heading nearest ``preferred``
+    and a RUN_SAMPLE_DEG grid."""
+    span = width - math.radians(HEADING_STEP_DEG)  # first to last clear heading
+    margin = math.radians(HEADING_TOLERANCE_DEG)
+    if span <= 2 * margin:
+        return [(lo + 0.5 * span) % (2 * math.pi)]
+    inner = span - 2 * margin
+    into = (preferred - lo - margin) % (2 * math.pi)  # preferred, measured from the inside edge
+    nearest = into if into <= inner else (inner if into - inner < 2 * math.pi - into else 0.0)
+    grid = np.arange(0.0, inner + 1e-12, math.radians(RUN_SAMPLE_DEG))
+    return [float((lo + margin + d) % (2 * math.pi)) for d in np.unique([nearest, *grid])]
 
 
 def leg_heading(route_xy: np.ndarray) -> float:

@@ -71,6 +71,33 @@ def test_open_sky_climbs_out_on_the_preferred_heading():
     assert math.isclose(heading, 1.0)
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0, 2 * math.pi), st.floats(-200, 200))
+def test_climb_outs_of_a_wide_opening_keep_clear_of_its_edges(preferred, gap_x):
+    """A start in a corner of towers open to the south between two blocks: every climb-out
+    offered is clear when flown HEADING_TOLERANCE_DEG to either side of it (the companion
+    launches a plane facing that far off), the first one is the clear heading nearest the
+    preferred one, and more than one is offered (fallbacks when a route cannot start from
+    the first one's end)."""
+    from companion.departure import HEADING_TOLERANCE_DEG
+
+    walls = [(-400, 10, 400, 30, 100), (-30, -10, -10, 10, 100), (10, -10, 30, 10, 100),
+             (-400, -1000, gap_x - 60, -400, 100), (gap_x + 60, -1000, 400, -400, 100)]
+    terrain = boxes_terrain(walls)
+    top, radius, gradient = 60.0, 3.0, 0.25
+    found = climb_outs(terrain.collider, np.zeros(2), 0.0, top, radius, gradient, preferred)
+    assert len(found) > 1
+    tol = math.radians(HEADING_TOLERANCE_DEG)
+    for h, end in found:
+        assert np.isclose(np.hypot(*end), top / gradient)
+        for off in (-tol, 0.0, tol):
+            e = (top / gradient) * np.array([math.sin(h + off), math.cos(h + off)])
+            climb = climb_profile(np.array([[0.0, 0.0], e]), 0.0, top, radius, gradient)
+            assert profile_clear(terrain.collider, climb, radius), (h, off)
+    errors = [heading_error(h, preferred) for h, _ in found]
+    assert errors == sorted(errors)
+
+
 def test_plan_gives_every_plane_a_clear_departure_over_manhattan(tmp_path):
     """``skylane plan --frame plane --from-the-ground`` on the Midtown mission: each plane
     departs along its route or on a climb-out whose straight climb is clear of the real mesh
@@ -86,7 +113,9 @@ def test_plan_gives_every_plane_a_clear_departure_over_manhattan(tmp_path):
     terrain = load_terrain(shared_file("manhattan_midtown_lod1.ply"))
     gradient = climb_gradient(math.radians(20.0))  # fixed-wing-small: PTCH_LIM_MAX_DEG 20
     flying = [v for v in vehicles if not v["failed"]]
-    assert len(flying) >= 5
+    # all eight: two of them start at the city's edge, where the middle of their wide run of
+    # clear headings leads off the map, and take a neighbouring climb-out
+    assert len(flying) == len(vehicles) == 8, [v["reason"] for v in vehicles if v["failed"]]
     assert all(v["reason"].startswith(("departure: ", "arrival: ")) for v in vehicles
                if v["failed"])
     for v in flying:

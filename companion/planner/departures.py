@@ -4,6 +4,7 @@ flies onto its route (:mod:`companion.departure`), and whether a plane can stop 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -73,10 +74,11 @@ def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
     plane keeps its route when the climb along it is clear, otherwise it gets a straight
     climb-out and its route is planned again from the climb-out's end (explicit waypoints
     cannot be re-planned: that vehicle fails with the reason). The joined route is validated
-    by flight at the mission altitude like any other (the turn onto the route included)."""
+    by flight at the mission altitude like any other (the turn onto the route included); when
+    it fails, the next climb-out is tried, up to CLIMB_OUTS_TRIED."""
     collider = planner.terrain.collider
     out = list(results)
-    rerouted = []  # (index, climb-out heading, end xy)
+    rerouted = {}  # index -> [(climb-out heading, end xy)], best first
     for i, (spec, r) in enumerate(zip(mission.vehicles, results, strict=True)):
         if r.failed:
             continue
@@ -100,51 +102,74 @@ def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
             out[i] = dataclasses.replace(r, departure="along its route", launch_heading=heading)
             continue
         omap, _ = planner.maps(alt, radius)  # the route is planned from the climb-out's end
-        found = [joined for h, end in climb_outs(collider, xy[0], 0.0, alt, radius, gradient,
-                                                 heading)
-                 if (joined := _into_the_open(collider, omap, h, end, alt, radius))]
+        found = list(itertools.islice(
+            (joined for h, end in climb_outs(collider, xy[0], 0.0, alt, radius, gradient,
+                                             heading)
+             if (joined := _into_the_open(collider, omap, h, end, alt, radius))),
+            CLIMB_OUTS_TRIED))
         if not found or spec.waypoints is not None:
             why = "no straight climb from its start to the mission altitude is clear" \
                 if not found else "the climb along its given waypoints hits terrain"
             out[i] = dataclasses.replace(r, waypoints=None, length_m=float("nan"),
                                          failed=True, reason=DEPARTURE + why)
             continue
-        rerouted.append((i, *found[0]))
-    if not rerouted:
-        return check_ways_out(collider, mission, classes, vehicles, out)
-    idx = [k for k, _, _ in rerouted]
-    legs = planner.plan_many([end for _, _, end in rerouted],
-                             [np.array(mission.vehicles[k].goal, float) for k in idx],
-                             [float(mission.vehicles[k].altitude_m) for k in idx],
-                             [vehicles[k] for k in idx])
-    joined = {}
-    for (k, heading, _end), leg in zip(rerouted, legs, strict=True):
-        if leg.failed:
-            out[k] = dataclasses.replace(leg, reason=f"{DEPARTURE}after its climb-out, "
-                                                     f"{leg.reason}")
-            continue
-        start = out[k].waypoints[:1]
-        joined[k] = (np.vstack([start, leg.waypoints]), heading, leg)
-    if joined:
-        ks = list(joined)
-        routes = [joined[k][0][:, :2] for k in ks]
-        check = fly_routes(collider, routes,
-                           np.array([mission.vehicles[k].altitude_m for k in ks], float),
-                           np.array([vehicles[k].speed for k in ks]),
-                           np.array([vehicles[k].radius for k in ks]),
-                           np.stack([vehicles[k].params for k in ks]), dt=planner.config.dt_s)
-        for j, k in enumerate(ks):
-            wp, heading, leg = joined[k]
-            if check.completed[j]:
-                out[k] = dataclasses.replace(leg, waypoints=wp,
-                                             length_m=polyline_length(wp[:, :2]),
-                                             departure="climb-out", launch_heading=heading)
-            else:
-                out[k] = dataclasses.replace(leg, waypoints=None, length_m=float("nan"),
-                                             failed=True,
-                                             reason=DEPARTURE + "the turn from its climb-out "
-                                                                "onto the route hits terrain")
+        rerouted[i] = found
+    for k, plan in _routes_from_climb_outs(planner, mission, vehicles, rerouted).items():
+        out[k] = plan
     return check_ways_out(collider, mission, classes, vehicles, out)
+
+
+#: Climb-outs tried per plane, nearest its route's first leg first: the route planned from
+#: one's end may not be flyable (the turn onto it, a goal out of reach from there).
+CLIMB_OUTS_TRIED = 8
+
+
+def _routes_from_climb_outs(planner, mission, vehicles, climb_outs_of: dict) -> dict:
+    """{mission index: plan} for each vehicle of ``climb_outs_of`` ({index: [(heading,
+    end xy)], best first}): the route planned from the end of its first climb-out whose
+    joined route (start, then the route from the end) is validated by flight at the mission
+    altitude, or the failure of its last one. Each round plans and flies the next climb-out
+    of every vehicle still without a route together."""
+    out, why, tried = {}, {}, dict.fromkeys(climb_outs_of, 0)
+    while tried:
+        idx = list(tried)
+        legs = planner.plan_many([climb_outs_of[k][tried[k]][1] for k in idx],
+                                 [np.array(mission.vehicles[k].goal, float) for k in idx],
+                                 [float(mission.vehicles[k].altitude_m) for k in idx],
+                                 [vehicles[k] for k in idx])
+        joined = {}
+        for k, leg in zip(idx, legs, strict=True):
+            if leg.failed:
+                why[k] = dataclasses.replace(leg, reason=f"{DEPARTURE}after its climb-out, "
+                                                         f"{leg.reason}")
+            else:
+                start = np.array([[*mission.vehicles[k].start, leg.waypoints[0, 2]]])
+                joined[k] = (np.vstack([start, leg.waypoints]), leg)
+        if joined:
+            ks = list(joined)
+            check = fly_routes(planner.terrain.collider, [joined[k][0][:, :2] for k in ks],
+                               np.array([mission.vehicles[k].altitude_m for k in ks], float),
+                               np.array([vehicles[k].speed for k in ks]),
+                               np.array([vehicles[k].radius for k in ks]),
+                               np.stack([vehicles[k].params for k in ks]),
+                               dt=planner.config.dt_s)
+            for j, k in enumerate(ks):
+                wp, leg = joined[k]
+                if check.completed[j]:
+                    out[k] = dataclasses.replace(
+                        leg, waypoints=wp, length_m=polyline_length(wp[:, :2]),
+                        departure="climb-out", launch_heading=climb_outs_of[k][tried[k]][0])
+                else:
+                    why[k] = dataclasses.replace(
+                        leg, waypoints=None, length_m=float("nan"), failed=True,
+                        reason=DEPARTURE + "the turn from its climb-out onto the route hits "
+                                           "terrain")
+        for k in idx:
+            tried[k] += 1
+            if k in out or tried[k] == len(climb_outs_of[k]):
+                del tried[k]
+                out.setdefault(k, why.get(k))
+    return out
 
 
 def check_ways_out(collider, mission, classes, vehicles, results: list) -> list:
