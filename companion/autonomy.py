@@ -218,6 +218,8 @@ class Autonomy:
         self._intents_end = -np.inf  # latest end of any manoeuvre segment [s]
         self._on_route = References(routes.altitude.copy(), routes.cruise_speed.copy(),
                                     np.zeros(n))
+        # (from [s], until [s], references): in force over [from, until) for these intents
+        self._refs_cached: tuple[float, float, References | None] = (np.inf, -np.inf, None)
         # last cycle's predictions, reused where nothing changed (see _predict)
         k = self.config.steps
         self._pred_t0 = -np.inf
@@ -246,10 +248,22 @@ class Autonomy:
         return float(later.min()) if len(later) else np.inf
 
     def references(self, t: float) -> References:
-        """References of the current intents at time t."""
+        """References of the current intents at time t (not to be written: they are
+        shared until the intents next change)."""
         if t >= self._intents_end:  # nobody manoeuvring: the routes' own references
             return self._on_route
-        return IntentSnapshot(self.routes, self.intent, self._intents_end).references(t)
+        lo, hi, refs = self._refs_cached
+        if lo <= t < hi:
+            return refs
+        # the same in force from the latest segment boundary at or before t to the next
+        # one after it (a segment is on over [t0, t1))
+        it = self.intent
+        edges = np.concatenate([it.t0.ravel(), it.t1.ravel()])
+        before, after = edges[edges <= t], edges[edges > t]
+        refs = IntentSnapshot(self.routes, it, self._intents_end).references(t)
+        self._refs_cached = (before.max() if len(before) else -np.inf,
+                             after.min() if len(after) else np.inf, refs)
+        return refs
 
     def snapshot(self) -> IntentSnapshot:
         """A copy of the current intents: another thread may read its references while the
@@ -411,6 +425,7 @@ class Autonomy:
                     replanned.append(int(g))
                 self._intents_end = max(self._intents_end, float(it.t1[g].max()))
                 traj[u] = choice.traj  # later clusters plan around the new intent
+                self._refs_cached = (np.inf, -np.inf, None)
                 self._pred_valid[g] = False  # new intent: predict afresh next cycle
             events += _cycle_events(est.t, idx, group, res)
             failed += [int(idx[u]) for u in sorted(res.choices) if not res.choices[u].ok]

@@ -181,6 +181,7 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
     launched = np.zeros(n, dtype=bool)  # departed (with hold: released)
     launch_time = np.full(n, np.inf)
     held = np.zeros(n, dtype=bool)  # a check kept it on the ground
+    rows = None  # (active indices, then their routes' and gains' rows): gathered on change
     wall0 = time.perf_counter()
     while t < t_max - 1e-9:
         due = (routes.departure <= t + 1e-9) & ~launched
@@ -199,6 +200,10 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
         idx = np.flatnonzero(active)
         # all-active is the common case: plain views instead of gathered copies
         sel = slice(None) if len(idx) == n else idx
+        if rows is None or not np.array_equal(rows[0], idx):  # the fleet's rows for them
+            rows = (idx, *(a[sel] for a in (routes.waypoints, routes.n_waypoints, gains,
+                                            routes.params, accept)))
+        _, waypoints, n_waypoints, row_gains, row_params, row_accept = rows
         observed = state.copy()
         observed[sel, :3] = dist.observe(observed[sel, :3])
         refs = autonomy.step(FleetEstimate(t, observed, leg, active))
@@ -217,9 +222,8 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
                 held |= due & ~go
         ground_vel = dist.observe_velocity(model.velocity(state[sel]) + wind_now[sel])
         cmd, new_leg, done, _ = guidance.follow_routes(
-            observed[sel], ground_vel, routes.waypoints[sel], routes.n_waypoints[sel],
-            leg[sel], refs.altitude[sel], refs.speed[sel], refs.lateral_offset[sel], gains[sel],
-            routes.params[sel], accept[sel])
+            observed[sel], ground_vel, waypoints, n_waypoints, leg[sel], refs.altitude[sel],
+            refs.speed[sel], refs.lateral_offset[sel], row_gains, row_params, row_accept)
         leg[sel] = new_leg
         moved = truth.step(sel, config.dt, cmd, None, wind_now[sel])  # updates state
         wind_now = dist.wind(config.dt)

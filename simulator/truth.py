@@ -100,6 +100,11 @@ class Disturbances:
             positions.shape)
 
 
+#: Radius of the clear ball a vehicle's terrain contacts are skipped in [m]: a nearest-
+#: triangle query costs about three swept spheres, so at 1 m per step one that finds 15 m
+#: clear pays for itself several times over.
+CLEAR_BALL_M = 30.0
+
 #: Multirotor truth: tilt (acceleration) time constant [s] and linear drag against the air
 #: [1/s] (our choices: a small quadrotor reaches its commanded tilt in about 0.2 s; at 10 m/s
 #: through still air the drag needs 1.5 m/s^2, some 9 deg of tilt).
@@ -159,6 +164,10 @@ class FleetTruth:
         self.rotor_tau = ROTOR_TAU_S * (np.ones(n) if rotor_factor is None else rotor_factor)
         self.radius = np.asarray(radius, float)
         self.collider = collider
+        # clear balls (see _terrain_contacts): centre (N, 3) [m] and how far from it the
+        # centre may go without touching the terrain [m] (0: none yet)
+        self.anchor = np.zeros((n, 3))
+        self.reach = np.zeros(n)
 
     def true_params(self, idx) -> np.ndarray:
         """(k, 8) true parameters of vehicles ``idx`` (an index array or a slice)."""
@@ -202,11 +211,7 @@ class FleetTruth:
                 vel[w] = model.velocity(nw) + wind[w]
             r = ids[rotor]
             new[rotor], vel[rotor] = self._rotor_step(r, s[rotor], rotor_cmd, wind[rotor], dt)
-        hit = np.zeros(len(s), dtype=bool)
-        if self.collider is not None:
-            hit = self.collider.sweep_hits(np.ascontiguousarray(before),
-                                           np.ascontiguousarray(new[:, :3]),
-                                           np.ascontiguousarray(self.radius[idx]), check=False)
+        hit = self._terrain_contacts(idx, before, new[:, :3])
         self.state[idx] = new
         self.velocity[idx] = vel
         pairs = overlap_pairs(new[:, :3], self.radius[idx])
@@ -214,6 +219,19 @@ class FleetTruth:
             return TruthStep(idx, before, hit, set())
         ids = np.arange(self.state.shape[0])[idx]
         return TruthStep(idx, before, hit, {(int(ids[a]), int(ids[b])) for a, b in pairs})
+
+    def _terrain_contacts(self, idx, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+        """(k,) bool: the sphere of vehicles ``idx`` swept from ``before`` to ``after`` (k, 3)
+        [m] touches the terrain; exact, and only the moves that leave the vehicle's clear
+        ball are swept (:meth:`TerrainCollider.sweep_hits_balled`)."""
+        if self.collider is None:
+            return np.zeros(len(before), dtype=bool)
+        anchor, reach = self.anchor[idx], self.reach[idx]  # gathered: written back below
+        hit = self.collider.sweep_hits_balled(
+            np.ascontiguousarray(before), np.ascontiguousarray(after),
+            np.ascontiguousarray(self.radius[idx]), anchor, reach, CLEAR_BALL_M)
+        self.anchor[idx], self.reach[idx] = anchor, reach
+        return hit
 
     def _rotor_step(self, r, s, cmd, wind, dt):
         """Multirotor point mass: tilt lag, drag, semi-implicit integration."""

@@ -146,6 +146,29 @@ def test_manhattan_first_hits_are_first_contacts(manhattan):
 
 
 @pytest.mark.manhattan
+def test_manhattan_balled_sweeps_are_the_sweeps_of_a_walking_fleet(manhattan):
+    """Random walks among the towers (steps of 0-3 m, a jump now and then, as a teleported
+    vehicle would make): at every step the clear-ball sweep says what the plain sweep says,
+    and most steps are answered by the balls alone."""
+    col = manhattan.collider
+    rng = np.random.default_rng(21)
+    n, steps = 300, 120
+    p, _, r = _random_queries(manhattan, n, seed=22)
+    anchor, reach = np.zeros((n, 3)), np.zeros(n)
+    inside = 0
+    for _ in range(steps):
+        q = p + rng.normal(size=(n, 3)) * rng.uniform(0.0, 1.5, (n, 1))
+        jump = rng.random(n) < 0.01
+        q[jump] += rng.normal(size=(int(jump.sum()), 3)) * 40.0
+        held = reach.copy()
+        got = col.sweep_hits_balled(p, q, r, anchor, reach, 30.0)
+        np.testing.assert_array_equal(got, col.sweep_hits(p, q, r))
+        inside += int((reach == held).sum())
+        p = q
+    assert inside > 0.5 * n * steps
+
+
+@pytest.mark.manhattan
 def test_manhattan_clearance_matches_bruteforce(manhattan):
     p0, _, _ = _random_queries(manhattan, 40, seed=14)
     dist, face = manhattan.collider.clearance(p0)

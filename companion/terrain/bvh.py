@@ -316,6 +316,41 @@ def nearest(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, points, max_dist,
         out_tri[q] = best_t
 
 
+@njit(cache=True, nogil=True)
+def sweep_any_balled(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, tlo, thi, p0, p1,
+                     radius, anchor, reach, cap, out):
+    """:func:`sweep_any`, skipping each query whose motion stays inside its clear ball:
+    both ends nearer than ``reach[q]`` to ``anchor[q]`` (a ball is convex, so the whole
+    motion is then inside it, and every point of it is more than radius[q] from every
+    triangle). Every other query is swept and, when clear, re-anchored at its end:
+    anchor[q] = p1[q], reach[q] = the distance to the nearest triangle (capped at ``cap``)
+    minus radius[q]. ``anchor`` (N, 3) and ``reach`` (N,) are updated in place; a reach
+    <= 0 means no ball."""
+    one = np.empty(1, dtype=np.bool_)
+    dist = np.empty(1)
+    tri = np.empty(1, dtype=np.int64)
+    for q in range(p0.shape[0]):
+        r2 = reach[q] * reach[q]
+        if reach[q] > 0.0:
+            da = db = 0.0
+            for k in range(3):
+                da += (p0[q, k] - anchor[q, k]) ** 2
+                db += (p1[q, k] - anchor[q, k]) ** 2
+            if da < r2 and db < r2:
+                out[q] = False
+                continue
+        sweep_any(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, tlo, thi, p0[q:q + 1],
+                  p1[q:q + 1], radius[q:q + 1], one)
+        out[q] = one[0]
+        if one[0]:
+            reach[q] = 0.0
+            continue
+        nearest(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, p1[q:q + 1], cap, dist, tri)
+        for k in range(3):
+            anchor[q, k] = p1[q, k]
+        reach[q] = dist[0] - radius[q]
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _box_dist2(lo, hi, n, px, py, pz):
     dx = max(lo[n, 0] - px, 0.0, px - hi[n, 0])

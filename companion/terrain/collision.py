@@ -65,6 +65,26 @@ class TerrainCollider:
                        t.node_count, t.tris, t.tri_lo, t.tri_hi, a, b, r, out)
         return bool(out[0]) if single else out
 
+    def sweep_hits_balled(self, p0: np.ndarray, p1: np.ndarray, radius: np.ndarray,
+                          anchor: np.ndarray, reach: np.ndarray, cap: float) -> np.ndarray:
+        """:meth:`sweep_hits` for motions that go on from where the last one ended (a
+        fleet's steps), exact and cheap in the open: each query keeps a clear ball, centre
+        ``anchor`` (N, 3) [m] and ``reach`` (N,) [m] (<= 0: none), updated in place. A
+        motion inside its ball cannot touch the terrain and is not swept; any other is, and
+        a clear one is re-anchored at its end with the distance to the nearest triangle
+        (searched up to ``cap`` [m]) less its radius. A nearest query costs about three
+        sweeps, so at 1 m per step a ball of 15 m pays for itself several times over.
+
+        p0, p1 : (N, 3) float64 C-contiguous [m]; radius : (N,) float64 [m];
+        anchor, reach : caller-owned state arrays, (N, 3) and (N,) float64 C-contiguous.
+        Returns (N,) bool."""
+        out = np.empty(len(p0), dtype=np.bool_)
+        t = self.bvh
+        _bvh.sweep_any_balled(t.node_lo, t.node_hi, t.node_left, t.node_right, t.node_start,
+                              t.node_count, t.tris, t.tri_lo, t.tri_hi, p0, p1, radius, anchor,
+                              reach, float(cap), out)
+        return out
+
     def first_hits(
         self, p0: np.ndarray, p1: np.ndarray, radius: float | np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
