@@ -14,8 +14,10 @@ did, for telemetry (the autonomy never reads it back, so recording changes no de
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -29,6 +31,7 @@ from companion.avoidance.conflicts import (
 )
 from companion.avoidance.prediction import Intent, predict
 from companion.avoidance.resolution import Obstacles, Situation, resolve_cluster
+from companion.avoidance.threads import HelperThreads
 from companion.avoidance.traffic import Traffic, predict_traffic
 from companion.routes import Routes
 from companion.terrain.collision import TerrainCollider
@@ -230,6 +233,18 @@ class Autonomy:
         self._pred_valid = np.zeros(n, dtype=bool)
         #: The latest cycle's record (None before the first cycle with airborne vehicles).
         self.last_cycle: CycleRecord | None = None
+        #: Threads beside the caller's for the fleet-wide prediction and terrain checks
+        #: (config.threads - 1; None: none).
+        self.helpers = HelperThreads(self.config.threads - 1) if self.config.threads > 1 \
+            else None
+        if self.helpers is not None:
+            weakref.finalize(self, self.helpers.close)
+
+    def close(self) -> None:
+        """Stop the helper threads (the autonomy may still step, on one thread)."""
+        if self.helpers is not None:
+            self.helpers.close()
+            self.helpers = None
 
     def manoeuvring(self, t: float) -> np.ndarray:
         """(N,) bool: vehicles with an avoidance manoeuvre in force at time t or later."""
@@ -314,22 +329,24 @@ class Autonomy:
             return np.ascontiguousarray(a[rows])
 
         params, wind, _ = est.model(r)
+        def predict_rows(g, state, leg, t0, steps):
+            rows = (take(state, g), take(r.waypoints, g), take(r.n_waypoints, g),
+                    take(leg, g), take(r.altitude, g), take(r.cruise_speed, g),
+                    take(self.gains, g), take(params, g), take(self.accept, g), take(it.t0, g),
+                    take(it.t1, g), take(it.dh, g), take(it.dlat, g), take(it.dv, g))
+            if self.helpers is None:
+                return predict(*rows, t0, cfg.dt_s, steps, take(wind, g))
+            return self.helpers.split_rows(
+                _predict_then_wind, len(g), (*rows, take(wind, g)), (t0, cfg.dt_s, steps))
+
         if len(full):
             g = idx[full]
-            traj[full], self._pred_end[g], self._pred_end_leg[g] = predict(
-                take(est.state, g), take(r.waypoints, g), take(r.n_waypoints, g),
-                take(est.leg, g), take(r.altitude, g), take(r.cruise_speed, g),
-                take(self.gains, g), take(params, g), take(self.accept, g), take(it.t0, g),
-                take(it.t1, g), take(it.dh, g), take(it.dlat, g), take(it.dv, g), est.t,
-                cfg.dt_s, k_all, take(wind, g))
+            traj[full], self._pred_end[g], self._pred_end_leg[g] = predict_rows(
+                g, est.state, est.leg, est.t, k_all)
         if len(part):
             g = idx[part]
-            tail, self._pred_end[g], self._pred_end_leg[g] = predict(
-                take(self._pred_end, g), take(r.waypoints, g), take(r.n_waypoints, g),
-                take(self._pred_end_leg, g), take(r.altitude, g), take(r.cruise_speed, g),
-                take(self.gains, g), take(params, g), take(self.accept, g), take(it.t0, g),
-                take(it.t1, g), take(it.dh, g), take(it.dlat, g), take(it.dv, g),
-                self._pred_t0 + cfg.horizon_s, cfg.dt_s, shift, take(wind, g))
+            tail, self._pred_end[g], self._pred_end_leg[g] = predict_rows(
+                g, self._pred_end, self._pred_end_leg, self._pred_t0 + cfg.horizon_s, shift)
             gone = np.isnan(self._pred_traj[g, -1, 0])
             tail[gone] = np.nan  # arrived within the old horizon: stays out of the airspace
             traj[part] = np.concatenate([self._pred_traj[g, shift:], tail[:, 1:]], axis=1)
@@ -351,8 +368,10 @@ class Autonomy:
             rows = np.flatnonzero(check_from == start)
             if start >= traj.shape[1] - 1:
                 continue
-            hit = terrain_conflicts(self.collider, np.ascontiguousarray(traj[rows, start:]),
-                                    radius[rows])
+            part = (np.ascontiguousarray(traj[rows, start:]), radius[rows])
+            hit = terrain_conflicts(self.collider, *part) if self.helpers is None else \
+                self.helpers.split_rows(partial(terrain_conflicts, self.collider), len(rows),
+                                        part)
             first[rows] = np.where(hit >= 0, hit + start, -1)
         return first
 
@@ -435,6 +454,13 @@ class Autonomy:
         self.last_cycle = CycleRecord(predicted=predicted, replanned=np.array(replanned, np.int64),
                                       replanned_traj=traj[rows], failed=np.array(failed, np.int64),
                                       events=tuple(events), **record)
+
+
+def _predict_then_wind(state, waypoints, n_waypoints, leg, altitude, speed, gains, params,
+                       accept, t0s, t1s, dh, dlat, dv, wind, t0, dt, steps):
+    """:func:`predict` with the wind among the row arrays (for splitting by rows)."""
+    return predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, accept,
+                   t0s, t1s, dh, dlat, dv, t0, dt, steps, wind)
 
 
 _NO_INDEX = np.zeros(0, dtype=np.int64)

@@ -30,6 +30,7 @@ def sim_benchmark(
     repeats: int = 3,
     record_every_s: float = 0.0,
     hold_departures: bool = False,
+    threads: int = 1,
 ) -> dict:
     """Time the fleet simulation over a terrain.
 
@@ -43,6 +44,7 @@ def sim_benchmark(
     also flown, alternately, without and while recording a Rerun view every step
     (:mod:`companion.telemetry.rerun_view`): ``record_overhead`` = fastest recorded / fastest
     unrecorded wall time of the simulation loop (see :func:`_record_overhead`).
+    ``threads``: avoidance threads (``AvoidanceConfig.threads``; the flight is the same).
     ``hold_departures`` (with avoidance): a UAV due to depart is held while its first t_hor
     of flight meets the traffic (``SimConfig.hold_departures``), as the companion holds it;
     False starts each at its departure time, as the paper does.
@@ -55,7 +57,8 @@ def sim_benchmark(
     rng = np.random.default_rng(seed)
     if avoidance:
         routes = planned_routes(terrain, uavs, rng)
-        config = SimConfig(t_max=sim_seconds, seed=seed, avoidance=AvoidanceConfig(),
+        config = SimConfig(t_max=sim_seconds, seed=seed,
+                           avoidance=AvoidanceConfig(threads=threads),
                            hold_departures=hold_departures)
     else:
         routes = bench_routes(terrain, uavs, rng)
@@ -66,7 +69,7 @@ def sim_benchmark(
     out = {"benchmark": "sim", "terrain": terrain.mesh.source}
     out.update(result.summary())
     out["dt"] = config.dt
-    out["threads"] = 1
+    out["threads"] = threads if avoidance else 1
     if record is not False:
         out.update(_record_overhead(routes, terrain, config, result, record, avoidance,
                                     repeats=repeats, every_s=record_every_s))

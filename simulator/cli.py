@@ -63,6 +63,9 @@ def register(groups: dict) -> None:
                        help="hold a UAV due to depart while its first t_hor of flight meets "
                             "traffic, as the companion does (default: each takes off at its "
                             "departure time, as in the paper)")
+    bench.add_argument("--threads", type=positive_int, default=1,
+                       help="threads for the avoidance's fleet-wide prediction and terrain "
+                            "checks (AvoidanceConfig.threads; the same flight)")
     bench.add_argument("--record", nargs="?", const=True, default=False, metavar="OUT.rrd",
                        help="also fly it while recording a Rerun view every step and report "
                             "record_overhead (the recording is kept only if OUT.rrd is given)")
@@ -521,7 +524,7 @@ def _bench_sim(args: argparse.Namespace) -> int:
     result = sim_benchmark(args.terrain, uavs=args.uavs, sim_seconds=args.sim_seconds,
                            seed=args.seed, avoidance=not args.no_avoidance, record=args.record,
                            repeats=args.repeats, record_every_s=args.record_every,
-                           hold_departures=args.hold_departures)
+                           hold_departures=args.hold_departures, threads=args.threads)
     lines = [f"{result['uavs']} UAVs x {result['sim_s']} s on {result['terrain']}: "
              f"{result['realtime_factor']}x real time, {result['uav_steps_per_s']:,} UAV-steps/s"]
     if "record_overhead" in result:

@@ -249,6 +249,7 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
         arrival_time[just] = t
         if hook is not None:
             hook.step(t, state, arrived, crashed, collisions, conflicts)
+    autonomy.close()
     if hook is not None:
         hook.finish()
     return SimResult(routes.ids, t, steps, time.perf_counter() - wall0, arrived, arrival_time,

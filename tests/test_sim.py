@@ -141,3 +141,37 @@ def test_held_departures_wait_for_the_traffic_and_then_fly():
     assert held["losses_of_separation"] == 0 and held["arrived"] == 2
     paper = simulate(r, None, SimConfig(t_max=90.0, avoidance=AvoidanceConfig())).summary()
     assert "departures_held" not in paper and paper["losses_of_separation"] == 1
+
+
+@pytest.mark.manhattan
+def test_two_avoidance_threads_fly_the_same_flight(manhattan):
+    """120 planned crossing routes over Manhattan with avoidance on one and on two threads
+    (the fleet-wide prediction and terrain checks split between them): the same final
+    states bit for bit, the same conflicts, activations and failures."""
+    from simulator.bench import planned_routes
+
+    r = planned_routes(manhattan, 120, np.random.default_rng(3))
+    out = [simulate(r, manhattan, SimConfig(t_max=60.0, seed=3,
+                                            avoidance=AvoidanceConfig(threads=k)))
+           for k in (1, 2)]
+    assert out[0].avoidance.activations > 0
+    np.testing.assert_array_equal(out[0].final_state, out[1].final_state)
+    assert out[0].summary() | {"wall_s": 0, "realtime_factor": 0, "uav_steps_per_s": 0} == \
+        out[1].summary() | {"wall_s": 0, "realtime_factor": 0, "uav_steps_per_s": 0}
+
+
+def test_split_rows_joins_what_one_call_gives():
+    from companion.avoidance.threads import MIN_ROWS, HelperThreads
+
+    def f(a, b, scale):
+        return a * scale, (b.sum(axis=1) if b.ndim > 1 else b)
+
+    helpers = HelperThreads(1)
+    try:
+        for n in (1, MIN_ROWS - 1, MIN_ROWS, 257):
+            a, b = np.arange(n, dtype=float), np.arange(3 * n, dtype=float).reshape(n, 3)
+            got, want = helpers.split_rows(f, n, (a, b), (2.0,)), f(a, b, 2.0)
+            for g, w in zip(got, want, strict=True):
+                np.testing.assert_array_equal(g, w)
+    finally:
+        helpers.close()

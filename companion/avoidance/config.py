@@ -11,6 +11,8 @@ import numpy as np
 from companion.errors import UserError
 
 MANOEUVRE_KINDS = ("vertical", "horizontal", "speed")
+#: At most this many avoidance threads [-].
+MAX_THREADS = 64
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,11 @@ class AvoidanceConfig:
         try other priority orders within the cluster (bounded by ``max_orders``).
     max_orders : int
         Orders tried per activation in reorder mode (including the original).
+    threads : int
+        Threads the fleet-wide prediction and terrain checks run on (1: the caller's alone);
+        their rows are split between them, the outcome is the same. Resolution stays on
+        the caller's thread: it is mostly Python, and a second thread only waits for the
+        GIL (measured: no gain).
     """
 
     enabled: bool = True
@@ -58,6 +65,7 @@ class AvoidanceConfig:
     segments: int = 2
     mode: Literal["decoupled", "reorder"] = "reorder"
     max_orders: int = 24
+    threads: int = 1
 
     def __post_init__(self) -> None:
         for name in ("cycle_s", "horizon_s", "dt_s", "climb_m", "lateral_m", "speed_mps"):
@@ -78,6 +86,10 @@ class AvoidanceConfig:
             raise UserError("avoidance.segments: must be an integer in 1..4")
         if not (isinstance(self.max_orders, int) and self.max_orders >= 1):
             raise UserError("avoidance.max_orders: must be an integer >= 1")
+        if not (isinstance(self.threads, int) and 1 <= self.threads <= MAX_THREADS):
+            raise UserError(f"avoidance.threads: must be an integer in 1..{MAX_THREADS}")
+
+        object.__setattr__(self, "_table", self._action_table())  # derived, not a field
 
     @property
     def steps(self) -> int:
@@ -85,11 +97,15 @@ class AvoidanceConfig:
         return round(self.horizon_s / self.dt_s)
 
     def actions(self) -> np.ndarray:
-        """(A, 3) manoeuvre table: altitude offset [m], lateral offset [m], speed change [m/s].
+        """(A, 3) manoeuvre table: altitude offset [m], lateral offset [m], speed change [m/s]
+        (read-only: built once per configuration).
 
         Row 0 is "keep the route". Order is the tie-break order of equal-cost sequences:
         climb before descend (descending is likelier to meet terrain, paper 3.1.2).
         """
+        return self._table
+
+    def _action_table(self) -> np.ndarray:
         rows = [(0.0, 0.0, 0.0)]
         if "vertical" in self.manoeuvres:
             rows += [(self.climb_m, 0.0, 0.0), (-self.climb_m, 0.0, 0.0)]
@@ -97,4 +113,6 @@ class AvoidanceConfig:
             rows += [(0.0, self.lateral_m, 0.0), (0.0, -self.lateral_m, 0.0)]
         if "speed" in self.manoeuvres:
             rows += [(0.0, 0.0, -self.speed_mps), (0.0, 0.0, self.speed_mps)]
-        return np.array(rows)
+        table = np.array(rows)
+        table.flags.writeable = False
+        return table

@@ -63,8 +63,11 @@ class Choice:
     ok: bool
 
 
-def _predict_sequences(sit: Situation, u: int, sequences: list[tuple[int, ...]]) -> np.ndarray:
-    """(len(sequences), K + 1, 3) predictions of vehicle u flying each action sequence."""
+def _predict_sequences(sit: Situation, u: int, sequences: list[tuple[int, ...]],
+                       rows: dict | None = None) -> np.ndarray:
+    """(len(sequences), K + 1, 3) predictions of vehicle u flying each action sequence.
+    ``rows``: a cache {count: vehicle u's inputs repeated count times}, kept by the caller
+    across calls for the same vehicle."""
     cfg = sit.config
     table = cfg.actions()
     m, s_max = len(sequences), cfg.segments
@@ -77,16 +80,16 @@ def _predict_sequences(sit: Situation, u: int, sequences: list[tuple[int, ...]])
             t0[r, j] = sit.t0 + j * seg
             t1[r, j] = sit.t0 + (j + 1) * seg
             dh[r, j], dl[r, j], dv[r, j] = table[a]
-    rep = np.zeros(m, dtype=np.int64) + u
-
-    def pick(a):
-        return np.ascontiguousarray(a[rep])
-
-    traj, _, _ = predict(pick(sit.state), pick(sit.waypoints), pick(sit.n_waypoints),
-                         pick(sit.leg), pick(sit.altitude), pick(sit.speed), pick(sit.gains),
-                         pick(sit.params), pick(sit.accept), t0, t1, dh, dl, dv, sit.t0,
-                         cfg.dt_s, cfg.steps,
-                         pick(np.zeros((len(sit.state), 3)) if sit.wind is None else sit.wind))
+    rows = {} if rows is None else rows
+    if m not in rows:
+        rep = np.zeros(m, dtype=np.int64) + u
+        wind = np.zeros((len(sit.state), 3)) if sit.wind is None else sit.wind
+        rows[m] = tuple(np.ascontiguousarray(a[rep]) for a in (
+            sit.state, sit.waypoints, sit.n_waypoints, sit.leg, sit.altitude, sit.speed,
+            sit.gains, sit.params, sit.accept, wind))
+    state, wp, n_wp, leg, alt, speed, gains, params, accept, wind = rows[m]
+    traj, _, _ = predict(state, wp, n_wp, leg, alt, speed, gains, params, accept, t0, t1, dh,
+                         dl, dv, sit.t0, cfg.dt_s, cfg.steps, wind)
     return traj
 
 
@@ -98,10 +101,15 @@ def sequence_cost(config: AvoidanceConfig, seq: tuple[int, ...]) -> float:
     up. Commanded rather than flown deviation keeps climb and descend of one increment equal
     (the paper's Fig. 17 discussion), so the tie-break decides: climb first.
     """
+    per_action = _action_costs(config)
+    return float(sum(per_action[a] for a in seq))
+
+
+def _action_costs(config: AvoidanceConfig) -> tuple[float, ...]:
+    """Each action's cost over one segment [m s] (see :func:`sequence_cost`)."""
     table = config.actions()
     seg = config.horizon_s / config.segments
-    return float(sum((abs(table[a, 0]) + abs(table[a, 1]) + abs(table[a, 2]) * seg / 2) * seg
-                     for a in seq))
+    return tuple(float((abs(a[0]) + abs(a[1]) + abs(a[2]) * seg / 2) * seg) for a in table)
 
 
 @dataclass
@@ -174,9 +182,11 @@ def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
     evaluated: list[tuple[int, float, tuple[int, ...], np.ndarray]] = []
     heap: list = []
     counter = itertools.count()
+    rows: dict = {}  # vehicle u's inputs, gathered once per batch size
+    per_action = _action_costs(cfg)
 
     def evaluate(seqs: list[tuple[int, ...]]) -> None:
-        trajs = _predict_sequences(sit, u, seqs)
+        trajs = _predict_sequences(sit, u, seqs, rows)
         r_terrain = sit.radius if sit.terrain_radius is None else sit.terrain_radius
         hits = terrain_conflicts(sit.collider, trajs, np.full(len(seqs), r_terrain[u])) \
             if sit.collider is not None else np.full(len(seqs), -1)
@@ -185,7 +195,7 @@ def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
             k = int(ks[r])
             if hits[r] >= 0 and (k < 0 or hits[r] < k):
                 k = int(hits[r])
-            cost = sequence_cost(cfg, seq)
+            cost = float(sum(per_action[a] for a in seq))  # sequence_cost
             evaluated.append((k, cost, seq, trajs[r]))
             window = round(len(seq) * steps_per_seg)
             if k < 0:
