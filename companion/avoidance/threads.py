@@ -10,8 +10,9 @@ from itertools import pairwise
 
 import numpy as np
 
-#: Fewer rows than this are not split: a hand-over costs tens of microseconds.
-MIN_ROWS = 64
+#: Fewer rows than this are not split: a hand-over costs tens of microseconds, and at 100
+#: UAVs two threads were slower than one (226x against 274x real time).
+MIN_ROWS = 256
 
 
 class HelperThreads:
