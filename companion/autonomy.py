@@ -415,7 +415,7 @@ class Autonomy:
                         take(est.leg), take(r.altitude), take(r.cruise_speed), radius,
                         take(self.gains), take(params), take(self.accept), traj,
                         self.collider, cfg, fixed, fixed_radius, take(wind), body)
-        table = cfg.actions()
+        table = cfg.applied_actions()
         seg = cfg.horizon_s / cfg.segments
         replanned: list[int] = []
         failed: list[int] = []

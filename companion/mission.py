@@ -193,6 +193,9 @@ class AvoidanceSpec(_Model):
     enabled : bool
     manoeuvres : list of "vertical", "horizontal", "speed"
         Allowed manoeuvre kinds (default vertical only, as the paper's Monte Carlo).
+    fallback : list of "vertical", "horizontal", "speed"
+        Kinds added for a cluster the manoeuvres leave without a conflict-free sequence
+        (``AvoidanceConfig.fallback``; default none, as the paper).
     mode : "decoupled" or "reorder"
         Fixed-priority decoupled resolution (paper) or with priority reordering on failure.
     horizon_s, cycle_s : float
@@ -201,6 +204,7 @@ class AvoidanceSpec(_Model):
 
     enabled: bool = True
     manoeuvres: tuple[Literal["vertical", "horizontal", "speed"], ...] = ("vertical",)
+    fallback: tuple[Literal["vertical", "horizontal", "speed"], ...] = ()
     mode: Literal["decoupled", "reorder"] = "reorder"
     horizon_s: _Positive = 20.0
     cycle_s: _Positive = 1.0
@@ -210,7 +214,7 @@ class AvoidanceSpec(_Model):
         from companion.avoidance.config import AvoidanceConfig
 
         return AvoidanceConfig(enabled=self.enabled, manoeuvres=tuple(self.manoeuvres),
-                               mode=self.mode, horizon_s=self.horizon_s, cycle_s=self.cycle_s)
+                               fallback=tuple(self.fallback), mode=self.mode, horizon_s=self.horizon_s, cycle_s=self.cycle_s)
 
 
 class CompanionSpec(_Model):

@@ -31,6 +31,7 @@ def sim_benchmark(
     record_every_s: float = 0.0,
     hold_departures: bool = False,
     threads: int = 1,
+    fallback: tuple[str, ...] = (),
 ) -> dict:
     """Time the fleet simulation over a terrain.
 
@@ -45,6 +46,8 @@ def sim_benchmark(
     (:mod:`companion.telemetry.rerun_view`): ``record_overhead`` = fastest recorded / fastest
     unrecorded wall time of the simulation loop (see :func:`_record_overhead`).
     ``threads``: avoidance threads (``AvoidanceConfig.threads``; the flight is the same).
+    ``fallback``: manoeuvre kinds a failed cluster is resolved once more with
+    (``AvoidanceConfig.fallback``).
     ``hold_departures`` (with avoidance): a UAV due to depart is held while its first t_hor
     of flight meets the traffic (``SimConfig.hold_departures``), as the companion holds it;
     False starts each at its departure time, as the paper does.
@@ -58,7 +61,7 @@ def sim_benchmark(
     if avoidance:
         routes = planned_routes(terrain, uavs, rng)
         config = SimConfig(t_max=sim_seconds, seed=seed,
-                           avoidance=AvoidanceConfig(threads=threads),
+                           avoidance=AvoidanceConfig(threads=threads, fallback=fallback),
                            hold_departures=hold_departures)
     else:
         routes = bench_routes(terrain, uavs, rng)
@@ -70,6 +73,9 @@ def sim_benchmark(
     out.update(result.summary())
     out["dt"] = config.dt
     out["threads"] = threads if avoidance else 1
+    if avoidance:
+        out["fallback"] = list(fallback)
+        out["hold_departures"] = hold_departures
     if record is not False:
         out.update(_record_overhead(routes, terrain, config, result, record, avoidance,
                                     repeats=repeats, every_s=record_every_s))

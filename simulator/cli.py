@@ -63,6 +63,10 @@ def register(groups: dict) -> None:
                        help="hold a UAV due to depart while its first t_hor of flight meets "
                             "traffic, as the companion does (default: each takes off at its "
                             "departure time, as in the paper)")
+    bench.add_argument("--fallback", default="", metavar="KINDS",
+                       help="manoeuvre kinds (comma-separated: vertical, horizontal, speed) "
+                            "a cluster the vertical manoeuvres leave with a failure is "
+                            "resolved once more with (default: none, as the paper)")
     bench.add_argument("--threads", type=positive_int, default=1,
                        help="threads for the avoidance's fleet-wide prediction and terrain "
                             "checks (AvoidanceConfig.threads; the same flight)")
@@ -521,10 +525,18 @@ def _bench_sim(args: argparse.Namespace) -> int:
         from companion.telemetry.rerun_view import check_record_path
 
         check_record_path(args.record)  # before the (long) planning
+    from companion.avoidance.config import AvoidanceConfig
+
+    fallback = tuple(k for k in args.fallback.split(",") if k)
+    try:
+        AvoidanceConfig(fallback=fallback)  # before the (long) planning
+    except UserError as e:
+        raise UserError(f"--fallback: {str(e).split(': ', 1)[-1]}") from None
     result = sim_benchmark(args.terrain, uavs=args.uavs, sim_seconds=args.sim_seconds,
                            seed=args.seed, avoidance=not args.no_avoidance, record=args.record,
                            repeats=args.repeats, record_every_s=args.record_every,
-                           hold_departures=args.hold_departures, threads=args.threads)
+                           hold_departures=args.hold_departures, threads=args.threads,
+                           fallback=fallback)
     lines = [f"{result['uavs']} UAVs x {result['sim_s']} s on {result['terrain']}: "
              f"{result['realtime_factor']}x real time, {result['uav_steps_per_s']:,} UAV-steps/s"]
     if "record_overhead" in result:

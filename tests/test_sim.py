@@ -177,3 +177,33 @@ def test_split_rows_joins_what_one_call_gives():
                 np.testing.assert_array_equal(g, w)
     finally:
         helpers.close()
+
+
+def test_a_horizontal_fallback_resolves_a_head_on_pair_between_floor_and_ceiling():
+    """A head-on pair at 60 m in a 30 m gap between a floor (to 50 m) and a ceiling (from
+    70 m): a 15 m climb or descent meets the terrain, so the paper's vertical manoeuvres
+    leave them without a conflict-free sequence and they lose separation; with the
+    horizontal fallback the cluster is resolved again, offset sideways, and they pass."""
+    from tests.conftest import boxes_terrain
+
+    terrain = boxes_terrain([(-200, -300, 1200, 300, 50), (-200, -300, 1200, 300, 90, 70)])
+    r = routes(np.array([[0.0, 0.0, 60.0], [1000.0, 0.0, 60.0]]),
+               np.array([[1000.0, 0.0, 60.0], [0.0, 0.0, 60.0]]), radius=3.0)
+    flown = {fb: simulate(r, terrain, SimConfig(t_max=80.0, avoidance=AvoidanceConfig(
+        fallback=fb))) for fb in ((), ("horizontal",))}
+    paper, wide = flown[()], flown[("horizontal",)]
+    assert paper.avoidance.failures > 0 and len(paper.uav_conflicts) == 1
+    assert wide.avoidance.failures == 0 and wide.avoidance.decoupled_failures > 0
+    assert not wide.uav_conflicts and not wide.terrain_collisions and wide.arrived.all()
+
+
+def test_the_widened_table_keeps_the_configured_rows_first():
+    cfg = AvoidanceConfig(manoeuvres=("speed",), fallback=("vertical", "speed"))
+    wide = cfg.widened()
+    np.testing.assert_array_equal(wide.actions()[:3], cfg.actions())
+    assert wide.actions().shape == (5, 3) and wide.fallback == ()
+    np.testing.assert_array_equal(cfg.applied_actions(), wide.actions())
+    np.testing.assert_array_equal(AvoidanceConfig().applied_actions(),
+                                  AvoidanceConfig().actions())
+    with pytest.raises(UserError, match="avoidance.fallback"):
+        AvoidanceConfig(fallback=("sideways",))

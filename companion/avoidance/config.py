@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -46,6 +46,11 @@ class AvoidanceConfig:
         try other priority orders within the cluster (bounded by ``max_orders``).
     max_orders : int
         Orders tried per activation in reorder mode (including the original).
+    fallback : tuple of str
+        Manoeuvre kinds added for a cluster that ``manoeuvres`` (and reordering) leave with
+        a vehicle without a conflict-free sequence: the cluster is resolved once more with
+        the wider table (its rows after the configured ones) and that outcome kept when it
+        leaves fewer failures. Empty (default): none, as the paper.
     threads : int
         Threads the fleet-wide prediction and terrain checks run on (1: the caller's alone);
         their rows are split between them, the outcome is the same. Resolution stays on
@@ -65,6 +70,7 @@ class AvoidanceConfig:
     segments: int = 2
     mode: Literal["decoupled", "reorder"] = "reorder"
     max_orders: int = 24
+    fallback: tuple[str, ...] = ()
     threads: int = 1
 
     def __post_init__(self) -> None:
@@ -80,6 +86,10 @@ class AvoidanceConfig:
         if unknown or not self.manoeuvres:
             raise UserError(f"avoidance.manoeuvres: choose from {', '.join(MANOEUVRE_KINDS)}; "
                             f"got {list(self.manoeuvres)}")
+        unknown = [m for m in self.fallback if m not in MANOEUVRE_KINDS]
+        if unknown:
+            raise UserError(f"avoidance.fallback: choose from {', '.join(MANOEUVRE_KINDS)}; "
+                            f"got {list(self.fallback)}")
         if self.mode not in ("decoupled", "reorder"):
             raise UserError(f"avoidance.mode: 'decoupled' or 'reorder', got {self.mode!r}")
         if not (isinstance(self.segments, int) and 1 <= self.segments <= 4):
@@ -105,13 +115,31 @@ class AvoidanceConfig:
         """
         return self._table
 
-    def _action_table(self) -> np.ndarray:
-        rows = [(0.0, 0.0, 0.0)]
-        if "vertical" in self.manoeuvres:
+    def widened(self) -> AvoidanceConfig:
+        """This configuration with its ``fallback`` kinds allowed too, and none further: its
+        table is this one's, then the fallback's rows, so an action index means the same in
+        both (the table an autonomy applies choices with: :meth:`applied_actions`)."""
+        extra = tuple(k for k in self.fallback if k not in self.manoeuvres)
+        wide = replace(self, manoeuvres=(*self.manoeuvres, *extra), fallback=())
+        object.__setattr__(wide, "_table", self._action_table(extra, base=self._table))
+        return wide
+
+    def applied_actions(self) -> np.ndarray:
+        """The table that action indices of a resolution refer to: :meth:`actions`, with
+        the fallback's rows after them when there is a fallback."""
+        return self.widened().actions() if self.fallback else self.actions()
+
+    def _action_table(self, kinds: tuple[str, ...] | None = None,
+                      base: np.ndarray | None = None) -> np.ndarray:
+        """Rows of ``kinds`` (default: the manoeuvres, after "keep the route"), appended
+        to ``base``."""
+        kinds = self.manoeuvres if kinds is None else kinds
+        rows = [(0.0, 0.0, 0.0)] if base is None else [tuple(r) for r in base]
+        if "vertical" in kinds:
             rows += [(self.climb_m, 0.0, 0.0), (-self.climb_m, 0.0, 0.0)]
-        if "horizontal" in self.manoeuvres:
+        if "horizontal" in kinds:
             rows += [(0.0, self.lateral_m, 0.0), (0.0, -self.lateral_m, 0.0)]
-        if "speed" in self.manoeuvres:
+        if "speed" in kinds:
             rows += [(0.0, 0.0, -self.speed_mps), (0.0, 0.0, self.speed_mps)]
         table = np.array(rows)
         table.flags.writeable = False

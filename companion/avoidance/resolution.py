@@ -5,6 +5,7 @@ reordering within the cluster when the decoupled pass fails (the paper's future 
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import itertools
 from dataclasses import dataclass, field
@@ -288,6 +289,11 @@ def resolve_cluster(sit: Situation, cluster: list[int],
             if f == 0:
                 break
         failures, _, choices = best
+    if failures and sit.config.fallback:
+        wide = dataclasses.replace(sit, config=sit.config.widened())
+        alt, f = resolve_in_order(wide, base, base, obstacles)
+        if f < failures:
+            failures, choices = f, alt
     for u, choice in choices.items():
         obstacles.replace(u, choice.traj)
     return Resolution(choices, failures, decoupled, tried)
