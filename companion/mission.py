@@ -214,7 +214,8 @@ class AvoidanceSpec(_Model):
         from companion.avoidance.config import AvoidanceConfig
 
         return AvoidanceConfig(enabled=self.enabled, manoeuvres=tuple(self.manoeuvres),
-                               fallback=tuple(self.fallback), mode=self.mode, horizon_s=self.horizon_s, cycle_s=self.cycle_s)
+                               fallback=tuple(self.fallback), mode=self.mode,
+                               horizon_s=self.horizon_s, cycle_s=self.cycle_s)
 
 
 class CompanionSpec(_Model):

@@ -205,5 +205,5 @@ def test_the_widened_table_keeps_the_configured_rows_first():
     np.testing.assert_array_equal(cfg.applied_actions(), wide.actions())
     np.testing.assert_array_equal(AvoidanceConfig().applied_actions(),
                                   AvoidanceConfig().actions())
-    with pytest.raises(UserError, match="avoidance.fallback"):
+    with pytest.raises(UserError, match=r"avoidance\.fallback"):
         AvoidanceConfig(fallback=("sideways",))
