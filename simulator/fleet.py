@@ -182,15 +182,21 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
     launch_time = np.full(n, np.inf)
     held = np.zeros(n, dtype=bool)  # a check kept it on the ground
     rows = None  # (active indices, then their routes' and gains' rows): gathered on change
+    next_due = float(routes.departure.min()) if n else np.inf  # the next departure [s]
+    touching = False  # a vehicle is in contact with the terrain
     wall0 = time.perf_counter()
     while t < t_max - 1e-9:
-        due = (routes.departure <= t + 1e-9) & ~launched
-        if due.any() and (not hold or not (launched & ~arrived & ~crashed).any()):
+        due = (routes.departure <= t + 1e-9) & ~launched if t + 1e-9 >= next_due else None
+        if due is not None and due.any() and (
+                not hold or not (launched & ~arrived & ~crashed).any()):
             # nothing in the air (or no hold): the due vehicles go, clear of one another
             go = _released(routes, autonomy, state, due, t, None) if hold else due
             launched |= go
             launch_time[go] = t
             held |= due & ~go
+        if due is not None:  # the next departure not yet launched [s]
+            waiting = routes.departure[~launched]
+            next_due = float(waiting.min()) if len(waiting) else np.inf
         active = launched & ~arrived & ~crashed
         if not active.any():
             if (routes.departure > t).any():
@@ -229,7 +235,7 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
         wind_now = dist.wind(config.dt)
         t += config.dt
         steps += 1
-        if collider is not None:
+        if collider is not None and (touching or moved.hit.any()):
             onset = moved.hit & ~in_terrain[sel]  # one event per entry into contact
             in_terrain[sel] = moved.hit
             for j in np.flatnonzero(onset):
@@ -241,12 +247,14 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
                                    "position": np.round(where, 3).tolist()})
                 if config.stop_on_collision:
                     crashed[i] = True
+            touching = bool(in_terrain.any())
         if track is not None:
             track.append(state[:, :3].copy())
         _record_conflicts(state, routes, moved.overlaps, t, in_conflict, conflicts)
-        just = idx[done]
-        arrived[just] = True
-        arrival_time[just] = t
+        if done.any():
+            just = idx[done]
+            arrived[just] = True
+            arrival_time[just] = t
         if hook is not None:
             hook.step(t, state, arrived, crashed, collisions, conflicts)
     autonomy.close()
