@@ -145,15 +145,15 @@ def test_held_departures_wait_for_the_traffic_and_then_fly():
 
 @pytest.mark.manhattan
 def test_two_avoidance_threads_fly_the_same_flight(manhattan, monkeypatch):
-    """120 planned crossing routes over Manhattan with avoidance on one and on two threads
-    (the fleet-wide prediction and terrain checks split between them, here from 16 rows
-    up): the same final states bit for bit, the same conflicts, activations and failures."""
-    from simulator.bench import planned_routes
+    """80 straight routes across Manhattan at 50-160 m (into the towers) with avoidance on
+    one and on two threads (the fleet-wide prediction and terrain checks split between
+    them, here from 16 rows up): the same final states bit for bit, the same conflicts,
+    activations and failures."""
+    from simulator.bench import bench_routes
 
     monkeypatch.setattr("companion.avoidance.threads.MIN_ROWS", 16)
-
-    r = planned_routes(manhattan, 120, np.random.default_rng(3))
-    out = [simulate(r, manhattan, SimConfig(t_max=60.0, seed=3,
+    r = bench_routes(manhattan, 80, np.random.default_rng(3))
+    out = [simulate(r, manhattan, SimConfig(t_max=40.0, seed=3,
                                             avoidance=AvoidanceConfig(threads=k)))
            for k in (1, 2)]
     assert out[0].avoidance.activations > 0
