@@ -528,10 +528,12 @@ def _bench_sim(args: argparse.Namespace) -> int:
     from companion.avoidance.config import AvoidanceConfig
 
     fallback = tuple(k for k in args.fallback.split(",") if k)
-    try:
-        AvoidanceConfig(fallback=fallback)  # before the (long) planning
-    except UserError as e:
-        raise UserError(f"--fallback: {str(e).split(': ', 1)[-1]}") from None
+    for flag, field, value in (("--fallback", "fallback", fallback),
+                               ("--threads", "threads", args.threads)):
+        try:
+            AvoidanceConfig(**{field: value})  # before the (long) planning
+        except UserError as e:
+            raise UserError(f"{flag}: {str(e).split(': ', 1)[-1]}") from None
     result = sim_benchmark(args.terrain, uavs=args.uavs, sim_seconds=args.sim_seconds,
                            seed=args.seed, avoidance=not args.no_avoidance, record=args.record,
                            repeats=args.repeats, record_every_s=args.record_every,

@@ -112,6 +112,8 @@ CASES = [
     ("bench-sim-uavs-negative", "bench sim --uavs -4", "--uavs"),
     ("bench-sim-seconds-nan", "bench sim --sim-seconds nan", "--sim-seconds"),
     ("bench-sim-record-every-negative", "bench sim --record-every -1", "--record-every"),
+    ("bench-sim-fallback-unknown", "bench sim --fallback sideways", "--fallback"),
+    ("bench-sim-threads-too-many", "bench sim --threads 1000", "--threads"),
     ("montecarlo-uavs-zero", "montecarlo --uavs 0 --db {out}/mc.sqlite", "--uavs"),
     ("montecarlo-sims-negative", "montecarlo --sims -2 --db {out}/mc.sqlite", "--sims"),
     ("montecarlo-sims-not-integer", "montecarlo --sims 1.5 --db {out}/mc.sqlite", "--sims"),
