@@ -329,6 +329,7 @@ class Autonomy:
             return np.ascontiguousarray(a[rows])
 
         params, wind, _ = est.model(r)
+
         def predict_rows(g, state, leg, t0, steps):
             rows = (take(state, g), take(r.waypoints, g), take(r.n_waypoints, g),
                     take(leg, g), take(r.altitude, g), take(r.cruise_speed, g),

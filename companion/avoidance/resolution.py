@@ -94,7 +94,8 @@ def _predict_sequences(sit: Situation, u: int, sequences: list[tuple[int, ...]],
     return traj
 
 
-def sequence_cost(config: AvoidanceConfig, seq: tuple[int, ...]) -> float:
+def sequence_cost(config: AvoidanceConfig, seq: tuple[int, ...],
+                  per_action: tuple[float, ...] | None = None) -> float:
     """Cumulative deviation from the long-term route commanded by a sequence [m s].
 
     Each segment of duration T_s costs (|dh| + |dlat| + |dv| T_s / 2) T_s: the altitude or
@@ -102,7 +103,7 @@ def sequence_cost(config: AvoidanceConfig, seq: tuple[int, ...]) -> float:
     up. Commanded rather than flown deviation keeps climb and descend of one increment equal
     (the paper's Fig. 17 discussion), so the tie-break decides: climb first.
     """
-    per_action = _action_costs(config)
+    per_action = _action_costs(config) if per_action is None else per_action
     return float(sum(per_action[a] for a in seq))
 
 
@@ -184,7 +185,7 @@ def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
     heap: list = []
     counter = itertools.count()
     rows: dict = {}  # vehicle u's inputs, gathered once per batch size
-    per_action = _action_costs(cfg)
+    per_action = _action_costs(cfg)  # for sequence_cost, once per search
 
     def evaluate(seqs: list[tuple[int, ...]]) -> None:
         trajs = _predict_sequences(sit, u, seqs, rows)
@@ -196,7 +197,7 @@ def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
             k = int(ks[r])
             if hits[r] >= 0 and (k < 0 or hits[r] < k):
                 k = int(hits[r])
-            cost = float(sum(per_action[a] for a in seq))  # sequence_cost
+            cost = sequence_cost(cfg, seq, per_action)
             evaluated.append((k, cost, seq, trajs[r]))
             window = round(len(seq) * steps_per_seg)
             if k < 0:

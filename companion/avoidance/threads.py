@@ -5,7 +5,7 @@ it; nothing here is global."""
 
 from __future__ import annotations
 
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from itertools import pairwise
 
 import numpy as np
@@ -21,9 +21,6 @@ class HelperThreads:
     def __init__(self, count: int) -> None:
         self.count = int(count)
         self._pool = ThreadPoolExecutor(self.count, thread_name_prefix="skylane-helper")
-
-    def submit(self, fn, /, *args) -> Future:
-        return self._pool.submit(fn, *args)
 
     def split_rows(self, fn, n: int, rows: tuple, rest: tuple = ()):
         """``fn(*row_args, *rest)`` as one call over all n rows would give it: the rows
