@@ -185,3 +185,32 @@ def test_a_climb_round_a_corner_is_checked_as_the_plane_cuts_it():
     assert corners_clear(terrain.collider, route, 0.0, top, radius, gradient, 5.0)
     # once the climb is above the roof at the corner, the cut is flown over it
     assert corners_clear(terrain.collider, route, 0.0, top, radius, 0.8, 100.0)
+
+
+def test_a_plane_boxed_in_between_towers_is_grounded_with_its_reason(tmp_path):
+    """Midtown-50's uav001 as drawn starts in a street whose every straight climb meets a roof
+    (the longest clear one ends below 65 m): a plane there is grounded with that reason, and
+    20 m east, where the example mission now starts it, the same flight departs on a
+    climb-out. A VTOL takes off from either."""
+    mission = tmp_path / "boxed.yaml"
+    goal, alt = [-649.0, 1032.8], 129.4
+    mission.write_text(
+        "version: 1\nname: boxed\ndefaults: {vehicle_class: fixed-wing-small, "
+        "cruise_speed_mps: 10, exclusion_radius_m: 3}\nvehicles:\n"
+        f"  - {{id: drawn, start: [-537.2, 27.1], goal: {goal}, altitude_m: {alt}}}\n"
+        f"  - {{id: moved, start: [-517.2, 27.1], goal: {goal}, altitude_m: {alt}, "
+        "departure_s: 30}\n")
+    terrain = str(shared_file("manhattan_midtown_lod1.ply"))
+    runs = {}
+    for frame in ("plane", "quadplane"):
+        out = subprocess.run([*CLI, "plan", str(mission), "--terrain", terrain, "--frame", frame,
+                              "--from-the-ground", "--json"], capture_output=True, text=True,
+                             timeout=600)
+        assert out.returncode == 0, out.stderr
+        runs[frame] = {v["id"]: v for v in json.loads(out.stdout.strip().splitlines()[-1])
+                       ["vehicles"]}
+    drawn, moved = runs["plane"]["drawn"], runs["plane"]["moved"]
+    assert drawn["failed"] and drawn["reason"].startswith(
+        "departure: no straight climb from its start"), drawn["reason"]
+    assert not moved["failed"] and moved["departure"] == "climb-out", moved
+    assert not any(v["failed"] for v in runs["quadplane"].values())
