@@ -24,8 +24,21 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from companion.model import PHI_MAX, PSI, TAU_GAMMA, TAU_PHI, G, V, X, Y, Z
-from companion.model import clamp_refs as _clamp
+from companion.model import (
+    GAMMA_MAX,
+    GAMMA_MIN,
+    PHI_MAX,
+    PSI,
+    TAU_GAMMA,
+    TAU_PHI,
+    V_MAX,
+    V_MIN,
+    G,
+    V,
+    X,
+    Y,
+    Z,
+)
 from companion.model import step as _model_step
 
 INTERCEPT_DEG = 45.0
@@ -109,52 +122,65 @@ def follow_routes(state, velocity, waypoints, n_waypoints, leg, alt_ref, speed_r
     """
     n = state.shape[0]
     refs = np.empty((n, 3))
-    new_leg = leg.copy()
+    new_leg = np.empty(n, dtype=np.int64)
     arrived = np.zeros(n, dtype=np.bool_)
     xtrack = np.empty(n)
     for i in range(n):
         s = state[i]
-        v = s[V]
-        k = new_leg[i]
-        last = n_waypoints[i] - 2
-        # leg switching (loop: a short leg can be consumed within one step)
-        while True:
-            ax, ay = waypoints[i, k, 0], waypoints[i, k, 1]
-            bx, by = waypoints[i, k + 1, 0], waypoints[i, k + 1, 1]
-            lx, ly = bx - ax, by - ay
-            length = np.hypot(lx, ly)
-            ux, uy = (lx / length, ly / length) if length > 0 else (np.sin(s[PSI]), np.cos(s[PSI]))
-            along = (s[X] - ax) * ux + (s[Y] - ay) * uy
-            remaining = length - along
-            if k >= last:
-                if remaining <= accept_radius[i]:
-                    arrived[i] = True
-                break
-            cx, cy = waypoints[i, k + 2, 0] - bx, waypoints[i, k + 2, 1] - by
-            turn = abs(np.arctan2(ux * cy - uy * cx, ux * cx + uy * cy))
-            radius = v * v / (G * np.tan(params[i, PHI_MAX]))
-            # fly-by distance, capped by half of both legs so a short leg is never skipped
-            anticipate = gains[i, ANTICIPATE] * min(radius * np.tan(0.5 * min(turn, 2.8)),
-                                                    0.5 * length, 0.5 * np.hypot(cx, cy))
-            if remaining <= anticipate:
-                k += 1
-            else:
-                break
-        new_leg[i] = k
-        # cross-track error (positive right of the leg) and its rate
-        rx, ry = uy, -ux
-        e = (s[X] - ax) * rx + (s[Y] - ay) * ry - lateral_offset[i]
-        edot = velocity[i, 0] * rx + velocity[i, 1] * ry
-        lim = gains[i, N_LIMIT]
-        e_sat = min(max(e, -lim), lim)
-        refs[i, 1] = -gains[i, K_N] * e_sat - gains[i, K_NDOT] * edot
-        xtrack[i] = e
-        # altitude
-        h_err = alt_ref[i] - s[Z]
-        climb = velocity[i, 2]
-        refs[i, 0] = gains[i, K_H] * h_err - gains[i, K_HDOT] * climb
-        refs[i, 2] = speed_ref[i]
-    return _clamp(refs, params), new_leg, arrived, xtrack
+        out = follow_one(waypoints[i], n_waypoints[i], leg[i], s[X], s[Y], s[Z], s[PSI], s[V],
+                         velocity[i, 0], velocity[i, 1], velocity[i, 2], alt_ref[i],
+                         speed_ref[i], lateral_offset[i], gains[i], params[i], accept_radius[i])
+        refs[i, 0], refs[i, 1], refs[i, 2], new_leg[i], arrived[i], xtrack[i] = out
+    return refs, new_leg, arrived, xtrack
+
+
+@njit(cache=True, nogil=True, inline="always")
+def follow_one(waypoints, n_waypoints, leg, x, y, z, psi, v, vx, vy, vz, alt_ref, speed_ref,
+               lateral_offset, gains, params, accept_radius):
+    """:func:`follow_routes` for one vehicle, scalars in and out (so a prediction can keep a
+    vehicle's whole loop in registers): waypoints (W, 3), gains (6,), params (8,) of that
+    vehicle; its position [m], heading [rad], speed [m/s] and ground velocity (vx, vy, vz)
+    [m/s]. Returns (gamma_ref, phi_ref, v_ref) saturated to its limits, the new leg, arrived
+    and the cross-track error [m]."""
+    k = leg
+    last = n_waypoints - 2
+    arrived = False
+    # leg switching (loop: a short leg can be consumed within one step)
+    while True:
+        ax, ay = waypoints[k, 0], waypoints[k, 1]
+        bx, by = waypoints[k + 1, 0], waypoints[k + 1, 1]
+        lx, ly = bx - ax, by - ay
+        length = np.hypot(lx, ly)
+        ux, uy = (lx / length, ly / length) if length > 0 else (np.sin(psi), np.cos(psi))
+        along = (x - ax) * ux + (y - ay) * uy
+        remaining = length - along
+        if k >= last:
+            if remaining <= accept_radius:
+                arrived = True
+            break
+        cx, cy = waypoints[k + 2, 0] - bx, waypoints[k + 2, 1] - by
+        turn = abs(np.arctan2(ux * cy - uy * cx, ux * cx + uy * cy))
+        radius = v * v / (G * np.tan(params[PHI_MAX]))
+        # fly-by distance, capped by half of both legs so a short leg is never skipped
+        anticipate = gains[ANTICIPATE] * min(radius * np.tan(0.5 * min(turn, 2.8)),
+                                             0.5 * length, 0.5 * np.hypot(cx, cy))
+        if remaining <= anticipate:
+            k += 1
+        else:
+            break
+    # cross-track error (positive right of the leg) and its rate
+    rx, ry = uy, -ux
+    e = (x - ax) * rx + (y - ay) * ry - lateral_offset
+    edot = vx * rx + vy * ry
+    lim = gains[N_LIMIT]
+    e_sat = min(max(e, -lim), lim)
+    phi_ref = -gains[K_N] * e_sat - gains[K_NDOT] * edot
+    # altitude
+    h_err = alt_ref - z
+    gamma_ref = gains[K_H] * h_err - gains[K_HDOT] * vz
+    return (min(max(gamma_ref, params[GAMMA_MIN]), params[GAMMA_MAX]),
+            min(max(phi_ref, -params[PHI_MAX]), params[PHI_MAX]),
+            min(max(speed_ref, params[V_MIN]), params[V_MAX]), k, arrived, e)
 
 
 @njit(cache=True, nogil=True)

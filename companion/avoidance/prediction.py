@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from companion.guidance import closed_loop_step
-from companion.model import velocity
+from companion.guidance import follow_one
+from companion.model import GAMMA, PHI, PSI, TAU_GAMMA, TAU_PHI, TAU_V, V, rk4_one
 
 
 @dataclass
@@ -80,17 +80,20 @@ def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, 
     """
     n = state.shape[0]
     traj = np.full((n, steps + 1, 3), np.nan)
-    s = state.copy()
-    lg = leg.copy()
-    gone = np.zeros(n, dtype=np.bool_)
-    alt_ref = np.empty(n)
-    spd = np.empty(n)
-    lat = np.empty(n)
+    end = np.empty((n, 7))
+    end_leg = np.empty(n, dtype=np.int64)
+    # vehicle by vehicle (they are independent here): one vehicle's whole loop stays in
+    # registers, the same numbers as the fleet step of closed_loop_step
     for i in range(n):
-        traj[i, 0] = s[i, :3]
-    for k in range(steps):
-        t = t0 + k * dt
-        for i in range(n):
+        x, y, z, psi, gamma, phi, v = (state[i, 0], state[i, 1], state[i, 2], state[i, PSI],
+                                       state[i, GAMMA], state[i, PHI], state[i, V])
+        route, row_gains, row_params = waypoints[i], gains[i], params[i]
+        wx, wy, wz = wind[i, 0], wind[i, 1], wind[i, 2]
+        lg = leg[i]
+        gone = False
+        traj[i, 0, 0], traj[i, 0, 1], traj[i, 0, 2] = x, y, z
+        for k in range(steps):
+            t = t0 + k * dt
             dh = 0.0
             dl = 0.0
             dv = 0.0
@@ -99,13 +102,21 @@ def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, 
                     dh += seg_dh[i, j]
                     dl += seg_dlat[i, j]
                     dv += seg_dv[i, j]
-            alt_ref[i] = altitude[i] + dh
-            spd[i] = speed[i] + dv
-            lat[i] = dl
-        s, lg, done, _ = closed_loop_step(s, velocity(s) + wind, waypoints, n_waypoints, lg,
-                                          alt_ref, spd, lat, gains, params, accept, dt, wind)
-        for i in range(n):
-            gone[i] = gone[i] or done[i]
-            if not gone[i]:
-                traj[i, k + 1] = s[i, :3]
-    return traj, s, lg
+            vc = v * np.cos(gamma)  # ground velocity: the air velocity plus the wind
+            gamma_ref, phi_ref, v_ref, lg, done, _ = follow_one(
+                route, n_waypoints[i], lg, x, y, z, psi, v, vc * np.sin(psi) + wx,
+                vc * np.cos(psi) + wy, v * np.sin(gamma) + wz, altitude[i] + dh,
+                speed[i] + dv, dl, row_gains, row_params, accept[i])
+            x, y, z, psi, gamma, phi, v = rk4_one(
+                x, y, z, psi, gamma, phi, v, gamma_ref, phi_ref, v_ref, row_params[TAU_GAMMA],
+                row_params[TAU_PHI], row_params[TAU_V], dt)
+            x += wx * dt
+            y += wy * dt
+            z += wz * dt
+            gone = gone or done
+            if not gone:
+                traj[i, k + 1, 0], traj[i, k + 1, 1], traj[i, k + 1, 2] = x, y, z
+        end[i, 0], end[i, 1], end[i, 2], end[i, PSI] = x, y, z, psi
+        end[i, GAMMA], end[i, PHI], end[i, V] = gamma, phi, v
+        end_leg[i] = lg
+    return traj, end, end_leg
