@@ -381,9 +381,10 @@ def test_fleet_and_airframe_step_the_same_truth(monkeypatch):
 
 
 def test_prediction_is_the_companion_closed_loop_step_iterated():
-    """Prediction (`companion.avoidance.prediction.predict`) and route validation reuse
-    `guidance.closed_loop_step`; stepping it by hand gives the predicted trajectory, wind
-    drift included (the ground velocity the controllers see is the air velocity + wind)."""
+    """Prediction (`companion.avoidance.prediction.predict`, vehicle by vehicle on scalars)
+    gives bit for bit the trajectory of stepping the fleet loop `guidance.closed_loop_step`
+    that route validation uses, wind drift included (the ground velocity the controllers
+    see is the air velocity + wind)."""
     cls = CLASSES["fixed-wing-small"]
     params = ModelParams.from_classes([cls]).array
     wp = np.zeros((1, 3, 3))
@@ -406,7 +407,7 @@ def test_prediction_is_the_companion_closed_loop_step_iterated():
         s, lg, _, _ = guidance.closed_loop_step(s, model.velocity(s) + wind, wp, n_wp, lg, alt,
                                                 spd, np.zeros(1), gains, params, acc, 0.1,
                                                 wind)
-        assert s[0, :3] == pytest.approx(traj[0, k + 1], abs=1e-12)
+        assert np.array_equal(s[0, :3], traj[0, k + 1])
 
 
 @pytest.mark.parametrize("flags, names", [
