@@ -183,6 +183,8 @@ class AvoidanceStats:
     decoupled_failures : activations the fixed-priority pass alone could not solve (the
         paper-faithful count, recorded in either mode)
     vehicle_failures : vehicles without a conflict-free sequence (chosen resolution)
+    vehicle_resolutions : vehicles resolved, summed over activations (the per-UAV
+        denominator: a cluster of k counts k)
     orders_tried : priority orders evaluated in total
     cycles : prediction cycles run
     failed_vehicles : vehicle indices that were left without a conflict-free sequence at
@@ -195,6 +197,7 @@ class AvoidanceStats:
     failures: int = 0
     decoupled_failures: int = 0
     vehicle_failures: int = 0
+    vehicle_resolutions: int = 0
     orders_tried: int = 0
     cycles: int = 0
     failed_vehicles: set = field(default_factory=set)
@@ -428,6 +431,7 @@ class Autonomy:
             self.stats.failures += res.failures > 0
             self.stats.decoupled_failures += res.decoupled_failures > 0
             self.stats.vehicle_failures += res.failures
+            self.stats.vehicle_resolutions += len(res.choices)
             self.stats.orders_tried += res.orders_tried
             for u, choice in res.choices.items():
                 g = idx[u]

@@ -370,6 +370,12 @@ def _register_campaign(groups: dict) -> None:
                          "CPU time, not wall time, so a busy machine is no hang. A hung one is "
                          "stopped, retried alone, then given up")
     mc.add_argument("--mode", choices=("paper", "improved", "both"), default="improved")
+    mc.add_argument("--alternatives", type=positive_int, default=20,
+                    help="candidate routes an attempt may try before it counts as a failure "
+                         "(default 20; each is searched only when the one before collided)")
+    mc.add_argument("--min-separation", type=float, default=0.0, metavar="M",
+                    help="minimum start-goal distance [m] (default 0, as the paper: only "
+                         "routes shorter than cruise speed x t_hor are discarded)")
     mc.add_argument("--manoeuvres", default="vertical",
                     help="comma-separated: vertical,horizontal,speed (default vertical)")
     mc.add_argument("--terrain", type=Path, default=None,
@@ -395,7 +401,9 @@ def _montecarlo(args: argparse.Namespace) -> int:
     modes = ("paper", "improved") if args.mode == "both" else (args.mode,)
     config = CampaignConfig(bands=tuple(args.band or PAPER_BANDS), sims=args.sims,
                             uavs=args.uavs, seed=args.seed, modes=modes,
-                            manoeuvres=tuple(m.strip() for m in args.manoeuvres.split(",")))
+                            manoeuvres=tuple(m.strip() for m in args.manoeuvres.split(",")),
+                            alternatives=args.alternatives,
+                            min_separation_m=args.min_separation)
     from companion.avoidance.config import AvoidanceConfig
 
     try:

@@ -57,25 +57,58 @@ def test_same_results_on_a_dask_local_cluster(reference_db, tmp_path):
 
 
 def test_counting_follows_the_paper(reference_db):
+    """Every attempt ends one way: flown, a failure (every alternative collided), unreachable,
+    timed out, or discarded (short, or meeting another UAV within t_hor of its start); the
+    per-simulation sums equal the per-UAV rows, and the rates are the paper's eqs 11-13."""
     con = sqlite3.connect(reference_db)
-    for sim_id, att, rep, fail, disc, flown in con.execute(
-            "SELECT sim_id, attempts, replans, failures, discarded, uavs_flown FROM simulations"):
-        rows = con.execute("SELECT attempts, replans, failures, discarded, route_m FROM uavs "
+    for sim_id, att, rep, fail, disc, flown, unr, tout, confl in con.execute(
+            "SELECT sim_id, attempts, replans, failures, discarded, uavs_flown, unreachable, "
+            "timed_out, conflict_discards FROM simulations"):
+        rows = con.execute("SELECT attempts, replans, failures, discarded, route_m, "
+                           "unreachable, timed_out, conflict_discards, replanned FROM uavs "
                            "WHERE sim_id = ?", (sim_id,)).fetchall()
         assert len(rows) == SMALL.uavs
         assert att == sum(r[0] for r in rows) and rep == sum(r[1] for r in rows)
         assert fail == sum(r[2] for r in rows) and disc == sum(r[3] for r in rows)
         assert flown == sum(r[4] is not None for r in rows)
-        for a, _, f, d, route in rows:  # each attempt fails, is discarded, or is flown
-            assert a == f + d + (route is not None)
+        assert (unr, tout, confl) == tuple(sum(r[k] for r in rows) for k in (5, 6, 7))
+        for a, replans, f, d, route, u, t, c, replanned in rows:
+            assert a == f + d + u + t + c + (route is not None)
+            assert replanned <= min(a, replans)
     from simulator.campaign.store import band_metrics
 
     for m in band_metrics(con):
         assert m["replan_rate"] == pytest.approx(100 * m["replans"] / m["attempts"])
+        assert m["failure_rate"] == pytest.approx(100 * m["failures"] / m["attempts"])
         if m["activations"]:
             assert m["resolution_failure_rate"] == pytest.approx(
                 100 * m["resolution_failures"] / m["activations"])
+            assert m["vehicle_resolutions"] >= m["activations"]
+            assert m["resolution_vehicle_failures"] >= m["resolution_failures"]
+        assert m["truth_collisions_unreported"] <= m["losses_of_separation"] + \
+            m["terrain_collisions"]
     con.close()
+
+
+def test_a_mission_meeting_another_uav_at_its_start_is_discarded_but_counted():
+    """Two UAVs on the same route, the second 1 s behind the first: it would run into the
+    first within t_hor of its start, so it is discarded (the paper); 60 s behind, it is not."""
+    import numpy as np
+
+    from companion.model import ModelParams
+    from companion.vehicles import load_vehicle_classes
+    from simulator.campaign.runner import _departure_conflicts
+
+    params = ModelParams.from_classes([load_vehicle_classes()["multirotor-delivery"]]).array[0]
+    route = np.array([[0.0, 0.0, 60.0], [0.0, 800.0, 60.0]])
+    slow = ((60.0, 8.0, 2.0, 0.0), route)  # (altitude, speed, radius, departure), waypoints
+    fast = ((60.0, 12.0, 2.0, 1.0), route)
+    assert _departure_conflicts({0: slow, 1: fast}, [1], params, 20.0) == [1]
+    assert _departure_conflicts({0: slow, 1: fast}, [0, 1], params, 20.0) == [1]
+    late = ((60.0, 12.0, 2.0, 200.0), route)
+    assert _departure_conflicts({0: slow, 1: late}, [0, 1], params, 20.0) == []
+    apart = ((60.0, 12.0, 2.0, 1.0), route + [30.0, 0.0, 0.0])  # a parallel route 30 m east
+    assert _departure_conflicts({0: slow, 1: apart}, [1], params, 20.0) == []
 
 
 def test_short_routes_are_discarded_but_counted(tmp_path):

@@ -103,15 +103,29 @@ def test_accounting_matches_the_papers_definitions(default_city):
     results = planner.plan_many(pts[::2], pts[1::2], [40.0] * 30, [fw] * 30)
     assert sum(r.replans for r in results) > 0
     for r in results:
-        if r.failed:
-            assert r.waypoints is None and r.replans == max(r.candidates - 1, 0)
+        assert r.candidates <= 3 and r.limited == (r.failed and r.candidates == 3)
+        if not r.failed:  # every candidate before the flown one collided or timed out
+            assert r.replans + r.timeouts == r.candidates - 1 and r.waypoints.shape[1] == 3
+            assert r.cause == ""
+        elif r.cause == "collision":  # the paper's failure: every alternative collided
+            assert r.waypoints is None and r.replans == r.candidates - 1 and r.timeouts == 0
+        elif r.cause == "timeout":  # not a terrain collision: counted apart, never a replan
+            hit = r.candidates - r.timeouts  # collided candidates; the last one tried is
+            assert r.timeouts >= 1 and r.replans in (hit, hit - 1)  # not replaced
         else:
-            assert r.replans < r.candidates and r.waypoints.shape[1] == 3
+            assert r.cause == "unreachable" and r.candidates == 0
     m = rates(results)
     assert m["attempts"] == 30
     assert m["replan_rate"] == pytest.approx(100 * sum(r.replans for r in results) / 30)
-    assert m["failure_rate"] == pytest.approx(100 * sum(r.failed for r in results) / 30)
-    assert rates([PlanResult(None, np.nan, 2, True, "x", 3)] * 4)["failure_rate"] == 100.0
+    assert m["failure_rate"] == pytest.approx(
+        100 * sum(r.cause == "collision" for r in results) / 30)
+    assert m["without_route"] == m["failures"] + m["unreachable"] + m["timed_out"]
+    assert m["attempts_replanned"] == sum(r.replans > 0 for r in results)
+    collided = PlanResult(None, np.nan, 2, True, "x", 3, "collision")
+    timed_out = PlanResult(None, np.nan, 0, True, "x", 1, "timeout", 1)
+    assert rates([collided] * 4)["failure_rate"] == 100.0
+    assert rates([timed_out] * 4)["failure_rate"] == 0.0
+    assert rates([timed_out] * 4)["timed_out"] == 4
 
 
 def test_maps_are_cached_per_quantised_altitude(default_city):

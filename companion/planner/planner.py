@@ -1,15 +1,21 @@
 """The route planner facade: cached maps per altitude, candidates, validation by flight, and
 the paper's replan/failure accounting (section 3.2, eqs 11-12).
 
-Accounting (per planning *attempt*, i.e. one mission): candidate routes are tried shortest
-first; each candidate whose validation flight touches the terrain and is replaced by the next
-one is a *replan*; when every candidate collides (or no route exists at all) the attempt is a
-*failure*. So an attempt with k collided candidates before a good one has k replans; a failed
-attempt with k candidates has k - 1 replans and 1 failure.
+Accounting (per planning *attempt*, i.e. one mission), as the paper words it: candidate routes
+are tried shortest first; a candidate whose validation flight touches the terrain and is
+replaced by the next one is a *replan*; when every alternative collides with the terrain the
+attempt is a *failure* (``cause`` "collision"). So an attempt with k collided candidates before a
+good one has k replans; a failed attempt with k candidates has k - 1 replans and 1 failure.
+Two other ways an attempt ends without a route are not the paper's failures and are told
+apart: ``cause`` "unreachable" (no candidate at all: start or goal blocked, the goal enclosed
+on the roadmap) and "timeout" (no candidate collided with the terrain but one did not finish
+in time: the vehicle cannot follow it; such candidates are ``timeouts``, not replans).
+``limited`` says a failure ran into the ``alternatives`` limit (more alternatives existed).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -26,7 +32,7 @@ from companion.planner.route import (
     make_flyable,
     paper_weights,
     polyline_length,
-    shortest_paths,
+    iter_shortest_paths,
     straighten,
     turn_aware_weights,
 )
@@ -46,7 +52,8 @@ class PlannerConfig:
         R of clearance, and corners the vehicle cannot fly at cruise speed (fly-by distance
         or fillet arc not free) are cut where the chord is free.
     alternatives : int
-        Candidate routes tried per attempt (1 = no replanning).
+        At most this many candidate routes per attempt (1 = no replanning); each is searched
+        only when the one before it failed its validation flight.
     spacing_m : float
         Boundary sampling of the Voronoi roadmap [m].
     slab_margin_m, inflate_margin_m : float
@@ -103,7 +110,15 @@ class PlanResult:
     reason : str
         Why it failed ("" on success).
     candidates : int
-        Candidate routes that were available.
+        Candidate routes searched (tried, or found when there was none to try).
+    cause : str
+        Why it failed, as counted: "collision" (every alternative collides: eq 12's failure),
+        "unreachable" (no candidate route), "timeout" (none collided, one could not be
+        followed in time); "" on success.
+    timeouts : int
+        Candidates that did not finish in time without touching the terrain.
+    limited : bool
+        It failed with ``alternatives`` candidates tried (the limit, not the city, ended it).
     """
 
     waypoints: np.ndarray | None
@@ -112,6 +127,9 @@ class PlanResult:
     failed: bool
     reason: str = ""
     candidates: int = 0
+    cause: str = ""
+    timeouts: int = 0
+    limited: bool = False
     #: How it leaves the ground: "" (not planned from the ground), "vertical", "along its
     #: route" or "climb-out" (:mod:`companion.departure`).
     departure: str = ""
@@ -124,7 +142,8 @@ class PlanResult:
         out = {"waypoints": wp,
                "length_m": None if self.waypoints is None else round(self.length_m, 3),
                "replans": self.replans, "failed": self.failed, "reason": self.reason,
-               "candidates": self.candidates}
+               "candidates": self.candidates, "cause": self.cause, "timeouts": self.timeouts,
+               "limited": self.limited}
         if self.departure:
             out["departure"] = self.departure
             out["launch_heading_deg"] = None if math.isnan(self.launch_heading) else \
@@ -185,24 +204,30 @@ class RoutePlanner:
         Use :meth:`finish` to turn a candidate into the flown route (cheap in paper mode);
         the split lets an attempt post-process only the candidates it actually tries.
         """
+        source, why = self.candidate_source(start, goal, altitude, vehicle)
+        paths = list(itertools.islice(source, count or self.config.alternatives))
+        return paths, "" if paths else why
+
+    def candidate_source(self, start: np.ndarray, goal: np.ndarray, altitude: float,
+                         vehicle: Vehicle):
+        """:meth:`candidates` as an iterator that searches each alternative when asked for
+        it (unbounded: the caller applies the limit), and the reason when there is none."""
         start, goal = np.asarray(start, float)[:2], np.asarray(goal, float)[:2]
         omap, roadmap = self.maps(altitude, vehicle.radius)
         free = omap.points_free(np.stack([start, goal]))
         if not free[0]:
-            return [], "start is inside an obstacle (or too close) at this altitude"
+            return iter(()), "start is inside an obstacle (or too close) at this altitude"
         if not free[1]:
-            return [], "goal is inside an obstacle (or too close) at this altitude"
+            return iter(()), "goal is inside an obstacle (or too close) at this altitude"
         if omap.segments_clear(start[None], goal[None])[0]:
-            return [np.stack([start, goal])], ""  # open sky or a clear line of sight
+            return iter([np.stack([start, goal])]), ""  # open sky or a clear line of sight
         if not len(roadmap.vertices):
-            return [], "no roadmap at this altitude"
+            return iter(()), "no roadmap at this altitude"
         req = RouteRequest(start, goal)
         weights = paper_weights(roadmap) if self.config.mode == "paper" else \
             turn_aware_weights(roadmap, vehicle.turn_radius)
-        paths = shortest_paths(roadmap, omap, req, weights, count or self.config.alternatives)
-        if not paths:
-            return [], "goal not reachable on the roadmap (enclosed, or no visible roadmap)"
-        return paths, ""
+        return iter_shortest_paths(roadmap, omap, req, weights), \
+            "goal not reachable on the roadmap (enclosed, or no visible roadmap)"
 
     def finish(self, path: np.ndarray, altitude: float, vehicle: Vehicle) -> np.ndarray:
         """The route flown for a raw candidate: as is (paper) or made flyable (improved)."""
@@ -226,17 +251,22 @@ class RoutePlanner:
     def plan_many(self, starts, goals, altitudes, vehicles: list[Vehicle]) -> list[PlanResult]:
         """Many attempts; validation flights of each round run together (vectorised)."""
         n = len(vehicles)
-        cands, reasons = [], []
+        limit = self.config.alternatives
+        sources, reasons, current = [], [], []
         for s, g, h, v in zip(starts, goals, altitudes, vehicles, strict=True):
-            c, why = self.candidates(s, g, float(h), v)
-            cands.append(c)
-            reasons.append(why)
+            src, why = self.candidate_source(s, g, float(h), v)
+            sources.append(src)
+            reasons.append(why)  # kept only if the source turns out empty
+            current.append(next(src, None))
         tried = np.zeros(n, dtype=int)
+        collided = np.zeros(n, dtype=int)
+        timeouts = np.zeros(n, dtype=int)
         chosen: list[np.ndarray | None] = [None] * n
-        pending = [i for i in range(n) if cands[i]]
+        last_collided = np.zeros(n, dtype=bool)
+        limited = np.zeros(n, dtype=bool)
+        pending = [i for i in range(n) if current[i] is not None]
         while pending:
-            routes = [self.finish(cands[i][tried[i]], float(altitudes[i]), vehicles[i])
-                      for i in pending]
+            routes = [self.finish(current[i], float(altitudes[i]), vehicles[i]) for i in pending]
             check = fly_routes(
                 self.terrain.collider, routes,
                 np.array([altitudes[i] for i in pending], float),
@@ -248,33 +278,57 @@ class RoutePlanner:
                 tried[i] += 1
                 if check.completed[k]:
                     chosen[i] = routes[k]
-                elif tried[i] < len(cands[i]):
+                    continue
+                hit = bool(check.collided[k])
+                collided[i] += hit
+                timeouts[i] += not hit
+                last_collided[i] = hit
+                current[i] = next(sources[i], None) if tried[i] < limit else None
+                if current[i] is not None:
                     nxt.append(i)
-                elif not check.collided[k]:
-                    reasons[i] = "route not completed in time (vehicle cannot follow it)"
                 else:
-                    reasons[i] = "every candidate route collides with terrain"
+                    limited[i] = tried[i] >= limit
             pending = nxt
         results = []
         for i in range(n):
-            if chosen[i] is not None:
+            if chosen[i] is not None:  # every failed candidate before it was replaced
                 wp = np.column_stack([chosen[i], np.full(len(chosen[i]), float(altitudes[i]))])
-                results.append(PlanResult(wp, polyline_length(chosen[i]), int(tried[i] - 1),
-                                          False, "", len(cands[i])))
-            else:
-                results.append(PlanResult(None, float("nan"), max(int(tried[i]) - 1, 0), True,
-                                          reasons[i], len(cands[i])))
+                results.append(PlanResult(wp, polyline_length(chosen[i]), int(collided[i]),
+                                          False, "", int(tried[i]), "", int(timeouts[i])))
+            elif not tried[i]:
+                results.append(PlanResult(None, float("nan"), 0, True, reasons[i], 0,
+                                          "unreachable"))
+            else:  # the last candidate tried was not replaced
+                replans = int(collided[i] - last_collided[i])
+                if timeouts[i]:
+                    cause, why = "timeout", "route not completed in time (vehicle cannot follow it)"
+                else:
+                    cause, why = "collision", "every candidate route collides with terrain"
+                results.append(PlanResult(None, float("nan"), replans, True, why, int(tried[i]),
+                                          cause, int(timeouts[i]), bool(limited[i])))
         return results
 
 
 def rates(results: list[PlanResult]) -> dict:
-    """The paper's metrics over attempts: replan rate (eq 11) and failure rate (eq 12) [%]."""
+    """The paper's metrics over attempts: replan rate (eq 11) and failure rate (eq 12) [%],
+    with the paper's counting (:mod:`companion.planner.planner`); attempts that ended without
+    a route for another reason are counted beside them, not in them."""
     attempts = len(results)
     replans = sum(r.replans for r in results)
-    failures = sum(r.failed for r in results)
+    failures = sum(r.cause == "collision" for r in results)
+
+    def pct(k: int) -> float:
+        return 100.0 * k / attempts if attempts else 0.0
+
+    replanned = sum(r.replans > 0 for r in results)
     return {"attempts": attempts, "replans": replans, "failures": failures,
-            "replan_rate": 100.0 * replans / attempts if attempts else 0.0,
-            "failure_rate": 100.0 * failures / attempts if attempts else 0.0}
+            "replan_rate": pct(replans), "failure_rate": pct(failures),
+            "attempts_replanned": replanned, "attempts_replanned_share": pct(replanned),
+            "unreachable": sum(r.cause == "unreachable" for r in results),
+            "timed_out": sum(r.cause == "timeout" for r in results),
+            "timeout_candidates": sum(r.timeouts for r in results),
+            "failures_at_the_limit": sum(r.limited for r in results),
+            "without_route": sum(r.failed for r in results)}
 
 
 def vehicle_of(spec, classes) -> Vehicle:

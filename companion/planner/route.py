@@ -9,6 +9,8 @@ does not fit are cut (:func:`make_flyable`).
 
 from __future__ import annotations
 
+import itertools
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,22 +86,30 @@ def _chain_part(roadmap: Roadmap, v: int, junction: int) -> np.ndarray:
 
 def shortest_paths(roadmap: Roadmap, omap: ObstacleMap, req: RouteRequest, weight: np.ndarray,
                    count: int, penalty: float = 1.0) -> list[np.ndarray]:
-    """Up to ``count`` distinct x/y polylines (K, 2) start -> goal, shortest first.
+    """Up to ``count`` distinct x/y polylines (K, 2) start -> goal, shortest first
+    (the first ``count`` of :func:`iter_shortest_paths`)."""
+    return list(itertools.islice(iter_shortest_paths(roadmap, omap, req, weight, penalty), count))
+
+
+def iter_shortest_paths(roadmap: Roadmap, omap: ObstacleMap, req: RouteRequest,
+                        weight: np.ndarray, penalty: float = 1.0):
+    """Distinct x/y polylines (K, 2) start -> goal, shortest first, each searched only when
+    asked for (a planner that flies the first one clear never pays for the rest).
 
     Alternatives come from penalising the chains of every path found by ``penalty`` (x(1+p))
-    and searching again; a repeat of an earlier chain sequence ends the search.
+    and searching again; a repeat of an earlier chain sequence ends the search: the
+    alternatives are then exhausted.
     """
     s_vert, s_dist = connections(roadmap, omap, req.start)
     g_vert, g_dist = connections(roadmap, omap, req.goal)
     if not len(s_vert) or not len(g_vert):
-        return []
+        return
     src, src_cost, src_via = _entries(roadmap, s_vert, s_dist)
     dst, dst_cost, dst_via = _entries(roadmap, g_vert, g_dist)
     xy = roadmap.vertices[roadmap.junctions]
     w = weight.copy()
     seen: set[tuple[int, ...]] = set()
-    paths = []
-    for _ in range(count):
+    while True:
         total, path, chains = astar(roadmap.adj_ptr, roadmap.adj_node, roadmap.adj_chain, w, xy,
                                     src, src_cost, dst, dst_cost, req.goal)
         if not np.isfinite(total):
@@ -108,12 +118,11 @@ def shortest_paths(roadmap: Roadmap, omap: ObstacleMap, req: RouteRequest, weigh
         if key in seen:
             break
         seen.add(key)
-        paths.append(_expand(roadmap, req, path, chains, src, src_cost, src_via, dst, dst_cost,
-                             dst_via, weight))
+        yield _expand(roadmap, req, path, chains, src, src_cost, src_via, dst, dst_cost,
+                      dst_via, weight)
         w[chains] *= 1.0 + penalty
         if not len(chains):  # entry == exit junction: penalise its neighbourhood instead
             break
-    return paths
 
 
 def _expand(roadmap, req, path, chains, src, src_cost, src_via, dst, dst_cost, dst_via, weight):

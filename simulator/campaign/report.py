@@ -17,9 +17,13 @@ import numpy as np
 from companion.errors import UserError
 from simulator.campaign import store
 
-TABLE1 = ("Attempts", "Replans", "Failures", "Replan rate (%)", "Failure rate (%)")
-TABLE2 = ("Activations", "Failures", "Failure rate (%)", "Fixed-order failures",
-          "Losses of separation", "Terrain collisions")
+#: The paper's columns first (its counting: eqs 11-13), then what that counting leaves out
+TABLE1 = ("Attempts", "Replans", "Failures", "Replan rate (%)", "Failure rate (%)",
+          "Attempts replanned (%)", "Unreachable goals", "Timed out", "Failures at the limit",
+          "Discarded: short", "Discarded: departure conflict")
+TABLE2 = ("Activations", "Failures", "Failure rate (%)", "Per-UAV failure rate (%)",
+          "Fixed-order failures", "Losses of separation", "Terrain collisions",
+          "Unreported truth collisions")
 
 
 def _side_by_side(metrics: list[dict], columns, values) -> tuple[list[str], list[tuple]]:
@@ -59,11 +63,13 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
     try:
         try:  # read-only; a WAL left by a killed or running campaign is read as it is
             con = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
+            store.check_schema(con, p)
             metrics = store.band_metrics(con)
         except sqlite3.OperationalError:
             # a rollback journal left by a campaign killed while committing (databases made
             # before WAL mode) must be rolled back first, which read-only cannot do
             con = sqlite3.connect(p)
+            store.check_schema(con, p)
             metrics = store.band_metrics(con)
     except sqlite3.DatabaseError as exc:
         raise UserError(f"{p}: not a Skylane campaign database ({exc})") from None
@@ -76,10 +82,13 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
         raise UserError(f"--out: cannot create {out_dir} ({exc.strerror})") from None
     h1, t1 = _side_by_side(metrics, TABLE1, lambda m: (
         m["attempts"], m["replans"], m["failures"], _rate(m["replan_rate"]),
-        _rate(m["failure_rate"])))
+        _rate(m["failure_rate"]), _rate(m["attempts_replanned_share"]), m["unreachable"],
+        m["timed_out"], m["failures_at_the_limit"], m["discarded_short"],
+        m["discarded_departure_conflict"]))
     h2, t2 = _side_by_side(metrics, TABLE2, lambda m: (
         m["activations"], m["resolution_failures"], _rate(m["resolution_failure_rate"]),
-        m["decoupled_failures"], m["losses_of_separation"], m["terrain_collisions"]))
+        _rate(m["resolution_failure_rate_per_uav"]), m["decoupled_failures"],
+        m["losses_of_separation"], m["terrain_collisions"], m["truth_collisions_unreported"]))
     files = {}
     for name, header, rows, title in (
             ("table1", h1, t1, "Table 1. Route planner numerical results."),

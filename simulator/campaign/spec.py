@@ -45,7 +45,12 @@ class CampaignConfig:
     departure_s : (lo, hi)
         Departure time, uniform [s]: all UAVs in the air together so the fleet is congested.
     min_separation_m : float
-        Minimum straight distance between a UAV's start and goal [m].
+        Minimum straight distance between a UAV's start and goal [m] (default 0, as the
+        paper: only routes shorter than cruise speed x t_hor are discarded).
+    alternatives : int
+        Candidate routes an attempt may try before it fails (the paper: "every possible
+        alternative"; each is searched only when needed, so a large limit costs nothing
+        until it is used; how often a failure reached it is reported).
     manoeuvres : tuple of str
         Avoidance manoeuvres allowed (the paper: vertical only).
     horizon_s : float
@@ -66,7 +71,8 @@ class CampaignConfig:
     speed_mps: tuple[float, float] = (8.0, 12.0)
     radius_m: tuple[float, float] = (1.0, 3.0)
     departure_s: tuple[float, float] = (0.0, 60.0)
-    min_separation_m: float = 500.0
+    min_separation_m: float = 0.0
+    alternatives: int = 20
     manoeuvres: tuple[str, ...] = ("vertical",)
     horizon_s: float = 20.0
     altitude_step_m: float = 2.5
@@ -80,7 +86,7 @@ class CampaignConfig:
         for lo, hi in self.bands:
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
                 raise UserError(f"--band: {lo:g}-{hi:g} is empty or negative (need 0 <= LO < HI)")
-        for name in ("sims", "uavs", "max_draws"):
+        for name in ("sims", "uavs", "max_draws", "alternatives"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise UserError(f"--{name}: must be an integer >= 1, got {value!r}")
@@ -93,6 +99,8 @@ class CampaignConfig:
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
                 raise UserError(f"campaign.{name}: need 0 <= lo <= hi, got {lo} {hi}")
+        if not (math.isfinite(self.min_separation_m) and self.min_separation_m >= 0):
+            raise UserError(f"--min-separation: must be >= 0 m, got {self.min_separation_m}")
         if self.radius_m[0] <= 0 or self.speed_mps[0] <= 0:
             raise UserError("campaign: speeds and radii must be > 0")
 

@@ -31,6 +31,9 @@ from companion.errors import UserError
 from simulator.campaign.runner import SimRecord
 from simulator.campaign.spec import CampaignConfig
 
+#: Bumped whenever a table changes; a database of another version is refused, not misread.
+SCHEMA_VERSION = 2
+
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS campaign (key TEXT PRIMARY KEY, config TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS simulations (
@@ -39,11 +42,15 @@ CREATE TABLE IF NOT EXISTS simulations (
     attempts INTEGER, replans INTEGER, failures INTEGER, discarded INTEGER, uavs_flown INTEGER,
     activations INTEGER, resolution_failures INTEGER, decoupled_failures INTEGER,
     losses_of_separation INTEGER, terrain_collisions INTEGER, arrived INTEGER,
-    sim_s REAL, wall_s REAL);
+    sim_s REAL, wall_s REAL, unreachable INTEGER, timed_out INTEGER,
+    timeout_candidates INTEGER, attempts_replanned INTEGER, limited_failures INTEGER,
+    conflict_discards INTEGER, vehicle_resolutions INTEGER, vehicle_failures INTEGER,
+    unreported INTEGER);
 CREATE TABLE IF NOT EXISTS uavs (
     sim_id TEXT, slot INTEGER, draws INTEGER, attempts INTEGER, replans INTEGER,
     failures INTEGER, discarded INTEGER, altitude_m REAL, speed_mps REAL, radius_m REAL,
-    route_m REAL, PRIMARY KEY (sim_id, slot));
+    route_m REAL, unreachable INTEGER, timed_out INTEGER, replanned INTEGER,
+    limited INTEGER, conflict_discards INTEGER, PRIMARY KEY (sim_id, slot));
 CREATE TABLE IF NOT EXISTS los_events (sim_id TEXT, t REAL, uav_a INTEGER, uav_b INTEGER,
     distance_m REAL);
 CREATE TABLE IF NOT EXISTS terrain_events (sim_id TEXT, t REAL, uav INTEGER, x REAL, y REAL,
@@ -53,7 +60,21 @@ CREATE TABLE IF NOT EXISTS snapshots (sim_id TEXT PRIMARY KEY, shape TEXT, posit
 
 SIM_COLUMNS = ("attempts", "replans", "failures", "discarded", "uavs_flown", "activations",
                "resolution_failures", "decoupled_failures", "losses_of_separation",
-               "terrain_collisions", "arrived", "sim_s", "wall_s")
+               "terrain_collisions", "arrived", "sim_s", "wall_s", "unreachable", "timed_out",
+               "timeout_candidates", "attempts_replanned", "limited_failures",
+               "conflict_discards", "vehicle_resolutions", "vehicle_failures", "unreported")
+
+
+def check_schema(con: sqlite3.Connection, path) -> None:
+    """Refuse a campaign database written with another table layout (an older Skylane)."""
+    tables = {n for (n,) in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    if "simulations" not in tables:
+        raise UserError(f"{path}: not a Skylane campaign database (no simulations table)")
+    version = con.execute("PRAGMA user_version").fetchone()[0]
+    if version != SCHEMA_VERSION:
+        raise UserError(f"{path}: a campaign database of schema {version}, this Skylane reads "
+                        f"schema {SCHEMA_VERSION} (its counting changed); run the campaign "
+                        "again into a new --db")
 
 
 def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = False,
@@ -87,7 +108,14 @@ def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = Fal
                 con.close()
                 raise UserError(f"{p}: the database is damaged ({problems[0]}); restore it from "
                                 "a copy or start the campaign in another --db")
+        if tables:
+            try:
+                check_schema(con, p)
+            except UserError:
+                con.close()
+                raise
         con.executescript(SCHEMA)
+        con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
         keys = [k for (k,) in con.execute("SELECT key FROM campaign")]
     except sqlite3.DatabaseError as exc:
         raise UserError(f"{p}: not a Skylane campaign database ({exc})") from None
@@ -173,7 +201,7 @@ def save(con: sqlite3.Connection, config: CampaignConfig, rec: SimRecord) -> Non
     with con:
         con.execute(f"INSERT INTO simulations VALUES ({', '.join(['?'] * (7 + len(values)))})",
                     (rec.sim_id, config.key(), lo, hi, rec.band, rec.index, rec.mode, *values))
-        con.executemany("INSERT INTO uavs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        con.executemany(f"INSERT INTO uavs VALUES ({', '.join(['?'] * 16)})",
                         [(rec.sim_id, *row) for row in rec.uav_rows])
         con.executemany("INSERT INTO los_events VALUES (?, ?, ?, ?, ?)",
                         [(rec.sim_id, *e) for e in rec.los])
@@ -186,26 +214,42 @@ def save(con: sqlite3.Connection, config: CampaignConfig, rec: SimRecord) -> Non
 
 
 def band_metrics(con: sqlite3.Connection) -> list[dict]:
-    """Per band and mode: the paper's Tables 1-2 columns plus ground truth (eqs 11-13)."""
-    rows = con.execute(
-        "SELECT band_lo, band_hi, mode, COUNT(*), SUM(attempts), SUM(replans), SUM(failures), "
-        "SUM(activations), SUM(resolution_failures), SUM(decoupled_failures), "
-        "SUM(losses_of_separation), SUM(terrain_collisions), SUM(uavs_flown), SUM(arrived), "
-        "SUM(sim_s), SUM(wall_s) FROM simulations GROUP BY band_lo, band_hi, mode "
-        "ORDER BY band_lo, mode").fetchall()
+    """Per band and mode: the paper's Tables 1-2 columns (eqs 11-13, the paper's counting),
+    what the paper's counting leaves out, and the ground truth."""
+    sums = ", ".join(f"SUM({c})" for c in SIM_COLUMNS)
+    rows = con.execute(f"SELECT band_lo, band_hi, mode, COUNT(*), {sums} FROM simulations "
+                       "GROUP BY band_lo, band_hi, mode ORDER BY band_lo, mode").fetchall()
     out = []
-    for lo, hi, mode, n, att, rep, fail, act, rfail, dfail, los, terr, flown, arr, sim_s, wall \
-            in rows:
+    for lo, hi, mode, n, *values in rows:
+        m = dict(zip(SIM_COLUMNS, values, strict=True))
+        att, act = m["attempts"], m["activations"]
+
+        def pct(k, of):
+            return 100.0 * k / of if of else 0.0
+
         out.append({
-            "band": f"{lo:g}-{hi:g}", "mode": mode, "sims": n, "attempts": att, "replans": rep,
-            "failures": fail, "replan_rate": 100.0 * rep / att if att else 0.0,
-            "failure_rate": 100.0 * fail / att if att else 0.0, "activations": act,
-            "resolution_failures": rfail,
-            "resolution_failure_rate": 100.0 * rfail / act if act else 0.0,
-            "decoupled_failures": dfail,
-            "decoupled_failure_rate": 100.0 * dfail / act if act else 0.0,
-            "losses_of_separation": los, "terrain_collisions": terr, "uavs_flown": flown,
-            "arrived": arr, "sim_s": sim_s, "wall_s": wall,
+            "band": f"{lo:g}-{hi:g}", "mode": mode, "sims": n, "attempts": att,
+            "replans": m["replans"], "failures": m["failures"],
+            "replan_rate": pct(m["replans"], att), "failure_rate": pct(m["failures"], att),
+            "attempts_replanned": m["attempts_replanned"],
+            "attempts_replanned_share": pct(m["attempts_replanned"], att),
+            "unreachable": m["unreachable"], "timed_out": m["timed_out"],
+            "timeout_candidates": m["timeout_candidates"],
+            "failures_at_the_limit": m["limited_failures"],
+            "discarded_short": m["discarded"], "discarded_departure_conflict":
+                m["conflict_discards"],
+            "activations": act, "resolution_failures": m["resolution_failures"],
+            "resolution_failure_rate": pct(m["resolution_failures"], act),
+            "vehicle_resolutions": m["vehicle_resolutions"],
+            "resolution_vehicle_failures": m["vehicle_failures"],
+            "resolution_failure_rate_per_uav": pct(m["vehicle_failures"],
+                                                   m["vehicle_resolutions"]),
+            "decoupled_failures": m["decoupled_failures"],
+            "decoupled_failure_rate": pct(m["decoupled_failures"], act),
+            "losses_of_separation": m["losses_of_separation"],
+            "terrain_collisions": m["terrain_collisions"],
+            "truth_collisions_unreported": m["unreported"], "uavs_flown": m["uavs_flown"],
+            "arrived": m["arrived"], "sim_s": m["sim_s"], "wall_s": m["wall_s"],
         })
     return out
 
