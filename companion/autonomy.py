@@ -24,6 +24,7 @@ import numpy as np
 from companion import guidance
 from companion.avoidance.config import AvoidanceConfig
 from companion.avoidance.conflicts import (
+    chord_margin,
     clusters,
     first_conflict_with,
     terrain_conflicts,
@@ -339,9 +340,10 @@ class Autonomy:
                     take(self.gains, g), take(params, g), take(self.accept, g), take(it.t0, g),
                     take(it.t1, g), take(it.dh, g), take(it.dlat, g), take(it.dv, g))
             if self.helpers is None:
-                return predict(*rows, t0, cfg.dt_s, steps, take(wind, g))
+                return predict(*rows, t0, cfg.dt_s, steps, take(wind, g), cfg.substeps)
             return self.helpers.split_rows(
-                _predict_then_wind, len(g), (*rows, take(wind, g)), (t0, cfg.dt_s, steps))
+                _predict_then_wind, len(g), (*rows, take(wind, g)),
+                (t0, cfg.dt_s, steps, cfg.substeps))
 
         if len(full):
             g = idx[full]
@@ -391,7 +393,9 @@ class Autonomy:
         clock = self._tick("prediction", clock)
         params, wind, radius_all = est.model(r)
         radius = np.ascontiguousarray(radius_all[idx])
-        body = np.ascontiguousarray(r.radius[idx])  # against the terrain: no tracking margin
+        # against the terrain: the body, no tracking margin, but the arc flown between two
+        # samples bulges off the swept chord by up to its sagitta
+        body = np.ascontiguousarray(r.radius[idx] + chord_margin(params[idx], cfg.dt_s))
         pairs, first = trajectory_conflicts(traj, radius, cfg.separation_margin_m)
         hits = self._terrain(traj, body, check_from)
         traffic = est.traffic if est.traffic is not None else Traffic.none()
@@ -462,10 +466,10 @@ class Autonomy:
 
 
 def _predict_then_wind(state, waypoints, n_waypoints, leg, altitude, speed, gains, params,
-                       accept, t0s, t1s, dh, dlat, dv, wind, t0, dt, steps):
+                       accept, t0s, t1s, dh, dlat, dv, wind, t0, dt, steps, substeps):
     """:func:`predict` with the wind among the row arrays (for splitting by rows)."""
     return predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, accept,
-                   t0s, t1s, dh, dlat, dv, t0, dt, steps, wind)
+                   t0s, t1s, dh, dlat, dv, t0, dt, steps, wind, substeps)
 
 
 _NO_INDEX = np.zeros(0, dtype=np.int64)

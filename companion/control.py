@@ -78,7 +78,7 @@ def lookahead_targets(state: np.ndarray, legs: np.ndarray, speed: np.ndarray, ro
     traj, _, _ = predict(c(state), c(routes.waypoints), c(routes.n_waypoints), c(legs),
                          c(routes.altitude), c(routes.cruise_speed), c(gains), c(params),
                          c(accept), c(intent.t0), c(intent.t1), c(intent.dh), c(intent.dlat),
-                         c(intent.dv), float(t), AHEAD_DT_S, steps, c(wind))
+                         c(intent.dv), float(t), AHEAD_DT_S, steps, c(wind), 1)
     k = np.minimum(np.ceil(look / AHEAD_DT_S).astype(np.int64), steps)
     m = np.arange(len(rows))
     if not tangents:

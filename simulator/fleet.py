@@ -282,7 +282,7 @@ def _released(routes: Routes, autonomy: Autonomy, state: np.ndarray, due: np.nda
                          np.zeros(len(rows), np.int64), c(routes.altitude),
                          c(routes.cruise_speed), c(autonomy.gains), c(routes.params),
                          c(autonomy.accept), z, z, z, z, z, t, cfg.dt_s, cfg.steps,
-                         np.zeros((len(rows), 3)))
+                         np.zeros((len(rows), 3)), cfg.substeps)
     if cycle is None:
         traffic, radius = np.zeros((0, cfg.steps + 1, 3)), np.zeros(0)
     else:

@@ -252,5 +252,5 @@ def _predict(state, wind, wp, n_wp, leg, speed, gains, params, accept, intent, t
     traj, _, _ = predict(c(state), c(wp), c(n_wp), c(leg), np.full(len(state), ALTITUDE_M),
                          c(speed), c(gains), c(params), c(accept), c(intent.t0),
                          c(intent.t1), c(intent.dh), c(intent.dlat), c(intent.dv), float(t),
-                         cfg.dt_s, cfg.steps, c(wind))
+                         cfg.dt_s, cfg.steps, c(wind), cfg.substeps)
     return traj[:, -1]

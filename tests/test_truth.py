@@ -398,9 +398,9 @@ def test_prediction_is_the_companion_closed_loop_step_iterated():
     z = np.zeros((1, 1))
     wind = np.array([[2.0, -1.0, 0.0]])
     traj, _, _ = predict(state, wp, n_wp, leg, alt, spd, gains, params, acc, z, z, z, z, z,
-                         0.0, 0.1, 50, wind)
+                         0.0, 0.1, 50, wind, 1)
     still, _, _ = predict(state, wp, n_wp, leg, alt, spd, gains, params, acc, z, z, z, z, z,
-                          0.0, 0.1, 50, np.zeros((1, 3)))
+                          0.0, 0.1, 50, np.zeros((1, 3)), 1)
     assert np.abs(traj[0, -1] - still[0, -1]).max() > 1.0  # the wind moves the prediction
     s, lg = state, leg
     for k in range(50):
@@ -408,6 +408,40 @@ def test_prediction_is_the_companion_closed_loop_step_iterated():
                                                 spd, np.zeros(1), gains, params, acc, 0.1,
                                                 wind)
         assert np.array_equal(s[0, :3], traj[0, k + 1])
+
+
+@pytest.mark.parametrize("name", ["multirotor-delivery", "fixed-wing-small"])
+def test_the_avoidance_predicts_the_loop_the_simulated_vehicle_flies(name):
+    """Undisturbed, the in-process truth runs guidance and model every 0.1 s; the avoidance's
+    prediction (samples every ``dt_s``, controllers every ``control_dt_s``) gives the track
+    the vehicle then flies, through turns, to round-off. At one controller step per sample,
+    the old 0.25 s prediction, it was metres off in the turns (issue 19: a climb found clear
+    of the terrain was flown into it)."""
+    from companion.avoidance.config import AvoidanceConfig
+    from companion.routes import Routes
+
+    cls = CLASSES[name]
+    wp = np.array([[[0.0, 0.0, 60.0], [0.0, 150.0, 60.0], [120.0, 220.0, 60.0],
+                    [60.0, 420.0, 60.0], [-200.0, 500.0, 60.0]]])
+    params = ModelParams.from_classes([cls]).array
+    speed = np.array([min(12.0, cls.v_max)])
+    r = Routes(ids=("a",), waypoints=wp, n_waypoints=np.array([5]), altitude=np.array([60.0]),
+               cruise_speed=speed, radius=np.array([2.0]), departure=np.zeros(1), params=params)
+    flown = fleet.simulate(r, None, fleet.SimConfig(t_max=30.0, record_track=True)).track
+    cfg = AvoidanceConfig(horizon_s=30.0)
+    state = model.initial_state(wp[:, 0].copy(), guidance.initial_heading(wp), speed)
+    z = np.zeros((1, 1))
+    gains = guidance.design_gains(params, speed).array
+    error = {}
+    every = round(cfg.dt_s / 0.1)  # simulation steps per prediction sample
+    for substeps in (cfg.substeps, 1):
+        traj, _, _ = predict(state, wp, r.n_waypoints, np.zeros(1, dtype=np.int64), r.altitude,
+                             speed, gains, params, np.full(1, 5.0), z, z, z, z, z, 0.0,
+                             cfg.dt_s, cfg.steps, np.zeros((1, 3)), substeps)
+        k = min(traj.shape[1], len(flown[::every]))
+        error[substeps] = np.nanmax(np.abs(traj[0, :k] - flown[::every][:k, 0]))
+    assert cfg.substeps == 2 and error[cfg.substeps] < 1e-6, error
+    assert error[1] > 0.05  # the controllers held over a whole sample: another loop
 
 
 @pytest.mark.parametrize("flags, names", [

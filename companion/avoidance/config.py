@@ -27,9 +27,16 @@ class AvoidanceConfig:
     horizon_s : float
         Prediction horizon t_hor [s]: two successive manoeuvres (``segments`` = 2) fit in it.
     dt_s : float
-        Prediction step [s]; the predicted controllers run at this rate, so keep it near the
-        vehicle's (0.25 s stays faithful for the agile classes; 0.5 s lets a tau_phi = 0.15 s
-        multirotor's predicted loop ring and raises false terrain alarms).
+        Prediction sample step [s]: conflicts are checked between samples this far apart
+        (the terrain on the swept chord, widened by the arc's sagitta: see
+        :func:`companion.avoidance.conflicts.chord_margin`).
+    control_dt_s : float
+        Step the predicted controllers and model run at [s], a divisor of ``dt_s``: the
+        vehicles' own guidance period (0.1 s, the in-process simulation's step), so the
+        prediction flies the closed loop the vehicle flies. The route follower is a
+        sampled-data loop: run at 0.25 s it flies turns and climbs metres off the 0.1 s loop
+        (measured: up to 6.6 m within t_hor), and a manoeuvre found clear of the terrain at
+        0.25 s was flown into it.
     manoeuvres : tuple of str
         Allowed kinds: "vertical" (temporary reference-altitude increments, climb before
         descend), "horizontal" (lateral offsets of the route, right before left), "speed".
@@ -61,7 +68,8 @@ class AvoidanceConfig:
     enabled: bool = True
     cycle_s: float = 1.0
     horizon_s: float = 20.0
-    dt_s: float = 0.25
+    dt_s: float = 0.2
+    control_dt_s: float = 0.1
     manoeuvres: tuple[str, ...] = ("vertical",)
     climb_m: float = 15.0
     lateral_m: float = 20.0
@@ -74,7 +82,8 @@ class AvoidanceConfig:
     threads: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("cycle_s", "horizon_s", "dt_s", "climb_m", "lateral_m", "speed_mps"):
+        for name in ("cycle_s", "horizon_s", "dt_s", "control_dt_s", "climb_m", "lateral_m",
+                     "speed_mps"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise UserError(f"avoidance.{name}: must be > 0, got {value}")
@@ -82,6 +91,9 @@ class AvoidanceConfig:
             raise UserError("avoidance.separation_margin_m: must be >= 0")
         if self.dt_s > self.horizon_s:
             raise UserError("avoidance.dt_s: must not exceed horizon_s")
+        if abs(self.dt_s / self.control_dt_s - self.substeps) > 1e-6 * self.substeps:
+            raise UserError(f"avoidance.control_dt_s: must divide dt_s ({self.dt_s:g} s) into "
+                            f"whole steps, got {self.control_dt_s:g}")
         unknown = [m for m in self.manoeuvres if m not in MANOEUVRE_KINDS]
         if unknown or not self.manoeuvres:
             raise UserError(f"avoidance.manoeuvres: choose from {', '.join(MANOEUVRE_KINDS)}; "
@@ -105,6 +117,11 @@ class AvoidanceConfig:
     def steps(self) -> int:
         """Prediction steps to the horizon."""
         return round(self.horizon_s / self.dt_s)
+
+    @property
+    def substeps(self) -> int:
+        """Controller steps per prediction sample (``dt_s`` / ``control_dt_s``, at least 1)."""
+        return max(1, round(self.dt_s / self.control_dt_s))
 
     def actions(self) -> np.ndarray:
         """(A, 3) manoeuvre table: altitude offset [m], lateral offset [m], speed change [m/s]

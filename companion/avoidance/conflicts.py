@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from companion.model import PHI_MAX, G
 from companion.terrain.collision import TerrainCollider
 
 
@@ -179,6 +180,14 @@ def first_conflicts_near(trajs, own_radius, others, other_radius, active, lo, hi
                 best = k
         out[c] = best
     return out
+
+
+def chord_margin(params: np.ndarray, dt: float) -> np.ndarray:
+    """(N,) how far a path flown at up to full bank can bulge off the chord between two
+    samples ``dt`` [s] apart [m]: the sagitta k L^2 / 8 of an arc of length L = v dt with
+    curvature k <= g tan(phi_max) / v^2, i.e. g tan(phi_max) dt^2 / 8 at any speed.
+    params : (N, 8) model parameters."""
+    return G * np.tan(params[:, PHI_MAX]) * dt * dt / 8.0
 
 
 def terrain_conflicts(collider: TerrainCollider, traj: np.ndarray, radius: np.ndarray

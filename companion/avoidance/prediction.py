@@ -47,7 +47,7 @@ class Intent:
 
 @njit(cache=True, nogil=True)
 def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, accept,
-            seg_t0, seg_t1, seg_dh, seg_dlat, seg_dv, t0, dt, steps, wind):
+            seg_t0, seg_t1, seg_dh, seg_dlat, seg_dv, t0, dt, steps, wind, substeps):
     """Predicted centre positions of N vehicles flying their intents.
 
     Parameters
@@ -62,12 +62,15 @@ def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, 
     seg_t0, seg_t1, seg_dh, seg_dlat, seg_dv : (N, S) float64
         Intent segments (see :class:`Intent`).
     t0, dt : float
-        Start time and step [s].
+        Start time and sample step [s].
     steps : int
-        Steps to predict (the horizon is ``steps * dt``).
+        Samples to predict (the horizon is ``steps * dt``).
     wind : (N, 3) float64
         Air-mass velocity ENU [m/s] drifting each vehicle (zeros: still air); ``state`` is
         then against the air (:func:`companion.identification.air_state`).
+    substeps : int
+        Controller steps per sample: the closed loop runs at ``dt / substeps``, the
+        vehicle's own control period (see ``AvoidanceConfig.control_dt_s``).
 
     Returns
     -------
@@ -79,6 +82,7 @@ def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, 
         Predicted legs at that time.
     """
     n = state.shape[0]
+    h = dt / substeps  # the control step [s]
     traj = np.full((n, steps + 1, 3), np.nan)
     end = np.empty((n, 7))
     end_leg = np.empty(n, dtype=np.int64)
@@ -93,27 +97,28 @@ def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, 
         gone = False
         traj[i, 0, 0], traj[i, 0, 1], traj[i, 0, 2] = x, y, z
         for k in range(steps):
-            t = t0 + k * dt
-            dh = 0.0
-            dl = 0.0
-            dv = 0.0
-            for j in range(seg_t0.shape[1]):
-                if seg_t0[i, j] <= t < seg_t1[i, j]:
-                    dh += seg_dh[i, j]
-                    dl += seg_dlat[i, j]
-                    dv += seg_dv[i, j]
-            vc = v * np.cos(gamma)  # ground velocity: the air velocity plus the wind
-            gamma_ref, phi_ref, v_ref, lg, done, _ = follow_one(
-                route, n_waypoints[i], lg, x, y, z, psi, v, vc * np.sin(psi) + wx,
-                vc * np.cos(psi) + wy, v * np.sin(gamma) + wz, altitude[i] + dh,
-                speed[i] + dv, dl, row_gains, row_params, accept[i])
-            x, y, z, psi, gamma, phi, v = rk4_one(
-                x, y, z, psi, gamma, phi, v, gamma_ref, phi_ref, v_ref, row_params[TAU_GAMMA],
-                row_params[TAU_PHI], row_params[TAU_V], dt)
-            x += wx * dt
-            y += wy * dt
-            z += wz * dt
-            gone = gone or done
+            for m in range(substeps):
+                t = t0 + (k * substeps + m) * h
+                dh = 0.0
+                dl = 0.0
+                dv = 0.0
+                for j in range(seg_t0.shape[1]):
+                    if seg_t0[i, j] <= t < seg_t1[i, j]:
+                        dh += seg_dh[i, j]
+                        dl += seg_dlat[i, j]
+                        dv += seg_dv[i, j]
+                vc = v * np.cos(gamma)  # ground velocity: the air velocity plus the wind
+                gamma_ref, phi_ref, v_ref, lg, done, _ = follow_one(
+                    route, n_waypoints[i], lg, x, y, z, psi, v, vc * np.sin(psi) + wx,
+                    vc * np.cos(psi) + wy, v * np.sin(gamma) + wz, altitude[i] + dh,
+                    speed[i] + dv, dl, row_gains, row_params, accept[i])
+                x, y, z, psi, gamma, phi, v = rk4_one(
+                    x, y, z, psi, gamma, phi, v, gamma_ref, phi_ref, v_ref,
+                    row_params[TAU_GAMMA], row_params[TAU_PHI], row_params[TAU_V], h)
+                x += wx * h
+                y += wy * h
+                z += wz * h
+                gone = gone or done
             if not gone:
                 traj[i, k + 1, 0], traj[i, k + 1, 1], traj[i, k + 1, 2] = x, y, z
         end[i, 0], end[i, 1], end[i, 2], end[i, PSI] = x, y, z, psi

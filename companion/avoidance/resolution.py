@@ -90,7 +90,7 @@ def _predict_sequences(sit: Situation, u: int, sequences: list[tuple[int, ...]],
             sit.gains, sit.params, sit.accept, wind))
     state, wp, n_wp, leg, alt, speed, gains, params, accept, wind = rows[m]
     traj, _, _ = predict(state, wp, n_wp, leg, alt, speed, gains, params, accept, t0, t1, dh,
-                         dl, dv, sit.t0, cfg.dt_s, cfg.steps, wind)
+                         dl, dv, sit.t0, cfg.dt_s, cfg.steps, wind, cfg.substeps)
     return traj
 
 

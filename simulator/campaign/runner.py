@@ -252,7 +252,7 @@ def _departure_conflicts(accepted: dict, fresh: list[int], params: np.ndarray,
     traj, _, _ = predict(state, r.waypoints, r.n_waypoints, np.zeros(n, dtype=np.int64),
                          r.altitude, r.cruise_speed, gains, r.params,
                          np.full(n, SimConfig.accept_radius), none, none, none, none, none,
-                         0.0, dt, steps, np.zeros((n, 3)))
+                         0.0, dt, steps, np.zeros((n, 3)), 1)
     at = np.full((n, end + 1, 3), np.nan)  # (N, T, 3) positions on the simulation clock [m]
     for k in range(n):
         at[k, first[k]:] = traj[k, :end + 1 - first[k]]
