@@ -29,10 +29,10 @@ from companion.planner.obstacles import ObstacleMap, build_obstacle_map
 from companion.planner.roadmap import Roadmap, build_roadmap
 from companion.planner.route import (
     RouteRequest,
+    iter_shortest_paths,
     make_flyable,
     paper_weights,
     polyline_length,
-    iter_shortest_paths,
     straighten,
     turn_aware_weights,
 )

@@ -10,7 +10,6 @@ does not fit are cut (:func:`make_flyable`).
 from __future__ import annotations
 
 import itertools
-
 from dataclasses import dataclass
 
 import numpy as np

@@ -241,7 +241,7 @@ def _departure_conflicts(accepted: dict, fresh: list[int], params: np.ndarray,
     r = _routes(slots, accepted, params)
     n = len(slots)
     first = np.ceil(r.departure / dt - 1e-9).astype(np.int64)  # the step each takes off at
-    window = int(round(horizon_s / dt))
+    window = round(horizon_s / dt)
     end = int(first.max()) + window
     steps = end - int(first.min())
     start = r.waypoints[:, 0].copy()
