@@ -238,17 +238,20 @@ def test_scene_geometry():
 
 
 def campaign_db(path) -> None:
-    from simulator.campaign.store import SCHEMA
+    from simulator.campaign.store import SCHEMA, SCHEMA_VERSION, SIM_COLUMNS
 
     con = sqlite3.connect(path)
     con.executescript(SCHEMA)
+    con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+    extra = (0,) * (len(SIM_COLUMNS) - 13)  # the counts beside the paper's (schema 2)
     rows = [("s0", "k", 50.0, 60.0, 0, 0, "paper", 100, 5, 1, 0, 100, 40, 2, 2, 0, 0, 98,
              300.0, 10.0),
             ("s1", "k", 50.0, 60.0, 0, 1, "paper", 100, 3, 1, 0, 100, 60, 1, 1, 1, 0, 99,
              300.0, 10.0),
             ("s2", "k", 100.0, 110.0, 1, 0, "paper", 100, 0, 0, 0, 100, 10, 0, 0, 0, 0, 100,
              300.0, 10.0)]
-    con.executemany(f"INSERT INTO simulations VALUES ({', '.join('?' * 20)})", rows)
+    rows = [r + extra for r in rows]
+    con.executemany(f"INSERT INTO simulations VALUES ({', '.join('?' * len(rows[0]))})", rows)
     con.commit()
     con.close()
 

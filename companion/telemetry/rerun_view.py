@@ -343,7 +343,7 @@ class FleetView(ClosedOnExit):
     stats_every_s : float
         Minimum simulated time between two samples of the counters [s].
     predicted_stride : int
-        Keep every n-th predicted sample (the prediction step is 0.25 s by default).
+        Keep every n-th predicted sample (the prediction step is 0.2 s by default: 1 s).
     arrow_m : float
         Heading arrow length [m].
     show_labels : bool or None
@@ -355,7 +355,7 @@ class FleetView(ClosedOnExit):
                  batch_ticks: int = 100, max_latency_s: float | None = None,
                  trail_points: int = 15,
                  trail_every_s: float = 1.0, stats_every_s: float = 1.0,
-                 predicted_stride: int = 4, arrow_m: float = 12.0,
+                 predicted_stride: int = 5, arrow_m: float = 12.0,
                  show_labels: bool | None = None) -> None:
         if batch_ticks < 1 or trail_points < 2 or predicted_stride < 1:
             raise ValueError("FleetView: batch_ticks >= 1, trail_points >= 2, "
@@ -558,7 +558,7 @@ class FleetView(ClosedOnExit):
 
     def log_cycle(self, t: float, *, vehicles: np.ndarray, predicted: np.ndarray,
                   conflicts: np.ndarray | None = None, conflict_step: np.ndarray | None = None,
-                  dt: float = 0.25, replanned: np.ndarray | None = None,
+                  dt: float = 0.2, replanned: np.ndarray | None = None,
                   replanned_traj: np.ndarray | None = None, terrain: np.ndarray | None = None,
                   terrain_step: np.ndarray | None = None) -> None:
         """One avoidance cycle: predicted and replanned trajectories, predicted conflicts.

@@ -223,8 +223,8 @@ class CycleRows:
 
 
 def cycle_rows(ids: Sequence[str], t: float, *, vehicles, predicted, conflicts=None,
-               conflict_step=None, dt: float = 0.25, replanned=None, replanned_traj=None,
-               terrain=None, terrain_step=None, stride: int = 4) -> CycleRows:
+               conflict_step=None, dt: float = 0.2, replanned=None, replanned_traj=None,
+               terrain=None, terrain_step=None, stride: int = 5) -> CycleRows:
     """Reduce one cycle (arguments as :meth:`FleetView.log_cycle`) to its drawn rows: every
     ``stride``-th predicted sample, the conflict segments and terrain points at their
     predicted times, the names."""
@@ -249,7 +249,7 @@ def cycle_rows(ids: Sequence[str], t: float, *, vehicles, predicted, conflicts=N
                      pairs, new, names, hits)
 
 
-def autonomy_cycle_rows(ids: Sequence[str], record, stride: int = 4) -> CycleRows:
+def autonomy_cycle_rows(ids: Sequence[str], record, stride: int = 5) -> CycleRows:
     """:func:`cycle_rows` of a :class:`companion.autonomy.CycleRecord`."""
     return cycle_rows(ids, record.t, vehicles=record.vehicles, predicted=record.predicted,
                       conflicts=record.conflicts, conflict_step=record.conflict_step,
