@@ -342,8 +342,8 @@ class FleetView(ClosedOnExit):
         Trail ring buffer: samples kept and sampling period [s] (trail = points x period).
     stats_every_s : float
         Minimum simulated time between two samples of the counters [s].
-    predicted_stride : int
-        Keep every n-th predicted sample (the prediction step is 0.2 s by default: 1 s).
+    predicted_stride : int or None
+        Keep every n-th predicted sample (None: one a second, whatever the prediction step).
     arrow_m : float
         Heading arrow length [m].
     show_labels : bool or None
@@ -355,9 +355,10 @@ class FleetView(ClosedOnExit):
                  batch_ticks: int = 100, max_latency_s: float | None = None,
                  trail_points: int = 15,
                  trail_every_s: float = 1.0, stats_every_s: float = 1.0,
-                 predicted_stride: int = 5, arrow_m: float = 12.0,
+                 predicted_stride: int | None = None, arrow_m: float = 12.0,
                  show_labels: bool | None = None) -> None:
-        if batch_ticks < 1 or trail_points < 2 or predicted_stride < 1:
+        if batch_ticks < 1 or trail_points < 2 or (predicted_stride is not None and
+                                                   predicted_stride < 1):
             raise ValueError("FleetView: batch_ticks >= 1, trail_points >= 2, "
                              "predicted_stride >= 1")
         if not isinstance(recording, Recording):
@@ -372,7 +373,7 @@ class FleetView(ClosedOnExit):
             0.5 if recording.live else np.inf)
         self.trail_every_s = float(trail_every_s)
         self.stats_every_s = float(stats_every_s)
-        self.predicted_stride = int(predicted_stride)
+        self.predicted_stride = None if predicted_stride is None else int(predicted_stride)
         self.arrow_m = float(arrow_m)
         self._next_tick = self._next_trail = self._next_stats = -np.inf
         self._trail = scene.TrailBuffer(n, trail_points)

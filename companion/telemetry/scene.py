@@ -224,10 +224,12 @@ class CycleRows:
 
 def cycle_rows(ids: Sequence[str], t: float, *, vehicles, predicted, conflicts=None,
                conflict_step=None, dt: float = 0.2, replanned=None, replanned_traj=None,
-               terrain=None, terrain_step=None, stride: int = 5) -> CycleRows:
+               terrain=None, terrain_step=None, stride: int | None = None) -> CycleRows:
     """Reduce one cycle (arguments as :meth:`FleetView.log_cycle`) to its drawn rows: every
-    ``stride``-th predicted sample, the conflict segments and terrain points at their
-    predicted times, the names."""
+    ``stride``-th predicted sample (None: one a second of the cycle's step ``dt``), the
+    conflict segments and terrain points at their predicted times, the names."""
+    if stride is None:
+        stride = max(1, round(1.0 / dt))
     vehicles = np.asarray(vehicles, np.int64)
     pairs = None
     if conflicts is not None and len(conflicts):
@@ -249,7 +251,7 @@ def cycle_rows(ids: Sequence[str], t: float, *, vehicles, predicted, conflicts=N
                      pairs, new, names, hits)
 
 
-def autonomy_cycle_rows(ids: Sequence[str], record, stride: int = 5) -> CycleRows:
+def autonomy_cycle_rows(ids: Sequence[str], record, stride: int | None = None) -> CycleRows:
     """:func:`cycle_rows` of a :class:`companion.autonomy.CycleRecord`."""
     return cycle_rows(ids, record.t, vehicles=record.vehicles, predicted=record.predicted,
                       conflicts=record.conflicts, conflict_step=record.conflict_step,

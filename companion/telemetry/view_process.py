@@ -69,7 +69,8 @@ class ViewProcess(ClosedOnExit):
         self.ids = tuple(ids)
         self.every_s = float(options.get("every_s", 0.0))
         self.stats_every_s = float(options.get("stats_every_s", 1.0))
-        self._stride = int(options.get("predicted_stride", 5))
+        stride = options.get("predicted_stride")
+        self._stride = None if stride is None else int(stride)
         self._latency = LIVE_LATENCY_S if spawn or connect is not None else np.inf
         self._next_tick = self._next_stats = -np.inf
         self._radius_seen = None
