@@ -25,19 +25,16 @@ import numpy as np
 from numba import njit
 
 from companion.model import (
-    GAMMA_MAX,
-    GAMMA_MIN,
     PHI_MAX,
     PSI,
     TAU_GAMMA,
     TAU_PHI,
-    V_MAX,
-    V_MIN,
     G,
     V,
     X,
     Y,
     Z,
+    clamp_one,
 )
 from companion.model import step as _model_step
 
@@ -178,9 +175,8 @@ def follow_one(waypoints, n_waypoints, leg, x, y, z, psi, v, vx, vy, vz, alt_ref
     # altitude
     h_err = alt_ref - z
     gamma_ref = gains[K_H] * h_err - gains[K_HDOT] * vz
-    return (min(max(gamma_ref, params[GAMMA_MIN]), params[GAMMA_MAX]),
-            min(max(phi_ref, -params[PHI_MAX]), params[PHI_MAX]),
-            min(max(speed_ref, params[V_MIN]), params[V_MAX]), k, arrived, e)
+    gamma_ref, phi_ref, v_ref = clamp_one(gamma_ref, phi_ref, speed_ref, params)
+    return gamma_ref, phi_ref, v_ref, k, arrived, e
 
 
 @njit(cache=True, nogil=True)

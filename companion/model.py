@@ -152,15 +152,21 @@ def step(state: np.ndarray, refs: np.ndarray, params: np.ndarray, dt: float) -> 
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def clamp_one(gamma_ref, phi_ref, v_ref, p):
+    """One vehicle's references (gamma [rad], phi [rad], v [m/s]) saturated to its limits
+    ``p`` (8,), as a 3-tuple."""
+    return (min(max(gamma_ref, p[GAMMA_MIN]), p[GAMMA_MAX]),
+            min(max(phi_ref, -p[PHI_MAX]), p[PHI_MAX]), min(max(v_ref, p[V_MIN]), p[V_MAX]))
+
+
 @njit(cache=True, nogil=True)
 def clamp_refs(refs: np.ndarray, params: np.ndarray) -> np.ndarray:
     """Saturate references to each vehicle's limits; (N, 3) in, (N, 3) out."""
     out = np.empty_like(refs)
     for i in range(refs.shape[0]):
-        p = params[i]
-        out[i, GAMMA_REF] = min(max(refs[i, GAMMA_REF], p[GAMMA_MIN]), p[GAMMA_MAX])
-        out[i, PHI_REF] = min(max(refs[i, PHI_REF], -p[PHI_MAX]), p[PHI_MAX])
-        out[i, V_REF] = min(max(refs[i, V_REF], p[V_MIN]), p[V_MAX])
+        out[i, GAMMA_REF], out[i, PHI_REF], out[i, V_REF] = clamp_one(
+            refs[i, GAMMA_REF], refs[i, PHI_REF], refs[i, V_REF], params[i])
     return out
 
 
