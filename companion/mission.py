@@ -229,11 +229,18 @@ class CompanionSpec(_Model):
         Silence after which a vehicle's link counts as lost [s].
     timeout_s : float
         Wall-clock limit of the whole flight [s].
+    design_wind_mps : float
+        The wind a plane's departure is planned for [m/s, 0-30]: its climb-out and the turn
+        onto its route are also flown in this wind from 8 directions
+        (:func:`companion.planner.departures.plan_departures`; the mission gives no
+        forecast, and a tailwind carries a wing far past its climb-out before the turn comes
+        round). 0: still air.
     """
 
     gcs: Annotated[str, BeforeValidator(check_gcs)] | None = None
     link_timeout_s: _Positive = 3.0
     timeout_s: _Positive = 3600.0
+    design_wind_mps: Annotated[StrictFloat, Field(ge=0, le=30)] = 5.0
 
 
 class TrafficSpec(_Model):

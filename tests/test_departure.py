@@ -214,3 +214,36 @@ def test_a_plane_boxed_in_between_towers_is_grounded_with_its_reason(tmp_path):
         "departure: no straight climb from its start"), drawn["reason"]
     assert not moved["failed"] and moved["departure"] == "climb-out", moved
     assert not any(v["failed"] for v in runs["quadplane"].values())
+
+
+def test_a_plane_departure_is_planned_for_the_design_wind(tmp_path):
+    """Midtown-50's uav044 as drawn departs on a climb-out to the north-east that ends in a
+    hairpin onto its route: clear in still air, but a 5 m/s wind from the south-west (the
+    default design wind) carries the turn into a tower, as ArduPlane flew it in the
+    simulator. Planned for the design wind it is grounded with that reason (no other
+    climb-out there is clear); 20 m north, where the example mission starts it, it departs;
+    planned for still air (``design_wind_mps: 0``) the drawn start departs again."""
+    goal, alt = [-1778.3, -145.6], 120.6
+    body = ("defaults: {vehicle_class: fixed-wing-small, cruise_speed_mps: 10, "
+            "exclusion_radius_m: 3}\nvehicles:\n"
+            f"  - {{id: drawn, start: [-718.8, 817.0], goal: {goal}, altitude_m: {alt}}}\n"
+            f"  - {{id: moved, start: [-718.8, 837.0], goal: {goal}, altitude_m: {alt}, "
+            "departure_s: 30}\n")
+    terrain = str(shared_file("manhattan_midtown_lod1.ply"))
+    runs = {}
+    for wind in (None, 0):
+        mission = tmp_path / f"wind{wind}.yaml"
+        mission.write_text("version: 1\nname: windy\n" + body + (
+            "" if wind is None else f"companion: {{design_wind_mps: {wind}}}\n"))
+        out = subprocess.run([*CLI, "plan", str(mission), "--terrain", terrain, "--frame",
+                              "plane", "--from-the-ground", "--json"], capture_output=True,
+                             text=True, timeout=600)
+        assert out.returncode == 0, out.stderr
+        runs[wind] = {v["id"]: v for v in json.loads(out.stdout.strip().splitlines()[-1])
+                      ["vehicles"]}
+    drawn = runs[None]["drawn"]
+    assert drawn["failed"] and drawn["reason"].startswith(
+        "departure: the turn from its climb-out onto the route hits terrain"), drawn["reason"]
+    assert not runs[None]["moved"]["failed"], runs[None]["moved"]
+    assert runs[None]["moved"]["departure"] == "climb-out"
+    assert not runs[0]["drawn"]["failed"] and runs[0]["drawn"]["departure"] == "climb-out"

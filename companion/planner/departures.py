@@ -74,8 +74,10 @@ def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
     plane keeps its route when the climb along it is clear, otherwise it gets a straight
     climb-out and its route is planned again from the climb-out's end (explicit waypoints
     cannot be re-planned: that vehicle fails with the reason). The joined route is validated
-    by flight at the mission altitude like any other (the turn onto the route included); when
-    it fails, the next climb-out is tried, up to CLIMB_OUTS_TRIED."""
+    by flight at the mission altitude like any other (the turn onto the route included), and its
+    departure in the mission's design wind (``companion.design_wind_mps``,
+    :func:`_departure_blocked`); when it fails, the
+    next climb-out is tried, up to CLIMB_OUTS_TRIED."""
     collider = planner.terrain.collider
     out = list(results)
     rerouted = {}  # index -> [(climb-out heading, end xy)], best first
@@ -128,7 +130,8 @@ def _routes_from_climb_outs(planner, mission, vehicles, climb_outs_of: dict) -> 
     """{mission index: plan} for each vehicle of ``climb_outs_of`` ({index: [(heading,
     end xy)], best first}): the route planned from the end of its first climb-out whose
     joined route (start, then the route from the end) is validated by flight at the mission
-    altitude, or the failure of its last one. Each round plans and flies the next climb-out
+    altitude, in still air and in the design wind (:func:`_departure_blocked`), or the
+    failure of its last one. Each round plans and flies the next climb-out
     of every vehicle still without a route together."""
     out, why, tried = {}, {}, dict.fromkeys(climb_outs_of, 0)
     while tried:
@@ -147,15 +150,13 @@ def _routes_from_climb_outs(planner, mission, vehicles, climb_outs_of: dict) -> 
                 joined[k] = (np.vstack([start, leg.waypoints]), leg)
         if joined:
             ks = list(joined)
-            check = fly_routes(planner.terrain.collider, [joined[k][0][:, :2] for k in ks],
-                               np.array([mission.vehicles[k].altitude_m for k in ks], float),
-                               np.array([vehicles[k].speed for k in ks]),
-                               np.array([vehicles[k].radius for k in ks]),
-                               np.stack([vehicles[k].params for k in ks]),
-                               dt=planner.config.dt_s)
-            for j, k in enumerate(ks):
+            blocked = _departure_blocked(planner, mission.companion.design_wind_mps,
+                                         [joined[k][0][:, :2] for k in ks],
+                                         [mission.vehicles[k].altitude_m for k in ks],
+                                         [vehicles[k] for k in ks])
+            for k, wind_from in zip(ks, blocked, strict=True):
                 wp, leg = joined[k]
-                if check.completed[j]:
+                if wind_from is None:
                     out[k] = dataclasses.replace(
                         leg, waypoints=wp, length_m=polyline_length(wp[:, :2]),
                         departure="climb-out", launch_heading=climb_outs_of[k][tried[k]][0])
@@ -163,12 +164,59 @@ def _routes_from_climb_outs(planner, mission, vehicles, climb_outs_of: dict) -> 
                     why[k] = dataclasses.replace(
                         leg, waypoints=None, length_m=float("nan"), failed=True,
                         reason=DEPARTURE + "the turn from its climb-out onto the route hits "
-                                           "terrain")
+                                           "terrain" + wind_from)
         for k in idx:
             tried[k] += 1
             if k in out or tried[k] == len(climb_outs_of[k]):
                 del tried[k]
                 out.setdefault(k, why.get(k))
+    return out
+
+
+#: The departure flown in the design wind: the climb-out, then this much of the route [m]
+#: (the turn onto it and its first streets; beyond, the companion flies with the wind it
+#: has identified and avoidance watches the terrain).
+DEPARTURE_CHECK_M = 300.0
+#: Directions the design wind blows from [deg], every 45.
+WIND_FROM_DEG = tuple(range(0, 360, 45))
+
+
+def _departure_part(xy: np.ndarray) -> np.ndarray:
+    """The start, the climb-out's end and the route's waypoints up to the first one
+    DEPARTURE_CHECK_M beyond it, of a joined route's (K, 2) waypoints [m]."""
+    along = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy[1:], axis=0), axis=1))]
+    return xy[:int(np.searchsorted(along, DEPARTURE_CHECK_M)) + 2]
+
+
+def _departure_blocked(planner, wind: float, routes: list, altitudes: list,
+                       vehicles: list) -> list:
+    """For each joined route ((K, 2) waypoints [m], climb-out first): None when it is flown
+    clear at its altitude in still air and its departure (:func:`_departure_part`) also in
+    ``wind`` [m/s] from every direction of WIND_FROM_DEG; otherwise
+    the text of the first case that hits terrain ("" for still air)."""
+    collider, m = planner.terrain.collider, len(routes)
+    speed = np.array([v.speed for v in vehicles])
+    radius = np.array([v.radius for v in vehicles])
+    params = np.stack([v.params for v in vehicles])
+    alt = np.asarray(altitudes, float)
+    still = fly_routes(collider, routes, alt, speed, radius, params, dt=planner.config.dt_s)
+    out: list = [None if ok else "" for ok in still.completed]
+    w = float(wind)
+    if w == 0.0 or all(o is not None for o in out):
+        return out
+    frm = np.radians(WIND_FROM_DEG)
+    # a wind from bearing b blows towards b + 180 deg: ENU (-w sin b, -w cos b, 0)
+    blowing = np.column_stack([-w * np.sin(frm), -w * np.cos(frm), np.zeros(len(frm))])
+    n = len(frm)
+    parts = [_departure_part(r) for r in routes]
+    windy = fly_routes(collider, [p for p in parts for _ in range(n)], np.repeat(alt, n),
+                       np.repeat(speed, n), np.repeat(radius, n), np.repeat(params, n, axis=0),
+                       dt=planner.config.dt_s, wind=np.tile(blowing, (m, 1)))
+    for j in range(m):
+        if out[j] is None:
+            bad = np.flatnonzero(~windy.completed[j * n:(j + 1) * n])
+            if len(bad):
+                out[j] = f" in a {w:g} m/s wind from {WIND_FROM_DEG[bad[0]]} deg"
     return out
 
 

@@ -2,6 +2,8 @@
 # of manhattan_midtown_lod1.ply, 120-140 m, departures within 60 s (seed 2); every route was planned when drawn.
 # uav001, uav003 and uav012 start 20-40 m from their drawn points (-537.2, 27.1), (452.4, 647.4),
 # (-188.5, 237.7): there a plane has no clear straight climb (README, Departures); a VTOL had.
+# uav044 starts 20 m north of (-718.8, 817.0): from there a plane's only climb-outs end in a
+# hairpin onto its route that a 5 m/s wind (the planner's design wind) carries into a tower.
 version: 1
 name: manhattan-midtown-50
 seed: 2
@@ -54,7 +56,7 @@ vehicles:
   - {id: uav041, start: [1285.6, -213.4], goal: [-1919.7, 621.9], altitude_m: 139.5, departure_s: 51.5}
   - {id: uav042, start: [1787.3, -135.6], goal: [-820.4, 163.9], altitude_m: 136.5, departure_s: 17.0}
   - {id: uav043, start: [1847.2, -443.7], goal: [-1618.7, 240.5], altitude_m: 123.9, departure_s: 4.8}
-  - {id: uav044, start: [-718.8, 817.0], goal: [-1778.3, -145.6], altitude_m: 120.6, departure_s: 55.1}
+  - {id: uav044, start: [-718.8, 837.0], goal: [-1778.3, -145.6], altitude_m: 120.6, departure_s: 55.1}
   - {id: uav045, start: [1973.5, 274.5], goal: [1594.6, -15.8], altitude_m: 137.5, departure_s: 43.4}
   - {id: uav046, start: [1325.2, -952.7], goal: [-1880.3, 1023.6], altitude_m: 131.7, departure_s: 10.8}
   - {id: uav047, start: [1849.3, 22.4], goal: [1062.6, -654.3], altitude_m: 121.4, departure_s: 30.2}
