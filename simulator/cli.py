@@ -376,6 +376,12 @@ def _register_campaign(groups: dict) -> None:
     mc.add_argument("--min-separation", type=float, default=0.0, metavar="M",
                     help="minimum start-goal distance [m] (default 0, as the paper: only "
                          "routes shorter than cruise speed x t_hor are discarded)")
+    mc.add_argument("--phi-max", type=float, default=None, metavar="DEG",
+                    help="bank limit of every UAV [deg] (default: its class's, 30)")
+    mc.add_argument("--sensitivity", action="store_true",
+                    help="run the campaign once per bank limit 30/45/60 deg and cruise speed "
+                         "10/15 m/s, on the same missions (skylane report adds the "
+                         "sensitivity table)")
     mc.add_argument("--manoeuvres", default="vertical",
                     help="comma-separated: vertical,horizontal,speed (default vertical)")
     mc.add_argument("--terrain", type=Path, default=None,
@@ -395,7 +401,7 @@ def _register_campaign(groups: dict) -> None:
 
 
 def _montecarlo(args: argparse.Namespace) -> int:
-    from simulator.campaign.execute import run_campaign
+    from simulator.campaign.execute import run_campaign, sensitivity_variants
     from simulator.campaign.spec import PAPER_BANDS, CampaignConfig
 
     modes = ("paper", "improved") if args.mode == "both" else (args.mode,)
@@ -403,7 +409,7 @@ def _montecarlo(args: argparse.Namespace) -> int:
                             uavs=args.uavs, seed=args.seed, modes=modes,
                             manoeuvres=tuple(m.strip() for m in args.manoeuvres.split(",")),
                             alternatives=args.alternatives,
-                            min_separation_m=args.min_separation)
+                            min_separation_m=args.min_separation, phi_max_deg=args.phi_max)
     from companion.avoidance.config import AvoidanceConfig
 
     try:
@@ -413,12 +419,16 @@ def _montecarlo(args: argparse.Namespace) -> int:
     if args.resume and not args.db.is_file():
         raise UserError(f"--resume: {args.db}: no such campaign database (drop --resume to "
                         "start a new campaign)")
-    result = run_campaign(config, args.db,
+    if args.sensitivity and args.phi_max is not None:
+        raise UserError("--phi-max: the sensitivity study sets the bank limits itself "
+                        "(30/45/60 deg); drop one of --phi-max and --sensitivity")
+    result = run_campaign(sensitivity_variants(config) if args.sensitivity else config, args.db,
                           terrain=None if args.terrain is None else str(args.terrain),
                           workers=args.workers, dask_address=args.dask, resume=args.resume,
                           allow_mixed=args.allow_mixed, progress=not args.json,
                           sim_timeout_s=args.sim_timeout)
-    lines = [f"{m['band']} m [{m['mode']}]: {m['sims']} sims, RR_RP {m['replan_rate']:.3g} %, "
+    lines = [f"{m['variant'] + ' ' if m['variant'] else ''}{m['band']} m [{m['mode']}]: "
+             f"{m['sims']} sims, RR_RP {m['replan_rate']:.3g} %, "
              f"FR_RP {m['failure_rate']:.3g} %, FR_CR {m['resolution_failure_rate']:.3g} % "
              f"({m['activations']} activations), {m['losses_of_separation']} losses of "
              f"separation, {m['terrain_collisions']} terrain collisions" for m in result["bands"]]

@@ -12,7 +12,7 @@ import time
 import pytest
 
 from companion.errors import UserError
-from simulator.campaign.execute import run_campaign
+from simulator.campaign.execute import run_campaign, sensitivity_variants
 from simulator.campaign.spec import CampaignConfig
 from tests.conftest import MANHATTAN_PLY, shared_file
 
@@ -189,6 +189,39 @@ def test_report_writes_tables_and_figures(reference_db, tmp_path):
     table1 = (tmp_path / "r" / "table1.md").read_text()
     assert "Replan rate (%) [paper]" in table1 and "Replan rate (%) [improved]" in table1
     assert "| 40-50 |" in table1 and "| 100-110 |" in table1
+
+
+def test_sensitivity_study_flies_the_same_missions_at_each_turn_radius(tmp_path):
+    """The study's variants differ only in the bank limit: the same slots draw the same
+    missions, each variant is stored under its own key (ids prefixed by its label), a killed
+    study resumes, and the report adds the sensitivity table with R = v^2 / (g tan phi)."""
+    base = CampaignConfig(bands=((40.0, 50.0),), sims=2, uavs=12, seed=5, modes=("paper",))
+    study = sensitivity_variants(base, phi_max_deg=(30.0, 60.0), speeds_mps=(10.0,))
+    db = tmp_path / "s.sqlite"
+    run_campaign(study[:1], db)  # as if killed after the first variant
+    result = run_campaign(study, db, resume=True)
+    assert result["simulations_run"] == 2 and result["simulations_skipped"] == 2
+    by = {m["variant"]: m for m in result["bands"]}
+    assert set(by) == {"phi30-v10", "phi60-v10"}
+    assert by["phi30-v10"]["turn_radius_m"] == pytest.approx(17.66, abs=0.01)
+    assert by["phi60-v10"]["turn_radius_m"] == pytest.approx(5.89, abs=0.01)
+    con = sqlite3.connect(db)
+    first = {}
+    for sim_id, slot, alt, draws in con.execute(
+            "SELECT sim_id, slot, altitude_m, draws FROM uavs WHERE draws = 1"):
+        first.setdefault((sim_id.split("/", 1)[1], slot), []).append(alt)
+    assert len(con.execute("SELECT key FROM campaign").fetchall()) == 2
+    con.close()
+    same = [alts for alts in first.values() if len(alts) == 2]
+    assert len(same) >= 12 and all(a == b for a, b in same)  # one mission, both bank limits
+    proc = subprocess.run(_cli("report", str(db), "--out", str(tmp_path / "r")),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    table = (tmp_path / "r" / "sensitivity.csv").read_text().splitlines()
+    assert table[0].startswith("Altitude range (m),phi_max (deg),Speed (m/s),R (m)")
+    assert [row.split(",")[:4] for row in table[1:]] == [["40-50", "60", "10", "5.9"],
+                                                           ["40-50", "30", "10", "17.7"]]
+    assert "phi30-v10 40-50" in (tmp_path / "r" / "table1.md").read_text()
 
 
 @pytest.mark.manhattan

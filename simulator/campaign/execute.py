@@ -83,11 +83,24 @@ def check_bands(config: CampaignConfig, terrain: str | None) -> None:
             raise UserError(f"--band: {lo:g}-{hi:g} m is above the terrain's top ({top:.1f} m)")
 
 
-def run_campaign(config: CampaignConfig, db: str | os.PathLike, *, terrain: str | None = None,
-                 workers: int = 1, dask_address: str | None = None, resume: bool = False,
-                 allow_mixed: bool = False, progress: bool = False,
+def sensitivity_variants(config: CampaignConfig, phi_max_deg=(30.0, 45.0, 60.0),
+                         speeds_mps=(10.0, 15.0)) -> list[CampaignConfig]:
+    """The sensitivity study of ``config``: the same campaign (seed, bands, missions) once per
+    bank limit and cruise speed, i.e. per turn radius R = v^2 / (g tan phi_max)."""
+    import dataclasses
+
+    return [dataclasses.replace(config, phi_max_deg=float(phi), speed_mps=(float(v), float(v)))
+            for v in speeds_mps for phi in phi_max_deg]
+
+
+def run_campaign(config: CampaignConfig | list[CampaignConfig], db: str | os.PathLike, *,
+                 terrain: str | None = None, workers: int = 1, dask_address: str | None = None,
+                 resume: bool = False, allow_mixed: bool = False, progress: bool = False,
                  sim_timeout_s: float | None = None) -> dict:
     """Run (or resume) a campaign into ``db``; returns metrics per band and run timing.
+
+    ``config`` may be a list of variants of one campaign (:func:`sensitivity_variants`): their
+    simulations run together, each stored under its own configuration key.
 
     ``sim_timeout_s``: S, when a simulation on a local worker counts as hung, judged by its
     worker process's CPU time (user + system, all threads) rather than by wall time: hung once
@@ -117,14 +130,16 @@ def run_campaign(config: CampaignConfig, db: str | os.PathLike, *, terrain: str 
     if sim_timeout_s is not None and dask_address:
         raise UserError("--sim-timeout: applies to local workers; a Dask cluster keeps its own "
                         "(distributed's task timeouts)")
+    configs = [config] if isinstance(config, CampaignConfig) else list(config)
     terrain = None if terrain is None else str(Path(terrain))
-    check_bands(config, terrain)
+    for c in configs:
+        check_bands(c, terrain)
     client = _dask_client(dask_address) if dask_address else None
     try:
         with store.CampaignLock(db):
-            con = store.open_store(db, config, allow_mixed, check=resume)
+            con = store.open_store(db, configs, allow_mixed, check=resume)
             try:
-                return _run(config, db, con, terrain, workers, client, dask_address, resume,
+                return _run(configs, db, con, terrain, workers, client, dask_address, resume,
                             progress, sim_timeout_s)
             finally:
                 con.close()
@@ -133,13 +148,14 @@ def run_campaign(config: CampaignConfig, db: str | os.PathLike, *, terrain: str 
             client.close()
 
 
-def _run(config, db, con, terrain, workers, client, dask_address, resume, progress,
+def _run(configs, db, con, terrain, workers, client, dask_address, resume, progress,
          sim_timeout_s) -> dict:
     done = store.finished(con)
     if done and not resume:
         raise UserError(f"{db}: already holds {len(done)} simulations; pass --resume to "
                         "continue the campaign (or use another --db)")
-    todo = [t for t in tasks(config, terrain) if t.sim_id not in done]
+    todo = [t for c in configs for t in tasks(c, terrain) if t.sim_id not in done]
+    config_of = {t.sim_id: t.config for t in todo}
     t0 = time.perf_counter()
     records = []
     given_up: list[str] = []
@@ -147,7 +163,7 @@ def _run(config, db, con, terrain, workers, client, dask_address, resume, progre
     results = _results(todo, workers, client, given_up, sim_timeout_s)
     try:
         for rec in results:
-            store.save(con, config, rec)
+            store.save(con, config_of[rec.sim_id], rec)
             records.append(rec)
             bar.advance()
     except WorkersFailed as exc:
@@ -174,7 +190,7 @@ def _run(config, db, con, terrain, workers, client, dask_address, resume, progre
             "sims_per_s": round(len(records) / wall, 4) if wall > 0 else 0.0,
             "uav_s_per_wall_s": round(uav_s / wall, 1) if wall > 0 else 0.0,
             "workers": workers if client is None else f"dask:{dask_address}",
-            "campaign": config.key()}
+            "campaign": configs[0].key() if len(configs) == 1 else [c.key() for c in configs]}
 
 
 def _results(todo: list[SimTask], workers: int, client, given_up: list[str],

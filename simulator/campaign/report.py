@@ -26,14 +26,28 @@ TABLE2 = ("Activations", "Failures", "Failure rate (%)", "Per-UAV failure rate (
           "Unreported truth collisions")
 
 
+#: The sensitivity table: what the paper leaves open (the turn radius) against its rates
+SENSITIVITY = ("Replan rate (%)", "Failure rate (%)", "Resolution failure rate (%)",
+               "Per-UAV resolution failure rate (%)")
+
+
+def _row(metrics: list[dict]):
+    """Row label of a band's metrics: the band, prefixed by the campaign's variant (or key)
+    when the database holds several campaigns."""
+    several = len({m["campaign"] for m in metrics}) > 1
+    return lambda m: f"{m['variant'] or m['campaign']} {m['band']}" if several else m["band"]
+
+
 def _side_by_side(metrics: list[dict], columns, values) -> tuple[list[str], list[tuple]]:
-    """One row per band; with several modes each column appears once per mode."""
+    """One row per band (and campaign); with several modes each column appears once per
+    mode."""
     modes = sorted({m["mode"] for m in metrics}, key=lambda m: (m != "paper", m))
     header = ["Altitude range (m)"] + [c if len(modes) == 1 else f"{c} [{mode}]"
                                        for c in columns for mode in modes]
     rows = []
-    for band in dict.fromkeys(m["band"] for m in metrics):
-        by_mode = {m["mode"]: m for m in metrics if m["band"] == band}
+    label = _row(metrics)
+    for band in dict.fromkeys(label(m) for m in metrics):
+        by_mode = {m["mode"]: m for m in metrics if label(m) == band}
         row = [band]
         for k in range(len(columns)):
             row += [values(by_mode[mode])[k] if mode in by_mode else "" for mode in modes]
@@ -89,18 +103,49 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
         m["activations"], m["resolution_failures"], _rate(m["resolution_failure_rate"]),
         _rate(m["resolution_failure_rate_per_uav"]), m["decoupled_failures"],
         m["losses_of_separation"], m["terrain_collisions"], m["truth_collisions_unreported"]))
+    tables = [("table1", h1, t1, "Table 1. Route planner numerical results."),
+              ("table2", h2, t2, "Table 2. Collision resolution numerical results.")]
+    study = [m for m in metrics if m["variant"]]
+    if len({m["variant"] for m in study}) > 1:
+        tables.append(("sensitivity", *_sensitivity(study),
+                       "Sensitivity to the turn radius R = v^2 / (g tan phi_max), the vehicle "
+                       "parameters the paper leaves open: the same missions at each bank limit "
+                       "and speed."))
     files = {}
-    for name, header, rows, title in (
-            ("table1", h1, t1, "Table 1. Route planner numerical results."),
-            ("table2", h2, t2, "Table 2. Collision resolution numerical results.")):
+    for name, header, rows, title in tables:
         files[f"{name}.md"] = _write_md(out_dir / f"{name}.md", title, header, rows)
         files[f"{name}.csv"] = _write_csv(out_dir / f"{name}.csv", header, rows)
-    files["fig19.png"] = _fig19(out_dir / "fig19.png", metrics)
-    snap = _fig18(out_dir / "fig18.png", con, metrics)
+    # the figures show one campaign: the class's own parameters when stored, else the first
+    base = [m for m in metrics if not m["variant"]] or \
+        [m for m in metrics if m["campaign"] == metrics[0]["campaign"]]
+    files["fig19.png"] = _fig19(out_dir / "fig19.png", base)
+    snap = _fig18(out_dir / "fig18.png", con, base)
     if snap:
         files["fig18.png"] = snap
     con.close()
     return {"out": str(out_dir), "files": sorted(files), "bands": metrics}
+
+
+def _sensitivity(study: list[dict]) -> tuple[list[str], list[tuple]]:
+    """Rows of the sensitivity table: per band, then turn radius, one row per variant with
+    phi_max, speed, R and SENSITIVITY once per mode."""
+    modes = sorted({m["mode"] for m in study}, key=lambda m: (m != "paper", m))
+    header = ["Altitude range (m)", "phi_max (deg)", "Speed (m/s)", "R (m)"] + [
+        c if len(modes) == 1 else f"{c} [{mode}]" for c in SENSITIVITY for mode in modes]
+    keys = sorted({(float(m["band"].split("-")[0]), m["band"], m["turn_radius_m"],
+                    m["variant"]) for m in study})
+    rows = []
+    for _, band, radius, variant in keys:
+        by_mode = {m["mode"]: m for m in study if m["band"] == band and m["variant"] == variant}
+        first = next(iter(by_mode.values()))
+        lo, hi = first["speed_mps"]
+        row = [band, f"{first['phi_max_deg']:g}", f"{lo:g}" if lo == hi else f"{lo:g}-{hi:g}",
+               f"{radius:.1f}"]
+        for k in ("replan_rate", "failure_rate", "resolution_failure_rate",
+                  "resolution_failure_rate_per_uav"):
+            row += [_rate(by_mode[mode][k]) if mode in by_mode else "" for mode in modes]
+        rows.append(tuple(row))
+    return header, rows
 
 
 def _atomic(path: Path, text: str) -> str:

@@ -4,6 +4,7 @@ fly it with collision avoidance, and return every figure and event as plain data
 from __future__ import annotations
 
 import functools
+import math
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -128,6 +129,8 @@ def run_simulation(task: SimTask) -> SimRecord:
     band = cfg.bands[task.band]
     cls = load_vehicle_classes()[cfg.vehicle_class]
     params = ModelParams.from_classes([cls]).array[0]
+    if cfg.phi_max_deg is not None:  # a variant of the sensitivity study
+        params[model.PHI_MAX] = math.radians(cfg.phi_max_deg)
     lo, hi = terrain.mesh.bounds()[:, :2]
     slot_rngs = [np.random.default_rng(s) for s in task.seed_sequence().spawn(cfg.uavs)]
     stats = np.zeros((cfg.uavs, 11), dtype=np.int64)

@@ -60,6 +60,11 @@ class CampaignConfig:
         Planner map quanta (maps are shared by all UAVs in a bin; conservative rounding).
     max_draws : int
         Missions a UAV slot may draw before the simulation gives up on that slot.
+    phi_max_deg : float or None
+        Bank limit of every UAV [deg], overriding its class's (None: the class's). The paper
+        gives no vehicle parameters; with ``speed_mps`` it sets the turn radius
+        R = v^2 / (g tan phi_max) that decides how often a route through the streets collides
+        (``skylane montecarlo --sensitivity``).
     """
 
     bands: tuple[tuple[float, float], ...] = PAPER_BANDS
@@ -78,6 +83,7 @@ class CampaignConfig:
     altitude_step_m: float = 2.5
     radius_step_m: float = 1.0
     max_draws: int = 50
+    phi_max_deg: float | None = None
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -103,6 +109,19 @@ class CampaignConfig:
             raise UserError(f"--min-separation: must be >= 0 m, got {self.min_separation_m}")
         if self.radius_m[0] <= 0 or self.speed_mps[0] <= 0:
             raise UserError("campaign: speeds and radii must be > 0")
+        if self.phi_max_deg is not None and not (
+                math.isfinite(self.phi_max_deg) and 5.0 <= self.phi_max_deg <= 80.0):
+            raise UserError(f"campaign.phi_max_deg: must be in [5, 80] deg, got "
+                            f"{self.phi_max_deg}")
+
+    @property
+    def variant(self) -> str:
+        """Label of a vehicle-parameter variant ("" when the class's own bank limit is
+        flown): it prefixes the simulation ids, so variants share a database."""
+        if self.phi_max_deg is None:
+            return ""
+        lo, hi = self.speed_mps
+        return f"phi{self.phi_max_deg:g}-v{lo:g}" + ("" if hi == lo else f"-{hi:g}")
 
     def key(self) -> str:
         """Hash of everything that shapes results (not ``sims``: a campaign may be extended;
@@ -110,6 +129,8 @@ class CampaignConfig:
         d = asdict(self)
         d.pop("sims")
         d.pop("modes")
+        if d["phi_max_deg"] is None:  # the keys of campaigns stored before the field existed
+            d.pop("phi_max_deg")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def as_json(self) -> str:
@@ -132,7 +153,9 @@ class SimTask:
     def sim_id(self) -> str:
         """Stable identifier (unique within a campaign)."""
         lo, hi = self.config.bands[self.band]
-        return f"{lo:g}-{hi:g}/{self.mode}/{self.index:05d}"
+        variant = self.config.variant
+        return ("" if not variant else variant + "/") + \
+            f"{lo:g}-{hi:g}/{self.mode}/{self.index:05d}"
 
     def seed_sequence(self):
         """numpy SeedSequence of this simulation (independent of workers and of the mode)."""

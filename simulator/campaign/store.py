@@ -77,9 +77,10 @@ def check_schema(con: sqlite3.Connection, path) -> None:
                         "again into a new --db")
 
 
-def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = False,
-               check: bool = False) -> sqlite3.Connection:
-    """Open (or create) a campaign database for ``config`` (WAL mode, synchronous commits).
+def open_store(path: str | Path, config: CampaignConfig | list[CampaignConfig],
+               allow_mixed: bool = False, check: bool = False) -> sqlite3.Connection:
+    """Open (or create) a campaign database for ``config`` (WAL mode, synchronous commits);
+    a list: the variants of one study (each stored under its key).
 
     ``check``: verify the file first (``PRAGMA quick_check``), as before resuming a campaign.
 
@@ -87,9 +88,10 @@ def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = Fal
     ------
     UserError
         The file is not a SQLite database, is another program's database or is damaged,
-        or it belongs to another campaign
-        configuration (and ``allow_mixed`` is False).
+        or it belongs to another campaign configuration (none of its keys is one of
+        ``config``'s, and ``allow_mixed`` is False).
     """
+    configs = [config] if isinstance(config, CampaignConfig) else list(config)
     p = Path(path)
     if p.parent and not p.parent.exists():
         raise UserError(f"--db: directory {p.parent} does not exist")
@@ -119,13 +121,14 @@ def open_store(path: str | Path, config: CampaignConfig, allow_mixed: bool = Fal
         keys = [k for (k,) in con.execute("SELECT key FROM campaign")]
     except sqlite3.DatabaseError as exc:
         raise UserError(f"{p}: not a Skylane campaign database ({exc})") from None
-    key = config.key()
-    if keys and key not in keys and not allow_mixed:
+    new = [c.key() for c in configs]
+    if keys and not set(new) & set(keys) and not allow_mixed:
         con.close()
         raise UserError(f"{p}: holds another campaign configuration ({', '.join(keys)}; this "
-                        f"one is {key}); use another --db or --allow-mixed")
+                        f"one is {', '.join(new)}); use another --db or --allow-mixed")
     with con:
-        con.execute("INSERT OR IGNORE INTO campaign VALUES (?, ?)", (key, config.as_json()))
+        con.executemany("INSERT OR IGNORE INTO campaign VALUES (?, ?)",
+                        [(c.key(), c.as_json()) for c in configs])
     return con
 
 
@@ -213,14 +216,46 @@ def save(con: sqlite3.Connection, config: CampaignConfig, rec: SimRecord) -> Non
                          rec.snapshot.tobytes()))
 
 
+def _variants(con: sqlite3.Connection) -> dict[str, dict]:
+    """{campaign key: its vehicle parameters}: "variant" (label, "" for the class's own),
+    "phi_max_deg", "speed_mps" (lo, hi) and "turn_radius_m" (R = v^2 / (g tan phi_max) at
+    the mean speed), from the stored configurations."""
+    import json
+    import math
+
+    from companion.model import PHI_MAX, ModelParams
+    from companion.vehicles import load_vehicle_classes
+
+    out = {}
+    for key, text in con.execute("SELECT key, config FROM campaign"):
+        c = json.loads(text)
+        lo, hi = c["speed_mps"]
+        phi = c.get("phi_max_deg")
+        label = "" if phi is None else CampaignConfig(
+            phi_max_deg=phi, speed_mps=(lo, hi)).variant
+        if phi is None:
+            cls = load_vehicle_classes().get(c["vehicle_class"])
+            phi = None if cls is None else math.degrees(
+                ModelParams.from_classes([cls]).array[0][PHI_MAX])
+        v = (lo + hi) / 2
+        out[key] = {"variant": label, "phi_max_deg": phi, "speed_mps": [lo, hi],
+                    "turn_radius_m": None if phi is None else
+                    round(v * v / (9.80665 * math.tan(math.radians(phi))), 2)}
+    return out
+
+
 def band_metrics(con: sqlite3.Connection) -> list[dict]:
-    """Per band and mode: the paper's Tables 1-2 columns (eqs 11-13, the paper's counting),
-    what the paper's counting leaves out, and the ground truth."""
+    """Per campaign (configuration key), band and mode: the paper's Tables 1-2 columns
+    (eqs 11-13, the paper's counting), what the paper's counting leaves out, the ground
+    truth, and the campaign's vehicle parameters (:func:`_variants`)."""
     sums = ", ".join(f"SUM({c})" for c in SIM_COLUMNS)
-    rows = con.execute(f"SELECT band_lo, band_hi, mode, COUNT(*), {sums} FROM simulations "
-                       "GROUP BY band_lo, band_hi, mode ORDER BY band_lo, mode").fetchall()
+    rows = con.execute(f"SELECT campaign, band_lo, band_hi, mode, COUNT(*), {sums} FROM "
+                       "simulations GROUP BY campaign, band_lo, band_hi, mode "
+                       "ORDER BY band_lo, mode, campaign").fetchall()
+    variants = _variants(con)
+    unknown = {"variant": "", "phi_max_deg": None, "speed_mps": None, "turn_radius_m": None}
     out = []
-    for lo, hi, mode, n, *values in rows:
+    for key, lo, hi, mode, n, *values in rows:
         m = dict(zip(SIM_COLUMNS, values, strict=True))
         att, act = m["attempts"], m["activations"]
 
@@ -228,7 +263,8 @@ def band_metrics(con: sqlite3.Connection) -> list[dict]:
             return 100.0 * k / of if of else 0.0
 
         out.append({
-            "band": f"{lo:g}-{hi:g}", "mode": mode, "sims": n, "attempts": att,
+            "band": f"{lo:g}-{hi:g}", "mode": mode, "campaign": key,
+            **variants.get(key, unknown), "sims": n, "attempts": att,
             "replans": m["replans"], "failures": m["failures"],
             "replan_rate": pct(m["replans"], att), "failure_rate": pct(m["failures"], att),
             "attempts_replanned": m["attempts_replanned"],
@@ -251,6 +287,9 @@ def band_metrics(con: sqlite3.Connection) -> list[dict]:
             "truth_collisions_unreported": m["unreported"], "uavs_flown": m["uavs_flown"],
             "arrived": m["arrived"], "sim_s": m["sim_s"], "wall_s": m["wall_s"],
         })
+    # a study's variants in order of turn radius within each band and mode
+    out.sort(key=lambda m: (float(m["band"].split("-")[0]), m["mode"],
+                            m["turn_radius_m"] or 0.0, m["variant"]))
     return out
 
 
