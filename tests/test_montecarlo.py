@@ -207,9 +207,9 @@ def test_sensitivity_study_flies_the_same_missions_at_each_turn_radius(tmp_path)
     assert by["phi60-v10"]["turn_radius_m"] == pytest.approx(5.89, abs=0.01)
     con = sqlite3.connect(db)
     first = {}
-    for sim_id, slot, alt, draws in con.execute(
-            "SELECT sim_id, slot, altitude_m, draws FROM uavs WHERE draws = 1"):
-        first.setdefault((sim_id.split("/", 1)[1], slot), []).append(alt)
+    for sim_id, slot, alt, radius in con.execute(
+            "SELECT sim_id, slot, altitude_m, radius_m FROM uavs WHERE draws = 1"):
+        first.setdefault((sim_id.split("/", 1)[1], slot), []).append((alt, radius))
     assert len(con.execute("SELECT key FROM campaign").fetchall()) == 2
     con.close()
     same = [alts for alts in first.values() if len(alts) == 2]
