@@ -217,3 +217,68 @@ def test_plan_cli_json_and_plot(tmp_path):
     for v in doc["vehicles"]:
         assert {"id", "waypoints", "length_m", "replans", "failed"} <= v.keys()
     assert out.is_file() and out.stat().st_size > 10_000
+
+
+def _fly_as_a_fleet(collider, routes, altitude, speed, radius, params, dt, wind):
+    """The validation flight as the fleet loop it replaced: every route stepped together by
+    guidance.closed_loop_step, each step swept by TerrainCollider.sweep_hits."""
+    from companion import guidance, model
+
+    m, width = len(routes), max(len(w) for w in routes)
+    wp = np.zeros((m, width, 3))
+    n_wp = np.array([len(w) for w in routes])
+    for i, w in enumerate(routes):
+        wp[i, :len(w), :2], wp[i, len(w):, :2], wp[i, :, 2] = w, w[-1], altitude[i]
+    t_limit = 1.5 * np.array([polyline_length(w) for w in routes]) / speed + 60.0
+    gains = guidance.design_gains(params, speed, 1.0).array
+    state = model.initial_state(wp[:, 0].copy(), guidance.initial_heading(wp), speed)
+    leg, active = np.zeros(m, dtype=np.int64), np.ones(m, dtype=bool)
+    collided, completed = np.zeros(m, dtype=bool), np.zeros(m, dtype=bool)
+    t_hit, t = np.full(m, np.nan), 0.0
+    while active.any():
+        idx = np.flatnonzero(active)
+        s = state[idx]
+        new, leg[idx], done, _ = guidance.closed_loop_step(
+            s, model.velocity(s) + wind[idx], wp[idx], n_wp[idx], leg[idx], altitude[idx],
+            speed[idx], np.zeros(len(idx)), gains[idx], params[idx], np.full(len(idx), 5.0),
+            dt, wind[idx])
+        hit = collider.sweep_hits(np.ascontiguousarray(s[:, :3]),
+                                  np.ascontiguousarray(new[:, :3]), radius[idx])
+        collided[idx[hit]], t_hit[idx[hit]] = True, t
+        state[idx] = new
+        t += dt
+        completed[idx] = done & ~hit
+        active[idx] = ~(hit | done) & (t < t_limit[idx])
+    return collided, completed, t_hit
+
+
+def test_validation_flights_are_the_fleet_loop_vehicle_by_vehicle(default_city):
+    """fly_routes flies each route alone in one kernel: the same collisions, completions and
+    contact steps, to the bit, as the fleet loop of closed_loop_step, in still air and wind."""
+    from companion.planner.validate import fly_routes
+
+    planner = RoutePlanner(default_city, PlannerConfig(mode="paper"))
+    rng = np.random.default_rng(4)
+    lo, hi = default_city.mesh.bounds()[:, :2]
+    params = ModelParams.from_classes([load_vehicle_classes()["multirotor-delivery"]]).array[0]
+    omap, _ = planner.maps(40.0, 2.0)
+    routes = []
+    while len(routes) < 40:
+        pair = rng.uniform(lo, hi, (2, 2))
+        if omap.points_free(pair).all():
+            r = planner.plan_many([pair[0]], [pair[1]], [40.0], [Vehicle(10.0, 2.0, params)])[0]
+            if r.waypoints is not None:
+                routes.append(r.waypoints[:, :2])
+    m = len(routes)
+    alt, speed, radius = np.full(m, 40.0), rng.uniform(8, 12, m), rng.uniform(1, 4, m)
+    for wind in (np.zeros((m, 3)), np.tile([2.0, -3.0, 0.1], (m, 1))):
+        check = fly_routes(default_city.collider, routes, alt, speed, radius,
+                           np.tile(params, (m, 1)), dt=0.1, wind=wind)
+        collided, completed, t_hit = _fly_as_a_fleet(default_city.collider, routes, alt, speed,
+                                                     radius, np.tile(params, (m, 1)), 0.1, wind)
+        assert collided.any() and completed.any()  # both outcomes are exercised
+        assert np.array_equal(check.collided, collided)
+        assert np.array_equal(check.completed, completed)
+        # the contact lies within the step that touched
+        assert np.all((check.t_contact[collided] >= t_hit[collided]) &
+                      (check.t_contact[collided] <= t_hit[collided] + 0.1))

@@ -10,8 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from companion import guidance, model
+from companion.guidance import follow_one
+from companion.model import GAMMA, PHI, PSI, TAU_GAMMA, TAU_PHI, TAU_V, V, rk4_one
+from companion.terrain.bvh import sweep_any
 from companion.terrain.collision import TerrainCollider
 
 ACCEPT_RADIUS_M = 5.0
@@ -82,32 +86,76 @@ def fly_routes(
     gains = guidance.design_gains(params, speed, anticipation).array
     start = wp[:, 0].copy()
     state = model.initial_state(start, guidance.initial_heading(wp), speed)
-    leg = np.zeros(m, dtype=np.int64)
-    active = np.ones(m, dtype=bool)
     collided = np.zeros(m, dtype=bool)
     completed = np.zeros(m, dtype=bool)
     t_contact = np.full(m, np.nan)
     contact = np.full((m, 3), np.nan)
     accept = np.full(m, ACCEPT_RADIUS_M)
     wind = np.zeros((m, 3)) if wind is None else np.ascontiguousarray(wind, dtype=np.float64)
-    t = 0.0
-    while active.any():
-        idx = np.flatnonzero(active)
-        s = state[idx]
-        new, leg[idx], done, _ = guidance.closed_loop_step(
-            s, model.velocity(s) + wind[idx], wp[idx], n_wp[idx], leg[idx], altitude[idx],
-            speed[idx], np.zeros(len(idx)), gains[idx], params[idx], accept[idx], dt,
-            wind[idx])
-        hit = collider.sweep_hits(np.ascontiguousarray(s[:, :3]), np.ascontiguousarray(new[:, :3]),
-                                  np.ascontiguousarray(radius[idx]), check=False)
-        if hit.any():
-            j = np.flatnonzero(hit)
-            frac, _ = collider.first_hits(s[j, :3], new[j, :3], radius[idx[j]])
-            t_contact[idx[j]] = t + frac * dt
-            contact[idx[j]] = s[j, :3] + frac[:, None] * (new[j, :3] - s[j, :3])
-            collided[idx[j]] = True
-        state[idx] = new
-        t += dt
-        completed[idx] = done & ~hit
-        active[idx] = ~(hit | done) & (t < t_limit[idx])
+    hit_from = np.full((m, 3), np.nan)
+    hit_to = np.full((m, 3), np.nan)
+    hit_t = np.full(m, np.nan)
+    b = collider.bvh
+    _fly(state, wp, n_wp, np.ascontiguousarray(altitude, dtype=np.float64),
+         np.ascontiguousarray(speed, dtype=np.float64), gains, params, accept, float(dt), wind,
+         t_limit, np.ascontiguousarray(radius, dtype=np.float64), b.node_lo, b.node_hi,
+         b.node_left, b.node_right, b.node_start, b.node_count, b.tris, b.tri_lo, b.tri_hi,
+         collided, completed, hit_from, hit_to, hit_t)
+    j = np.flatnonzero(collided)
+    if len(j):  # where on its last step each one touched
+        frac, _ = collider.first_hits(hit_from[j], hit_to[j], radius[j])
+        t_contact[j] = hit_t[j] + frac * dt
+        contact[j] = hit_from[j] + frac[:, None] * (hit_to[j] - hit_from[j])
     return FlightCheck(collided, completed, t_contact, contact)
+
+
+@njit(cache=True, nogil=True)
+def _fly(state, wp, n_wp, altitude, speed, gains, params, accept, dt, wind, t_limit, radius,
+         bvh_lo, bvh_hi, left, right, nstart, ncount, tris, tlo, thi,
+         collided, completed, hit_from, hit_to, hit_t):
+    """The validation flights, vehicle by vehicle (they are independent): the closed loop of
+    :func:`companion.guidance.closed_loop_step` step by step (the same numbers, kept in
+    registers), each step's swept sphere against the terrain BVH, until the route's end, a
+    contact or ``t_limit`` [s]. Writes ``collided``/``completed`` and, for a contact, the
+    step's ends ``hit_from``/``hit_to`` [m] and start time ``hit_t`` [s]."""
+    a = np.empty((1, 3))
+    e = np.empty((1, 3))
+    r = np.empty(1)
+    out = np.empty(1, dtype=np.bool_)
+    for i in range(state.shape[0]):
+        x, y, z, psi, gamma, phi, v = (state[i, 0], state[i, 1], state[i, 2], state[i, PSI],
+                                       state[i, GAMMA], state[i, PHI], state[i, V])
+        route, row_gains, row_params = wp[i], gains[i], params[i]
+        wx, wy, wz = wind[i, 0], wind[i, 1], wind[i, 2]
+        r[0] = radius[i]
+        lg = 0
+        t = 0.0
+        while True:
+            vc = v * np.cos(gamma)
+            gamma_ref, phi_ref, v_ref, lg, done, _ = follow_one(
+                route, n_wp[i], lg, x, y, z, psi, v, vc * np.sin(psi) + wx,
+                vc * np.cos(psi) + wy, v * np.sin(gamma) + wz, altitude[i], speed[i], 0.0,
+                row_gains, row_params, accept[i])
+            nx, ny, nz, psi, gamma, phi, v = rk4_one(
+                x, y, z, psi, gamma, phi, v, gamma_ref, phi_ref, v_ref,
+                row_params[TAU_GAMMA], row_params[TAU_PHI], row_params[TAU_V], dt)
+            nx += wx * dt
+            ny += wy * dt
+            nz += wz * dt
+            a[0, 0], a[0, 1], a[0, 2] = x, y, z
+            e[0, 0], e[0, 1], e[0, 2] = nx, ny, nz
+            sweep_any(bvh_lo, bvh_hi, left, right, nstart, ncount, tris, tlo, thi, a, e, r,
+                      out)
+            if out[0]:
+                collided[i] = True
+                hit_from[i, 0], hit_from[i, 1], hit_from[i, 2] = x, y, z
+                hit_to[i, 0], hit_to[i, 1], hit_to[i, 2] = nx, ny, nz
+                hit_t[i] = t
+                break
+            x, y, z = nx, ny, nz
+            t += dt
+            if done:
+                completed[i] = True
+                break
+            if not t < t_limit[i]:
+                break
