@@ -31,6 +31,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 from yaml.constructor import ConstructorError
 
+from companion.documents import load_yaml, read_text, show
 from companion.errors import UserError
 from companion.vehicles import FRAME_CLASSES, VehicleClass, load_vehicle_classes
 
@@ -420,9 +421,10 @@ def load_mission(path: str | os.PathLike, classes: dict[str, VehicleClass] | Non
     p = Path(path)
     if not p.is_file():
         raise UserError(f"{path}: no such file")
+    text = read_text(p)
     try:
-        doc = yaml.load(p.read_text(encoding="utf-8"), Loader=_UniqueKeyLoader)
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        doc = load_yaml(text, _UniqueKeyLoader, str(path))
+    except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
@@ -529,9 +531,7 @@ def _path(loc: tuple[str | int, ...]) -> str:
     return out
 
 
-def _show(value: object, limit: int = 60) -> str:
-    text = repr(value).replace("\n", " ")
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+_show = show  # every value quoted in an error is bounded (companion.documents)
 
 
 _PROBLEMS = {

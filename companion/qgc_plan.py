@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.documents import load_json
 from companion.errors import UserError
 from companion.files import publish
 
@@ -93,10 +94,7 @@ def import_plan(path: str | os.PathLike, geo) -> PlanMission:
     p = Path(path)
     if not p.is_file():
         raise UserError(f"{p}: no such file")
-    try:
-        doc = json.loads(p.read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise UserError(f"{p}: not JSON ({exc})") from None
+    doc = load_json(p)
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise UserError(f"{p}: fileType: expected 'Plan'")
     mission = doc.get("mission")

@@ -7,7 +7,6 @@ building parts) is decided by :mod:`companion.terrain.osm`, the same way for Geo
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass
@@ -19,6 +18,7 @@ import shapely
 from shapely.geometry import shape
 from shapely.geometry.base import BaseGeometry
 
+from companion.documents import MAX_FOOTPRINT_BYTES, load_json
 from companion.errors import UserError
 
 _POLYGONAL = ("Polygon", "MultiPolygon")
@@ -69,15 +69,7 @@ def read_geojson(path: Path) -> GeoJSONFootprints:
         Not UTF-8 JSON, not a FeatureCollection/Feature, a malformed feature or geometry, or
         coordinates outside the lon/lat range (a projected file).
     """
-    try:
-        with path.open("r", encoding="utf-8") as fh:
-            doc = json.load(fh)
-    except json.JSONDecodeError as exc:
-        raise UserError(
-            f"{path}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})"
-        ) from None
-    except (UnicodeDecodeError, OSError) as exc:
-        raise UserError(f"{path}: cannot be read as UTF-8 JSON ({exc})") from None
+    doc = load_json(path, MAX_FOOTPRINT_BYTES)
 
     features = _features(path, doc)
     geometries: list[BaseGeometry] = []
