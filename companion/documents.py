@@ -27,16 +27,16 @@ MAX_DEPTH = 64
 MAX_NODES = 2_000_000
 
 
-def read_text(path: str | os.PathLike, max_bytes: int = MAX_BYTES) -> str:
-    """The UTF-8 text of ``path``, refused beyond ``max_bytes``.
+def read_text(path: str | os.PathLike, max_bytes: int | None = None) -> str:
+    """The UTF-8 text of ``path``, refused beyond ``max_bytes`` (default MAX_BYTES).
 
     Raises UserError ``<path>: ...`` (missing, too large, unreadable, not UTF-8)."""
     p = Path(path)
     try:
-        size = p.stat().st_size
-        if size > max_bytes:
-            raise UserError(f"{path}: {size / 2**20:.0f} MB is larger than the "
-                            f"{max_bytes // 2**20} MB such a file may be")
+        size, limit = p.stat().st_size, MAX_BYTES if max_bytes is None else max_bytes
+        if size > limit:
+            raise UserError(f"{path}: {size:,} bytes, larger than the {limit:,} bytes such a "
+                            "file may be")
         return p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise UserError(f"{path}: no such file") from None
@@ -109,7 +109,7 @@ def _check_graph(root: yaml.Node, source: str) -> None:
 MAX_FOOTPRINT_BYTES = 2**30
 
 
-def load_json(path: str | os.PathLike, max_bytes: int = MAX_BYTES) -> object:
+def load_json(path: str | os.PathLike, max_bytes: int | None = None) -> object:
     """Parse a JSON file, bounded as :func:`read_text` and in nesting depth.
 
     Raises UserError ``<path>: ...``."""

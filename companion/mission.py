@@ -86,6 +86,21 @@ URL = Annotated[str, BeforeValidator(check_endpoint)]
 XY = Annotated[tuple[float, float], BeforeValidator(_as_xy)]
 _Positive = Annotated[StrictFloat, Field(gt=0)]
 
+# Physical bounds of the numeric fields (README, Missions): a value beyond them is a typo or a
+# hostile file, and flying it gives wrong answers (a climb added to 1e308 m changes nothing).
+#: Highest mission altitude above the ground [m].
+MAX_ALTITUDE_M = 5000.0
+#: Largest exclusion radius [m].
+MAX_RADIUS_M = 200.0
+#: Fastest cruise speed [m/s] (the vehicle class's limits apply too).
+MAX_SPEED_MPS = 150.0
+#: Latest departure, and longest flight or link timeout [s] (a day).
+MAX_TIME_S = 86400.0
+_Altitude = Annotated[StrictFloat, Field(gt=0, le=MAX_ALTITUDE_M)]
+_Radius = Annotated[StrictFloat, Field(gt=0, le=MAX_RADIUS_M)]
+_Speed = Annotated[StrictFloat, Field(gt=0, le=MAX_SPEED_MPS)]
+_Seconds = Annotated[StrictFloat, Field(gt=0, le=MAX_TIME_S)]
+
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -122,9 +137,9 @@ class Defaults(_VehicleChecks):
     """Fallbacks for the same-named fields a vehicle entry leaves out (same units and checks)."""
 
     vehicle_class: str | None = None
-    cruise_speed_mps: _Positive | None = None
-    exclusion_radius_m: _Positive | None = None
-    altitude_m: _Positive | None = None
+    cruise_speed_mps: _Speed | None = None
+    exclusion_radius_m: _Radius | None = None
+    altitude_m: _Altitude | None = None
 
 
 class VehicleSpec(_VehicleChecks):
@@ -150,15 +165,18 @@ class VehicleSpec(_VehicleChecks):
         The vehicle's MAVLink endpoint for ``skylane companion`` (``--connect`` overrides).
     """
 
-    id: Annotated[str, Field(min_length=1)]
+    # an id names files (``plan --export-plan DIR`` writes DIR/<id>.plan, logs name vehicles):
+    # letters, digits, '.', '_' and '-', not starting with '.', so it never leaves DIR
+    id: Annotated[str, Field(min_length=1, max_length=64,
+                             pattern=r"^[A-Za-z0-9_-][A-Za-z0-9._-]*$")]
     vehicle_class: str
     start: XY
     goal: XY | None = None
     waypoints: tuple[XY, ...] | None = None
-    altitude_m: _Positive
-    cruise_speed_mps: _Positive
-    exclusion_radius_m: _Positive
-    departure_s: Annotated[StrictFloat, Field(ge=0)] = 0.0
+    altitude_m: _Altitude
+    cruise_speed_mps: _Speed
+    exclusion_radius_m: _Radius
+    departure_s: Annotated[StrictFloat, Field(ge=0, le=MAX_TIME_S)] = 0.0
     sysid: Annotated[StrictInt, Field(ge=1, le=255)] | None = None
     connect: URL | None = None
 
@@ -169,8 +187,9 @@ class VehicleSpec(_VehicleChecks):
             raise ValueError(f"give exactly one of goal or waypoints (got {got})")
         if self.waypoints == ():
             raise _located(("waypoints",), "must list at least one point [x, y]")
-        for k in range(1, len(self.route)):
-            if math.dist(self.route[k - 1], self.route[k]) < 1e-3:
+        route = self.route  # built once: the property makes a new tuple per call
+        for k in range(1, len(route)):
+            if math.dist(route[k - 1], route[k]) < 1e-3:
                 where = ("goal",) if self.waypoints is None else ("waypoints", k - 1)
                 raise _located(where, "repeats the previous route point (zero-length leg)")
         return self
@@ -200,15 +219,16 @@ class AvoidanceSpec(_Model):
     mode : "decoupled" or "reorder"
         Fixed-priority decoupled resolution (paper) or with priority reordering on failure.
     horizon_s, cycle_s : float
-        Prediction horizon t_hor and cycle period [s].
+        Prediction horizon t_hor [s, 1-300] and cycle period [s, at most 60].
     """
 
     enabled: bool = True
-    manoeuvres: tuple[Literal["vertical", "horizontal", "speed"], ...] = ("vertical",)
+    manoeuvres: Annotated[tuple[Literal["vertical", "horizontal", "speed"], ...],
+                          Field(min_length=1)] = ("vertical",)
     fallback: tuple[Literal["vertical", "horizontal", "speed"], ...] = ()
     mode: Literal["decoupled", "reorder"] = "reorder"
-    horizon_s: _Positive = 20.0
-    cycle_s: _Positive = 1.0
+    horizon_s: Annotated[StrictFloat, Field(ge=1.0, le=300.0)] = 20.0
+    cycle_s: Annotated[StrictFloat, Field(gt=0, le=60.0)] = 1.0
 
     def config(self):
         """The :class:`companion.avoidance.config.AvoidanceConfig` this section describes."""
@@ -239,8 +259,8 @@ class CompanionSpec(_Model):
     """
 
     gcs: Annotated[str, BeforeValidator(check_gcs)] | None = None
-    link_timeout_s: _Positive = 3.0
-    timeout_s: _Positive = 3600.0
+    link_timeout_s: _Seconds = 3.0
+    timeout_s: _Seconds = 3600.0
     design_wind_mps: Annotated[StrictFloat, Field(ge=0, le=30)] = 5.0
 
 
@@ -338,10 +358,12 @@ class Mission(_Model):
         if not vehicles:
             raise ValueError("must list at least one vehicle")
         first: dict[str, int] = {}
-        for i, v in enumerate(vehicles):
-            if v.id in first:
-                raise _located((i, "id"), f"duplicate id {v.id!r} (also vehicles[{first[v.id]}])")
-            first[v.id] = i
+        for i, v in enumerate(vehicles):  # as file names, ids differing only in case collide
+            if v.id.lower() in first:
+                raise _located((i, "id"), f"duplicate id {v.id!r} (also vehicles"
+                                          f"[{first[v.id.lower()]}]; ids are compared "
+                                          "ignoring case)")
+            first[v.id.lower()] = i
         taken: dict[int, int] = {}
         for i, v in enumerate(vehicles):
             sysid = v.sysid if v.sysid is not None else i + 1
@@ -538,9 +560,15 @@ _PROBLEMS = {
     "finite_number": "must be a finite number", "float_type": "must be a number",
     "int_type": "must be an integer", "string_type": "must be a string",
     "string_too_short": "must not be empty", "too_short": "must not be empty",
+    "string_pattern_mismatch": "must be letters, digits, '.', '_' or '-', not starting "
+                               "with '.'",
     "model_type": "must be a mapping", "dict_type": "must be a mapping",
     "tuple_type": "must be a list", "list_type": "must be a list",
 }  # fmt: skip
+
+
+_BOUNDS = {"greater_than": (">", "gt"), "greater_than_equal": (">=", "ge"),
+           "less_than": ("<", "lt"), "less_than_equal": ("<=", "le")}
 
 
 def _describe(err: Any) -> str:
@@ -550,9 +578,11 @@ def _describe(err: Any) -> str:
         loc, problem = loc + tuple(ctx["sub_loc"]), ctx["message"]
     elif kind == "value_error":
         problem = str(ctx.get("error", err["msg"]))
-    elif kind in ("greater_than", "greater_than_equal"):
-        op, bound = (">", ctx["gt"]) if kind == "greater_than" else (">=", ctx["ge"])
-        problem = f"must be {op} {bound:g} (got {_show(got)})"
+    elif kind in _BOUNDS:
+        op, key = _BOUNDS[kind]
+        problem = f"must be {op} {ctx[key]:g} (got {_show(got)})"
+    elif kind == "string_too_long":
+        problem = f"is too long (at most {ctx['max_length']} characters)"
     elif kind == "missing":
         hint = loc[0] == "vehicles" and loc[-1] in Defaults.model_fields
         problem = "required field missing" + (" (give it here or in defaults)" if hint else "")

@@ -112,6 +112,10 @@ EXIT_COMMANDS = (192,)  # MAV_CMD_DO_REPOSITION (a holding circle)
 CARROT_ACK_S = 1.0
 MAX_EXIT_TRIES = 30  # the way out at the goal is re-sent at most this often
 PARAM_WAIT_S = 10.0  # wall time to wait for the parameters before taking off anyway
+#: A vehicle whose link has carried no frame this long after the flight loop started [s,
+#: wall] (or the link timeout, if longer) is left on the ground as not launched, so a link
+#: that never works ends the run instead of holding it until its timeout.
+NEVER_HEARD_S = 60.0
 #: A released vehicle's exclusion radius grows by this [m]: it flies no validated intent.
 RELEASED_MARGIN_M = 5.0
 #: COMMAND_LONG to the companion (target_system COMPANION_SYSID) that releases (param2 = 0)
@@ -1069,6 +1073,16 @@ class CompanionRuntime:
                         c.lost = True
                         self.events.append({"t": self.t, "sysid": c.sysid,
                                             "event": "link lost"})
+                    elif c.last_heard == -math.inf and c.phase is Phase.CONNECTING and \
+                            now - wall0 > max(NEVER_HEARD_S, link_timeout_s):
+                        # a link that never carried a frame is lost too: the vehicle is on
+                        # the ground (nothing was ever sent to it), so it is left there
+                        why = (f"never heard: no frame from sysid {c.sysid} in "
+                               f"{max(NEVER_HEARD_S, link_timeout_s):g} s")
+                        c.phase, c.lost = Phase.REFUSED, True
+                        self.not_launched[self.routes.ids[i]] = why
+                        self.events.append({"t": self.t, "sysid": c.sysid,
+                                            "event": f"not launched: {why}"})
                 self._timed("vehicles", now)
                 self._stream_setpoints()
                 if now >= next_progress:

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -143,7 +144,7 @@ def _register_simulator(groups: dict) -> None:
                           "--vehicles)")
     sim.add_argument("--base-port", type=positive_int, default=5760,
                      help="vehicle i on TCP BASE + 10 i (default 5760, as SITL)")
-    sim.add_argument("--host", default="127.0.0.1")
+    sim.add_argument("--host", type=_host, default="127.0.0.1")
     sim.add_argument("--gcs", type=_endpoint, default=None, help="udp:HOST:PORT for a GCS")
     sim.add_argument("--companion", type=_endpoint, default=None,
                      help="udp:HOST:PORT, vehicle i sends to PORT + i")
@@ -242,12 +243,31 @@ def _bench_cold_start(args: argparse.Namespace) -> int:
     return 0 if clean else 1
 
 
+#: Fastest simulated clock, in multiples of real time: beyond it a vehicle's 400 Hz loop and
+#: its telemetry no longer fit a second of wall time (and 1e300 would never advance).
+MAX_SPEEDUP = 50.0
+
+
+def _check_speedup(speedup: float) -> None:
+    if not (math.isfinite(speedup) and 0 < speedup <= MAX_SPEEDUP):
+        raise UserError(f"--speedup: must be in (0, {MAX_SPEEDUP:g}], got {speedup}")
+
+
+def _host(text: str) -> str:
+    """argparse type of a listening address: given explicitly, never empty (an empty host
+    binds every interface, which must be asked for as 0.0.0.0)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("give an address to listen on: 127.0.0.1 (the "
+                                         "default) keeps the simulator on this machine, "
+                                         "0.0.0.0 opens it to every interface")
+    return text.strip()
+
+
 def _simulator(args: argparse.Namespace) -> int:
     from companion.mavlink.link import read_signing_key
     from simulator.mavlink.launch import build_server, summarise_processes
 
-    if not (np.isfinite(args.speedup) and args.speedup > 0):
-        raise UserError(f"--speedup: must be > 0, got {args.speedup}")
+    _check_speedup(args.speedup)
     _positive_seconds("--duration", args.duration)
     _check_log_dir(args.log_dir)
     key = read_signing_key(args.signing_key) if args.signing_key else None
@@ -285,8 +305,7 @@ def _sitl(args: argparse.Namespace) -> int:
     from simulator.netem import Impairment
     from simulator.sitl import run_sitl
 
-    if not (0 < args.speedup <= 50):
-        raise UserError(f"--speedup: must be in (0, 50], got {args.speedup}")
+    _check_speedup(args.speedup)
     if args.record is not None and (args.record.suffix != ".rrd" or
                                     not args.record.resolve().parent.is_dir()):
         raise UserError(f"--record: {args.record}: expected a .rrd file in an existing folder")

@@ -27,6 +27,10 @@ QUAD_PLY = ("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty
 NAN_PLY = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
            "property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
            "end_header\n0 0 0\n1 0 nan\n0 1 0\n3 0 1 2\n")
+FRAME_PLY = ("ply\nformat ascii 1.0\ncomment skylane-frame {comment}\nelement vertex 3\n"
+             "property float x\nproperty float y\nproperty float z\nelement face 1\n"
+             "property list uchar int vertex_indices\nend_header\n0 0 0\n1 0 {z}\n0 1 0\n"
+             "3 0 1 2\n")
 TINY_GEOJSON = ('{"type": "FeatureCollection", "features": [{"type": "Feature", "properties": '
                 '{"building": "yes", "height": 30}, "geometry": {"type": "Polygon", '
                 '"coordinates": [[[-73.9885, 40.7475], [-73.9884, 40.7475], [-73.9884, 40.7476],'
@@ -58,6 +62,30 @@ def inputs(tmp_path_factory) -> Path:
     con.close()
     (d / "adir").mkdir()
     (d / "adir.ply").mkdir()
+    (d / "deep.geojson").write_text("[" * 100000 + "]" * 100000)  # RecursionError in json
+    (d / "deepobj.geojson").write_text('{"a": ' * 100 + "1" + "}" * 100)
+    for name, comment in (("lonabc", "lon0=abc lat0=40 proj=+proj=tmerc"),
+                          ("nokv", "hello world"), ("lat95", "lon0=-73 lat0=95 proj=x"),
+                          ("loninf", "lon0=inf lat0=40 proj=x"), ("noproj", "lon0=1 lat0=2")):
+        (d / f"{name}.ply").write_text(FRAME_PLY.format(comment=comment, z="0"))
+    (d / "far.ply").write_text(FRAME_PLY.format(comment="lon0=1 lat0=2 proj=x", z="1e30"))
+    (d / "overflow.ply").write_text(FRAME_PLY.format(comment="lon0=1 lat0=2 proj=x",
+                                                     z="1e300"))
+    (d / "fleet300.yaml").write_text(
+        "version: 1\ndefaults: {vehicle_class: multirotor-delivery, cruise_speed_mps: 10, "
+        "exclusion_radius_m: 3, altitude_m: 60}\nvehicles:\n" + "".join(
+            f"  - {{id: u{k}, start: [{k}.0, 0.0], goal: [{k}.0, 500.0]}}\n"
+            for k in range(300)))
+    con = sqlite3.connect(d / "textcol.sqlite")  # a campaign database with a text figure
+    from simulator.campaign.store import SCHEMA, SCHEMA_VERSION
+    con.executescript(SCHEMA)
+    con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+    width = len(con.execute("SELECT * FROM simulations").description)
+    con.execute(f"INSERT INTO simulations VALUES ({', '.join(['?'] * width)})",
+                ("40-50/paper/00000", "k", 40.0, 50.0, 0, 0, "paper", "many",
+                 *([0] * (width - 8))))
+    con.commit()
+    con.close()
     return d
 
 
@@ -222,6 +250,51 @@ CASES = [
     ("report-db-is-directory", "report {in}/adir --out {out}/rep", "{in}/adir"),
     ("report-out-is-file", "report {in}/foreign.sqlite --out {in}/city.ply", "{in}/city.ply"),
     ("view-not-sqlite", "view {in}/notdb.sqlite", "{in}/notdb.sqlite"),
+    # -- round 2 (issue 21): bounded documents, sane numbers, one host rule
+    ("info-geojson-nested-100000", "terrain info {in}/deep.geojson",
+     "{in}/deep.geojson: nested too deeply"),
+    ("info-geojson-nested-100", "terrain info {in}/deepobj.geojson",
+     "{in}/deepobj.geojson: nested too deeply"),
+    ("info-ply-frame-lon-not-number", "terrain info {in}/lonabc.ply",
+     "{in}/lonabc.ply: header comment skylane-frame"),
+    ("info-ply-frame-no-pairs", "terrain info {in}/nokv.ply",
+     "{in}/nokv.ply: header comment skylane-frame"),
+    ("info-ply-frame-lat-out-of-range", "terrain info {in}/lat95.ply", "lat0 in [-90, 90]"),
+    ("info-ply-frame-lon-inf", "terrain info {in}/loninf.ply", "{in}/loninf.ply"),
+    ("info-ply-frame-no-proj", "terrain info {in}/noproj.ply", "{in}/noproj.ply"),
+    ("plan-terrain-ply-frame-bad", "plan {M} --terrain {in}/lonabc.ply", "{in}/lonabc.ply"),
+    ("sim-terrain-ply-frame-bad", "sim {M} --terrain {in}/nokv.ply", "{in}/nokv.ply"),
+    ("info-ply-vertex-far", "terrain info {in}/far.ply", "{in}/far.ply: 1 vertices lie beyond"),
+    ("info-ply-vertex-overflow", "terrain info {in}/overflow.ply",
+     "{in}/overflow.ply: 1 vertices have NaN/inf"),
+    ("plan-terrain-vertex-far", "plan {M} --terrain {in}/far.ply", "{in}/far.ply"),
+    ("montecarlo-seed-negative", "montecarlo --seed -1 --sims 1 --uavs 2 --db {out}/mc.sqlite",
+     "--seed"),
+    ("montecarlo-seed-huge", "montecarlo --seed 99999999999999999999 --sims 1 --uavs 2 "
+                             "--db {out}/mc.sqlite", "--seed"),
+    ("montecarlo-band-1e308", "montecarlo --band 0-1e308 --sims 1 --uavs 2 "
+                              "--db {out}/mc.sqlite", "--band"),
+    ("montecarlo-band-above-limit", "montecarlo --band 100-6000 --sims 1 --uavs 2 "
+                                    "--db {out}/mc.sqlite", "--band"),
+    ("montecarlo-band-inf", "montecarlo --band 0-inf --sims 1 --uavs 2 --db {out}/mc.sqlite",
+     "--band"),
+    ("montecarlo-sim-timeout-tiny", "montecarlo --sim-timeout 1e-300 --sims 1 --uavs 2 "
+                                    "--db {out}/mc.sqlite", "--sim-timeout"),
+    ("montecarlo-sim-timeout-half-second", "montecarlo --sim-timeout 0.5 --sims 1 --uavs 2 "
+                                           "--db {out}/mc.sqlite", "--sim-timeout"),
+    ("montecarlo-phi-max-out-of-range", "montecarlo --phi-max 89 --sims 1 --uavs 2 "
+                                        "--db {out}/mc.sqlite", "phi_max_deg"),
+    ("montecarlo-sensitivity-with-phi-max", "montecarlo --sensitivity --phi-max 45 --sims 1 "
+                                            "--uavs 2 --db {out}/mc.sqlite", "--phi-max"),
+    ("simulator-host-empty", "simulator --host= --vehicles 1 --duration 1", "--host"),
+    ("simulator-host-blank", "simulator --host=   --vehicles 1 --duration 1", "--host"),
+    ("simulator-speedup-1e300", "simulator --speedup 1e300 --vehicles 1 --duration 1",
+     "--speedup"),
+    ("sitl-speedup-1e300", "sitl {M} --speedup 1e300", "--speedup"),
+    ("simulator-mission-300-vehicles", "simulator --mission {in}/fleet300.yaml --duration 1",
+     "{in}/fleet300.yaml: vehicles: 300 vehicles"),
+    ("report-text-in-a-figure", "report {in}/textcol.sqlite --out {out}/rep",
+     "{in}/textcol.sqlite: simulations.attempts"),
 ]
 
 
@@ -253,4 +326,4 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(
 
 
 def test_catalogue_is_big_enough():
-    assert len(CASES) >= 25 and len({c[0] for c in CASES}) == len(CASES)
+    assert len(CASES) >= 120 and len({c[0] for c in CASES}) == len(CASES)

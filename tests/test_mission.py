@@ -174,7 +174,28 @@ BAD_DOCS = [  # (mutation, field path, start of the problem)
     (_drop("vehicles", 0, "id"), "vehicles[0].id", "required field missing"),
     (_set("vehicles", 1, "id", ""), "vehicles[1].id", "must not be empty"),
     (_set("vehicles", 1, "id", 7), "vehicles[1].id", "must be a string"),
-    (_set("vehicles", 2, "id", "uav1"), "vehicles[2].id", "duplicate id 'uav1' (also vehicles[0])"),
+    (_set("vehicles", 2, "id", "uav1"), "vehicles[2].id", "duplicate id 'uav1' (also vehicles[0]"),
+    (_set("vehicles", 2, "id", "UAV1"), "vehicles[2].id",
+     "duplicate id 'UAV1' (also vehicles[0]; ids are compared"),
+    (_set("vehicles", 1, "id", "../../../escape"), "vehicles[1].id", "must be letters, digits"),
+    (_set("vehicles", 1, "id", "./uav2"), "vehicles[1].id", "must be letters, digits"),
+    (_set("vehicles", 1, "id", ".hidden"), "vehicles[1].id",
+     "must be letters, digits, '.', '_' or '-', not starting with '.'"),
+    (_set("vehicles", 1, "id", "a/b"), "vehicles[1].id", "must be letters, digits"),
+    (_set("vehicles", 1, "id", "uav 2"), "vehicles[1].id", "must be letters, digits"),
+    (_set("vehicles", 1, "id", "x" * 65), "vehicles[1].id", "is too long (at most 64 characters)"),
+    (_set("vehicles", 1, "altitude_m", 1e308), "vehicles[1].altitude_m", "must be <= 5000"),
+    (_set("defaults", "altitude_m", 6000.0), "defaults.altitude_m", "must be <= 5000"),
+    (_set("vehicles", 0, "exclusion_radius_m", 1e9), "vehicles[0].exclusion_radius_m",
+     "must be <= 200"),
+    (_set("vehicles", 1, "departure_s", 1e300), "vehicles[1].departure_s", "must be <= 86400"),
+    (_set("avoidance", {"horizon_s": 1e-9}), "avoidance.horizon_s", "must be >= 1"),
+    (_set("avoidance", {"horizon_s": 1e6}), "avoidance.horizon_s", "must be <= 300"),
+    (_set("avoidance", {"cycle_s": 1e9}), "avoidance.cycle_s", "must be <= 60"),
+    (_set("avoidance", {"manoeuvres": []}), "avoidance.manoeuvres", "must not be empty"),
+    (_set("companion", {"timeout_s": 1e300}), "companion.timeout_s", "must be <= 86400"),
+    (_set("companion", {"design_wind_mps": 99.0}), "companion.design_wind_mps",
+     "must be <= 30"),
     (_set("vehicles", 0, "vehicle_class", "blimp"), "vehicles[0].vehicle_class",
      "unknown vehicle class 'blimp' (known: fixed-wing-agile, fixed-wing-small, "
      "multirotor-delivery, quadplane-small)"),
@@ -230,7 +251,7 @@ def test_missing_and_binary_files(tmp_path):
     assert error_of(tmp_path / "nope.yaml").endswith("nope.yaml: no such file")
     path = tmp_path / "bin.yaml"
     path.write_bytes(b"\xff\xfe\x00garbage")
-    assert "not valid YAML" in error_of(path)
+    assert error_of(path).endswith("bin.yaml: not UTF-8 text (byte 0)")
 
 
 def test_error_count_is_reported(tmp_path):

@@ -149,3 +149,82 @@ def test_plan_files_become_vehicles(tmp_path):
         assert max(abs(a - b) for a, b in zip(got.final_goal, want.final_goal,
                                               strict=True)) < 1.0
     assert mission.sysids == [1, 9]
+
+
+def _laughs(levels: int, width: int = 10) -> str:
+    """A "billion laughs" alias chain: ``width ** levels`` values from a few hundred bytes."""
+    lines = ["x0: &x0 [" + ", ".join(["lol"] * width) + "]"]
+    lines += [f"x{k}: &x{k} [" + ", ".join([f"*x{k - 1}"] * width) + "]"
+              for k in range(1, levels + 1)]
+    return "\n".join(lines)
+
+
+_VALID = ("version: 1\ndefaults: {vehicle_class: multirotor-delivery, cruise_speed_mps: 10, "
+          "exclusion_radius_m: 3, altitude_m: 60}\n")
+_UAVS = ("vehicles:\n  - {id: uav1, start: [-242.4, -437.3], goal: [242.4, 437.3]}\n"
+         "  - {id: uav2, start: [242.4, 437.3], goal: [-242.4, -437.3]}\n")
+
+#: (id, document text, what the one line must say): hostile documents, bounded before they
+#: are validated or quoted (companion/documents.py)
+HOSTILE = [
+    ("laughs-as-name", "version: 1\n" + _laughs(9) + "\nname: *x9\n", "aliases expand"),
+    ("laughs-as-start", _VALID + "vehicles:\n  - id: uav1\n    goal: [1, 2]\n    start: "
+     + "&s0 [" + ", ".join(["1.0"] * 10) + "]\n" + "\n".join(
+         f"    w{k}: &s{k} [" + ", ".join([f"*s{k - 1}"] * 10) + "]" for k in range(1, 10))
+     + "\n", "aliases expand"),
+    ("laughs-as-waypoints", _VALID + "vehicles:\n  - {id: uav1, start: [0, 0], waypoints: "
+     "&w0 [[1, 2], [3, 4]]}\n" + "\n".join(f"x{k}: &w{k} [" + ", ".join(
+         [f"*w{k - 1}"] * 10) + "]" for k in range(1, 8)) + "\n", "aliases expand"),
+    ("nested-1000-lists", _VALID + "name: " + "[" * 1000 + "]" * 1000 + "\n" + _UAVS,
+     "nested too deeply"),
+    ("nested-100-mappings", _VALID + "name: " + "{a: " * 100 + "1" + "}" * 100 + "\n" + _UAVS,
+     "nested too deeply"),
+    ("nested-block-70", _VALID + _UAVS + "name:\n" + "".join(
+        "  " * (k + 1) + f"k{k}:\n" for k in range(70)) + "  " * 71 + "v\n",
+     "nested too deeply"),
+    ("alias-cycle", "version: 1\nname: &x [*x]\n", "refers to the value that contains it"),
+    ("alias-cycle-mapping", "version: 1\nname: &m {a: *m}\n", "refers to the value"),
+    ("huge-name-quoted", _VALID + _UAVS + "name: [" + ", ".join(["word"] * 50000) + "]\n",
+     "name: must be a string"),
+]
+
+
+@pytest.mark.parametrize("name, text, needle", HOSTILE, ids=[c[0] for c in HOSTILE])
+def test_hostile_mission_documents_are_refused_in_one_bounded_line(tmp_path, capsys, name,
+                                                                   text, needle):
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(text)
+    code = main(["plan", str(path)])
+    err = capsys.readouterr().err
+    assert code == 2, (name, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert str(path) in lines[0] and needle in lines[0], lines[0]
+    assert len(lines[0]) < 400 + len(str(path))  # the value is quoted in a few words
+
+
+def test_a_mission_larger_than_the_document_limit_is_refused(tmp_path, capsys, monkeypatch):
+    import companion.documents as documents
+
+    monkeypatch.setattr(documents, "MAX_BYTES", 1000)
+    path = tmp_path / "big.yaml"
+    path.write_text(_VALID + _UAVS + "# " + "x" * 2000 + "\n")
+    assert main(["plan", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("bytes, larger than the 1,000 bytes such a file may be")
+    assert str(path) in err
+
+
+def test_many_waypoints_are_checked_in_linear_time(tmp_path):
+    """100,000 waypoints: every leg is checked once (the check rebuilt the route per leg:
+    minutes at this size)."""
+    import time
+
+    from companion.mission import parse_mission
+
+    pts = [[float(k), float(k % 2)] for k in range(1, 100001)]
+    doc = {**GOOD, "vehicles": [{"id": "uav1", "start": [0.0, 0.0], "waypoints": pts}]}
+    t0 = time.process_time()
+    mission = parse_mission(doc, "many")
+    assert len(mission.vehicles[0].route) == 100001
+    assert time.process_time() - t0 < 30.0  # linear: well under a second

@@ -296,3 +296,18 @@ def test_manhattan_import_matches_reference(source: Path, reference_bounds: np.n
     assert volume > 0 and volume == pytest.approx(2.18e8, rel=0.05)
     cleaned, report = clean_mesh(mesh)
     assert len(cleaned.faces) > 300_000 and report.duplicate_vertices > 0
+
+
+def test_absurd_heights_are_bad_tags_not_towers(tmp_path: Path) -> None:
+    """A height of 1e308 m (or 50 km of levels) is a bad tag: counted, and the building
+    falls back to the default height, never a tower that overflows the planner's sums."""
+    feats = [
+        (box(0, 0, 10, 10), {"building": "yes", "height": 1e308}),
+        (box(20, 0, 30, 10), {"building": "yes", "height": "2000 m"}),
+        (box(40, 0, 50, 10), {"building": "yes", "building:levels": 20000}),
+        (box(60, 0, 70, 10), {"building": "yes", "height": 828}),  # the tallest tower stands
+    ]
+    res = import_buildings(write_geojson(tmp_path / "absurd.geojson", feats, frame=False))
+    assert res.bad_tags == 3
+    assert res.mesh.vertices[:, 2].max() == pytest.approx(828.0)
+    assert res.height_sources == {"default": 3, "height": 1}

@@ -28,7 +28,7 @@ def test_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize(("content", "needle"), [
-    ("not json", "not JSON"),
+    ("not json", "not valid JSON"),
     ('{"fileType": "Mission"}', "fileType"),
     ('{"fileType": "Plan", "mission": {}}', "mission.items"),
     ('{"fileType": "Plan", "mission": {"items": [], "plannedHomePosition": [1, 2]}}',

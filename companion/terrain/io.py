@@ -7,8 +7,11 @@ atomically (written to a temporary file, then renamed): a failed run never leave
 
 from __future__ import annotations
 
+import math
 import os
+import re
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +50,9 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     if p.stat().st_size == 0:
         raise UserError(f"{p}: file is empty (no mesh)")
     try:
-        loaded = trimesh.load(str(p), process=False)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an overflowing value becomes inf: refused below
+            loaded = trimesh.load(str(p), process=False)
     except Exception as exc:  # trimesh raises many types for garbage input
         raise UserError(f"{p}: not a readable mesh file ({_short(exc)})") from None
     if isinstance(loaded, trimesh.Scene):
@@ -115,15 +120,30 @@ def _read_frame(p: Path) -> Frame:
     for raw in head.split(b"end_header")[0].splitlines():
         line = raw.decode("ascii", "replace").strip()
         if line.startswith(f"comment {_FRAME_TAG} "):
-            fields = line.split(" ", 2)[2]
-            lon_part, rest = fields.split(" ", 1)
-            lat_part, proj_part = rest.split(" ", 1)
-            return Frame(
-                proj=proj_part.removeprefix("proj="),
-                lon0=float(lon_part.removeprefix("lon0=")),
-                lat0=float(lat_part.removeprefix("lat0=")),
-            )
+            return _parse_frame(p, line.split(" ", 2)[2])
     return Frame()
+
+
+def _parse_frame(p: Path, fields: str) -> Frame:
+    """The frame of a ``skylane-frame`` comment's fields ``lon0=<deg> lat0=<deg> proj=<PROJ>``;
+    UserError naming the file when they are malformed or out of range."""
+    m = re.fullmatch(r"lon0=(\S+) lat0=(\S+) proj=(.*)", fields)
+    shown = fields if len(fields) <= 40 else fields[:37] + "..."
+    if m is None:
+        raise UserError(f"{p}: header comment {_FRAME_TAG}: expected 'lon0=<deg> lat0=<deg> "
+                        f"proj=<PROJ string>', got {shown!r}")
+    try:
+        lon0, lat0 = float(m.group(1)), float(m.group(2))
+    except ValueError:
+        raise UserError(f"{p}: header comment {_FRAME_TAG}: lon0 and lat0 must be numbers, "
+                        f"got {shown!r}") from None
+    if math.isnan(lon0) and math.isnan(lat0):  # written for a terrain without georeference
+        return Frame(proj=m.group(3), lon0=lon0, lat0=lat0)
+    if not (math.isfinite(lon0) and math.isfinite(lat0) and abs(lon0) <= 180.0
+            and abs(lat0) <= 90.0):
+        raise UserError(f"{p}: header comment {_FRAME_TAG}: lon0 must be in [-180, 180] and "
+                        f"lat0 in [-90, 90] deg, got {shown!r}")
+    return Frame(proj=m.group(3), lon0=lon0, lat0=lat0)
 
 
 def _reject_polygons(p: Path, loaded: trimesh.Trimesh) -> None:

@@ -58,6 +58,11 @@ class Mesh:
         return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
 
 
+#: Largest vertex coordinate accepted [m]: a terrain is in a local metric frame (ENU around
+#: its origin); beyond this a coordinate is an error, and sums of such would overflow.
+MAX_COORDINATE_M = 1.0e7
+
+
 def make_mesh(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -101,6 +106,11 @@ def make_mesh(
             f"{source}: {int(bad.sum())} vertices have NaN/inf coordinates "
             f"(first at index {int(np.flatnonzero(bad)[0])})"
         )
+    far = np.abs(v).max(axis=1) > MAX_COORDINATE_M
+    if far.any():
+        raise UserError(
+            f"{source}: {int(far.sum())} vertices lie beyond {MAX_COORDINATE_M:,.0f} m of the "
+            f"origin (first at index {int(np.flatnonzero(far)[0])}): not a local metric frame")
     if f.min() < 0 or f.max() >= v.shape[0]:
         raise UserError(
             f"{source}: face indices out of range [0, {v.shape[0]}) (min {f.min()}, max {f.max()})"

@@ -300,6 +300,11 @@ def _extrude_records(
     )
 
 
+#: Tallest building height read from a tag [m] (the tallest tower stands 828 m): taller is a
+#: bad tag, which falls back like an unparseable one.
+MAX_HEIGHT_M = 1000.0
+
+
 def _volume(props: Mapping[str, Any], geom: Any, default_kind: str | None,
             bad: Counter) -> _Volume | None:
     """Classify a feature and read its own heights; None if it is not an above-ground building."""
@@ -320,9 +325,15 @@ def _volume(props: Mapping[str, Any], geom: Any, default_kind: str | None,
         if bottom is None:
             min_level = _tag(props, "building:min_level", bad, _parse_count)
             bottom = min_level * LEVEL_HEIGHT_M if min_level is not None else None
-    if top is not None and top < 0:  # parseable but meaningless: fall back like garbage
-        bad["height"] += 1
+    if top is not None and not 0 <= top <= MAX_HEIGHT_M:  # parseable but meaningless:
+        bad["height"] += 1                                  # fall back like garbage
         top = None
+    if bottom is not None and bottom > MAX_HEIGHT_M:  # (a negative floor is clamped to 0)
+        bad["min_height"] += 1
+        bottom = None
+    if levels_top is not None and levels_top > MAX_HEIGHT_M:
+        bad["building:levels"] += 1
+        levels_top = None
     if top is None:
         source = ""
     return _Volume(kind, geom, max(bottom or 0.0, 0.0), top, levels_top, source)

@@ -124,9 +124,9 @@ def run_campaign(config: CampaignConfig | list[CampaignConfig], db: str | os.Pat
     """
     if workers < 1:
         raise UserError(f"--workers: must be >= 1, got {workers}")
-    if sim_timeout_s is not None and not (sim_timeout_s > 0 and sim_timeout_s < float("inf")):
-        raise UserError(f"--sim-timeout: must be a positive number of seconds, "
-                        f"got {sim_timeout_s}")
+    if sim_timeout_s is not None and not (1.0 <= sim_timeout_s < float("inf")):
+        raise UserError(f"--sim-timeout: must be at least 1 s (a simulation's own CPU time "
+                        f"and first-use compilation count against it), got {sim_timeout_s}")
     if sim_timeout_s is not None and dask_address:
         raise UserError("--sim-timeout: applies to local workers; a Dask cluster keeps its own "
                         "(distributed's task timeouts)")

@@ -12,6 +12,7 @@ import math
 from dataclasses import asdict, dataclass, field
 
 from companion.errors import UserError
+from companion.mission import MAX_ALTITUDE_M
 
 PAPER_BANDS = ((50.0, 60.0), (100.0, 110.0), (150.0, 160.0))
 MODES = ("paper", "improved")
@@ -92,6 +93,10 @@ class CampaignConfig:
         for lo, hi in self.bands:
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
                 raise UserError(f"--band: {lo:g}-{hi:g} is empty or negative (need 0 <= LO < HI)")
+            if hi > MAX_ALTITUDE_M:
+                raise UserError(f"--band: {lo:g}-{hi:g} reaches above {MAX_ALTITUDE_M:g} m")
+        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
+            raise UserError(f"--seed: must be an integer in [0, 2^63), got {self.seed!r}")
         for name in ("sims", "uavs", "max_draws", "alternatives"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):

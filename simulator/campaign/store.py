@@ -75,6 +75,14 @@ def check_schema(con: sqlite3.Connection, path) -> None:
         raise UserError(f"{path}: a campaign database of schema {version}, this Skylane reads "
                         f"schema {SCHEMA_VERSION} (its counting changed); run the campaign "
                         "again into a new --db")
+    # SQLite keeps any value in any column and SUM() reads text as 0: a figure summed over
+    # an edited or damaged row would be silently wrong
+    for column in ("band_lo", "band_hi", "band", "sim_index", *SIM_COLUMNS):
+        row = con.execute(f"SELECT sim_id, typeof({column}) FROM simulations WHERE "
+                          f"typeof({column}) NOT IN ('integer', 'real') LIMIT 1").fetchone()
+        if row is not None:
+            raise UserError(f"{path}: simulations.{column} of {row[0]!r} holds {row[1]}, not a "
+                            "number; the database was edited or damaged")
 
 
 def open_store(path: str | Path, config: CampaignConfig | list[CampaignConfig],

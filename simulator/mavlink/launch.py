@@ -79,6 +79,10 @@ def _launch_headings(mission, terrain) -> list[float]:
     return [p.launch_heading for p in plans]
 
 
+#: Vehicles one simulator serves: MAVLink system ids 1-254 (255 is the ground station's).
+MAX_VEHICLES = 254
+
+
 def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=5760, gcs=None,
                  companion=None, speedup=1.0, signing_key=None, terrain=None, no_terrain=False,
                  log_dir=None, workers: int | str = 1, prepare=None, frame=None,
@@ -97,6 +101,9 @@ def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=576
         from companion.mission import load_mission
 
         loaded = load_mission(mission)
+        if len(loaded.vehicles) > MAX_VEHICLES:  # before the terrain is loaded
+            raise UserError(f"{mission}: vehicles: {len(loaded.vehicles)} vehicles, the "
+                            f"simulator serves at most {MAX_VEHICLES} (one MAVLink sysid each)")
         mission_terrain = loaded.resolved_terrain(mission)
         terrain_path = terrain_path or (None if mission_terrain is None else str(mission_terrain))
         seed = loaded.seed
