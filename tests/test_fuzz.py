@@ -103,11 +103,12 @@ def test_fuzzer_is_deterministic_and_its_invalid_units_never_decode():
 class Wire:
     """One client link of an in-process server, through the real read path."""
 
-    def __init__(self, server, vehicle: int = 0, key: bytes | None = None, comp: int = 190):
+    def __init__(self, server, vehicle: int = 0, key: bytes | None = None, comp: int = 190,
+                 sysid: int = 255):
         self.server = server
         self.sock, self.peer = socket.socketpair()
         self.lid = server._add_link(vehicle, self.sock, "tcp", None)
-        self.enc = fuzz.Encoder(key, link_id=7, src=(255, comp))
+        self.enc = fuzz.Encoder(key, link_id=7, src=(sysid, comp))
         self.parser = fuzz.parser()
 
     def send(self, *msgs) -> list:
@@ -286,4 +287,66 @@ def test_a_client_that_never_reads_gets_gaps_not_a_queue(server):
                                                                      -1)))
     server._read(w.lid)
     assert len(link.outbuf) > full  # the reply is queued
+    w.close()
+
+
+def _item(seq: int, z: float, lat: float = 40.75, lon: float = -73.98):
+    return mav.MAVLink_mission_item_int_message(
+        1, 1, seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_WAYPOINT, 0, 1,
+        0, 0, 0, 0, int(lat * 1e7), int(lon * 1e7), z)
+
+
+def _mission_acks(replies) -> list[int]:
+    return [m.type for m in replies if m.get_type() == "MISSION_ACK"]
+
+
+def test_a_mission_upload_belongs_to_the_system_that_opened_it(server):
+    """MissionItemProtocol::handle_mission_count / handle_mission_item / cancel_upload: while
+    system A uploads, system B's count, items and clear are DENIED and change nothing; A's
+    upload completes (found: B's items were taken into A's upload, and A got no ACK)."""
+    p = server.pilots[0]
+    a, b = Wire(server), Wire(server, sysid=200, comp=1)
+    before = list(p.mission)
+    got = a.send(mav.MAVLink_mission_count_message(1, 1, 2, 0))
+    assert [m.get_type() for m in got] == ["MISSION_REQUEST_INT"] and got[0].seq == 0
+    assert _mission_acks(b.send(mav.MAVLink_mission_count_message(1, 1, 1, 0))) == \
+        [mav.MAV_MISSION_DENIED]
+    assert _mission_acks(b.send(_item(0, 50.0))) == [mav.MAV_MISSION_DENIED]
+    assert _mission_acks(b.send(mav.MAVLink_mission_clear_all_message(1, 1, 0))) == \
+        [mav.MAV_MISSION_DENIED]
+    assert p.mission == before and p.upload is not None and p.upload["items"] == []
+    got = a.send(_item(0, 50.0))
+    assert [(m.get_type(), m.seq) for m in got] == [("MISSION_REQUEST_INT", 1)]
+    assert _mission_acks(a.send(_item(1, 60.0))) == [mav.MAV_MISSION_ACCEPTED]
+    assert len(p.mission) == 2 and p.upload is None
+    # once it is done, B may upload
+    assert [m.get_type() for m in b.send(mav.MAVLink_mission_count_message(1, 1, 1, 0))] == \
+        ["MISSION_REQUEST_INT"]
+    a.close()
+    b.close()
+
+
+@pytest.mark.parametrize("z", [-1e30, 1e30, 83000.0, -83000.0, NAN, INF])
+def test_a_mission_item_beyond_a_locations_altitude_is_refused(server, z):
+    """AP_Mission::mavlink_int_to_mission_cmd: |z| >= LOCATION_ALT_MAX_M (83 km) or NaN is
+    MAV_MISSION_INVALID_PARAM7 and the upload ends; the mission stays as it was (found: z =
+    -1e30 was stored, and in AUTO the vehicle descended below the ground)."""
+    p, w = server.pilots[0], Wire(server)
+    before = list(p.mission)
+    w.send(mav.MAVLink_mission_count_message(1, 1, 1, 0))
+    assert _mission_acks(w.send(_item(0, z))) == [mav.MAV_MISSION_INVALID_PARAM7]
+    assert p.mission == before and p.upload is None
+    w.send(mav.MAVLink_mission_count_message(1, 1, 1, 0))
+    assert _mission_acks(w.send(_item(0, 82999.0))) == [mav.MAV_MISSION_ACCEPTED]
+    w.close()
+
+
+@pytest.mark.parametrize("z", [1e6, -1e30, 83000.5])
+def test_a_reposition_beyond_a_locations_altitude_is_denied(server, z):
+    """GCS_MAVLINK::handle_command_int_do_reposition: |z| > LOCATION_ALT_MAX_M -> DENIED."""
+    w = Wire(server)
+    got = w.send(mav.MAVLink_command_int_message(
+        1, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
+        mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, 0, int(40.75e7), int(-73.98e7), z))
+    assert _acks(got) == [mav.MAV_RESULT_DENIED]
     w.close()

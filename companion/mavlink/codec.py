@@ -566,6 +566,12 @@ def decode_position_target_local(msg: Message, current_enu, current_heading: flo
     return Target(position, velocity, yaw)
 
 
+#: Largest altitude a Location holds [m] (libraries/AP_Common/Location.h, LOCATION_ALT_MAX_M:
+#: int32 cm): ArduPilot refuses a mission item (MAV_MISSION_INVALID_PARAM7,
+#: ``AP_Mission::mavlink_int_to_mission_cmd``) or a DO_REPOSITION (DENIED) beyond it.
+LOCATION_ALT_MAX_M = 83000.0
+
+
 def _global_to_enu(lat_e7: int, lon_e7: int, alt: float, coord_frame: int, frame: GeoFrame,
                    home_alt: float) -> np.ndarray | None:
     """lat/lon [degE7] and an altitude [m] in ``coord_frame`` to local ENU; None if invalid."""
@@ -622,6 +628,8 @@ def decode_reposition(msg: Message, frame: GeoFrame, home_alt: float
         ``None`` if not DO_REPOSITION, unsupported frame, bad lat/lon or altitude.
     """
     if msg.command != m2.MAV_CMD_DO_REPOSITION:
+        return None
+    if not abs(msg.z) <= LOCATION_ALT_MAX_M:  # GCS_MAVLINK::handle_command_int_do_reposition
         return None
     position = _global_to_enu(msg.x, msg.y, msg.z, msg.frame, frame, home_alt)
     if position is None:

@@ -372,8 +372,11 @@ class Autopilot:
         if kind != 0:
             return [mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
                                                     A.MAV_MISSION_UNSUPPORTED, kind)]
+        if not self._upload_owner(msg):
+            return [self._mission_ack(msg, A.MAV_MISSION_DENIED)]
         if msg.count == 0:
             self.mission = []
+            self.upload = None
             return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
         self.upload = {"count": msg.count, "items": [], "sys": msg.get_srcSystem(),
                        "comp": msg.get_srcComponent(), "asked": now, "tries": 0}
@@ -398,6 +401,14 @@ class Autopilot:
         if msg.seq != expected:  # out of sequence: asked for again
             self.ignored(msg, now, "mission item out of sequence")
             return [self._request(expected)]
+        if not self._upload_owner(msg):  # another system's item: refused, the upload goes on
+            return [self._mission_ack(msg, A.MAV_MISSION_DENIED)]
+        if msg.frame != A.MAV_FRAME_MISSION and not (math.isfinite(msg.z) and
+                                                     abs(msg.z) < codec.LOCATION_ALT_MAX_M):
+            # AP_Mission::mavlink_int_to_mission_cmd: a location's altitude must fit
+            # Location.alt (int32 cm, LOCATION_ALT_MAX_M); the upload is abandoned
+            self.upload = None
+            return [self._mission_ack(msg, A.MAV_MISSION_INVALID_PARAM7)]
         item = codec.decode_mission_item_int(msg, self.geo, self.home_alt)
         if item is None:
             self.upload = None
@@ -443,8 +454,19 @@ class Autopilot:
 
     _on_mission_request = _on_mission_request_int  # legacy request: answered with ITEM_INT
 
+    def _upload_owner(self, msg) -> bool:
+        """Whether ``msg`` may act on the mission: no upload is running, or the system and
+        component that opened it sent it (``MissionItemProtocol::handle_mission_count``,
+        ``handle_mission_item``, ``cancel_upload``: any other gets MAV_MISSION_DENIED)."""
+        u = self.upload
+        return u is None or (msg.get_srcSystem(), msg.get_srcComponent()) == (u["sys"],
+                                                                               u["comp"])
+
     def _on_mission_clear_all(self, msg, now):
+        if not self._upload_owner(msg):
+            return [self._mission_ack(msg, A.MAV_MISSION_DENIED)]
         if getattr(msg, "mission_type", 0) in (0, A.MAV_MISSION_TYPE_ALL):  # not fence/rally
+            self.upload = None
             self.mission = []
         return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
 
