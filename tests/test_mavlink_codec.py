@@ -513,3 +513,31 @@ def test_mission_items_without_location():
     assert it.position_enu is None and it.alt_enu is None and (it.p1, it.p2) == (1.0, 14.0)
     wire = roundtrip(codec.encode_mission_item_int(it, GF, HOME_ALT, 255, 1))
     assert (wire.command, wire.frame, wire.param2, wire.param3) == (178, 2, 14.0, -1.0)
+
+
+@pytest.mark.parametrize(("lat", "lon"), [
+    (41.65, -73.9885),  # 100 km north
+    (40.7475, -72.80),  # 100 km east
+    (-40.7475, 106.0115 + 0.01),  # next to the antipode
+    (89.9, 0.0),  # over the pole
+])
+def test_a_far_target_keeps_its_relative_altitude(lat, lon):
+    """SET_POSITION_TARGET_GLOBAL_INT 100 m above home anywhere on Earth is 100 m above home
+    locally (found: a tangent-plane conversion put it 685 m below the ground at 100 km and
+    12,700 km below at the antipode, and the vehicle dived)."""
+    msg = global_sp(POS_ONLY, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, lat=lat, lon=lon, alt=100.0)
+    t = codec.decode_position_target_global(msg, GF, HOME_ALT)
+    assert t.position_enu[2] == pytest.approx(HOME_ALT + 100.0 - GF.alt0, abs=1e-6)
+    here = GF.geodetic_to_enu(lat, lon, HOME_ALT + 100.0)
+    assert np.hypot(here[0], here[1]) > 9.0e4  # it is far, not folded back onto home
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-1.0e7, 1.0e7), st.floats(-1.0e7, 1.0e7), st.floats(-500.0, 1.0e4))
+def test_local_and_geodetic_round_trip_at_any_range(x, y, z):
+    """Up to 10,000 km from the origin the local frame and WGS84 convert both ways to a
+    millimetre, and the height is the altitude above alt0 exactly."""
+    lat, lon, alt = GF.enu_to_geodetic(x, y, z)
+    assert alt - GF.alt0 == pytest.approx(z, abs=1e-9)
+    back = GF.geodetic_to_enu(lat, lon, alt)
+    assert np.allclose(back, (x, y, z), atol=1e-3)

@@ -5,19 +5,20 @@ The domain works in a local ENU frame (x east, y north, z up [m]) with compass h
 vectors and NED yaw. NED yaw is the compass heading, so headings need only wrapping and unit
 changes; vectors swap x/y and negate z.
 
-Altitudes: ``alt_amsl`` here is the WGS84 ellipsoidal height of pymap3d; the geoid undulation is
+Altitudes: ``alt_amsl`` here is the WGS84 ellipsoidal height; the geoid undulation is
 ignored (it is constant to centimetres over a city and the simulator has no geoid model), so it
 is reported as AMSL on the wire.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import pymap3d
+from pyproj import Transformer
 
 if TYPE_CHECKING:
     from companion.terrain.mesh import Frame
@@ -32,25 +33,37 @@ _TWO_PI = 2.0 * math.pi
 
 
 def _out(value: np.ndarray, scalar: bool) -> float | np.ndarray:
-    return float(value) if scalar else value
+    return float(value) if scalar else np.asarray(value)
+
+
+@functools.lru_cache(maxsize=64)
+def _aeqd(lat0: float, lon0: float) -> Transformer:
+    """lon/lat [deg] -> azimuthal equidistant x/y [m] about (lat0, lon0), WGS84 geodesic."""
+    return Transformer.from_crs(
+        "EPSG:4326", f"+proj=aeqd +lat_0={lat0!r} +lon_0={lon0!r} +ellps=WGS84 +units=m",
+        always_xy=True)
 
 
 @dataclass(frozen=True)
 class GeoFrame:
-    """Tangent-plane ENU frame anchored at a geodetic origin.
+    """Local frame anchored at a geodetic origin: x east, y north, z up [m].
 
     Attributes
     ----------
     lat0, lon0 : float
         Geodetic origin of the local frame [deg], WGS84.
     alt0 : float
-        Altitude of the local ``z = 0`` plane at the origin [m AMSL].
+        Altitude of the local ``z = 0`` level [m AMSL].
 
     Notes
     -----
-    The local frame is the ENU tangent plane at the origin (pymap3d ``enu2geodetic``), so a
-    constant local ``z`` lies above the ellipsoid by about ``d**2 / (2 R)`` at horizontal
-    distance ``d`` (0.3 m at 2 km, 7.8 m at 10 km).
+    x, y are the azimuthal equidistant projection about the origin on the WGS84 ellipsoid
+    (PROJ ``aeqd``, geodesic: the distance and bearing from the origin are exact at any
+    range), and z is the height above ``alt0``: a constant ``z`` is a constant altitude at
+    any distance. Within 2 km of the origin this differs from pymap3d's ENU tangent plane by
+    under 4 cm horizontally and 0.32 m in height. (A tangent plane,
+    pymap3d's ENU, puts a point 100 km away at 100 m altitude 685 m below its z = 0, and the
+    antipode 12,700 km below: a far target would read as a dive.)
     """
 
     lat0: float
@@ -98,9 +111,10 @@ class GeoFrame:
             [m AMSL] (ellipsoidal height, see module notes).
         """
         scalar = np.ndim(x) == 0 and np.ndim(y) == 0 and np.ndim(z) == 0
-        lat, lon, alt = pymap3d.enu2geodetic(
-            np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(z, dtype=float),
-            self.lat0, self.lon0, self.alt0)
+        x, y, z = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float),
+                                      np.asarray(z, dtype=float))
+        lon, lat = _aeqd(self.lat0, self.lon0).transform(x, y, direction="INVERSE")
+        alt = z + self.alt0
         return _out(lat, scalar), _out(lon, scalar), _out(alt, scalar)
 
     def geodetic_to_enu(self, lat, lon, alt):
@@ -119,9 +133,11 @@ class GeoFrame:
             East, north, up [m].
         """
         scalar = np.ndim(lat) == 0 and np.ndim(lon) == 0 and np.ndim(alt) == 0
-        x, y, z = pymap3d.geodetic2enu(
-            np.asarray(lat, dtype=float), np.asarray(lon, dtype=float),
-            np.asarray(alt, dtype=float), self.lat0, self.lon0, self.alt0)
+        lat, lon, alt = np.broadcast_arrays(np.asarray(lat, dtype=float),
+                                            np.asarray(lon, dtype=float),
+                                            np.asarray(alt, dtype=float))
+        x, y = _aeqd(self.lat0, self.lon0).transform(lon, lat)
+        z = alt - self.alt0
         return _out(x, scalar), _out(y, scalar), _out(z, scalar)
 
 
