@@ -164,6 +164,9 @@ class FleetTruth:
         self.rotor_tau = ROTOR_TAU_S * (np.ones(n) if rotor_factor is None else rotor_factor)
         self.radius = np.asarray(radius, float)
         self.collider = collider
+        # the ground nothing flies below: the terrain's lowest point, or the z = 0 datum it
+        # stands on (and with no terrain at all); a centre below it is in the ground
+        self.ground = 0.0 if collider is None else min(0.0, float(collider.bvh.tris[..., 2].min()))
         # clear balls (see _terrain_contacts): centre (N, 3) [m] and how far from it the
         # centre may go without touching the terrain [m] (0: none yet)
         self.anchor = np.zeros((n, 3))
@@ -212,6 +215,7 @@ class FleetTruth:
             r = ids[rotor]
             new[rotor], vel[rotor] = self._rotor_step(r, s[rotor], rotor_cmd, wind[rotor], dt)
         hit = self._terrain_contacts(idx, before, new[:, :3])
+        np.maximum(new[:, 2], self.ground, out=new[:, 2])  # it stops on the ground, not in it
         self.state[idx] = new
         self.velocity[idx] = vel
         pairs = overlap_pairs(new[:, :3], self.radius[idx])
@@ -222,16 +226,18 @@ class FleetTruth:
 
     def _terrain_contacts(self, idx, before: np.ndarray, after: np.ndarray) -> np.ndarray:
         """(k,) bool: the sphere of vehicles ``idx`` swept from ``before`` to ``after`` (k, 3)
-        [m] touches the terrain; exact, and only the moves that leave the vehicle's clear
-        ball are swept (:meth:`TerrainCollider.sweep_hits_balled`)."""
+        [m] touches the terrain, or the vehicle's centre went below the ground
+        (``self.ground``); exact, and only the moves that leave the vehicle's clear ball are
+        swept (:meth:`TerrainCollider.sweep_hits_balled`)."""
+        underground = after[:, 2] < self.ground  # whatever commanded it there
         if self.collider is None:
-            return np.zeros(len(before), dtype=bool)
+            return underground
         anchor, reach = self.anchor[idx], self.reach[idx]  # gathered: written back below
         hit = self.collider.sweep_hits_balled(
             np.ascontiguousarray(before), np.ascontiguousarray(after),
             np.ascontiguousarray(self.radius[idx]), anchor, reach, CLEAR_BALL_M)
         self.anchor[idx], self.reach[idx] = anchor, reach
-        return hit
+        return hit | underground
 
     def _rotor_step(self, r, s, cmd, wind, dt):
         """Multirotor point mass: tilt lag, drag, semi-implicit integration."""

@@ -37,6 +37,14 @@ def _load_fuzzer():
 fuzz = _load_fuzzer()
 
 
+def _load_sequences():
+    spec = importlib.util.spec_from_file_location("fuzz_sequences",
+                                                  REPO / "tools" / "fuzz_sequences.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def _clean(s: dict) -> None:
     assert s["crashes"] == 0, s["crash_details"]
     assert s["hangs"] == 0, s["hang_details"]
@@ -71,6 +79,16 @@ def test_fuzz_in_process_changes_nothing_and_breaks_nothing():
     _clean(s)
     assert s["frames"] >= IN_PROCESS_FRAMES
     assert s["categories"]["nonfinite"] > 500 and s["categories"]["wrong_target"] > 500
+
+
+def test_stateful_sequences_keep_every_vehicle_above_the_ground_and_transfers_bound():
+    """tools/fuzz_sequences.py on plane, QuadPlane and copter: interleaved transfers of two
+    systems, far and extreme targets, missions of extreme items, each followed by flight.
+    (Found on its first run: a QuadPlane took a guided MISSION_ITEM_INT at z = -1e30, and a
+    vehicle commanded into the ground stopped 0.2 m inside it.)"""
+    s = _load_sequences().run_sequences(120, seed=5)
+    assert s["failures"] == 0, s["failure_details"]
+    assert s["sequences"] == 120 and min(s["by_kind"].values()) >= 25
 
 
 def test_fuzz_in_process_with_signing():

@@ -714,8 +714,11 @@ def scenario(server) -> None:
     for i, p in enumerate(server.pilots):
         for n, value in params[i].items():
             p.params[n].value = value
-        p.params["WP_LOITER_RAD"].value = 55.0
-        p.params["FS_GCS_ENABL"].value = 0  # no failsafe flips between units
+        if "WP_LOITER_RAD" in p.params:  # ArduPlane (a copter has no loiter circle)
+            p.params["WP_LOITER_RAD"].value = 55.0
+        for name in ("FS_GCS_ENABL", "FS_GCS_ENABLE"):  # no failsafe flips between units
+            if name in p.params:
+                p.params[name].value = 0
         items = []
         for seq, (dn, de, alt) in enumerate(((0, 0, 0), (0.004, 0.0, 60), (0.004, 0.004, 80),
                                              (0.0, 0.004, 70), (0.0, 0.0, 60))):
@@ -729,20 +732,22 @@ def scenario(server) -> None:
         p.crashed = False
         p.landing = False
         role = i % 3
+        modes = p.modes  # the firmware's own mode numbers (ArduPlane's or ArduCopter's)
         if role == 0:
             server.air.land(i, p.home[2])
             server.air.state[i, :2] = p.home[:2]
             p.armed = False
-            p.mode = codec.PlaneMode.MANUAL
+            p.mode = modes["MANUAL"] if "MANUAL" in modes.__members__ else modes["STABILIZE"]
             continue
         p.armed = True
         server.air.launch(i)
         server.air.state[i, model.Z] = p.home[2] + 60.0
         if role == 1:
-            p.mode = codec.PlaneMode.GUIDED
-            p.fly_to(np.array([900.0, 1200.0, 80.0]))
+            p.mode = modes["GUIDED"]
+            target = np.array([900.0, 1200.0, 80.0])
+            p.fly_to(target) if hasattr(p, "fly_to") else p.fly(target)
         else:
-            p.mode = codec.PlaneMode.AUTO
+            p.mode = modes["AUTO"]
             p.fly_mission(1)
 
 

@@ -390,8 +390,18 @@ class Autopilot:
         return mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
                                                result, getattr(msg, "mission_type", 0))
 
+    @staticmethod
+    def _altitude_unfit(msg) -> bool:
+        """AP_Mission::mavlink_int_to_mission_cmd, run on every MISSION_ITEM_INT (a guided
+        one too) before it is used: a location's altitude must fit Location.alt (int32 cm,
+        LOCATION_ALT_MAX_M), else MAV_MISSION_INVALID_PARAM7."""
+        return msg.frame != A.MAV_FRAME_MISSION and not (
+            math.isfinite(msg.z) and abs(msg.z) < codec.LOCATION_ALT_MAX_M)
+
     def _on_mission_item_int(self, msg, now):
         if msg.current in (2, 3) and self.upload is None:
+            if self._altitude_unfit(msg):
+                return [self._mission_ack(msg, A.MAV_MISSION_INVALID_PARAM7)]
             return self.guided_item(msg, now)
         u = self.upload
         if u is None:  # ``MissionItemProtocol::handle_mission_item``: no upload running
@@ -403,10 +413,7 @@ class Autopilot:
             return [self._request(expected)]
         if not self._upload_owner(msg):  # another system's item: refused, the upload goes on
             return [self._mission_ack(msg, A.MAV_MISSION_DENIED)]
-        if msg.frame != A.MAV_FRAME_MISSION and not (math.isfinite(msg.z) and
-                                                     abs(msg.z) < codec.LOCATION_ALT_MAX_M):
-            # AP_Mission::mavlink_int_to_mission_cmd: a location's altitude must fit
-            # Location.alt (int32 cm, LOCATION_ALT_MAX_M); the upload is abandoned
+        if self._altitude_unfit(msg):  # the upload is abandoned
             self.upload = None
             return [self._mission_ack(msg, A.MAV_MISSION_INVALID_PARAM7)]
         item = codec.decode_mission_item_int(msg, self.geo, self.home_alt)
