@@ -163,9 +163,9 @@ def _terrain_info(args: argparse.Namespace) -> None:
     from companion.terrain.terrain import load_terrain
 
     tol = WELD_TOLERANCE_M if args.weld_tolerance is None else args.weld_tolerance
-    if not (math.isfinite(tol) and tol >= 0):
-        raise UserError(f"--weld-tolerance: weld_tolerance must be a finite value >= 0, "
-                        f"got {tol}")
+    if not (math.isfinite(tol) and 0 <= tol <= 1.0):
+        raise UserError(f"--weld-tolerance: must be in [0, 1] m (vertices closer than it are "
+                        f"merged), got {tol}")
     terrain = load_terrain(args.terrain, seed=args.seed, weld_tolerance=tol)
     info = terrain.info()
     clean = ", ".join(f"{k}={v}" for k, v in info["cleaning"].items())
@@ -407,6 +407,7 @@ def _companion(args: argparse.Namespace) -> int:
 
     from companion.mavlink.geo import GeoFrame
     from companion.mission import (
+        MAX_TIME_S,
         as_frame,
         check_against_terrain,
         check_endpoint,
@@ -456,8 +457,8 @@ def _companion(args: argparse.Namespace) -> int:
     if args.tlog is not None:
         check_tlog_path(args.tlog)
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
-    if not (timeout > 0 and math.isfinite(timeout)):
-        raise UserError(f"--timeout: must be a positive number of seconds, got {timeout}")
+    if not 0 < timeout <= MAX_TIME_S:  # (NaN fails too)
+        raise UserError(f"--timeout: must be in (0, {MAX_TIME_S:g}] s, got {timeout}")
     from companion.mavlink.link import read_signing_key
 
     key = read_signing_key(args.signing_key) if args.signing_key is not None else None

@@ -243,6 +243,10 @@ def _bench_cold_start(args: argparse.Namespace) -> int:
     return 0 if clean else 1
 
 
+#: Longest flight of a prediction benchmark [s] and largest fleet of a simulation benchmark.
+MAX_BENCH_S = 3600.0
+MAX_BENCH_UAVS = 10_000
+
 #: Fastest simulated clock, in multiples of real time: beyond it a vehicle's 400 Hz loop and
 #: its telemetry no longer fit a second of wall time (and 1e300 would never advance).
 MAX_SPEEDUP = 50.0
@@ -310,6 +314,8 @@ def _sitl(args: argparse.Namespace) -> int:
                                     not args.record.resolve().parent.is_dir()):
         raise UserError(f"--record: {args.record}: expected a .rrd file in an existing folder")
     _positive_seconds("--timeout", args.timeout)
+    if args.timeout > 86400.0:
+        raise UserError(f"--timeout: must be at most 86400 s (a day), got {args.timeout:g}")
     _check_log_dir(args.log_dir)
     from companion.mission import check_gcs
 
@@ -555,6 +561,8 @@ def _bench_sim(args: argparse.Namespace) -> int:
     from simulator.bench import sim_benchmark
 
     _positive_seconds("--sim-seconds", args.sim_seconds)
+    if args.uavs > MAX_BENCH_UAVS:
+        raise UserError(f"--uavs: at most {MAX_BENCH_UAVS} (a city-size fleet), got {args.uavs}")
     if not (np.isfinite(args.record_every) and args.record_every >= 0):
         raise UserError(f"--record-every: must be a number of seconds >= 0, "
                         f"got {args.record_every}")
@@ -592,6 +600,9 @@ def _bench_prediction(args: argparse.Namespace) -> int:
     from simulator.prediction_bench import prediction_benchmark
 
     env = environment_from_args(args, SITL_DEFAULT)
+    if not (0 < args.seconds <= MAX_BENCH_S and 0 < args.every <= MAX_BENCH_S):
+        raise UserError(f"--seconds and --every: must be in (0, {MAX_BENCH_S:g}] s, got "
+                        f"{args.seconds:g} and {args.every:g}")
     frames = tuple(f.strip() for f in args.frames.split(",") if f.strip())
     r = prediction_benchmark(frames, args.vehicles, args.seconds, args.every,
                              env.seed, env)

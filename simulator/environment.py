@@ -80,6 +80,8 @@ class Environment:
                 raise UserError(f"{name}: must be in [{lo:g}, {hi:g}], got {value:g}")
         if not (math.isfinite(self.mismatch) and 0 <= self.mismatch < 0.5):
             raise UserError(f"--mismatch: must be in [0, 0.5), got {self.mismatch:g}")
+        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
+            raise UserError(f"--seed: must be an integer in [0, 2^63), got {self.seed!r}")
 
     def sim_params(self) -> dict[str, float]:
         """The SIM_* parameter values of this environment."""

@@ -295,6 +295,51 @@ CASES = [
      "{in}/fleet300.yaml: vehicles: 300 vehicles"),
     ("report-text-in-a-figure", "report {in}/textcol.sqlite --out {out}/rep",
      "{in}/textcol.sqlite: simulations.attempts"),
+    # unbounded work asked for by a number
+    ("bench-sim-uavs-huge", "bench sim --uavs 100000000", "--uavs: at most 10000"),
+    ("montecarlo-sims-huge", "montecarlo --sims 1000000000 --uavs 2 --db {out}/mc.sqlite",
+     "--sims: at most 100000"),
+    ("montecarlo-min-separation-huge", "montecarlo --min-separation 1e308 --sims 1 --uavs 2 "
+                                       "--db {out}/mc.sqlite", "--min-separation"),
+    ("bench-prediction-seconds-huge", "bench prediction --seconds 1e300", "--seconds"),
+    ("bench-prediction-every-huge", "bench prediction --every 1e300", "--every"),
+    ("bench-prediction-vehicles-zero", "bench prediction --vehicles 0", "--vehicles"),
+    ("bench-prediction-frames-unknown", "bench prediction --frames bogus", "--frames"),
+    ("info-weld-tolerance-huge", "terrain info --weld-tolerance 1e300", "--weld-tolerance"),
+    ("info-weld-tolerance-negative", "terrain info --weld-tolerance -1", "--weld-tolerance"),
+    ("companion-timeout-huge", "companion {M} --connect tcp:127.0.0.1:{port} --timeout 1e300",
+     "--timeout"),
+    ("companion-timeout-nan", "companion {M} --connect tcp:127.0.0.1:{port} --timeout nan",
+     "--timeout"),
+    ("sitl-timeout-huge", "sitl {M} --timeout 1e300", "--timeout"),
+    ("sitl-timeout-zero", "sitl {M} --timeout 0", "--timeout"),
+    ("simulator-seed-negative", "simulator --seed -1 --vehicles 1 --duration 1", "--seed"),
+    ("simulator-base-port-overflow", "simulator --base-port 70000 --vehicles 1 --duration 1",
+     "--base-port"),
+    ("simulator-base-port-last-vehicle", "simulator --base-port 65535 --vehicles 2 "
+                                         "--duration 1", "--base-port"),
+    # the simulated world's disturbances (SIM_* bounds)
+    ("sitl-wind-speed-huge", "sitl {M} --wind 1e308,0", "SIM_WIND_SPD"),
+    ("sitl-wind-speed-nan", "sitl {M} --wind nan,0", "SIM_WIND_SPD"),
+    ("sitl-wind-direction-out-of-range", "sitl {M} --wind 5,400", "SIM_WIND_DIR"),
+    ("sitl-wind-one-number", "sitl {M} --wind 5", "--wind"),
+    ("simulator-wind-not-a-number", "simulator --wind 3,x --vehicles 1 --duration 1", "--wind"),
+    ("sitl-turbulence-negative", "sitl {M} --turbulence -1", "SIM_WIND_TURB"),
+    ("simulator-turbulence-nan", "simulator --turbulence nan --vehicles 1 --duration 1",
+     "SIM_WIND_TURB"),
+    ("sitl-gps-noise-nan", "sitl {M} --gps-noise nan", "SIM_GPS1_NOISE"),
+    ("sitl-gps-lag-negative", "sitl {M} --gps-lag -5", "SIM_GPS1_LAG_MS"),
+    ("sitl-gps-lag-huge", "sitl {M} --gps-lag 1e12", "SIM_GPS1_LAG_MS"),
+    ("sitl-mismatch-too-big", "sitl {M} --mismatch 5", "--mismatch"),
+    ("sitl-mismatch-negative", "sitl {M} --mismatch -0.5", "--mismatch"),
+    # degraded links
+    ("sitl-link-latency-negative", "sitl {M} --link-latency -1", "--link-latency"),
+    ("sitl-link-latency-huge", "sitl {M} --link-latency 1e9", "--link-latency"),
+    ("sitl-link-jitter-nan", "sitl {M} --link-jitter nan", "--link-jitter"),
+    ("sitl-link-duplicate-above-one", "sitl {M} --link-duplicate 2", "--link-duplicate"),
+    ("sitl-link-reorder-negative", "sitl {M} --link-reorder -0.1", "--link-reorder"),
+    ("plan-mode-unknown", "plan {M} --mode fancy", "--mode"),
+    ("sim-dt-above-one-second", "sim {M} --dt 2", "--dt"),
 ]
 
 
@@ -326,4 +371,4 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(
 
 
 def test_catalogue_is_big_enough():
-    assert len(CASES) >= 120 and len({c[0] for c in CASES}) == len(CASES)
+    assert len(CASES) >= 170 and len({c[0] for c in CASES}) == len(CASES)

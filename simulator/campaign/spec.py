@@ -101,6 +101,9 @@ class CampaignConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise UserError(f"--{name}: must be an integer >= 1, got {value!r}")
+        if self.sims > 100_000:
+            raise UserError(f"--sims: at most 100000 simulations per band and mode (the paper "
+                            f"ran 1000), got {self.sims}")
         if self.uavs > 1000:
             raise UserError(f"--uavs: {self.uavs} UAVs do not fit one simulation (max 1000)")
         unknown = [m for m in self.modes if m not in MODES]
@@ -110,8 +113,9 @@ class CampaignConfig:
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
                 raise UserError(f"campaign.{name}: need 0 <= lo <= hi, got {lo} {hi}")
-        if not (math.isfinite(self.min_separation_m) and self.min_separation_m >= 0):
-            raise UserError(f"--min-separation: must be >= 0 m, got {self.min_separation_m}")
+        if not (math.isfinite(self.min_separation_m) and 0 <= self.min_separation_m <= 1e5):
+            raise UserError(f"--min-separation: must be in [0, 100000] m, got "
+                            f"{self.min_separation_m}")
         if self.radius_m[0] <= 0 or self.speed_mps[0] <= 0:
             raise UserError("campaign: speeds and radii must be > 0")
         if self.phi_max_deg is not None and not (
