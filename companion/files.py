@@ -1,8 +1,13 @@
-"""Output files are written atomically: to a temporary file beside the target, then renamed."""
+"""Output files are written atomically: to a temporary file beside the target, then renamed
+(:func:`atomic_path`, the one way every output of the project is written)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
 
 
 def publish(tmp: str | os.PathLike, final: str | os.PathLike) -> None:
@@ -12,6 +17,23 @@ def publish(tmp: str | os.PathLike, final: str | os.PathLike) -> None:
     os.umask(mask)
     os.chmod(tmp, 0o666 & ~mask)
     os.replace(tmp, final)
+
+
+@contextlib.contextmanager
+def atomic_path(final: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]:
+    """``with atomic_path(p) as tmp:`` write ``tmp`` (a new empty file beside ``p``, named
+    ``.<name>.<random><suffix>``; give the suffix a writer needs, e.g. ".png" for matplotlib);
+    on success it becomes ``p`` (:func:`publish`: a plain file's permissions, one rename),
+    on an exception it is removed and ``p`` is untouched."""
+    p = Path(final)
+    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=suffix)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        publish(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 class ClosedOnExit:

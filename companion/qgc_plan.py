@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import numpy as np
 
 from companion.documents import load_json
 from companion.errors import UserError
-from companion.files import publish
+from companion.files import atomic_path
 
 NAV_WAYPOINT, NAV_TAKEOFF, DO_CHANGE_SPEED = 16, 22, 178
 FRAME_GLOBAL_RELATIVE_ALT = 3
@@ -75,10 +74,8 @@ def export_plan(path: str | os.PathLike, waypoints_enu: np.ndarray, geo, speed: 
            "geoFence": {"version": 2, "polygons": [], "circles": []},
            "rallyPoints": {"version": 2, "points": []}}
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
+    with atomic_path(p) as tmp, tmp.open("w") as fh:
         json.dump(doc, fh, indent=2)
-    publish(tmp, p)
     return p
 
 

@@ -133,7 +133,8 @@ def test_missing_file():
 def test_bad_flag_values():
     assert_user_error(run("bench", "collision", "--queries", "0"), "queries")
     assert_user_error(run("terrain", "frobnicate"), "invalid choice")
-    assert_user_error(run("terrain", "info", "--weld-tolerance", "-1"), "weld_tolerance")
+    assert_user_error(run("terrain", "info", "--weld-tolerance", "-1"),
+                      "--weld-tolerance: must be in [0, 1] m")
 
 
 def test_generate_into_missing_directory_leaves_nothing(tmp_path):

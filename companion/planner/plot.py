@@ -12,6 +12,7 @@ import numpy as np
 import shapely
 from matplotlib.collections import LineCollection, PolyCollection
 
+from companion.files import atomic_path
 from companion.planner.obstacles import ObstacleMap
 from companion.planner.roadmap import Roadmap
 
@@ -53,7 +54,8 @@ def plot_maps(path: str | os.PathLike, panels: list[tuple[ObstacleMap, Roadmap, 
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    tmp = f"{path}.tmp.png"
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)

@@ -44,7 +44,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from companion.errors import UserError
-from companion.files import ClosedOnExit
+from companion.files import ClosedOnExit, publish
 from companion.telemetry import scene
 from companion.telemetry.scene import CycleRows, autonomy_cycle_rows, cycle_rows
 
@@ -119,7 +119,7 @@ class _AtomicFile:
         self.tmp = Path(tmp)
 
     def commit(self) -> None:
-        os.replace(self.tmp, self.path)
+        publish(self.tmp, self.path)  # a plain file's permissions (mkstemp made it 0600)
 
     def discard(self) -> None:
         with contextlib.suppress(FileNotFoundError):

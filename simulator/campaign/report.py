@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from companion.errors import UserError
+from companion.files import atomic_path
 from simulator.campaign import store
 
 #: The paper's columns first (its counting: eqs 11-13), then what that counting leaves out
@@ -149,9 +150,8 @@ def _sensitivity(study: list[dict]) -> tuple[list[str], list[tuple]]:
 
 
 def _atomic(path: Path, text: str) -> str:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
     return str(path)
 
 
@@ -163,12 +163,10 @@ def _write_md(path: Path, title: str, header, rows) -> str:
 
 
 def _write_csv(path: Path, header, rows) -> str:
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as fh:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)
         w.writerows(rows)
-    os.replace(tmp, path)
     return str(path)
 
 
@@ -215,8 +213,9 @@ def _fig18(path: Path, con: sqlite3.Connection, metrics: list[dict]) -> str | No
 def _save(fig, path: Path) -> str:
     """Write a figure atomically (temporary file, then rename) and close it."""
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
     return str(path)
