@@ -459,7 +459,7 @@ def _companion(args: argparse.Namespace) -> int:
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
     if not 0 < timeout <= MAX_TIME_S:  # (NaN fails too)
         raise UserError(f"--timeout: must be in (0, {MAX_TIME_S:g}] s, got {timeout}")
-    from companion.mavlink.link import read_signing_key
+    from companion.mavlink.signing import read_signing_key
 
     key = read_signing_key(args.signing_key) if args.signing_key is not None else None
     if args.record is not None:

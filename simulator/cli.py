@@ -268,7 +268,7 @@ def _host(text: str) -> str:
 
 
 def _simulator(args: argparse.Namespace) -> int:
-    from companion.mavlink.link import read_signing_key
+    from companion.mavlink.signing import read_signing_key
     from simulator.mavlink.launch import build_server, summarise_processes
 
     _check_speedup(args.speedup)

@@ -104,7 +104,7 @@ def run_sitl(mission: str | os.PathLike, *, terrain: str | None = None, speedup:
     # a vehicle's class flies another) and checks each vehicle's HEARTBEAT says the same
     sim_extra = ["--frame", frame] if frame is not None else []
     if signing_key is not None:
-        from companion.mavlink.link import read_signing_key
+        from companion.mavlink.signing import read_signing_key
 
         read_signing_key(signing_key)  # a bad key file fails here, before anything is made
         extra += ["--signing-key", str(signing_key)]

@@ -101,10 +101,9 @@ def test_heading_yaw_wrap(psi):
     assert -math.pi <= yaw < math.pi
     assert math.cos(yaw) == pytest.approx(math.cos(psi), abs=1e-9)
     assert math.sin(yaw) == pytest.approx(math.sin(psi), abs=1e-9)
-    assert geo.yaw_to_heading(yaw) == pytest.approx(yaw)
     cdeg = geo.heading_to_cdeg(psi)
     assert 0 <= cdeg <= 35999
-    back = geo.cdeg_to_heading(cdeg)
+    back = math.radians(cdeg / 100.0)  # as a ground station reads GLOBAL_POSITION_INT.hdg
     assert abs(geo.wrap_pi(back - psi)) <= math.radians(0.005) + 1e-12
 
 
@@ -113,7 +112,6 @@ def test_heading_known_values():
     assert geo.heading_to_cdeg(-math.pi / 2) == 27000  # west
     assert geo.heading_to_cdeg(math.radians(359.999)) == 0
     assert geo.heading_to_cdeg(NAN) == 65535
-    assert geo.cdeg_to_heading(65535) is None
     assert geo.heading_to_yaw(math.pi) == pytest.approx(-math.pi)
     # naive (a + pi) % 2pi - pi returns +pi here (float % rounds up to 2 pi)
     assert geo.heading_to_yaw(math.nextafter(-math.pi, -4.0)) == -math.pi

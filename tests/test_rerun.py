@@ -233,8 +233,6 @@ def test_scene_geometry():
     status = scene.fleet_status(4, waiting=[1, 0, 0, 0], resolving=[1, 1, 0, 0],
                                 arrived=[0, 0, 1, 0], collided=[0, 0, 1, 0])
     assert status.tolist() == [scene.WAITING, scene.RESOLVING, scene.COLLIDED, scene.NOMINAL]
-    vec = scene.heading_vectors(np.array([0.0, np.pi / 2]), 10.0)
-    np.testing.assert_allclose(vec, [[0, 10, 0], [10, 0, 0]], atol=1e-5)
 
 
 def campaign_db(path) -> None:

@@ -227,7 +227,7 @@ def test_signed_links_end_to_end_and_an_unsigned_companion_is_ignored(tmp_path):
                               capture_output=True, text=True, timeout=120)
         assert comp.returncode == 1 and "Traceback" not in comp.stderr
         assert json.loads(comp.stdout.strip().splitlines()[-1])["arrived"] == 0
-        from companion.mavlink.link import read_signing_key
+        from companion.mavlink.signing import read_signing_key
 
         watch = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=201)
         watch.setup_signing(read_signing_key(key), sign_outgoing=True)

@@ -81,7 +81,7 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.mavlink import codec
+from companion.mavlink import codec, signing
 from companion.mavlink.geo import DEFAULT_LAT, DEFAULT_LON
 
 FLT_MAX = 3.4028234663852886e38
@@ -136,8 +136,8 @@ class _Sink:
 
 
 def now_signing() -> int:
-    """MAVLink signing timestamp of now (10 us units since 2015-01-01)."""
-    return int((time.time() - 1420070400) * 1e5)
+    """MAVLink signing timestamp of now (:func:`companion.mavlink.signing.timestamp`)."""
+    return signing.timestamp()
 
 
 def parser(key: bytes | None = None) -> mav.MAVLink:
@@ -1475,7 +1475,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     key = None
     if args.signing_key is not None:
-        from companion.mavlink.link import read_signing_key
+        from companion.mavlink.signing import read_signing_key
 
         key = read_signing_key(args.signing_key)
 

@@ -182,23 +182,11 @@ def heading_to_yaw(psi):
     return wrap_pi(psi)
 
 
-def yaw_to_heading(yaw):
-    """MAVLink NED yaw [rad] to compass heading [rad] in [-pi, pi) (same angle, wrapped)."""
-    return wrap_pi(yaw)
-
-
 def heading_to_cdeg(psi: float) -> int:
     """Compass heading [rad] to centidegrees 0..35999; non-finite -> 65535 (unknown)."""
     if not math.isfinite(psi):
         return HDG_UNKNOWN
     return round(math.degrees(psi) % 360.0 * 100.0) % 36000
-
-
-def cdeg_to_heading(hdg: int) -> float | None:
-    """Centidegrees (0..35999) to compass heading [rad] in [-pi, pi); 65535 -> None."""
-    if hdg == HDG_UNKNOWN:
-        return None
-    return wrap_pi(math.radians(hdg / 100.0))
 
 
 # --- integer geodetic encoding ---------------------------------------------------------------

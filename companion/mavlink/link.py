@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import hashlib
 import os
 import time
-from pathlib import Path
 
 from companion.errors import UserError
+from companion.mavlink import signing
 from companion.mission import check_endpoint
 
 #: The companion's own identity on the network (one companion flies many vehicles).
@@ -81,30 +80,9 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0, tlog
 
         conn.recv_msg = recv_msg
     if signing_key is not None:
-        # timestamp: 10 us units since 2015-01-01 (MAVLink 2 signing)
         conn.setup_signing(signing_key, sign_outgoing=True, link_id=link_id & 0xFF,
-                           initial_timestamp=int((time.time() - 1420070400) * 1e5))
+                           initial_timestamp=signing.timestamp())
     return conn
 
 
-def read_signing_key(path: str | os.PathLike) -> bytes:
-    """32-byte key from a file: raw 32 bytes, 64 hex digits, or a passphrase (SHA-256 of it,
-    MAVProxy's ``signing setup`` convention)."""
-    p = Path(path)
-    if p.is_dir():
-        raise UserError(f"{p}: is a directory, not a signing key file")
-    if not p.is_file():
-        raise UserError(f"{p}: no such file")
-    data = p.read_bytes()
-    if len(data) == 32:
-        return data
-    text = data.decode("utf-8", "replace").strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    if not text:
-        raise UserError(f"{p}: empty signing key file")
-    return hashlib.sha256(text.encode()).digest()
 

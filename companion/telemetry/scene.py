@@ -40,15 +40,6 @@ def fleet_status(n: int, *, waiting=None, resolving=None, failsafe=None, collide
     return out
 
 
-def heading_vectors(heading: np.ndarray, length: float | np.ndarray) -> np.ndarray:
-    """(N, 3) float32 horizontal arrows [m] of compass headings (N,) [rad], ``length`` [m]."""
-    h = np.asarray(heading, dtype=np.float64)
-    out = np.zeros((len(h), 3), dtype=np.float32)
-    out[:, 0] = np.sin(h) * length
-    out[:, 1] = np.cos(h) * length
-    return out
-
-
 def strip_arrays(traj: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sampled trajectories as packed line strips: each row's finite prefix.
 

@@ -22,7 +22,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.errors import UserError
-from companion.mavlink import codec
+from companion.mavlink import codec, signing
 from companion.mavlink.frames import Frame
 from companion.mavlink.tlog import TlogWriter
 from simulator.environment import Environment
@@ -244,7 +244,7 @@ class SimulatorServer:
             p.signing.secret_key = self.config.signing_key
             p.signing.sign_outgoing = True
             p.signing.link_id = 0
-            p.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+            p.signing.timestamp = signing.timestamp()
             p.signing.allow_unsigned_callback = \
                 lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_RADIO_STATUS
         return p
