@@ -405,13 +405,12 @@ def _companion(args: argparse.Namespace) -> int:
     import socket
     import time
 
+    from companion.mavlink.endpoints import check_endpoint, check_gcs, parse_endpoint
     from companion.mavlink.geo import GeoFrame
     from companion.mission import (
         MAX_TIME_S,
         as_frame,
         check_against_terrain,
-        check_endpoint,
-        check_gcs,
         load_mission,
         mission_arrays,
     )
@@ -449,9 +448,9 @@ def _companion(args: argparse.Namespace) -> int:
             check_gcs(url)
         except ValueError as exc:
             raise UserError(f"--gcs: {exc}") from None
-        host, _, port = url.partition(":")[2].rpartition(":")
+        _, host, port = parse_endpoint(url)
         try:  # resolved once here: the link loop must never wait on a name lookup
-            gcs.append((socket.gethostbyname(host), int(port)))
+            gcs.append((socket.gethostbyname(host), port))
         except OSError:
             raise UserError(f"--gcs: cannot resolve host {host!r} in {url}") from None
     if args.tlog is not None:

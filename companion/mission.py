@@ -33,6 +33,7 @@ from yaml.constructor import ConstructorError
 
 from companion.documents import load_yaml, read_text, show
 from companion.errors import UserError
+from companion.mavlink.endpoints import check_endpoint, check_gcs
 from companion.vehicles import FRAME_CLASSES, VehicleClass, load_vehicle_classes
 
 if TYPE_CHECKING:
@@ -50,33 +51,6 @@ def _as_xy(value: Any) -> tuple[float, float]:
     if not all(math.isfinite(c) for c in value):
         raise ValueError(f"must be finite numbers (got {_show(value)})")
     return float(value[0]), float(value[1])
-
-
-#: pymavlink endpoint kinds a vehicle link may use.
-ENDPOINT_KINDS = ("tcp", "udpin", "udpout", "udp")
-
-
-def check_endpoint(value: Any) -> str:
-    """A pymavlink connection URL ``tcp|udpin|udpout|udp:HOST:PORT`` (the one check, used by
-    mission files, the companion's ``--connect`` and the link layer); ValueError otherwise."""
-    if not isinstance(value, str):
-        raise ValueError(f"must be a URL like tcp:127.0.0.1:5760 (got {_show(value)})")
-    kind, _, rest = value.partition(":")
-    host, _, port = rest.rpartition(":")
-    if kind not in ENDPOINT_KINDS or not host or not port.isdigit() or \
-            not 0 < int(port) < 65536:
-        raise ValueError(f"must be tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT with a "
-                         f"port in 1-65535 (got {_show(value)})")
-    return value
-
-
-
-def check_gcs(value: Any) -> str:
-    """Check a ground-station endpoint ``udp:HOST:PORT``."""
-    url = check_endpoint(value)
-    if not url.startswith("udp:"):
-        raise ValueError(f"must be udp:HOST:PORT (got {_show(value)})")
-    return url
 
 
 #: A MAVLink endpoint as pymavlink spells it.

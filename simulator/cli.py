@@ -98,11 +98,15 @@ def register(groups: dict) -> None:
 
 def _endpoint(text: str) -> tuple[str, int]:
     """argparse type: "udp:HOST:PORT"."""
-    kind, _, rest = text.partition(":")
-    host, _, port = rest.rpartition(":")
-    if kind != "udp" or not host or not port.isdigit() or not 0 < int(port) < 65536:
+    from companion.mavlink.endpoints import parse_endpoint
+
+    try:
+        kind, host, port = parse_endpoint(text)
+    except ValueError:
+        kind = None
+    if kind != "udp":
         raise argparse.ArgumentTypeError(f"expected udp:HOST:PORT (port 1-65535), got {text!r}")
-    return host, int(port)
+    return host, port
 
 
 def _check_log_dir(path: Path | None) -> None:
@@ -317,7 +321,7 @@ def _sitl(args: argparse.Namespace) -> int:
     if args.timeout > 86400.0:
         raise UserError(f"--timeout: must be at most 86400 s (a day), got {args.timeout:g}")
     _check_log_dir(args.log_dir)
-    from companion.mission import check_gcs
+    from companion.mavlink.endpoints import check_gcs
 
     for url in args.gcs or ():
         try:

@@ -7,7 +7,7 @@ import time
 
 from companion.errors import UserError
 from companion.mavlink import signing
-from companion.mission import check_endpoint
+from companion.mavlink.endpoints import check_endpoint
 
 #: The companion's own identity on the network (one companion flies many vehicles).
 COMPANION_SYSID = 250
