@@ -297,3 +297,30 @@ def test_sigterm_in_flight_leaves_airborne_vehicles_loitering_and_says_which(tmp
     finally:
         sim.terminate()
         sim.wait(timeout=10)
+
+
+def test_a_link_that_never_carries_a_frame_ends_the_run(default_city, monkeypatch):
+    """A vehicle never heard (its link up, but silent: --link-loss 1.0 in the issue) is left on
+    the ground as not launched after NEVER_HEARD_S, and the run ends instead of waiting for
+    its 30-minute timeout (found: a link never heard was never counted as lost)."""
+    import socket as socket_
+
+    from companion import runtime
+    from companion.mavlink.geo import GeoFrame
+    from companion.routes import straight_routes
+    from companion.vehicles import load_vehicle_classes
+
+    monkeypatch.setattr(runtime, "NEVER_HEARD_S", 2.0)
+    with socket_.socket(socket_.AF_INET, socket_.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cls = load_vehicle_classes()["multirotor-delivery"]
+    routes = straight_routes([[0.0, 0.0, 150.0]], [[300.0, 0.0, 150.0]], [10.0], [3.0], [cls])
+    rt = runtime.CompanionRuntime(routes, [f"udpin:127.0.0.1:{port}"], GeoFrame.from_frame(
+        default_city.mesh.frame), default_city.collider)
+    t0 = time.monotonic()
+    summary = rt.run(timeout_s=120.0, link_timeout_s=1.0)
+    assert time.monotonic() - t0 < 30.0  # not the timeout
+    assert summary["not_launched"] == 1
+    assert summary["not_launched_why"][routes.ids[0]].startswith("never heard")
+    assert summary["stopped_by"] is None
