@@ -125,6 +125,11 @@ class TruthStep:
     overlaps: set[tuple[int, int]]
 
 
+#: Sink rate [m/s] beyond which reaching the ground (``FleetTruth.ground``) is a contact
+#: rather than a vehicle resting on it (a landing touches down through its autopilot first).
+GROUND_SINK_MPS = 1.0
+
+
 class FleetTruth:
     """True state of N vehicles, struct-of-arrays, and the one step that moves them.
 
@@ -215,7 +220,12 @@ class FleetTruth:
             r = ids[rotor]
             new[rotor], vel[rotor] = self._rotor_step(r, s[rotor], rotor_cmd, wind[rotor], dt)
         hit = self._terrain_contacts(idx, before, new[:, :3])
-        np.maximum(new[:, 2], self.ground, out=new[:, 2])  # it stops on the ground, not in it
+        # nothing goes into the ground: a vehicle driven into it at more than GROUND_SINK_MPS
+        # has hit it; one that only brushes it (a take-off roll's first steps) stays on it
+        below = new[:, 2] < self.ground
+        if below.any():
+            hit |= below & ((before[:, 2] - new[:, 2]) > GROUND_SINK_MPS * dt)
+            new[below, 2] = self.ground
         self.state[idx] = new
         self.velocity[idx] = vel
         pairs = overlap_pairs(new[:, :3], self.radius[idx])
@@ -226,18 +236,16 @@ class FleetTruth:
 
     def _terrain_contacts(self, idx, before: np.ndarray, after: np.ndarray) -> np.ndarray:
         """(k,) bool: the sphere of vehicles ``idx`` swept from ``before`` to ``after`` (k, 3)
-        [m] touches the terrain, or the vehicle's centre went below the ground
-        (``self.ground``); exact, and only the moves that leave the vehicle's clear ball are
-        swept (:meth:`TerrainCollider.sweep_hits_balled`)."""
-        underground = after[:, 2] < self.ground  # whatever commanded it there
+        [m] touches the terrain; exact, and only the moves that leave the vehicle's clear
+        ball are swept (:meth:`TerrainCollider.sweep_hits_balled`)."""
         if self.collider is None:
-            return underground
+            return np.zeros(len(before), dtype=bool)
         anchor, reach = self.anchor[idx], self.reach[idx]  # gathered: written back below
         hit = self.collider.sweep_hits_balled(
             np.ascontiguousarray(before), np.ascontiguousarray(after),
             np.ascontiguousarray(self.radius[idx]), anchor, reach, CLEAR_BALL_M)
         self.anchor[idx], self.reach[idx] = anchor, reach
-        return hit | underground
+        return hit
 
     def _rotor_step(self, r, s, cmd, wind, dt):
         """Multirotor point mass: tilt lag, drag, semi-implicit integration."""
