@@ -62,6 +62,7 @@ from companion.mavlink.drivers import (
 )
 from companion.mavlink.frames import Frame, frame_of, mode_name
 from companion.mavlink.link import COMPANION_COMPID, COMPANION_SYSID, open_link
+from companion.mavlink.parameters import IDENTIFIED_PARAMS, to_model
 from companion.mavlink.router import GCS, VEHICLE, Router
 from companion.mavlink.tlog import TlogWriter
 from companion.picture import AdsbPicture
@@ -85,12 +86,9 @@ HEARTBEAT_S = 0.25
 PROGRESS_S = 0.5  # progress snapshots this often [s, wall]
 #: Take-off climbs straight ahead to this height [m], then the route takes over.
 HANDOFF_HEIGHT_M = 10.0
-PARAMS_FOR_MODEL = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TAU_GAMMA,
-                    "TECS_TIME_CONST": model.TAU_V, "AIRSPEED_MIN": model.V_MIN,
-                    "AIRSPEED_MAX": model.V_MAX}
 #: and what the frame's driver needs (companion.mavlink.drivers); TKOFF_ALT is read back
 #: after the plane driver sets it
-PARAMS_READ = (*PARAMS_FOR_MODEL, "Q_ENABLE", "Q_WP_SPEED_UP", "Q_TRANS_DECEL", "WPNAV_ACCEL",
+PARAMS_READ = (*IDENTIFIED_PARAMS, "Q_ENABLE", "Q_WP_SPEED_UP", "Q_TRANS_DECEL", "WPNAV_ACCEL",
                "WPNAV_SPEED_UP", "TKOFF_ALT", "MAV_GCS_SYSID", "MAV_GCS_SYSID_HI",
                "NAVL1_PERIOD", "NAVL1_DAMPING")
 #: Values the companion believes of those parameters (anything else is a corrupt reply).
@@ -719,9 +717,10 @@ class CompanionRuntime:
                                         within_s + ARRIVAL_SLACK_S)
 
     def _apply_params(self, i: int) -> None:
-        for name, col in PARAMS_FOR_MODEL.items():
+        for name in IDENTIFIED_PARAMS:
             if name in self.crafts[i].params:
-                self.params[i, col] = self.crafts[i].params[name]
+                column, value = to_model(name, self.crafts[i].params[name])
+                self.params[i, column] = value
         self.ident.prior[i] = self.params[i]  # identification starts from the vehicle's own
 
     def _identify(self, i: int, t: float, p: np.ndarray, v: np.ndarray) -> None:

@@ -1,16 +1,20 @@
 """Write a campaign-like mission: N UAVs between random free points of a terrain.
 
-Starts and goals are drawn uniformly over the terrain's footprint (inset by a margin), kept when
-the vertical column above them up to the band's top is clear of buildings by ``--clearance``
-metres (so a VTOL can climb and land there) and they are at least ``--min-distance`` apart;
-altitudes are uniform in the band, departures uniform in [0, --spread] s. Each pair is kept
+Starts and goals are pads drawn uniformly from the free points of the terrain's footprint (inset
+by a margin): points whose vertical column up to the band's top is clear of buildings by
+``--clearance`` metres (so a VTOL can climb and land there), on a 5 m grid jittered within its
+cell. Every pad is at least ``--pad-spacing`` metres from every other (a start and a goal are
+never shared, as no two vehicles can stand on one pad), and a vehicle's start and goal are at
+least ``--min-distance`` apart; altitudes are uniform in the band, departures uniform in
+[0, --spread] s. Each pair is kept
 only if the long-term planner finds a route for it and, for each frame of ``--frames``, a
 take-off from its start as the companion flies it from the ground (a plane's climb-out, in the
 design wind, and the way out at its goal included), so the file flies as written on each.
 
 Usage:
   python tools/make_random_mission.py OUT.yaml --n 100 --band 100 110 [--terrain PLY]
-      [--terrain-field PATH] [--seed 0] [--spread 60] [--frames plane,quadplane,copter]
+      [--terrain-field PATH] [--seed 0] [--spread 60] [--clearance 8] [--pad-spacing 40]
+      [--frames plane,quadplane,copter]
 """
 
 from __future__ import annotations
@@ -39,7 +43,9 @@ def main() -> None:
                     help="terrain: value written into the mission (relative to OUT's folder)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--spread", type=float, default=60.0, help="departure window [s]")
-    ap.add_argument("--clearance", type=float, default=15.0, help="column clearance [m]")
+    ap.add_argument("--clearance", type=float, default=8.0, help="column clearance [m]")
+    ap.add_argument("--pad-spacing", type=float, default=40.0,
+                    help="least distance between any two pads (starts and goals) [m]")
     ap.add_argument("--min-distance", type=float, default=400.0)
     ap.add_argument("--margin", type=float, default=60.0)
     ap.add_argument("--frames", default="plane,quadplane,copter",
@@ -56,17 +62,44 @@ def main() -> None:
     classes = load_vehicle_classes()
     planner = RoutePlanner(terrain, PlannerConfig())
 
-    def free_point() -> list[float]:
-        while True:
-            p = rng.uniform(lo, hi)
+    # the free points, found at once on a grid: drawing them by rejection over a city with
+    # little open ground took minutes, and clustered the pads in its few open squares (seed 3:
+    # 21 pads within 30 m, 63 pairs closer than two exclusion radii)
+    step = 5.0
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0], step), np.arange(lo[1], hi[1], step))
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    radius = np.full(len(grid), args.clearance)
+    blocked = terrain.collider.sweep_hits(np.column_stack([grid, np.full(len(grid), top + 5.0)]),
+                                          np.column_stack([grid, radius]), radius)
+    free = grid[~blocked]
+    pads: list[np.ndarray] = []
+
+    def free_point(away_from: list[float] | None = None) -> list[float] | None:
+        """A free point ``--pad-spacing`` from every pad (and ``--min-distance`` from
+        ``away_from``), or None when none is left."""
+        ok = np.ones(len(free), dtype=bool)
+        for q in pads:
+            ok &= np.hypot(*(free - q).T) >= args.pad_spacing + 1.5 * step  # the jitter
+        if away_from is not None:
+            ok &= np.hypot(*(free - away_from).T) >= args.min_distance
+        while ok.any():
+            k = rng.choice(np.flatnonzero(ok))
+            p = free[k] + rng.uniform(-step / 2, step / 2, 2)
             if column_clear(terrain.collider, p, top + 5.0, 0.0, args.clearance):
                 return [round(float(p[0]), 1), round(float(p[1]), 1)]
+            ok[k] = False
+        return None
 
     vehicles: list[dict] = []
+    tries = 0
     while len(vehicles) < args.n:
         a = free_point()
-        b = free_point()
-        if np.hypot(a[0] - b[0], a[1] - b[1]) < args.min_distance:
+        b = None if a is None else free_point(away_from=a)
+        tries += 1
+        if a is None or (b is None and tries > 50 * args.n):
+            raise SystemExit(f"make_random_mission: only {len(vehicles)} of {args.n} vehicles "
+                             f"fit at --pad-spacing {args.pad_spacing:g} m")
+        if b is None:
             continue
         v = {"id": f"uav{len(vehicles) + 1:03d}", "start": a, "goal": b,
              "altitude_m": round(float(rng.uniform(*args.band)), 1),
@@ -80,11 +113,13 @@ def main() -> None:
                 for f in filter(None, args.frames.split(","))):
             continue
         vehicles.append(v)
+        pads.extend(np.array(p) for p in (a, b))
     where = f"the embedded default city (seed {args.seed})" if args.terrain is None else \
         args.terrain.name
     lines = [
         f"# Generated by tools/make_random_mission.py: {args.n} UAVs between random free points",
-        f"# of {where}, {args.band[0]:g}-{args.band[1]:g} m, departures within "
+        f"# of {where} ({args.clearance:g} m clear up to the band, pads "
+        f"{args.pad_spacing:g} m apart), {args.band[0]:g}-{args.band[1]:g} m, departures within "
         f"{args.spread:g} s (seed {args.seed}); every route was planned when drawn"
         + (f", and every take-off as {args.frames.replace(',', ', ')}." if args.frames else "."),
         "version: 1", f"name: {args.out.stem}", f"seed: {args.seed}",

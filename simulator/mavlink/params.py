@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass
 
 from companion.mavlink.frames import Frame
+from companion.mavlink.parameters import from_model
+from companion.model import ModelParams
 from companion.vehicles import VehicleClass
 from simulator.environment import SIM_BOUNDS, SIM_DEFAULTS
 
@@ -57,18 +59,23 @@ def default_params(sysid: int, cls: VehicleClass, cruise: float,
     return dict(sorted(table.items()))
 
 
+#: Type and bounds of the plane parameters that are model columns.
+_MODEL_PARAM_TYPES = {
+    "AIRSPEED_MIN": (INT16, 1, 100), "AIRSPEED_MAX": (INT16, 1, 100),
+    "ROLL_LIMIT_DEG": (REAL32, 5, 85), "PTCH_LIM_MAX_DEG": (REAL32, 1, 85),
+    "PTCH_LIM_MIN_DEG": (REAL32, -85, -1), "RLL2SRV_TCONST": (REAL32, 0.05, 5),
+    "PTCH2SRV_TCONST": (REAL32, 0.05, 5), "TECS_TIME_CONST": (REAL32, 0.2, 30),
+}
+
+
 def _plane(cls: VehicleClass, cruise: float, frame: Frame) -> dict[str, Param]:
+    row = ModelParams.from_classes([cls]).array[0]
     return {
         "AIRSPEED_CRUISE": Param(cruise, REAL32, cls.v_min, cls.v_max),
-        "AIRSPEED_MIN": Param(cls.v_min, INT16, 1, 100),
-        "AIRSPEED_MAX": Param(cls.v_max, INT16, 1, 100),
         "MIN_GROUNDSPEED": Param(0, REAL32, 0, 100),
-        "ROLL_LIMIT_DEG": Param(math.degrees(cls.phi_max), REAL32, 5, 85),
-        "PTCH_LIM_MAX_DEG": Param(math.degrees(cls.gamma_max), REAL32, 1, 85),
-        "PTCH_LIM_MIN_DEG": Param(math.degrees(cls.gamma_min), REAL32, -85, -1),
-        "RLL2SRV_TCONST": Param(cls.tau_phi, REAL32, 0.05, 5),
-        "PTCH2SRV_TCONST": Param(cls.tau_gamma, REAL32, 0.05, 5),
-        "TECS_TIME_CONST": Param(cls.tau_v, REAL32, 0.2, 30),
+        # the model's columns (companion.mavlink.parameters), from the class's row
+        **{name: Param(from_model(name, row), kind, lo, hi)
+           for name, (kind, lo, hi) in _MODEL_PARAM_TYPES.items()},
         "STICK_MIXING": Param(1, INT8, 0, 3),
         "TKOFF_ALT": Param(50.0, REAL32, 0, 300),  # ModeTakeoff: climb target above home [m]
         "TKOFF_DIST": Param(200.0, REAL32, 0, 30000),  # ...and its loiter point ahead [m]

@@ -22,6 +22,7 @@ from companion import model
 from companion.mavlink import codec
 from companion.mavlink.codec import PlaneMode as M
 from companion.mavlink.frames import Frame
+from companion.mavlink.parameters import to_model
 from simulator.mavlink.autopilot import Autopilot
 
 A = mav
@@ -727,16 +728,8 @@ class PlaneAutopilot(Autopilot):
 
     def apply_param(self, name: str, value: float) -> None:
         row = self.air.params[self.i]
-        column = {"RLL2SRV_TCONST": model.TAU_PHI, "PTCH2SRV_TCONST": model.TAU_GAMMA,
-                  "TECS_TIME_CONST": model.TAU_V, "AIRSPEED_MIN": model.V_MIN,
-                  "AIRSPEED_MAX": model.V_MAX}.get(name)
+        column = to_model(name, value)
         if column is not None:
-            row[column] = value
-        elif name == "ROLL_LIMIT_DEG":
-            row[model.PHI_MAX] = math.radians(value)
-        elif name == "PTCH_LIM_MAX_DEG":
-            row[model.GAMMA_MAX] = math.radians(value)
-        elif name == "PTCH_LIM_MIN_DEG":
-            row[model.GAMMA_MIN] = math.radians(value)
+            row[column[0]] = column[1]
         elif name == "AIRSPEED_CRUISE" and self.flying:
             self.air.speed_ref[self.i] = self.cruise()
