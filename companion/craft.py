@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.arrival import WayOut
+from companion.arrival import Exit, WayOut
 from companion.mavlink.frames import Frame
 
 
@@ -70,6 +70,9 @@ class Craft:
     ground_hold: bool = False  # its departure waits for traffic over its column
     spacing_hold: bool = False  # its departure waits for a vehicle climbing near its start
     exit_acked: bool = False
+    over_column: bool = False  # a VTOL hovering over its landing column (then it lands)
+    approach_t: float = math.nan  # vehicle time its approach to the column was first sent
+    approach_given_up: bool = False  # not over its column in time: left hovering
     exit_wall: float = -math.inf  # wall clock the way out was last sent
     carrot_wall: float = -math.inf  # wall clock the last route carrot was sent
     handoff: float = 0.0  # height above home at which the route takes over [m]
@@ -82,13 +85,24 @@ class Craft:
     @property
     def traffic(self) -> bool:
         """In the air but not steered by the autonomy, which must keep clear of it: released
-        (someone else flies it) or still climbing to its route. (Vehicles holding or
-        landing at their goal are left out, as the paper takes arrived vehicles out of the
-        airspace: as traffic too, Midtown-50 as QuadPlanes went from 29 to 271 activations,
-        its control steps from 1.3 s to 12.7 s apart at worst, and 4 vehicles into
-        buildings.)"""
+        (someone else flies it), still climbing to its route, or landing on its goal
+        (:attr:`landing_vtol`). (Vehicles holding at their goal are left out, as the paper
+        takes arrived vehicles out of the airspace and their circles are flown above the
+        band: every holding and landing vehicle as traffic, Midtown-50 as QuadPlanes went
+        from 29 to 271 activations, its control steps from 1.3 s to 12.7 s apart at worst,
+        and 4 vehicles into buildings.)"""
         return self.phase is Phase.RELEASED or (
-            self.phase is Phase.CLIMBING and self.armed and self.rel_alt > 1.0)
+            self.phase is Phase.CLIMBING and self.armed and self.rel_alt > 1.0) or (
+            self.landing_vtol and self.armed and self.rel_alt > 1.0)
+
+    @property
+    def landing_vtol(self) -> bool:
+        """Arrived, and landing on its goal: braking for it, hovering over it or coming down.
+        Unlike a holding circle (flown above the traffic), that column crosses the band the
+        others cruise in, and they keep clear of it as traffic (campaign-100 as QuadPlanes:
+        all five losses of separation of a run were with a vehicle over its goal)."""
+        return self.phase is Phase.ARRIVED and self.exit is not None and \
+            self.exit.kind is Exit.LAND
 
 
 def plausible_position(msg) -> bool:

@@ -90,7 +90,8 @@ HANDOFF_HEIGHT_M = 10.0
 #: after the plane driver sets it
 PARAMS_READ = (*IDENTIFIED_PARAMS, "Q_ENABLE", "Q_WP_SPEED_UP", "Q_TRANS_DECEL", "WPNAV_ACCEL",
                "WPNAV_SPEED_UP", "TKOFF_ALT", "MAV_GCS_SYSID", "MAV_GCS_SYSID_HI",
-               "NAVL1_PERIOD", "NAVL1_DAMPING")
+               "NAVL1_PERIOD", "NAVL1_DAMPING", "Q_GUIDED_MODE",
+               "Q_WP_ACCEL")
 #: Values the companion believes of those parameters (anything else is a corrupt reply).
 PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
                 "TECS_TIME_CONST": (0.05, 60.0), "AIRSPEED_MIN": (0.1, 200.0),
@@ -99,7 +100,8 @@ PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
                 "WPNAV_ACCEL": (10.0, 2000.0), "WPNAV_SPEED_UP": (10.0, 2000.0),
                 "TKOFF_ALT": (0.0, 1000.0), "MAV_GCS_SYSID": (1.0, 255.0),
                 "MAV_GCS_SYSID_HI": (0.0, 255.0), "NAVL1_PERIOD": (1.0, 60.0),
-                "NAVL1_DAMPING": (0.6, 1.0)}
+                "NAVL1_DAMPING": (0.6, 1.0), "Q_GUIDED_MODE": (0.0, 1.0),
+                "Q_WP_ACCEL": (10.0, 2000.0)}
 #: UAV-UAV conflict margins add this many sigmas of each vehicle's position estimate: the
 #: autonomy separates estimates, the sky separates true positions. With 1 m of margin, two
 #: copters of rush-hour-20 over a lossy link passed 5.9 m apart where 7 m was predicted.
@@ -109,6 +111,21 @@ EXIT_COMMANDS = (192,)  # MAV_CMD_DO_REPOSITION (a holding circle)
 #: last route carrot (a DO_REPOSITION too) was sent: its ACK cannot be the carrot's.
 CARROT_ACK_S = 1.0
 MAX_EXIT_TRIES = 30  # the way out at the goal is re-sent at most this often
+#: A VTOL lands once its estimate is this close to its landing column's axis [m] and this
+#: slow [m/s]: its landing mode then holds a point at most 0.2 m further on (a copter's
+#: LAND stops in v²/(2 WPNAV_ACCEL)), within the column's arrival.VTOL_MARGIN_M. (At 1 m
+#: and 0.5 m/s copters hovered over their goals for tens of seconds, in the traffic's band,
+#: waiting for an estimate that close.)
+OVER_COLUMN_M = 1.5
+HOVER_MPS = 1.0
+#: A VTOL on the wing starts for its landing column this many stopping distances, plus
+#: BRAKE_MARGIN_M [m], before its goal.
+BRAKE_FACTOR = 1.5
+BRAKE_MARGIN_M = 5.0
+#: A VTOL not over its landing column this long after its approach was first sent [s,
+#: vehicle] is left hovering where it is (an event says so): its landing mode would come
+#: down wherever that is.
+APPROACH_TIMEOUT_S = 120.0
 PARAM_WAIT_S = 10.0  # wall time to wait for the parameters before taking off anyway
 #: A vehicle whose link has carried no frame this long after the flight loop started [s,
 #: wall] (or the link timeout, if longer) is left on the ground as not launched, so a link
@@ -815,7 +832,7 @@ class CompanionRuntime:
                 continue
             # legs only advance: a late step may answer for legs the loop has since passed
             self.legs[i] = max(int(self.legs[i]), int(out.new_leg[k]))
-            if out.done[k]:
+            if out.done[k] or self._braking_point(i, out.state[i]):
                 c.phase = Phase.ARRIVED
                 self.events.append({"t": self.t, "sysid": c.sysid, "event": "arrived"})
                 self._leave_airspace(i, out.state[i])
@@ -925,6 +942,11 @@ class CompanionRuntime:
             hold = c.exit.hold
             lat, lon, alt = self.geo.enu_to_geodetic(*hold.centre)
             driver.hold(c, lat, lon, float(alt), hold.radius)
+        elif c.exit.kind is Exit.LAND and not c.over_column:
+            if math.isnan(c.approach_t):
+                c.approach_t = self.t
+            lat, lon, alt = self.geo.enu_to_geodetic(*c.exit.hold.centre)
+            driver.approach(c, lat, lon, float(alt), self.t, self._brake_reach(i))
         else:
             set_mode(c, driver.land_mode if c.exit.kind is Exit.LAND else driver.loiter)
         c.exit_sent = self.t
@@ -936,9 +958,63 @@ class CompanionRuntime:
         c = self.crafts[i]
         if c.phase is Phase.CLIMBING and not self._departure_driver(i).climbed(c, c.handoff):
             self._depart(i)
+        if c.phase is Phase.ARRIVED and c.exit is not None and c.exit.kind is Exit.LAND \
+                and not c.over_column and self._over_column(i):
+            c.over_column, c.exit_tries = True, 0
+            self._resend_exit(i)  # now the landing mode
         if c.phase is Phase.ARRIVED and not self._exit_settled(i) and \
                 self.t - c.exit_sent > RESEND_S:
             self._resend_exit(i)
+
+    def _braking_point(self, i: int, state: np.ndarray) -> bool:
+        """Vehicle i (a VTOL on the wing, en route, model ``state`` (7,)) is where it must
+        start braking to stop over its goal: its route left is within BRAKE_FACTOR stopping
+        distances plus BRAKE_MARGIN_M, and the straight line to the goal at its altitude keeps
+        its exclusion radius plus arrival.MARGIN_M clear of the terrain. Its way out then
+        starts here: declared at the goal, a QuadPlane stopped 8-16 m past it (campaign-100:
+        into the building beside one goal)."""
+        r, driver = self.routes, self._driver(i)
+        if driver.land_mode is None or not driver.frame.wing:
+            return False
+        left = float(arrival.remaining_route_m(r.waypoints[i:i + 1], r.n_waypoints[i:i + 1],
+                                               self.legs[i:i + 1], state[None, :2])[0])
+        if left > self._brake_reach(i):
+            return False
+        goal = np.r_[r.waypoints[i, int(r.n_waypoints[i]) - 1, :2], state[2]]
+        return self.collider is None or not bool(self.collider.sweep_hits(
+            state[None, :3], goal[None], np.array([float(r.radius[i]) + arrival.MARGIN_M]))[0])
+
+    def _brake_reach(self, i: int) -> float:
+        """How far from its landing column [m] vehicle i starts braking for it: BRAKE_FACTOR
+        stopping distances from its cruise speed, plus BRAKE_MARGIN_M."""
+        stop = self._driver(i).stop_distance(self.crafts[i], float(self.routes.cruise_speed[i]))
+        return BRAKE_FACTOR * stop + BRAKE_MARGIN_M
+
+    def _approaching(self, i: int) -> bool:
+        """Vehicle i flies to (or hovers short of) its landing column: not out of the
+        airspace yet."""
+        c = self.crafts[i]
+        if c.exit is None or c.exit.kind is not Exit.LAND or c.over_column or \
+                c.exit_tries >= MAX_EXIT_TRIES:
+            return False
+        if self.t - c.approach_t > APPROACH_TIMEOUT_S:
+            if not c.approach_given_up:
+                c.approach_given_up = True
+                self.events.append({"t": self.t, "sysid": c.sysid, "event": (
+                    f"not over its landing column after {APPROACH_TIMEOUT_S:g} s: "
+                    "left hovering")})
+            return False
+        return True
+
+    def _over_column(self, i: int) -> bool:
+        """Vehicle i hovers over its landing column: its fresh estimate within OVER_COLUMN_M
+        of the axis, at most HOVER_MPS."""
+        est = self.estimator.state(i, self.t)
+        if est is None or est[1]:
+            return False
+        state = est[0]
+        off = np.hypot(*(state[:2] - self.crafts[i].exit.hold.centre[:2]))
+        return bool(off <= OVER_COLUMN_M and state[model.V] <= HOVER_MPS)
 
     def _exit_settled(self, i: int) -> bool:
         """Vehicle i's way out at the goal was taken (the holding circle acknowledged, the
@@ -946,11 +1022,15 @@ class CompanionRuntime:
         c = self.crafts[i]
         if c.exit is None:
             return True
-        if c.exit_acked or c.exit_tries >= MAX_EXIT_TRIES:
+        if c.exit_tries >= MAX_EXIT_TRIES:
             return True
         driver = self._driver(i)
-        return (c.exit.kind is Exit.LAND and c.mode == driver.land_mode) or (
-            c.exit.kind is Exit.LOITER and c.mode == driver.loiter)
+        if c.exit.kind is Exit.LAND:
+            # the approach is sent until acknowledged, and only then: each DO_REPOSITION
+            # restarts a QuadPlane's guided flight, and re-sent every second it never
+            # settled into its hover (campaign-100: two circled off into buildings)
+            return c.mode == driver.land_mode if c.over_column else c.exit_acked
+        return c.exit_acked if c.exit.kind is Exit.HOLD else c.mode == driver.loiter
 
     def _leave_airspace(self, i: int, state: np.ndarray) -> None:
         """At the goal: land vertically if the vehicle can and the column is clear, else hold
@@ -958,10 +1038,8 @@ class CompanionRuntime:
         c, r = self.crafts[i], self.routes
         driver = self._driver(i)
         here = state[:3].copy()
-        if driver.land_mode is not None:  # a vertical landing starts where it stops
-            stop = driver.stop_distance(c, float(state[model.V]))
-            psi = float(state[model.PSI])
-            here[:2] += stop * np.array([math.sin(psi), math.cos(psi)])
+        if driver.land_mode is not None:  # it lands on its goal: flies back to it if past
+            here[:2] = r.waypoints[i, int(r.n_waypoints[i]) - 1, :2]
         exclusion = float(r.radius[i])
         wing = driver.frame.wing
         # a wing's circle is sized for its fastest ground speed, downwind: at the cruise
@@ -1095,7 +1173,8 @@ class CompanionRuntime:
                 if all(c.phase in (Phase.FAILED, Phase.REFUSED) or (
                         c.phase is Phase.RELEASED and (
                         not c.armed or c.rel_alt < 1.0 or c.lost)) or
-                       (c.phase is Phase.ARRIVED and self._exit_settled(i))
+                       (c.phase is Phase.ARRIVED and self._exit_settled(i) and
+                        not self._approaching(i))
                        for i, c in enumerate(self.crafts)):
                     break
         except KeyboardInterrupt:

@@ -34,7 +34,7 @@ from companion.mavlink.geo import deg_to_e7
 #: A departure step is re-sent after this much vehicle time without its effect [s].
 RETRY_S = 1.5
 #: Defaults of the parameters the drivers read when a vehicle did not report them.
-DEFAULTS = {"Q_TRANS_DECEL": 2.0, "WPNAV_ACCEL": 250.0, "Q_WP_SPEED_UP": 250.0,
+DEFAULTS = {"Q_TRANS_DECEL": 2.0, "Q_WP_ACCEL": 100.0, "WPNAV_ACCEL": 250.0, "Q_WP_SPEED_UP": 250.0,
             "WPNAV_SPEED_UP": 250.0, "NAVL1_PERIOD": 17.0, "NAVL1_DAMPING": 0.75}
 #: Loiter radius of a plane's route carrot [m]: well inside the L1 distance it runs ahead.
 CARROT_RADIUS_M = 10.0
@@ -216,6 +216,16 @@ class Driver:
     #: the mode of a vertical landing, None for a frame that cannot land vertically
     land_mode: int | None = None
 
+    def approach(self, c, lat: float, lon: float, alt_amsl: float, t: float,
+                 reach: float) -> None:
+        """Fly to a landing column's top and hover over it (vertical landing frames only;
+        ``reach`` [m]: how far out it starts braking for it, where the firmware asks):
+        the landing mode comes only once it is there. Its mode lands where the vehicle
+        stops, and from cruise that point was where telemetry a second old and the wind
+        put it: QuadPlanes of campaign-100 came down 7-9 m past their checked columns, into
+        the buildings beside them."""
+        self.goto(c, lat, lon, alt_amsl)
+
     def stop_distance(self, c, speed: float) -> float:
         """How far it travels before a vertical landing starts descending [m]."""
         return 0.0
@@ -330,9 +340,28 @@ class QuadPlaneDriver(PlaneDriver):
     def climb_rate(self, c) -> float:
         return self.param(c, "Q_WP_SPEED_UP") / 100.0
 
+    def approach(self, c, lat: float, lon: float, alt_amsl: float, t: float,
+                 reach: float) -> None:
+        """Q_GUIDED_MODE 1 (read back), then DO_REPOSITION to the column with a loiter
+        radius of ``reach`` (at least CARROT_RADIUS_M): once on that circle, GUIDED goes over
+        to the rotors and hovers over the point (``Plane::update_loiter`` →
+        ``QuadPlane::guided_start``), braking from there."""
+        if self.param(c, "Q_GUIDED_MODE") != 1:
+            if _due(c, "q_guided_mode", t):
+                set_param(c, "Q_GUIDED_MODE", 1, integer=True)
+            return
+        c.link.mav.command_int_send(c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT,
+                                    mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
+                                    mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE,
+                                    max(CARROT_RADIUS_M, reach), 0,
+                                    deg_to_e7(lat), deg_to_e7(lon), float(alt_amsl))
+
     def stop_distance(self, c, speed: float) -> float:
-        """QLAND from cruise stops v²/(2 Q_TRANS_DECEL) ahead."""
-        return speed * speed / (2.0 * self.param(c, "Q_TRANS_DECEL"))
+        """Stopping on the rotors from ``speed``: v²/(2 a), a the lower of Q_TRANS_DECEL (the
+        braking ``QuadPlane::vtol_position_controller`` plans, POSITION1) and Q_WP_ACCEL (the
+        position controller's limit it hands over to)."""
+        decel = min(self.param(c, "Q_TRANS_DECEL"), self.param(c, "Q_WP_ACCEL") / 100.0)
+        return speed * speed / (2.0 * decel)
 
     def safe_mode(self, climbing_vertically: bool) -> int:
         return PlaneMode.QLAND if climbing_vertically else PlaneMode.LOITER
