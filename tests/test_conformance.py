@@ -11,6 +11,7 @@ frames) here with ``--frame``.
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 
@@ -20,6 +21,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from companion.mavlink.geo import GeoFrame
+from companion.mission import load_mission
+from companion.terrain.terrain import load_terrain
 from simulator.mavlink import conformance
 from tests.ardupilot_harness import Vehicle
 from tests.conftest import REPO
@@ -160,6 +164,17 @@ def test_companion_flies_crossing_with_no_refused_or_ignored_command(tmp_path, f
     log = mavutil.mavlink_connection(str(tmp_path / "vehicle_2.tlog"))
     hb = log.recv_match(type="HEARTBEAT", condition="HEARTBEAT.get_srcSystem() == 2")
     assert hb is not None and hb.type == mav.MAV_TYPE_FIXED_WING
+    # each comes down on its goal (QLAND descends straight down from where it hovers: the
+    # run ends once every landing is under way), not where QLAND from cruise would stop
+    mission = load_mission(CROSSING)
+    geo = GeoFrame.from_frame(load_terrain(None, seed=mission.seed).mesh.frame)
+    for sysid, spec in zip(mission.sysids, mission.vehicles, strict=True):
+        log = mavutil.mavlink_connection(str(tmp_path / f"vehicle_{sysid}.tlog"))
+        last = None
+        while (msg := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+            last = msg
+        x, y, _ = geo.geodetic_to_enu(last.lat / 1e7, last.lon / 1e7, last.alt / 1000.0)
+        assert math.hypot(x - spec.final_goal[0], y - spec.final_goal[1]) < 2.0, spec.id
 
 
 def test_companion_asks_only_for_parameters_the_firmware_has():
