@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from companion.errors import UserError
+from companion.errors import UserError, flag_message
 from companion.resources import data_path, resolve_mission_path
 
 EXIT_USER_ERROR = 2
@@ -54,7 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         handler: Callable[[argparse.Namespace], int | None] = args.handler
         return int(handler(args) or 0)
     except UserError as exc:
-        print(f"skylane: error: {exc}", file=sys.stderr)
+        print(f"skylane: error: {flag_message(exc)}", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print("skylane: interrupted", file=sys.stderr)
@@ -248,10 +248,8 @@ def _add_plan(sub, bench_sub) -> None:
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from companion.mission import as_frame, check_against_terrain, load_mission
-    from companion.planner.planner import PlannerConfig, RoutePlanner, plan_mission, rates
-    from companion.terrain.terrain import load_terrain
-    from companion.vehicles import load_vehicle_classes
+    from companion.planner.planner import PlannerConfig, rates
+    from companion.prepare import prepare_mission
 
     if args.export_plan is not None and not args.export_plan.is_dir():
         raise UserError(f"--export-plan: {args.export_plan} is not a directory")
@@ -260,15 +258,11 @@ def _plan(args: argparse.Namespace) -> int:
             raise UserError(f"--plot: {args.plot}: expected a .png file")
         if args.plot.is_dir() or not args.plot.resolve().parent.is_dir():
             raise UserError(f"--plot: {args.plot}: expected a .png file in an existing folder")
-    classes = load_vehicle_classes()
-    mission = as_frame(load_mission(args.mission, classes), args.frame, str(args.mission),
-                       classes)
-    terrain_path = args.terrain if args.terrain is not None else \
-        mission.resolved_terrain(args.mission)
-    terrain = load_terrain(terrain_path, seed=mission.seed)
-    check_against_terrain(mission, terrain, str(args.mission))
-    planner = RoutePlanner(terrain, PlannerConfig(mode=args.mode, alternatives=args.alternatives))
-    results = plan_mission(planner, mission, classes, from_the_ground=args.from_the_ground)
+    prepared = prepare_mission(args.mission, args.terrain, frame=args.frame)
+    mission, terrain = prepared.mission, prepared.terrain
+    planner, results = prepared.plan(
+        PlannerConfig(mode=args.mode, alternatives=args.alternatives),
+        from_the_ground=args.from_the_ground)
     vehicles = [{"id": v.id, **r.as_dict()} for v, r in zip(mission.vehicles, results,
                                                             strict=True)]
     summary = {"mission": str(args.mission), "mode": args.mode, **rates(results),
@@ -407,25 +401,16 @@ def _companion(args: argparse.Namespace) -> int:
 
     from companion.mavlink.endpoints import check_endpoint, check_gcs, parse_endpoint
     from companion.mavlink.geo import GeoFrame
-    from companion.mission import (
-        MAX_TIME_S,
-        as_frame,
-        check_against_terrain,
-        load_mission,
-        mission_arrays,
-    )
+    from companion.mission import MAX_TIME_S
     from companion.planner.departures import GROUNDING, grounded_plan
-    from companion.planner.planner import RoutePlanner, plan_mission
+    from companion.prepare import prepare_mission, read_mission
     from companion.progress import open_progress
-    from companion.routes import routes_from_mission
     from companion.runtime import CompanionRuntime
-    from companion.terrain.terrain import load_terrain
     from companion.vehicles import load_vehicle_classes
 
     started = time.monotonic()
     classes = load_vehicle_classes()
-    mission = as_frame(load_mission(args.mission, classes), args.frame, str(args.mission),
-                       classes)
+    mission = read_mission(args.mission, args.frame, classes)
     if args.connect is None:
         missing = [v.id for v in mission.vehicles if v.connect is None]
         if missing:
@@ -469,12 +454,11 @@ def _companion(args: argparse.Namespace) -> int:
     terrain_path = args.terrain if args.terrain is not None else \
         mission.resolved_terrain(args.mission)
     progress.stage(f"preparing: terrain {terrain_path or 'default city'}")
-    terrain = load_terrain(terrain_path, seed=mission.seed)
-    check_against_terrain(mission, terrain, str(args.mission))
+    prepared = prepare_mission(args.mission, args.terrain, mission=mission, classes=classes)
+    terrain = prepared.terrain
     progress.stage(f"preparing: planning and validating {len(mission.vehicles)} routes "
                    f"({time.monotonic() - started:.1f} s)")
-    planner = RoutePlanner(terrain)
-    plans = plan_mission(planner, mission, classes, from_the_ground=True)
+    planner, plans = prepared.plan(from_the_ground=True)
     failed = [(v.id, p.reason) for v, p in zip(mission.vehicles, plans, strict=True)
               if p.failed and not p.reason.startswith(GROUNDING)]
     if failed:
@@ -486,7 +470,7 @@ def _companion(args: argparse.Namespace) -> int:
     for i, why in grounded.items():
         progress.stage(f"not launched: {mission.vehicles[i].id}, {why}")
         plans[i] = grounded_plan(mission.vehicles[i])
-    routes = routes_from_mission(mission_arrays(mission, classes), plans)
+    routes = prepared.routes(plans)
     progress.stage(f"preparing: {len(routes)} routes validated "
                    f"({time.monotonic() - started:.1f} s); loading or compiling the flight kernels")
     view = None

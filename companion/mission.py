@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -641,89 +640,3 @@ def points_inside(terrain: Terrain, points: np.ndarray) -> np.ndarray:
     from below; coincident faces at the first height all count).
     """
     return terrain.collider.inside(np.atleast_2d(np.asarray(points, dtype=np.float64)))
-
-
-# -- fleet arrays ---------------------------------------------------------------------------------
-
-_CLASS_PARAMS = ("tau_gamma", "tau_phi", "tau_v", "v_min", "v_max", "phi_max", "gamma_min",
-                 "gamma_max")  # fmt: skip
-
-
-@dataclass(frozen=True)
-class MissionArrays:
-    """A mission as read-only struct-of-arrays over its N vehicles, in mission order.
-
-    Attributes
-    ----------
-    ids, class_name : list of str
-        Vehicle ids and class names.
-    start : (N, 3) float64
-        Start positions [m], z = altitude.
-    waypoints : (N, W, 3) float64
-        Route points [m] at z = altitude: row 0 is the start, row ``n_waypoints - 1`` the goal,
-        later rows repeat the goal (W = longest route).
-    n_waypoints : (N,) int64
-        Route length including the start (>= 2).
-    altitude, cruise_speed, radius, departure : (N,) float64
-        Mission altitude [m], cruise speed [m/s], exclusion radius [m], departure time [s].
-    tau_gamma, tau_phi, tau_v, v_min, v_max, phi_max, gamma_min, gamma_max : (N,) float64
-        The class's model parameters (see :class:`~companion.vehicles.VehicleClass`): time
-        constants [s], speed limits [m/s], bank and flight-path angle limits [rad].
-    """
-
-    ids: list[str]
-    class_name: list[str]
-    start: np.ndarray
-    waypoints: np.ndarray
-    n_waypoints: np.ndarray
-    altitude: np.ndarray
-    cruise_speed: np.ndarray
-    radius: np.ndarray
-    departure: np.ndarray
-    tau_gamma: np.ndarray
-    tau_phi: np.ndarray
-    tau_v: np.ndarray
-    v_min: np.ndarray
-    v_max: np.ndarray
-    phi_max: np.ndarray
-    gamma_min: np.ndarray
-    gamma_max: np.ndarray
-
-
-def _frozen(values: object, dtype: type = np.float64) -> np.ndarray:
-    arr = np.array(values, dtype=dtype)
-    arr.setflags(write=False)
-    return arr
-
-
-def mission_arrays(mission: Mission, classes: dict[str, VehicleClass] | None = None
-                   ) -> MissionArrays:  # fmt: skip
-    """Fleet arrays for the simulator; ``classes`` defaults to the shipped vehicle classes.
-
-    Raises
-    ------
-    UserError
-        If a vehicle's class is not in ``classes``.
-    """
-    known = load_vehicle_classes() if classes is None else classes
-    vs = mission.vehicles
-    for i, v in enumerate(vs):
-        if v.vehicle_class not in known:
-            raise UserError(f"vehicles[{i}].vehicle_class: unknown vehicle class "
-                            f"{v.vehicle_class!r} (known: {', '.join(sorted(known))})")
-    n_wp = [len(v.route) for v in vs]
-    width = max(n_wp)
-    waypoints = [[(*xy, v.altitude_m) for xy in v.route + (v.route[-1],) * (width - len(v.route))]
-                 for v in vs]  # fmt: skip
-    return MissionArrays(
-        ids=[v.id for v in vs],
-        class_name=[v.vehicle_class for v in vs],
-        start=_frozen([(*v.start, v.altitude_m) for v in vs]),
-        waypoints=_frozen(waypoints),
-        n_waypoints=_frozen(n_wp, np.int64),
-        altitude=_frozen([v.altitude_m for v in vs]),
-        cruise_speed=_frozen([v.cruise_speed_mps for v in vs]),
-        radius=_frozen([v.exclusion_radius_m for v in vs]),
-        departure=_frozen([v.departure_s for v in vs]),
-        **{k: _frozen([getattr(known[v.vehicle_class], k) for v in vs]) for k in _CLASS_PARAMS},
-    )

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from companion import model
+from companion.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -54,32 +56,45 @@ def straight_routes(start, goal, speed, radius, classes, departure=None) -> Rout
     )
 
 
-def routes_from_mission(arrays, plans: list | None = None) -> Routes:
-    """:class:`Routes` from :class:`companion.mission.MissionArrays` (same vehicle order);
-    with ``plans``, each vehicle flies its planned waypoints and failed plans are left out."""
-    params = np.column_stack([arrays.tau_gamma, arrays.tau_phi, arrays.tau_v, arrays.v_min,
-                              arrays.v_max, arrays.phi_max, arrays.gamma_min, arrays.gamma_max])
-    n = len(arrays.ids)
-    keep = np.arange(n) if plans is None else np.array([i for i in range(n)
-                                                        if not plans[i].failed], dtype=int)
+def pad_routes(routes: Sequence[np.ndarray], width: int | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Routes of different lengths as one array: ``routes`` N arrays (k_i, D) of waypoints
+    (k_i >= 1) → ((N, W, D) float64 with each route's last point repeated to W = the longest
+    (or ``width``, at least that), (N,) int64 lengths k_i)."""
+    n = np.array([len(w) for w in routes], dtype=np.int64)
+    dim = np.asarray(routes[0]).shape[1] if len(routes) else 3
+    out = np.zeros((len(routes), max(int(n.max(initial=0)), width or 0, 1), dim))
+    for i, w in enumerate(routes):
+        out[i, :n[i]] = w
+        out[i, n[i]:] = np.asarray(w)[-1]
+    return out, n
+
+
+def routes_from_mission(mission, classes: dict, plans: Sequence | None = None) -> Routes:
+    """:class:`Routes` of a :class:`companion.mission.Mission`'s vehicles (mission order;
+    ``classes`` by name, see :func:`companion.vehicles.load_vehicle_classes`): each flies
+    its mission route at its altitude, or with ``plans`` (one per vehicle) its planned
+    waypoints, vehicles whose plans failed left out."""
+    vs = list(mission.vehicles)
+    for i, v in enumerate(vs):
+        if v.vehicle_class not in classes:
+            raise UserError(f"vehicles[{i}].vehicle_class: unknown vehicle class "
+                            f"{v.vehicle_class!r} (known: {', '.join(sorted(classes))})")
+    keep = [i for i in range(len(vs)) if plans is None or not plans[i].failed]
     if plans is None:
-        waypoints, n_wp = np.asarray(arrays.waypoints, float), np.asarray(arrays.n_waypoints)
+        legs = [np.array([(*xy, vs[i].altitude_m) for xy in vs[i].route]) for i in keep]
     else:
-        width = max([len(plans[i].waypoints) for i in keep], default=2)
-        waypoints = np.zeros((n, width, 3))
-        n_wp = np.full(n, 2, dtype=np.int64)
-        for i in keep:
-            wp = plans[i].waypoints
-            waypoints[i, :len(wp)] = wp
-            waypoints[i, len(wp):] = wp[-1]
-            n_wp[i] = len(wp)
+        legs = [np.asarray(plans[i].waypoints, float) for i in keep]
+    waypoints, n_wp = pad_routes(legs, width=2)
+    kept = [vs[i] for i in keep]
     return Routes(
-        ids=tuple(arrays.ids[i] for i in keep),
-        waypoints=np.ascontiguousarray(waypoints[keep], dtype=np.float64),
-        n_waypoints=np.asarray(n_wp[keep], dtype=np.int64),
-        altitude=np.asarray(arrays.altitude, dtype=np.float64)[keep],
-        cruise_speed=np.asarray(arrays.cruise_speed, dtype=np.float64)[keep],
-        radius=np.asarray(arrays.radius, dtype=np.float64)[keep],
-        departure=np.asarray(arrays.departure, dtype=np.float64)[keep],
-        params=np.ascontiguousarray(params[keep], dtype=np.float64),
+        ids=tuple(v.id for v in kept),
+        waypoints=np.ascontiguousarray(waypoints, dtype=np.float64),
+        n_waypoints=n_wp,
+        altitude=np.array([v.altitude_m for v in kept], dtype=np.float64),
+        cruise_speed=np.array([v.cruise_speed_mps for v in kept], dtype=np.float64),
+        radius=np.array([v.exclusion_radius_m for v in kept], dtype=np.float64),
+        departure=np.array([v.departure_s for v in kept], dtype=np.float64),
+        params=np.ascontiguousarray(model.ModelParams.from_classes(
+            [classes[v.vehicle_class] for v in kept]).array.reshape(-1, 8)),
     )

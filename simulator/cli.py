@@ -36,7 +36,7 @@ def register(groups: dict) -> None:
                      help="record a Rerun view of the flight (written whole at the end)")
     sim.add_argument("--view", action="store_true",
                      help="spawn the Rerun viewer and watch the flight live")
-    sim.add_argument("--connect", default=None, metavar="URL",
+    sim.add_argument("--viewer", default=None, metavar="URL",
                      help="stream to a running Rerun viewer, e.g. "
                           "rerun+http://127.0.0.1:9876/proxy")
     add_json_flag(sim)
@@ -482,7 +482,7 @@ def _sim(args: argparse.Namespace) -> int:
         raise UserError(f"--dt: sim.dt must be in (0, 1] s, got {args.dt}")
     _positive_seconds("--t-max", args.t_max)
     view = None
-    if args.record is not None or args.view or args.connect is not None:
+    if args.record is not None or args.view or args.viewer is not None:
         import functools
 
         from companion.telemetry.rerun_view import check_connect_url, check_record_path
@@ -490,10 +490,10 @@ def _sim(args: argparse.Namespace) -> int:
 
         if args.record is not None:  # checked before the (long) planning
             check_record_path(args.record)
-        if args.connect is not None:
-            check_connect_url(args.connect, reachable=True)
+        if args.viewer is not None:
+            check_connect_url(args.viewer, reachable=True)
         view = functools.partial(ViewProcess.open, record=args.record, spawn=args.view,
-                                 connect=args.connect)
+                                 connect=args.viewer)
     run = run_mission_file(args.mission, terrain_override=args.terrain, dt=args.dt,
                            t_max=args.t_max, avoidance=not args.no_avoidance, view=view)
     summary = run.summary()

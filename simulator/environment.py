@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.errors import UserError
+from companion.errors import FieldError, UserError
 
 #: SITL parameters and their defaults (`libraries/SITL/SITL.cpp` var_info / var_info2,
 #: `libraries/SITL/SIM_GPS.cpp` GPSParms). Vector parameters appear as _X/_Y/_Z, as on the wire.
@@ -79,9 +79,9 @@ class Environment:
             if not (math.isfinite(value) and lo <= value <= hi):
                 raise UserError(f"{name}: must be in [{lo:g}, {hi:g}], got {value:g}")
         if not (math.isfinite(self.mismatch) and 0 <= self.mismatch < 0.5):
-            raise UserError(f"--mismatch: must be in [0, 0.5), got {self.mismatch:g}")
+            raise FieldError("mismatch", f"must be in [0, 0.5), got {self.mismatch:g}")
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
-            raise UserError(f"--seed: must be an integer in [0, 2^63), got {self.seed!r}")
+            raise FieldError("seed", f"must be an integer in [0, 2^63), got {self.seed!r}")
 
     def sim_params(self) -> dict[str, float]:
         """The SIM_* parameter values of this environment."""
@@ -288,7 +288,7 @@ def environment_from_args(args, default: Environment) -> Environment:
         try:
             spd, direction = (float(x) for x in parts)
         except ValueError:
-            raise UserError(f"--wind: expected SPD,DIR (m/s, degrees), got {args.wind!r}"
+            raise FieldError("wind", f"expected SPD,DIR (m/s, degrees), got {args.wind!r}"
                             ) from None
         kw.update(wind_spd=spd, wind_dir=direction)
     for flag, name in (("turbulence", "wind_turb"), ("gps_noise", "gps_noise"),

@@ -18,7 +18,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from companion.errors import UserError
+from companion.errors import FieldError, UserError
 
 MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 SIGNED = 0x01  # MAVLink 2 incompat flag: a 13-byte signature follows the checksum
@@ -47,11 +47,11 @@ class Impairment:
         for name in ("loss", "duplicate", "reorder"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
-                raise UserError(f"--link-{name}: must be a probability in [0, 1], got {v}")
+                raise FieldError(f"link_{name}", f"must be a probability in [0, 1], got {v}")
         for name in ("latency_s", "jitter_s"):
             v = getattr(self, name)
             if not 0.0 <= v <= 10.0:
-                raise UserError(f"--link-{name.removesuffix('_s')}: must be in [0, 10] s, "
+                raise FieldError(f"link_{name.removesuffix('_s')}", f"must be in [0, 10] s, "
                                 f"got {v}")
 
     @property

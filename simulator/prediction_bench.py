@@ -22,7 +22,7 @@ from companion import guidance, model
 from companion.avoidance.config import AvoidanceConfig
 from companion.avoidance.prediction import Intent, predict
 from companion.control import ARRIVE_M, lookahead_targets
-from companion.errors import UserError
+from companion.errors import FieldError, UserError
 from companion.estimation import FleetEstimator
 from companion.identification import Identifier, air_state, cross_track
 from companion.mavlink.drivers import (
@@ -89,7 +89,7 @@ def prediction_benchmark(frames: tuple[str, ...] = ("plane", "quadplane", "copte
     """
     for f in frames:
         if f not in FRAMES:
-            raise UserError(f"--frames: unknown frame {f!r} (plane, quadplane, copter)")
+            raise FieldError("frames", f"unknown frame {f!r} (plane, quadplane, copter)")
     if not (np.isfinite(seconds) and seconds > 0 and np.isfinite(every_s) and every_s > 0):
         raise UserError("--seconds and --every: must be positive numbers of seconds")
     cfg = config or AvoidanceConfig()

@@ -8,12 +8,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.mission import check_against_terrain, load_mission, mission_arrays
-from companion.planner.planner import PlannerConfig, PlanResult, RoutePlanner, plan_mission
-from companion.routes import routes_from_mission
+from companion.planner.planner import PlannerConfig, PlanResult
+from companion.prepare import prepare_mission
 from companion.telemetry.static import log_scene
-from companion.terrain.terrain import load_terrain
-from companion.vehicles import load_vehicle_classes
 from simulator.fleet import SimConfig, SimResult, simulate
 
 
@@ -62,19 +59,14 @@ def run_mission_file(
         Bad mission file, unknown vehicle class, unreadable terrain, or a start/goal inside or
         too close to a building.
     """
-    classes = load_vehicle_classes()
-    mission = load_mission(path, classes)
-    terrain_path = terrain_override if terrain_override is not None else \
-        mission.resolved_terrain(path)
-    terrain = load_terrain(terrain_path, seed=mission.seed)
-    check_against_terrain(mission, terrain, str(path))
+    prepared = prepare_mission(path, terrain_override)
+    mission, terrain = prepared.mission, prepared.terrain
     avoid = mission.avoidance.config()
     if not avoidance:
         avoid = dataclasses.replace(avoid, enabled=False)
     config = SimConfig(dt=dt, t_max=t_max, seed=mission.seed, avoidance=avoid)
-    route_planner = RoutePlanner(terrain, planner or PlannerConfig())
-    plans = plan_mission(route_planner, mission, classes)
-    routes = routes_from_mission(mission_arrays(mission, classes), plans)
+    route_planner, plans = prepared.plan(planner or PlannerConfig())
+    routes = prepared.routes(plans)
     if view is None:
         return MissionRun(plans, simulate(routes, terrain, config) if len(routes) else None)
     fleet_view = view(routes.ids)

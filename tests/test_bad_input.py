@@ -200,7 +200,7 @@ CASES = [
     ("sitl-gcs-not-udp", "sitl {M} --gcs tcp:127.0.0.1:14550", "--gcs"),
     ("simulator-gcs-port-range", "simulator --vehicles 1 --gcs udp:127.0.0.1:70000", "--gcs"),
     ("simulator-companion-bad", "simulator --vehicles 1 --companion 127.0.0.1", "--companion"),
-    ("sim-viewer-url-bad", "sim {M} --connect http://127.0.0.1:9876", "--connect"),
+    ("sim-viewer-url-bad", "sim {M} --viewer http://127.0.0.1:9876", "--viewer"),
     # -- output paths: nothing may appear
     ("sim-record-wrong-extension", "sim {M} --record {out}/flight.mp4", "{out}/flight.mp4"),
     ("sim-record-missing-directory", "sim {M} --record {out}/nodir/flight.rrd",

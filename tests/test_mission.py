@@ -19,10 +19,11 @@ from companion.mission import (
     Mission,
     check_against_terrain,
     load_mission,
-    mission_arrays,
     parse_mission,
     points_inside,
 )
+from companion.model import V_MAX
+from companion.routes import routes_from_mission
 from companion.terrain.citygen import CityConfig, generate_city, grid_axes
 from companion.terrain.mesh import make_mesh
 from companion.terrain.terrain import Terrain, load_terrain
@@ -76,11 +77,10 @@ def test_valid_mission_round_trips_into_arrays(tmp_path):
     assert (v1.vehicle_class, v1.cruise_speed_mps, v1.altitude_m) == ("fixed-wing-small", 15, 60)
     assert (v1.exclusion_radius_m, v1.departure_s, v1.final_goal) == (3, 0, (100, 50))
     assert v2.route == ((-10, 5), (0, 100), (50, 100), (50, -20)) and v2.goal is None
-    a = mission_arrays(m, CLASSES)
-    assert a.ids == ["uav1", "uav2", "uav3"]
-    assert a.class_name == ["fixed-wing-small", "multirotor-delivery", "fixed-wing-small"]
-    assert a.start.shape == (3, 3) and a.waypoints.shape == (3, 4, 3)
-    np.testing.assert_array_equal(a.start, [[0, 0, 60], [-10, 5, 80.5], [5, 5, 60]])
+    a = routes_from_mission(m, CLASSES)
+    assert a.ids == ("uav1", "uav2", "uav3")
+    assert a.waypoints.shape == (3, 4, 3)
+    np.testing.assert_array_equal(a.waypoints[:, 0], [[0, 0, 60], [-10, 5, 80.5], [5, 5, 60]])
     np.testing.assert_array_equal(a.n_waypoints, [2, 4, 2])
     assert a.n_waypoints.dtype == np.int64
     np.testing.assert_array_equal(a.waypoints[0], [[0, 0, 60], [100, 50, 60], [100, 50, 60],
@@ -92,13 +92,11 @@ def test_valid_mission_round_trips_into_arrays(tmp_path):
     np.testing.assert_array_equal(a.radius, [3, 2, 3])
     np.testing.assert_array_equal(a.departure, [0, 12, 0])
     small, multi = CLASSES["fixed-wing-small"], CLASSES["multirotor-delivery"]
-    for key in ("tau_gamma", "tau_phi", "tau_v", "v_min", "v_max", "phi_max", "gamma_min",
-                "gamma_max"):  # fmt: skip
-        values = getattr(a, key)
-        assert values.shape == (3,) and values.dtype == np.float64
-        np.testing.assert_array_equal(values, [getattr(c, key) for c in (small, multi, small)])
-    with pytest.raises(ValueError, match="read-only"):
-        a.waypoints[0, 0, 0] = 1.0
+    assert a.params.shape == (3, 8) and a.params.dtype == np.float64
+    for column, key in enumerate(("tau_gamma", "tau_phi", "tau_v", "v_min", "v_max", "phi_max",
+                                  "gamma_min", "gamma_max")):
+        np.testing.assert_array_equal(a.params[:, column],
+                                      [getattr(c, key) for c in (small, multi, small)])
 
 
 def test_mission_is_frozen_and_validates_without_context():
@@ -297,8 +295,8 @@ def vehicles(draw, index: int) -> dict:
 def test_random_valid_vehicles_load(fleet):
     doc = {"version": 1, "vehicles": [copy.deepcopy(v) for v in fleet]}
     m = parse_mission(doc, "random.yaml", CLASSES)
-    a = mission_arrays(m, CLASSES)
-    assert a.ids == [v["id"] for v in fleet]
+    a = routes_from_mission(m, CLASSES)
+    assert a.ids == tuple(v["id"] for v in fleet)
     for i, v in enumerate(fleet):
         route = [v["start"], *(v["waypoints"] if "waypoints" in v else [v["goal"]])]
         assert a.n_waypoints[i] == len(route)
@@ -307,7 +305,7 @@ def test_random_valid_vehicles_load(fleet):
                                       np.repeat([route[-1]], a.waypoints.shape[1] - len(route), 0))
         assert (a.waypoints[i, :, 2] == v["altitude_m"]).all()
         assert a.cruise_speed[i] == v["cruise_speed_mps"] and a.radius[i] == v["exclusion_radius_m"]
-        assert a.v_max[i] == CLASSES[v["vehicle_class"]].v_max
+        assert a.params[i, V_MAX] == CLASSES[v["vehicle_class"]].v_max
 
 
 @settings(max_examples=60, deadline=None)
@@ -441,7 +439,7 @@ def test_example_missions_load_and_clear_terrain(path, default_city):
     where = m.resolved_terrain(path)
     terrain = default_city if where is None and m.seed == 0 else load_terrain(where, seed=m.seed)
     check_against_terrain(m, terrain, str(path))
-    a = mission_arrays(m)
+    a = routes_from_mission(m, load_vehicle_classes())
     assert len(a.ids) == len(m.vehicles)
     if path.name == "crossing.yaml":  # straight legs are flyable without any planning
         assert len(m.vehicles) == 4 and (a.altitude == 150).all()

@@ -51,9 +51,9 @@ def test_impairment_rejects_bad_values():
     import pytest
 
     from companion.errors import UserError
-    with pytest.raises(UserError, match="--link-loss"):
+    with pytest.raises(UserError, match="link_loss"):
         Impairment(loss=1.5)
-    with pytest.raises(UserError, match="--link-latency"):
+    with pytest.raises(UserError, match="link_latency"):
         Impairment(latency_s=-1)
 
 

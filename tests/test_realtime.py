@@ -216,7 +216,7 @@ def _fly_head_on(tmp_path, stall_every: int, stall_s: float) -> dict:
     slow for its fleet)."""
     from companion import runtime as rt
     from companion.mavlink.geo import GeoFrame
-    from companion.mission import load_mission, mission_arrays
+    from companion.mission import load_mission
     from companion.planner.planner import RoutePlanner, plan_mission
     from companion.routes import routes_from_mission
     from companion.terrain.terrain import load_terrain
@@ -226,7 +226,7 @@ def _fly_head_on(tmp_path, stall_every: int, stall_s: float) -> dict:
     mission = load_mission(HEAD_ON, classes)
     terrain = load_terrain(mission.resolved_terrain(HEAD_ON), seed=mission.seed)
     plans = plan_mission(RoutePlanner(terrain), mission, classes)
-    routes = routes_from_mission(mission_arrays(mission, classes), plans)
+    routes = routes_from_mission(mission, classes, plans)
     real = rt.control_step
     calls = {"n": 0}
 

@@ -327,8 +327,8 @@ def closed_port() -> int:
 @pytest.mark.parametrize(("flags", "needle"), [
     (("--record", "/nonexistent-dir/x.rrd"), "does not exist"),
     (("--record", "out.json"), "must end in .rrd"),
-    (("--connect", "http://127.0.0.1:9876"), "--connect: expected a viewer URL"),
-    (("--connect", "rerun+http://127.0.0.1:{port}/proxy"), "no Rerun viewer answers there"),
+    (("--viewer", "http://127.0.0.1:9876"), "--viewer: expected a viewer URL"),
+    (("--viewer", "rerun+http://127.0.0.1:{port}/proxy"), "no Rerun viewer answers there"),
 ])
 def test_sim_bad_view_flags_exit_2_before_flying(flags, needle):
     flags = tuple(f.format(port=closed_port()) for f in flags)

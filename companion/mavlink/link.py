@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import time
 
-from companion.errors import UserError
+from companion.errors import FieldError
 from companion.mavlink import signing
 from companion.mavlink.endpoints import check_endpoint
 
@@ -33,12 +33,12 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0, tlog
     try:
         check_endpoint(url)
     except ValueError as exc:
-        raise UserError(f"--connect: {exc}") from None
+        raise FieldError("connect", f"{exc}") from None
     try:
         conn = mavutil.mavlink_connection(url, source_system=COMPANION_SYSID,
                                           source_component=COMPANION_COMPID, autoreconnect=True)
     except OSError as exc:
-        raise UserError(f"--connect: cannot open {url} ({exc})") from None
+        raise FieldError("connect", f"cannot open {url} ({exc})") from None
     # A lost TCP peer: one reconnect attempt every RECONNECT_S, never pymavlink's blocking
     # retry-and-sleep (one silent vehicle must not stall the loop that flies the others).
     conn.retries = 0

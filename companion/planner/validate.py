@@ -15,6 +15,7 @@ from numba import njit
 from companion import guidance, model
 from companion.guidance import follow_one
 from companion.model import GAMMA, PHI, PSI, TAU_GAMMA, TAU_PHI, TAU_V, V, rk4_one
+from companion.routes import pad_routes
 from companion.terrain.bvh import sweep_any
 from companion.terrain.collision import TerrainCollider
 
@@ -71,15 +72,8 @@ def fly_routes(
         :mod:`companion.identification` estimated in flight); None: still air.
     """
     m = len(waypoints)
-    width = max(len(w) for w in waypoints)
-    wp = np.zeros((m, width, 3))
-    n_wp = np.empty(m, dtype=np.int64)
-    for i, w in enumerate(waypoints):
-        k = len(w)
-        wp[i, :k, :2] = w[:, :2]
-        wp[i, k:, :2] = w[-1, :2]
-        wp[i, :, 2] = altitude[i]
-        n_wp[i] = k
+    wp, n_wp = pad_routes([np.column_stack([w[:, :2], np.full(len(w), float(altitude[i]))])
+                           for i, w in enumerate(waypoints)])
     length = np.array([np.linalg.norm(np.diff(w[:, :2], axis=0), axis=1).sum()
                        for w in waypoints])
     t_limit = 1.5 * length / speed + 60.0

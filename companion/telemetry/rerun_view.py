@@ -43,7 +43,7 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
-from companion.errors import UserError
+from companion.errors import FieldError, UserError
 from companion.files import ClosedOnExit, publish
 from companion.telemetry import scene
 from companion.telemetry.scene import CycleRows, autonomy_cycle_rows, cycle_rows
@@ -91,14 +91,14 @@ def check_connect_url(url: str, reachable: bool = False, timeout_s: float = 2.0)
     """
     parts = urllib.parse.urlsplit(url)
     if parts.scheme not in ("rerun", "rerun+http", "rerun+https") or not parts.hostname:
-        raise UserError(f"--connect: expected a viewer URL like "
+        raise FieldError("viewer", f"expected a viewer URL like "
                         f"rerun+http://127.0.0.1:{DEFAULT_PORT}/proxy, got {url!r}")
     if reachable:
         port = parts.port or (443 if parts.scheme == "rerun+https" else DEFAULT_PORT)
         try:
             socket.create_connection((parts.hostname, port), timeout=timeout_s).close()
         except OSError as exc:
-            raise UserError(f"--connect {url}: no Rerun viewer answers there "
+            raise FieldError("viewer", f"{url}: no Rerun viewer answers there "
                             f"({exc.strerror or exc})") from None
     return url
 

@@ -50,7 +50,7 @@ from pathlib import Path
 
 import psutil  # a dependency of distributed
 
-from companion.errors import UserError
+from companion.errors import FieldError, UserError
 from simulator.campaign import store
 from simulator.campaign.runner import run_simulation
 from simulator.campaign.spec import CampaignConfig, SimTask
@@ -80,7 +80,7 @@ def check_bands(config: CampaignConfig, terrain: str | None) -> None:
     top = float(load_raw_mesh(terrain).vertices[:, 2].max())
     for lo, hi in config.bands:
         if lo >= top:
-            raise UserError(f"--band: {lo:g}-{hi:g} m is above the terrain's top ({top:.1f} m)")
+            raise FieldError("band", f"{lo:g}-{hi:g} m is above the terrain's top ({top:.1f} m)")
 
 
 def sensitivity_variants(config: CampaignConfig, phi_max_deg=(30.0, 45.0, 60.0),
@@ -123,12 +123,12 @@ def run_campaign(config: CampaignConfig | list[CampaignConfig], db: str | os.Pat
         kept dying (see the module docstring); ``resume`` then continues the campaign.
     """
     if workers < 1:
-        raise UserError(f"--workers: must be >= 1, got {workers}")
+        raise FieldError("workers", f"must be >= 1, got {workers}")
     if sim_timeout_s is not None and not (1.0 <= sim_timeout_s < float("inf")):
-        raise UserError(f"--sim-timeout: must be at least 1 s (a simulation's own CPU time "
+        raise FieldError("sim_timeout", f"must be at least 1 s (a simulation's own CPU time "
                         f"and first-use compilation count against it), got {sim_timeout_s}")
     if sim_timeout_s is not None and dask_address:
-        raise UserError("--sim-timeout: applies to local workers; a Dask cluster keeps its own "
+        raise FieldError("sim_timeout", "applies to local workers; a Dask cluster keeps its own "
                         "(distributed's task timeouts)")
     configs = [config] if isinstance(config, CampaignConfig) else list(config)
     terrain = None if terrain is None else str(Path(terrain))
@@ -464,7 +464,7 @@ def _dask_client(address: str):
 
         return Client(address, timeout="10s")
     except (OSError, TimeoutError, ValueError) as exc:  # ValueError: a malformed address
-        raise UserError(f"--dask: cannot reach the Dask scheduler at {address} ({exc})") \
+        raise FieldError("dask", f"cannot reach the Dask scheduler at {address} ({exc})") \
             from None
 
 

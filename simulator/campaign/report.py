@@ -14,7 +14,7 @@ matplotlib.use("Agg")  # files only
 import matplotlib.pyplot as plt
 import numpy as np
 
-from companion.errors import UserError
+from companion.errors import FieldError, UserError
 from companion.files import atomic_path
 from simulator.campaign import store
 
@@ -74,7 +74,7 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
     if not p.is_file():
         raise UserError(f"{p}: no such file")
     if Path(out).exists() and not Path(out).is_dir():
-        raise UserError(f"--out: {out} is not a directory")
+        raise FieldError("out", f"{out} is not a directory")
     try:
         try:  # read-only; a WAL left by a killed or running campaign is read as it is
             con = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
@@ -94,7 +94,7 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UserError(f"--out: cannot create {out_dir} ({exc.strerror})") from None
+        raise FieldError("out", f"cannot create {out_dir} ({exc.strerror})") from None
     h1, t1 = _side_by_side(metrics, TABLE1, lambda m: (
         m["attempts"], m["replans"], m["failures"], _rate(m["replan_rate"]),
         _rate(m["failure_rate"]), _rate(m["attempts_replanned_share"]), m["unreachable"],

@@ -16,7 +16,7 @@ from companion.avoidance.config import AvoidanceConfig
 from companion.avoidance.prediction import predict
 from companion.model import ModelParams
 from companion.planner.planner import PlannerConfig, RoutePlanner, Vehicle
-from companion.routes import Routes
+from companion.routes import Routes, pad_routes
 from companion.terrain.terrain import Terrain, load_terrain
 from companion.vehicles import load_vehicle_classes
 from simulator.campaign.spec import CampaignConfig, SimTask
@@ -278,16 +278,11 @@ def _departure_conflicts(accepted: dict, fresh: list[int], params: np.ndarray,
 
 
 def _routes(slots: list[int], accepted: dict, params: np.ndarray) -> Routes:
-    wps = [accepted[j][1] for j in slots]
-    width = max((len(w) for w in wps), default=2)
-    wp = np.zeros((len(slots), width, 3))
-    for k, w in enumerate(wps):
-        wp[k, :len(w)] = w
-        wp[k, len(w):] = w[-1]
+    wp, n_wp = pad_routes([accepted[j][1] for j in slots], width=2)
     return Routes(
         ids=tuple(f"uav{j}" for j in slots),
         waypoints=wp,
-        n_waypoints=np.array([len(w) for w in wps], dtype=np.int64),
+        n_waypoints=n_wp,
         altitude=np.array([accepted[j][0][0] for j in slots]),
         cruise_speed=np.array([accepted[j][0][1] for j in slots]),
         radius=np.array([accepted[j][0][2] for j in slots]),

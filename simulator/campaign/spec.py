@@ -11,7 +11,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 
-from companion.errors import UserError
+from companion.errors import FieldError, UserError
 from companion.mission import MAX_ALTITUDE_M
 
 PAPER_BANDS = ((50.0, 60.0), (100.0, 110.0), (150.0, 160.0))
@@ -89,32 +89,32 @@ class CampaignConfig:
 
     def __post_init__(self) -> None:
         if not self.bands:
-            raise UserError("--band: at least one altitude band is needed")
+            raise FieldError("band", "at least one altitude band is needed")
         for lo, hi in self.bands:
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
-                raise UserError(f"--band: {lo:g}-{hi:g} is empty or negative (need 0 <= LO < HI)")
+                raise FieldError("band", f"{lo:g}-{hi:g} is empty or negative (need 0 <= LO < HI)")
             if hi > MAX_ALTITUDE_M:
-                raise UserError(f"--band: {lo:g}-{hi:g} reaches above {MAX_ALTITUDE_M:g} m")
+                raise FieldError("band", f"{lo:g}-{hi:g} reaches above {MAX_ALTITUDE_M:g} m")
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
-            raise UserError(f"--seed: must be an integer in [0, 2^63), got {self.seed!r}")
+            raise FieldError("seed", f"must be an integer in [0, 2^63), got {self.seed!r}")
         for name in ("sims", "uavs", "max_draws", "alternatives"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
-                raise UserError(f"--{name}: must be an integer >= 1, got {value!r}")
+                raise FieldError(name, f"must be an integer >= 1, got {value!r}")
         if self.sims > 100_000:
-            raise UserError(f"--sims: at most 100000 simulations per band and mode (the paper "
+            raise FieldError("sims", f"at most 100000 simulations per band and mode (the paper "
                             f"ran 1000), got {self.sims}")
         if self.uavs > 1000:
-            raise UserError(f"--uavs: {self.uavs} UAVs do not fit one simulation (max 1000)")
+            raise FieldError("uavs", f"{self.uavs} UAVs do not fit one simulation (max 1000)")
         unknown = [m for m in self.modes if m not in MODES]
         if unknown or not self.modes:
-            raise UserError(f"--mode: choose from {', '.join(MODES)}, got {list(self.modes)}")
+            raise FieldError("mode", f"choose from {', '.join(MODES)}, got {list(self.modes)}")
         for name in ("speed_mps", "radius_m", "departure_s"):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
                 raise UserError(f"campaign.{name}: need 0 <= lo <= hi, got {lo} {hi}")
         if not (math.isfinite(self.min_separation_m) and 0 <= self.min_separation_m <= 1e5):
-            raise UserError(f"--min-separation: must be in [0, 100000] m, got "
+            raise FieldError("min_separation", f"must be in [0, 100000] m, got "
                             f"{self.min_separation_m}")
         if self.radius_m[0] <= 0 or self.speed_mps[0] <= 0:
             raise UserError("campaign: speeds and radii must be > 0")

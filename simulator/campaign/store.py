@@ -27,7 +27,7 @@ except ImportError:  # pragma: no cover - not POSIX: no cross-process lock
 
 import numpy as np
 
-from companion.errors import UserError
+from companion.errors import FieldError, UserError
 from simulator.campaign.runner import SimRecord
 from simulator.campaign.spec import CampaignConfig
 
@@ -102,7 +102,7 @@ def open_store(path: str | Path, config: CampaignConfig | list[CampaignConfig],
     configs = [config] if isinstance(config, CampaignConfig) else list(config)
     p = Path(path)
     if p.parent and not p.parent.exists():
-        raise UserError(f"--db: directory {p.parent} does not exist")
+        raise FieldError("db", f"directory {p.parent} does not exist")
     try:
         con = sqlite3.connect(p, timeout=30.0)
         tables = {n for (n,) in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
@@ -158,7 +158,7 @@ class CampaignLock:
 
     def __enter__(self) -> CampaignLock:
         if not self.path.parent.is_dir():
-            raise UserError(f"--db: directory {self.path.parent} does not exist")
+            raise FieldError("db", f"directory {self.path.parent} does not exist")
         key = str(self.path.resolve())
         if key in self._held:
             raise UserError(f"{self.db}: this process is already running a campaign on it")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.errors import UserError
+from companion.errors import FieldError, UserError
 from companion.vehicles import FRAME_CLASSES
 from simulator.mavlink.server import ServerConfig, SimulatorServer, VehicleSpec
 from simulator.traffic import Intruders
@@ -48,9 +48,9 @@ def mission_specs(path, frame: str | None = None, terrain=None
     points a plane along the climb its flight plan gives (``skylane plan`` prints it;
     :mod:`companion.departure`), so the simulator plans the mission as the companion will.
     """
-    from companion.mission import as_frame, load_mission
+    from companion.prepare import read_mission
 
-    mission = as_frame(load_mission(path), frame, str(path))
+    mission = read_mission(path, frame)
     headings = _launch_headings(mission, terrain)
     specs = []
     for v, sysid, heading in zip(mission.vehicles, mission.sysids, headings, strict=True):
@@ -113,7 +113,7 @@ def build_server(*, vehicles=None, mission=None, host="127.0.0.1", base_port=576
     else:
         specs = default_specs(vehicles or 1, world, frame)
     if base_port + 10 * (len(specs) - 1) > 65535:
-        raise UserError(f"--base-port: {len(specs)} vehicles need ports up to "
+        raise FieldError("base_port", f"{len(specs)} vehicles need ports up to "
                         f"{base_port + 10 * (len(specs) - 1)} (> 65535)")
     config = ServerConfig(host=host, base_port=base_port, gcs=gcs, companion=companion,
                           speedup=speedup, signing_key=signing_key,

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.errors import UserError
+from companion.errors import FieldError
 from companion.mavlink import codec, signing
 from companion.mavlink.frames import Frame
 from companion.mavlink.tlog import TlogWriter
@@ -166,9 +166,9 @@ class SimulatorServer:
         from companion.vehicles import load_vehicle_classes
 
         if not specs:
-            raise UserError("--vehicles: at least one vehicle is needed")
+            raise FieldError("vehicles", "at least one vehicle is needed")
         if len(specs) > 254:
-            raise UserError(f"--vehicles: at most 254 vehicles (one MAVLink sysid each), "
+            raise FieldError("vehicles", f"at most 254 vehicles (one MAVLink sysid each), "
                             f"got {len(specs)}")
         classes = load_vehicle_classes()
         self.config = config
@@ -266,7 +266,7 @@ class SimulatorServer:
             try:
                 srv.bind((c.host, port))
             except OSError as exc:
-                raise UserError(f"--base-port: cannot listen on {c.host}:{port} ({exc})") \
+                raise FieldError("base_port", f"cannot listen on {c.host}:{port} ({exc})") \
                     from None
             srv.listen(4)
             srv.setblocking(False)

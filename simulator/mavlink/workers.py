@@ -41,7 +41,7 @@ from multiprocessing.connection import wait as wait_conns
 
 import numpy as np
 
-from companion.errors import UserError
+from companion.errors import FieldError, UserError
 from simulator.mavlink import conformance
 from simulator.mavlink.server import MAX_LAG_S, PHYSICS_DT_S, TICK_S, SimulatorServer
 
@@ -212,11 +212,11 @@ class WorkerFleet:
     def __init__(self, specs, config, terrain, workers: int, prepare=None) -> None:
         n = len(specs)
         if not specs:
-            raise UserError("--vehicles: at least one vehicle is needed")
+            raise FieldError("vehicles", "at least one vehicle is needed")
         if n > 254:
-            raise UserError(f"--vehicles: at most 254 vehicles (one MAVLink sysid each), got {n}")
+            raise FieldError("vehicles", f"at most 254 vehicles (one MAVLink sysid each), got {n}")
         if not 1 <= workers <= n:
-            raise UserError(f"--workers: between 1 and the number of vehicles ({n}), "
+            raise FieldError("workers", f"between 1 and the number of vehicles ({n}), "
                             f"got {workers}")
         specs = [s if s.sysid is not None else dataclasses.replace(s, sysid=i + 1)
                  for i, s in enumerate(specs)]
