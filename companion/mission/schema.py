@@ -1,10 +1,6 @@
-"""Mission files (version 1): a YAML description of a fleet flight, validated with pydantic.
-
-Frame: the terrain's local ENU (x east, y north, z up); metres, seconds, m/s. Every problem with
-a mission file is a one-line :class:`~companion.errors.UserError` naming the file, the field
-path (``vehicles[2].cruise_speed_mps``) and the problem. Later sections (planner, avoidance,
-MAVLink, ...) are added as optional fields of :class:`Mission`. Schema: ``missions/README.md``.
-"""
+"""The mission file's schema (version 1): pydantic models of the fleet, its defaults, the
+avoidance, companion and traffic sections, with the physical bounds every value is checked
+against. Frame: the terrain's local ENU; metres, seconds, m/s."""
 
 from __future__ import annotations
 
@@ -13,8 +9,6 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-import numpy as np
-import yaml
 from pydantic import (
     BaseModel,
     BeforeValidator,
@@ -22,21 +16,19 @@ from pydantic import (
     Field,
     StrictFloat,
     StrictInt,
-    ValidationError,
     ValidationInfo,
     field_validator,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
-from yaml.constructor import ConstructorError
 
-from companion.documents import load_yaml, read_text, show
-from companion.errors import UserError
+from companion.documents import show
 from companion.mavlink.endpoints import check_endpoint, check_gcs
-from companion.vehicles import FRAME_CLASSES, VehicleClass, load_vehicle_classes
+from companion.vehicles import VehicleClass, load_vehicle_classes
 
 if TYPE_CHECKING:
-    from companion.terrain.terrain import Terrain
+    pass
+
 
 #: The mission file format version this module reads.
 MISSION_VERSION = 1
@@ -46,9 +38,9 @@ def _as_xy(value: Any) -> tuple[float, float]:
     """Check a coordinate pair ``[x, y]``: two finite numbers [m]."""
     ok = isinstance(value, list | tuple) and len(value) == 2
     if not ok or any(isinstance(c, bool) or not isinstance(c, int | float) for c in value):
-        raise ValueError(f"must be 2 numbers [x, y] in metres (got {_show(value)})")
+        raise ValueError(f"must be 2 numbers [x, y] in metres (got {show(value)})")
     if not all(math.isfinite(c) for c in value):
-        raise ValueError(f"must be finite numbers (got {_show(value)})")
+        raise ValueError(f"must be finite numbers (got {show(value)})")
     return float(value[0]), float(value[1])
 
 
@@ -371,7 +363,7 @@ def _beside(mission_path: str | os.PathLike, ref: str) -> Path:
 
 def _check_version(v: Any) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or v != MISSION_VERSION:
-        raise ValueError(f"unsupported mission version {_show(v)} "
+        raise ValueError(f"unsupported mission version {show(v)} "
                          f"(this version of Skylane reads version {MISSION_VERSION})")
     return MISSION_VERSION
 
@@ -381,262 +373,3 @@ def _located(sub_loc: tuple[str | int, ...], message: str) -> PydanticCustomErro
     return PydanticCustomError("located", "{message}", {"message": message, "sub_loc": sub_loc})
 
 
-# -- loading and messages -------------------------------------------------------------------------
-
-
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """Safe loader that rejects a mapping key given twice (PyYAML silently keeps the last)."""
-
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
-        keys = [self.construct_object(k, deep=deep) for k, _ in node.value]
-        for j, (key_node, _) in enumerate(node.value):
-            if keys[j] in keys[:j]:
-                msg = f"duplicate key {keys[j]!r}"
-                raise ConstructorError(None, None, msg, key_node.start_mark)
-        return super().construct_mapping(node, deep=deep)
-
-
-def load_mission(path: str | os.PathLike, classes: dict[str, VehicleClass] | None = None
-                 ) -> Mission:  # fmt: skip
-    """Read and validate a mission file.
-
-    Parameters
-    ----------
-    path : path-like
-        The YAML mission file.
-    classes : dict of str to VehicleClass, optional
-        Known vehicle classes; the shipped ``companion/data/vehicles.yaml`` if omitted.
-
-    Raises
-    ------
-    UserError
-        ``<path>: <problem>`` for a missing, unreadable or non-YAML file, else as
-        :func:`parse_mission`.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{path}: no such file")
-    text = read_text(p)
-    try:
-        doc = load_yaml(text, _UniqueKeyLoader, str(path))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise UserError(f"{path}: not valid YAML ({where}{problem})") from None
-    return parse_mission(_expand_plans(doc, p), str(path), classes)
-
-
-def _expand_plans(doc: object, path: Path) -> object:
-    """Replace each vehicle's ``plan: FILE.plan`` (QGroundControl; relative to the mission
-    file) by the start, goal/waypoints, altitude and speed of its mission items. Fields given
-    next to ``plan`` win; the plan's lat/lon are placed with the terrain's geodetic anchor."""
-    vehicles = doc.get("vehicles") if isinstance(doc, dict) else None
-    if not isinstance(vehicles, list) or not any(
-            isinstance(v, dict) and "plan" in v for v in vehicles):
-        return doc
-    from companion.mavlink.geo import GeoFrame
-    from companion.qgc_plan import import_plan
-    from companion.terrain.terrain import load_raw_mesh
-
-    terrain = doc.get("terrain")
-    terrain_path = None
-    if isinstance(terrain, str) and terrain:
-        terrain_path = _beside(path, terrain)
-    seed = doc.get("seed", 0) if isinstance(doc.get("seed", 0), int) else 0
-    geo = GeoFrame.from_frame(load_raw_mesh(terrain_path, seed=seed).frame)
-    out = []
-    for i, v in enumerate(vehicles):
-        if not (isinstance(v, dict) and "plan" in v):
-            out.append(v)
-            continue
-        ref = v["plan"]
-        if not isinstance(ref, str) or not ref:
-            raise UserError(f"{path}: vehicles[{i}].plan: must be a .plan file name "
-                            f"(got {_show(ref)})")
-        plan_path = _beside(path, ref)
-        try:
-            plan = import_plan(plan_path, geo)
-        except UserError as exc:
-            raise UserError(f"{path}: vehicles[{i}].plan: {exc}") from None
-        fields: dict[str, Any] = {"start": [float(c) for c in plan.start],
-                                  "altitude_m": float(plan.altitude_m)}
-        if len(plan.waypoints):
-            fields["waypoints"] = [[float(x), float(y)] for x, y in plan.waypoints] + \
-                [[float(c) for c in plan.goal]]
-        else:
-            fields["goal"] = [float(c) for c in plan.goal]
-        if plan.speed_mps is not None:
-            fields["cruise_speed_mps"] = float(plan.speed_mps)
-        given = {k: val for k, val in v.items() if k != "plan"}
-        if "goal" in given or "waypoints" in given:
-            fields.pop("goal", None)
-            fields.pop("waypoints", None)
-        out.append({**fields, **given})
-    return {**doc, "vehicles": out}
-
-
-def parse_mission(doc: object, source: str, classes: dict[str, VehicleClass] | None = None
-                  ) -> Mission:  # fmt: skip
-    """Validate a parsed mission document (a mapping, as ``yaml.safe_load`` gives it).
-
-    Raises
-    ------
-    UserError
-        ``<source>: <field path>: <problem>`` for the first problem, then ``(+N more errors)``:
-        a non-mapping top level, unknown version, unknown or missing field, wrong type, NaN/inf,
-        a value out of range, an unknown class, a speed outside the class limits, both or
-        neither of goal/waypoints, a coordinate that is not 2 numbers, a duplicate id.
-    """
-    if not isinstance(doc, dict):
-        got = "an empty file" if doc is None else f"a {type(doc).__name__}"
-        raise UserError(f"{source}: the top level must be a mapping of fields (got {got})")
-    if "version" in doc:  # other messages would be misleading for an unknown version
-        try:
-            _check_version(doc["version"])
-        except ValueError as exc:
-            raise UserError(f"{source}: version: {exc}") from None
-    known = load_vehicle_classes() if classes is None else classes
-    try:
-        return Mission.model_validate(doc, context={"classes": known})
-    except ValidationError as exc:
-        errors = _drop_inherited(exc.errors(), doc)
-        n = len(errors) - 1
-        more = f" (+{n} more error{'s' if n > 1 else ''})" if n else ""
-        raise UserError(f"{source}: {_describe(errors[0])}{more}") from None
-
-
-def _drop_inherited(errors: list[Any], doc: dict) -> list[Any]:
-    """Drop vehicle errors that only repeat an error of the ``defaults`` value they inherited."""
-    bad = {e["loc"][1] for e in errors if len(e["loc"]) == 2 and e["loc"][0] == "defaults"}
-    raw = doc.get("vehicles") if isinstance(doc.get("vehicles"), list) else []
-
-    def inherited(loc: tuple) -> bool:
-        own = raw[loc[1]] if len(loc) == 3 and loc[0] == "vehicles" else None
-        return isinstance(own, dict) and loc[2] in bad and loc[2] not in own
-
-    return [e for e in errors if not inherited(tuple(e["loc"]))]
-
-
-def _path(loc: tuple[str | int, ...]) -> str:
-    """``("vehicles", 2, "start")`` -> ``"vehicles[2].start"``."""
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else f".{part}" if out else str(part)
-    return out
-
-
-_show = show  # every value quoted in an error is bounded (companion.documents)
-
-
-_PROBLEMS = {
-    "finite_number": "must be a finite number", "float_type": "must be a number",
-    "int_type": "must be an integer", "string_type": "must be a string",
-    "string_too_short": "must not be empty", "too_short": "must not be empty",
-    "string_pattern_mismatch": "must be letters, digits, '.', '_' or '-', not starting "
-                               "with '.'",
-    "model_type": "must be a mapping", "dict_type": "must be a mapping",
-    "tuple_type": "must be a list", "list_type": "must be a list",
-}  # fmt: skip
-
-
-_BOUNDS = {"greater_than": (">", "gt"), "greater_than_equal": (">=", "ge"),
-           "less_than": ("<", "lt"), "less_than_equal": ("<=", "le")}
-
-
-def _describe(err: Any) -> str:
-    """One pydantic error as ``<field path>: <problem>``, on one line."""
-    loc, kind, ctx, got = tuple(err["loc"]), err["type"], err.get("ctx") or {}, err.get("input")
-    if kind == "located":
-        loc, problem = loc + tuple(ctx["sub_loc"]), ctx["message"]
-    elif kind == "value_error":
-        problem = str(ctx.get("error", err["msg"]))
-    elif kind in _BOUNDS:
-        op, key = _BOUNDS[kind]
-        problem = f"must be {op} {ctx[key]:g} (got {_show(got)})"
-    elif kind == "string_too_long":
-        problem = f"is too long (at most {ctx['max_length']} characters)"
-    elif kind == "missing":
-        hint = loc[0] == "vehicles" and loc[-1] in Defaults.model_fields
-        problem = "required field missing" + (" (give it here or in defaults)" if hint else "")
-    elif kind == "extra_forbidden":
-        problem = "unknown field"
-    else:
-        problem = f"{_PROBLEMS.get(kind, err['msg'])} (got {_show(got)})"
-    return f"{_path(loc) or '<top level>'}: {problem}".replace("\n", " ")
-
-
-# -- terrain checks -------------------------------------------------------------------------------
-
-
-def as_frame(mission: Mission, frame: str | None, source: str,
-             classes: dict[str, VehicleClass] | None = None) -> Mission:
-    """``mission`` with every vehicle flown on ``frame`` (plane, quadplane or copter; None:
-    unchanged): a vehicle whose class flies another frame takes that frame's shipped class
-    (:data:`companion.vehicles.FRAME_CLASSES`), since its limits, and so its routes, are the
-    aircraft's. Raises UserError when a vehicle's cruise speed is outside the new class."""
-    if frame is None:
-        return mission
-    known = load_vehicle_classes() if classes is None else classes
-    swapped = FRAME_CLASSES[frame]
-    vehicles = []
-    for i, v in enumerate(mission.vehicles):
-        if known[v.vehicle_class].frame != frame:
-            vc = known[swapped]
-            if not vc.v_min <= v.cruise_speed_mps <= vc.v_max:
-                raise UserError(f"{source}: vehicles[{i}].cruise_speed_mps: {v.cruise_speed_mps:g} "
-                                f"m/s is outside [{vc.v_min:g}, {vc.v_max:g}] of {swapped!r}, "
-                                f"the class it flies as a {frame}")
-            v = v.model_copy(update={"vehicle_class": swapped})
-        vehicles.append(v)
-    return mission.model_copy(update={"vehicles": vehicles})
-
-
-def check_against_terrain(mission: Mission, terrain: Terrain, source: str) -> None:
-    """Check that every start, goal and waypoint, at mission altitude, is in free space.
-
-    A point fails when it is outside the terrain's x/y bounds, inside a building
-    (:func:`points_inside`) or within its vehicle's exclusion radius of a triangle
-    (distance <= radius). ``source`` names the mission file in messages.
-
-    Raises
-    ------
-    UserError
-        The first failing point, e.g. ``m.yaml: vehicles[0].start: inside a building``, then
-        ``(+N more)`` if other points fail too.
-    """
-    paths, pts, radii = [], [], []
-    for i, v in enumerate(mission.vehicles):
-        n = len(v.route) - 1
-        ends = ["goal"] if v.waypoints is None else [f"waypoints[{k}]" for k in range(n)]
-        for name, (x, y) in zip(["start", *ends], v.route, strict=True):
-            paths.append(f"vehicles[{i}].{name}")
-            pts.append((x, y, v.altitude_m))
-            radii.append(v.exclusion_radius_m)
-    p, r = np.array(pts, dtype=np.float64), np.array(radii, dtype=np.float64)
-    lo, hi = terrain.mesh.bounds()
-    outside = ((p[:, :2] < lo[:2]) | (p[:, :2] > hi[:2])).any(axis=1)
-    inside = points_inside(terrain, p) & ~outside
-    dist, face = terrain.collider.clearance(p, max_distance=float(r.max()) + 1.0)
-    bad = np.flatnonzero(outside | inside | ((face >= 0) & (dist <= r)))
-    if len(bad) == 0:
-        return
-    k = int(bad[0])
-    if outside[k]:
-        problem = (f"outside the terrain bounds [{lo[0]:.1f}, {hi[0]:.1f}] x "
-                   f"[{lo[1]:.1f}, {hi[1]:.1f}] m (got [{p[k, 0]:g}, {p[k, 1]:g}])")
-    elif inside[k]:
-        problem = "inside a building"
-    else:
-        problem = f"within {r[k]} m of terrain (clearance {dist[k]:.1f} m)"
-    more = f" (+{len(bad) - 1} more)" if len(bad) > 1 else ""
-    raise UserError(f"{source}: {paths[k]}: {problem}{more}")
-
-
-def points_inside(terrain: Terrain, points: np.ndarray) -> np.ndarray:
-    """Which (N, 3) points [m] lie inside a closed building solid; (N,) bool.
-
-    See :meth:`companion.terrain.collision.TerrainCollider.inside` (vertical ray, roof seen
-    from below; coincident faces at the first height all count).
-    """
-    return terrain.collider.inside(np.atleast_2d(np.asarray(points, dtype=np.float64)))
