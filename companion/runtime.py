@@ -414,13 +414,12 @@ class CompanionRuntime:
                 return
             c.clock = max(c.clock, t)
             self.t = max(self.t, t)
-            p = self.geo.geodetic_to_enu(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
-            v = codec.ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]) / 100.0)
-            if self.estimator.update(i, t, np.array(p), v) and c.phase is Phase.ENROUTE:
-                self._identify(i, t, np.array(p), v)
-            c.home_alt = msg.alt / 1000.0 - msg.relative_alt / 1000.0
-            c.rel_alt = msg.relative_alt / 1000.0
-            c.latlon = (msg.lat / 1e7, msg.lon / 1e7)
+            report = codec.decode_global_position(msg, self.geo)
+            p, v = report.position, report.velocity
+            if self.estimator.update(i, t, p.copy(), v) and c.phase is Phase.ENROUTE:
+                self._identify(i, t, p.copy(), v)
+            c.home_alt, c.rel_alt = report.home_alt, report.rel_alt
+            c.latlon = (report.lat, report.lon)
         elif kind == "ATTITUDE":
             self.estimator.set_attitude(i, msg.roll, msg.pitch, msg.yaw)
             if math.isfinite(msg.yaw):

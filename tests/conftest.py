@@ -7,6 +7,9 @@ from pathlib import Path
 
 import pytest
 
+# helpers shared by several test modules: their asserts explain failures as the tests' do
+pytest.register_assert_rewrite("tests.fixtures")
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
 MANHATTAN_PLY = SHARED_DATA / "manhattan_midtown_lod1.ply"

@@ -28,7 +28,7 @@ from simulator.campaign import execute
 from simulator.campaign.execute import run_campaign
 from simulator.campaign.runner import run_simulation
 from simulator.campaign.spec import CampaignConfig
-from tests.test_montecarlo import contents
+from tests.fixtures import contents
 
 REPO = Path(__file__).resolve().parents[1]
 TOOL = REPO / "tools" / "fault_campaign.py"

@@ -27,8 +27,7 @@ from companion.terrain.terrain import load_terrain
 from simulator.mavlink import conformance
 from tests.ardupilot_harness import Vehicle
 from tests.conftest import REPO
-from tests.test_simulator_mavlink import connect, start
-from tests.test_sitl import CLI
+from tests.fixtures import CLI, connect, start
 
 CROSSING = REPO / "missions" / "crossing.yaml"
 
@@ -194,4 +193,5 @@ def test_companion_asks_only_for_parameters_the_firmware_has():
     assert "Q_ENABLE" in plane and "TKOFF_ALT" in plane and "AIRSPEED_MIN" in plane
     assert not {n for n in plane if n.startswith(("WPNAV_", "Q_WP", "Q_TRANS"))}
     assert asked(mav.MAV_TYPE_FIXED_WING, 0) == plane
-    assert asked(mav.MAV_TYPE_FIXED_WING, 1) - plane == {"Q_WP_SPEED_UP", "Q_TRANS_DECEL"}
+    assert asked(mav.MAV_TYPE_FIXED_WING, 1) - plane == {
+        "Q_WP_SPEED_UP", "Q_TRANS_DECEL", "Q_WP_ACCEL", "Q_GUIDED_MODE"}

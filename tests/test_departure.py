@@ -22,7 +22,7 @@ from companion.departure import (
     profile_clear,
 )
 from tests.conftest import REPO, boxes_terrain, shared_file
-from tests.test_sitl import CLI, start_head_on_simulator
+from tests.fixtures import CLI, start_head_on_simulator
 
 # a north-south street 20 m wide between 100 m walls, closed 150 m north of the start
 CANYON = [(-30, -600, -10, 600, 100), (10, -600, 30, 600, 100), (-10, 150, 10, 170, 100)]
@@ -146,7 +146,7 @@ def test_a_vehicle_that_is_not_the_planned_frame_is_not_launched(tmp_path):
     assert all("planned as a copter, it reports a plane" in why
                for why in result["not_launched_why"].values())
     assert "not launched: uav1, planned as a copter" in out.stdout
-    from tests.test_sitl import max_relative_alt
+    from tests.fixtures import max_relative_alt
 
     assert max(max_relative_alt(tmp_path / f"vehicle_{k}.tlog") for k in (1, 2)) < 1.0
 

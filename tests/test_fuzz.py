@@ -18,23 +18,12 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink import codec
+from tests.fixtures import fuzz
 
 REPO = Path(__file__).resolve().parents[1]
 NAN, INF = math.nan, math.inf
 ENDPOINT_FRAMES, IN_PROCESS_FRAMES, SIGNED_FRAMES = 30_000, 10_000, 10_000  # 50,000 in all
 KEY = bytes(range(32))
-
-
-def _load_fuzzer():
-    spec = importlib.util.spec_from_file_location("fuzz_mavlink",
-                                                  REPO / "tools" / "fuzz_mavlink.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["fuzz_mavlink"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-fuzz = _load_fuzzer()
 
 
 def _load_sequences():

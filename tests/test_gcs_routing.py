@@ -9,7 +9,6 @@ import re
 import select
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -18,15 +17,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
 from companion.runtime import ENGAGE_COMMAND
-from tests.test_sitl import CLI, HEAD_ON
+from tests.fixtures import CLI, HEAD_ON, free_udp_port
 
 COPTER_LOITER = 5  # ArduCopter Mode::Number::LOITER
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class MAVProxy:

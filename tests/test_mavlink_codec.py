@@ -539,3 +539,55 @@ def test_local_and_geodetic_round_trip_at_any_range(x, y, z):
     assert alt - GF.alt0 == pytest.approx(z, abs=1e-9)
     back = GF.geodetic_to_enu(lat, lon, alt)
     assert np.allclose(back, (x, y, z), atol=1e-3)
+
+
+# -- the companion's side, through bytes to the vehicle's side and back -----------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-1500, 1500), st.floats(-1500, 1500), st.floats(-50, 500),
+       st.sampled_from([0.0, 10.0, 80.0]))
+def test_companion_reposition_reaches_the_vehicle_as_sent(x, y, z, radius):
+    """codec.reposition (what the companion sends) decoded as the vehicle does: the same
+    point (to the degE7 grid, 1.1 cm), the loiter radius only when positive, CHANGE_MODE,
+    speed left alone."""
+    lat, lon, alt = GF.enu_to_geodetic(x, y, z)
+    got = roundtrip(codec.reposition(3, lat, lon, alt, radius))
+    assert (got.target_system, got.target_component, got.command) == (
+        3, 1, m2.MAV_CMD_DO_REPOSITION)
+    target, speed, change_mode = codec.decode_reposition(got, GF, HOME_ALT)
+    np.testing.assert_allclose(target.position_enu, [x, y, z], atol=0.02)
+    assert target.loiter_radius == (radius or None)
+    assert change_mode and speed is None
+
+
+@pytest.mark.parametrize(("mask", "frame"), [
+    (codec.POSITION_ONLY, m2.MAV_FRAME_GLOBAL_INT),
+    (codec.ALTITUDE_ONLY, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)])
+def test_companion_position_target_is_the_form_the_vehicle_reads(mask, frame):
+    """codec.position_target_global: the position alone (a copter's target) or the altitude
+    alone (all ArduPlane takes), decoded by the vehicle side to the point sent."""
+    lat, lon, alt = GF.enu_to_geodetic(120.0, -40.0, 75.0)
+    z = alt if frame == m2.MAV_FRAME_GLOBAL_INT else alt - HOME_ALT
+    got = roundtrip(codec.position_target_global(5, lat, lon, z, mask, frame))
+    assert (got.target_system, got.type_mask, got.coordinate_frame) == (5, mask, frame)
+    target = codec.decode_position_target_global(got, GF, HOME_ALT)
+    if mask == codec.POSITION_ONLY:
+        np.testing.assert_allclose(target.position_enu, [120.0, -40.0, 75.0], atol=0.02)
+    assert target.velocity_enu is None
+
+
+@settings(max_examples=60, deadline=None)
+@given(finite, finite, st.floats(0, 500), st.floats(-20, 20), st.floats(-20, 20),
+       st.floats(-5, 5))
+def test_vehicle_position_reads_back_as_the_companion_sees_it(x, y, z, ve, vn, vu):
+    """GLOBAL_POSITION_INT as the vehicle builds it, through bytes, decoded by the companion:
+    the ENU position (degE7 and mm grids), the velocity to 1 cm/s, home and the height."""
+    state = np.zeros(7)
+    state[[X, Y, Z]] = x, y, z
+    got = roundtrip(codec.global_position_int(state, [ve, vn, vu], GF, HOME_ALT, 1000))
+    report = codec.decode_global_position(got, GF)
+    np.testing.assert_allclose(report.position, [x, y, z], atol=0.02)
+    np.testing.assert_allclose(report.velocity, [ve, vn, vu], atol=0.006)
+    assert report.home_alt == pytest.approx(HOME_ALT, abs=0.002)
+    assert report.rel_alt == pytest.approx(report.position[2] + GF.alt0 - HOME_ALT, abs=0.002)

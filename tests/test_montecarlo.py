@@ -15,20 +15,10 @@ from companion.errors import UserError
 from simulator.campaign.execute import run_campaign, sensitivity_variants
 from simulator.campaign.spec import CampaignConfig
 from tests.conftest import MANHATTAN_PLY, shared_file
+from tests.fixtures import contents
 
 SMALL = CampaignConfig(bands=((40.0, 50.0), (100.0, 110.0)), sims=2, uavs=12, seed=3,
                        modes=("paper", "improved"))
-
-
-def contents(db) -> dict:
-    """Everything in a campaign database except wall-clock times, order-independent."""
-    con = sqlite3.connect(db)
-    cols = [r[1] for r in con.execute("PRAGMA table_info(simulations)") if r[1] != "wall_s"]
-    out = {"simulations": sorted(con.execute(f"SELECT {', '.join(cols)} FROM simulations"))}
-    for table in ("uavs", "los_events", "terrain_events", "snapshots", "campaign"):
-        out[table] = sorted(con.execute(f"SELECT * FROM {table}"))
-    con.close()
-    return out
 
 
 @pytest.fixture(scope="module")

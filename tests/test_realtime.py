@@ -24,7 +24,7 @@ from companion import progress, readiness
 from companion.control import ControlWorker
 from simulator.cold_start import burning_core
 from tests.conftest import REPO
-from tests.test_sitl import CLI, HEAD_ON, start_head_on_simulator, wait_en_route
+from tests.fixtures import CLI, HEAD_ON, start_head_on_simulator, wait_en_route
 
 
 def test_kernel_inventory_names_a_kernel_first_used_later():

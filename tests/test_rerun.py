@@ -7,7 +7,6 @@ import functools
 import sqlite3
 import subprocess
 import sys
-from collections import defaultdict
 
 import numpy as np
 import pytest
@@ -17,59 +16,11 @@ from companion.errors import UserError
 from companion.telemetry import scene
 from companion.telemetry.rerun_view import FleetView
 from companion.telemetry.static import log_scene
-from companion.vehicles import load_vehicle_classes
 from simulator.fleet import SimConfig, simulate, straight_routes
 from tests.conftest import REPO
+from tests.fixtures import SMALL, read_rrd, three_routes
 
 HEAD_ON = REPO / "missions" / "head-on.yaml"
-SMALL = load_vehicle_classes()["fixed-wing-small"]
-
-
-class Column:
-    """One component of one entity: its rows' times [s] (NaN if static) and values."""
-
-    def __init__(self) -> None:
-        self.times: list[float] = []
-        self.values: list = []
-
-    def sort(self) -> None:
-        order = np.argsort(self.times, kind="stable")
-        self.times = np.array(self.times)[order]
-        self.values = [self.values[i] for i in order]
-
-
-def read_rrd(path) -> dict:
-    """{entity path: {component: Column}} over every chunk of the recording's first store,
-    rows sorted by ``sim_time``; only non-null rows of each component."""
-    from rerun.chunk import RrdReader
-
-    out: dict = defaultdict(lambda: defaultdict(Column))
-    for chunk in RrdReader(path).stream():
-        rb = chunk.to_record_batch()
-        n = rb.num_rows
-        times = (rb.column("sim_time").cast("int64").to_numpy() * 1e-9
-                 if "sim_time" in rb.schema.names else np.full(n, np.nan))
-        for name in rb.schema.names:
-            if ":" not in name:
-                continue
-            values = rb.column(name).to_pylist()
-            col = out[chunk.entity_path][name]
-            for t, v in zip(times, values, strict=True):
-                if v is not None:
-                    col.times.append(float(t))
-                    col.values.append(v)
-    for entity in out.values():
-        for col in entity.values():
-            col.sort()
-    return out
-
-
-def three_routes():
-    """Three parallel 600 m routes 200 m apart (no conflicts), uav2 departs at 5 s."""
-    start = np.array([[0.0, 0.0, 100.0], [0.0, 200.0, 100.0], [0.0, 400.0, 100.0]])
-    goal = start + [600.0, 0.0, 0.0]
-    return straight_routes(start, goal, np.full(3, 15.0), np.array([3.0, 4.0, 5.0]),
-                           [SMALL] * 3, departure=[0.0, 0.0, 5.0])
 
 
 def test_recorded_flight_reads_back_with_rows_times_and_positions(tmp_path):

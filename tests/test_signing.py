@@ -23,8 +23,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink import codec
-from tests.test_fuzz import fuzz
-from tests.test_simulator_mavlink import start
+from tests.fixtures import fuzz, start
 
 PASSPHRASE = "correct horse battery staple"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()  # MAVProxy's `signing setup` convention

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from tests.test_simulator_mavlink import connect, start, wait
+from tests.fixtures import connect, start, wait
 
 
 @pytest.mark.parametrize("frame,guided", [("plane", 15)])
@@ -84,7 +84,7 @@ def test_mavsdk_arms_takes_off_and_goes_to_a_location(tmp_path, frame):
     from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    from tests.test_simulator_mavlink import M, ack, set_param
+    from tests.fixtures import M, ack, set_param
 
     proc, base = start(tmp_path, "--frame", frame, vehicles=1)
 
@@ -137,7 +137,7 @@ def test_ground_truth_records_a_crash_into_the_default_city(tmp_path):
     try:
         import socket
 
-        from tests.test_simulator_mavlink import M, airborne, free_base_port, reposition
+        from tests.fixtures import M, airborne, free_base_port, reposition
 
         base = free_base_port(1)
         proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "simulator",

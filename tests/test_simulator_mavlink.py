@@ -3,11 +3,7 @@
 from __future__ import annotations
 
 import os
-import socket
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,33 +11,18 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")  # tests are clients: MAVLink 2 like ArduPilot's links
 from pymavlink import mavutil
 
-from simulator import sitl
-
-M = mavutil.mavlink
-SPEEDUP = 4.0
-
-
-def free_base_port(n: int = 2) -> int:
-    """Free ports for n vehicles, searched in a range of their own (the sitl tests use 23000+)."""
-    return sitl.free_base_port(n, start=20000)
-
-
-def start(tmp_path: Path, *args: str, vehicles: int = 2):
-    base = free_base_port(vehicles)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "companion.cli", "simulator", "--vehicles", str(vehicles),
-         "--base-port", str(base), "--speedup", str(SPEEDUP), "--log-dir", str(tmp_path),
-         "--no-terrain", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while time.time() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", base + 10 * (vehicles - 1))) == 0:
-                return proc, base
-        if proc.poll() is not None:
-            raise RuntimeError(proc.stderr.read())
-        time.sleep(0.2)
-    proc.kill()
-    raise RuntimeError("simulator did not start")
+from tests.fixtures import (
+    SPEEDUP,
+    M,
+    ack,
+    airborne,
+    connect,
+    keepalive,
+    reposition,
+    set_param,
+    start,
+    wait,
+)
 
 
 @pytest.fixture(scope="module")
@@ -51,70 +32,6 @@ def sim(tmp_path_factory):
     yield base, logs
     proc.terminate()
     proc.wait(timeout=10)
-
-
-def connect(port: int, **kw):
-    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, **kw)
-    hb = m.wait_heartbeat(timeout=15)
-    assert hb is not None
-    return m
-
-
-def keepalive(m) -> None:
-    """A GCS heartbeat every 0.2 s of wall time (1 Hz in simulated time at 4x): the
-    simulator's lost-control failsafe runs on simulated time, as ArduPilot SITL's does."""
-    now = time.time()
-    if getattr(m, "silent", False) or now - getattr(m, "last_hb", 0.0) < 0.2:
-        return
-    m.last_hb = now
-    m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-
-
-def ack(m, command, timeout=5.0):
-    end = time.time() + timeout
-    while time.time() < end:
-        keepalive(m)
-        a = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
-        if a is not None and a.command == command:
-            return a.result
-    return None
-
-
-def wait(m, kind, cond=lambda _m: True, timeout=20.0):
-    end = time.time() + timeout
-    while time.time() < end:
-        keepalive(m)
-        msg = m.recv_match(type=kind, blocking=True, timeout=0.2)
-        if msg is not None and cond(msg):
-            return msg
-    return None
-
-
-def set_param(m, name: str, value: float) -> None:
-    m.mav.param_set_send(m.target_system, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
-    assert wait(m, "PARAM_VALUE", lambda p: p.param_id == name, 5).param_value == value
-
-
-def airborne(m, alt=40.0):
-    """A plain ArduPlane departure: TKOFF_ALT, arm, TAKEOFF mode (``ModeTakeoff::update``;
-    NAV_TAKEOFF as a command is QuadPlane-only), then GUIDED once the climb is over."""
-    set_param(m, "TKOFF_ALT", alt)
-    m.arducopter_arm()
-    assert ack(m, M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
-    m.set_mode("TAKEOFF")
-    assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
-    assert wait(m, "GLOBAL_POSITION_INT", lambda g: g.relative_alt > (alt - 2) * 1000, 60)
-    m.set_mode("GUIDED")
-    assert ack(m, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
-
-
-def reposition(m, lat_e7: int, lon_e7: int, rel_alt: float, radius: float = 0.0) -> int:
-    """DO_REPOSITION as ArduPlane takes it: COMMAND_INT, CHANGE_MODE flag."""
-    m.mav.command_int_send(m.target_system, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                           M.MAV_CMD_DO_REPOSITION, 0, 0, -1,
-                           M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, radius, 0, lat_e7, lon_e7,
-                           rel_alt)
-    return ack(m, M.MAV_CMD_DO_REPOSITION)
 
 
 def test_heartbeat_identifies_an_ardupilot_plane(sim):

@@ -6,61 +6,21 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
 from tests.conftest import REPO
-from tests.test_simulator_mavlink import free_base_port
-
-HEAD_ON = REPO / "missions" / "head-on.yaml"
-CLI = [sys.executable, "-m", "companion.cli"]
-
-
-def wait_port(port: int, timeout: float = 60.0) -> None:
-    """Until the simulator accepts connections on ``port`` (its last vehicle)."""
-    import socket
-
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.2)
-    raise AssertionError(f"nothing listens on {port}")
-
-
-def start_head_on_simulator(log_dir, *extra: str):
-    """The head-on mission's simulator process at 4x, listening: (process, base port, the
-    companion's --connect arguments)."""
-    base = free_base_port(2)
-    sim = subprocess.Popen([*CLI, "simulator", "--mission", str(HEAD_ON), "--base-port",
-                            str(base), "--speedup", "4", "--log-dir", str(log_dir), *extra],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    wait_port(base + 10)
-    urls = ["--connect", f"tcp:127.0.0.1:{base}", "--connect", f"tcp:127.0.0.1:{base + 10}"]
-    return sim, base, urls
-
-
-def wait_en_route(comp: subprocess.Popen, n: int, timeout: float = 300.0) -> None:
-    """Read a ``--progress jsonl`` companion's stderr until ``n`` vehicles fly their routes."""
-    deadline = time.time() + timeout
-    for line in comp.stderr:
-        msg = json.loads(line) if line.startswith("{") else {}
-        if msg.get("progress", {}).get("phases", {}).get("en route", 0) >= n:
-            return
-        assert time.time() < deadline, f"fewer than {n} vehicles en route"
-    raise AssertionError(f"the companion ended before {n} vehicles were en route")
-
-
-def max_relative_alt(tlog) -> float:
-    log = mavutil.mavlink_connection(str(tlog))
-    best = 0.0
-    while (m := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
-        best = max(best, m.relative_alt / 1000.0)
-    return best
+from tests.fixtures import (
+    CLI,
+    HEAD_ON,
+    free_base_port,
+    max_relative_alt,
+    start_head_on_simulator,
+    wait_en_route,
+    wait_port,
+)
 
 
 def test_sitl_head_on_matches_the_in_process_decision(tmp_path):
@@ -78,7 +38,7 @@ def test_sitl_head_on_matches_the_in_process_decision(tmp_path):
     assert r["arrived"] == 2 and r["terrain_collisions"] == 0
     assert r["losses_of_separation"] == 0 and r["activations"] >= 1
     # the companion's Rerun recording: its estimates, its activations, on vehicle time
-    from tests.test_rerun import read_rrd
+    from tests.fixtures import read_rrd
 
     rec = read_rrd(rrd)
     acts = rec["/events/activation"]["TextLog:text"]

@@ -128,7 +128,7 @@ def test_an_ads_b_intruder_is_avoided_over_mavlink(tmp_path):
     import subprocess
     import sys
 
-    from tests.test_sitl import max_relative_alt
+    from tests.fixtures import max_relative_alt
 
     mission = adsb_mission(tmp_path / "adsb.yaml")
     proc = subprocess.run([sys.executable, "-m", "companion.cli", "sitl", str(mission),
@@ -175,8 +175,13 @@ def test_a_vehicle_a_pilot_switches_out_of_guided_is_released_avoided_and_re_eng
     from pymavlink import mavutil
 
     from companion.runtime import ENGAGE_COMMAND
-    from tests.test_gcs_routing import free_udp_port
-    from tests.test_sitl import CLI, HEAD_ON, max_relative_alt, start_head_on_simulator
+    from tests.fixtures import (
+        CLI,
+        HEAD_ON,
+        free_udp_port,
+        max_relative_alt,
+        start_head_on_simulator,
+    )
 
     sim, base, urls = start_head_on_simulator(tmp_path, "--speedup", "8")
     port = free_udp_port()

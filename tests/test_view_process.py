@@ -20,7 +20,7 @@ from companion.telemetry.static import log_scene
 from companion.telemetry.view_process import ViewProcess
 from simulator.fleet import SimConfig, simulate, straight_routes
 from tests.conftest import REPO
-from tests.test_rerun import SMALL, read_rrd, three_routes
+from tests.fixtures import SMALL, read_rrd, three_routes
 
 
 def head_on_routes():

@@ -771,3 +771,59 @@ __all__ = [
     "mode_from_set_mode", "ned_to_enu", "param_value", "parse_frames", "statustext",
     "sys_status", "system_time", "timesync_reply", "vfr_hud",
 ]
+
+
+# -- what the companion sends and reads -------------------------------------------------------
+# (the vehicle side of the same messages is above: a round trip through bytes is tested)
+
+#: SET_POSITION_TARGET_* type_mask: the position alone (velocity, acceleration, yaw and yaw
+#: rate ignored) ...
+POSITION_ONLY = 0x0DF8
+#: ... and x, y ignored too: the altitude alone, the one form of
+#: SET_POSITION_TARGET_GLOBAL_INT ArduPlane acts on
+#: (``GCS_MAVLINK_Plane::handle_set_position_target_global_int``).
+ALTITUDE_ONLY = 0x0DFB
+
+
+def position_target_global(target_system: int, lat: float, lon: float, alt: float,
+                           mask: int = POSITION_ONLY,
+                           frame: int = mavlink2.MAV_FRAME_GLOBAL_INT) -> Message:
+    """SET_POSITION_TARGET_GLOBAL_INT to component 1: lat/lon [deg], ``alt`` [m] in
+    ``frame`` (AMSL for GLOBAL_INT, above home for GLOBAL_RELATIVE_ALT_INT)."""
+    return m2.MAVLink_set_position_target_global_int_message(
+        0, target_system, 1, frame, mask, deg_to_e7(lat), deg_to_e7(lon), float(alt),
+        0, 0, 0, 0, 0, 0, 0, 0)
+
+
+def reposition(target_system: int, lat: float, lon: float, alt_amsl: float,
+               radius: float = 0.0) -> Message:
+    """COMMAND_INT DO_REPOSITION to component 1 (the only form ArduPlane takes:
+    ``handle_command_int_do_reposition``), changing to GUIDED; ``radius`` [m] > 0 sets the
+    loiter radius (0: keep the current one); speed -1 (unchanged)."""
+    return m2.MAVLink_command_int_message(
+        target_system, 1, mavlink2.MAV_FRAME_GLOBAL_INT, mavlink2.MAV_CMD_DO_REPOSITION, 0, 0,
+        -1, mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, float(radius), 0,
+        deg_to_e7(lat), deg_to_e7(lon), float(alt_amsl))
+
+
+@dataclass(frozen=True)
+class PositionReport:
+    """A GLOBAL_POSITION_INT as the companion reads it: ENU ``position`` (3,) [m] and
+    ``velocity`` (3,) [m/s], the vehicle's ``home_alt`` [m AMSL] and height above home
+    ``rel_alt`` [m], and its ``lat``/``lon`` [deg]."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    home_alt: float
+    rel_alt: float
+    lat: float
+    lon: float
+
+
+def decode_global_position(msg: Message, frame: GeoFrame) -> PositionReport:
+    """:class:`PositionReport` of a GLOBAL_POSITION_INT (degE7, mm, cm/s NED) in ``frame``."""
+    lat, lon, alt = msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0
+    p = np.array(frame.geodetic_to_enu(lat, lon, alt))
+    v = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]) / 100.0)
+    return PositionReport(p, v, alt - msg.relative_alt / 1000.0, msg.relative_alt / 1000.0,
+                          lat, lon)

@@ -27,9 +27,9 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from companion.mavlink import codec
 from companion.mavlink.codec import CopterMode, PlaneMode
 from companion.mavlink.frames import Frame, frame_of
-from companion.mavlink.geo import deg_to_e7
 
 #: A departure step is re-sent after this much vehicle time without its effect [s].
 RETRY_S = 1.5
@@ -154,12 +154,11 @@ def _vertical_takeoff(c, climb_to: float, t: float) -> None:
             _command(c, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(climb_to))
     elif "takeoff" not in c.sent and c.latlon is not None and _due(c, "raise", t):
         lat, lon = c.latlon
-        # position (0x0DF8) for a copter; the altitude alone for a QuadPlane, whose firmware
+        # the position for a copter; the altitude alone for a QuadPlane, whose firmware
         # ignores lat/lon (``GCS_MAVLINK_Plane::handle_set_position_target_global_int``)
-        mask = 0x0DF8 if c.frame is Frame.COPTER else 0x0DFB
-        c.link.mav.set_position_target_global_int_send(
-            0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, deg_to_e7(lat),
-            deg_to_e7(lon), float(climb_to), 0, 0, 0, 0, 0, 0, 0, 0)
+        mask = codec.POSITION_ONLY if c.frame is Frame.COPTER else codec.ALTITUDE_ONLY
+        c.link.mav.send(codec.position_target_global(
+            c.sysid, lat, lon, climb_to, mask, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
 
 
 class Driver:
@@ -198,20 +197,14 @@ class Driver:
 
     def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
         """The next guided target (a carrot ahead on the route)."""
-        c.link.mav.command_int_send(c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT,
-                                    mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
-                                    mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, 0,
-                                    deg_to_e7(lat), deg_to_e7(lon), float(alt_amsl))
+        c.link.mav.send(codec.reposition(c.sysid, lat, lon, alt_amsl))
 
     def speed(self, c, mps: float) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def hold(self, c, lat: float, lon: float, alt_amsl: float, radius: float) -> None:
         """Circle (plane) or hover (copter) at a holding point: DO_REPOSITION with a radius."""
-        c.link.mav.command_int_send(c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT,
-                                    mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
-                                    mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, radius, 0,
-                                    deg_to_e7(lat), deg_to_e7(lon), float(alt_amsl))
+        c.link.mav.send(codec.reposition(c.sysid, lat, lon, alt_amsl, radius))
 
     #: the mode of a vertical landing, None for a frame that cannot land vertically
     land_mode: int | None = None
@@ -308,10 +301,7 @@ class PlaneDriver(Driver):
         GUIDED circles its target from the start (``Plane::update_loiter``), so at the
         default WP_LOITER_RAD (60 m) a carrot one L1 distance ahead would be joined as a
         circle; outside a small circle L1 heads straight for it."""
-        c.link.mav.command_int_send(c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT,
-                                    mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
-                                    mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, CARROT_RADIUS_M,
-                                    0, deg_to_e7(lat), deg_to_e7(lon), float(alt_amsl))
+        c.link.mav.send(codec.reposition(c.sysid, lat, lon, alt_amsl, CARROT_RADIUS_M))
 
     def speed(self, c, mps: float) -> None:
         """DO_CHANGE_SPEED airspeed (within AIRSPEED_MIN..MAX, GUIDED/AUTO only)."""
@@ -350,11 +340,8 @@ class QuadPlaneDriver(PlaneDriver):
             if _due(c, "q_guided_mode", t):
                 set_param(c, "Q_GUIDED_MODE", 1, integer=True)
             return
-        c.link.mav.command_int_send(c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT,
-                                    mav.MAV_CMD_DO_REPOSITION, 0, 0, -1,
-                                    mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE,
-                                    max(CARROT_RADIUS_M, reach), 0,
-                                    deg_to_e7(lat), deg_to_e7(lon), float(alt_amsl))
+        c.link.mav.send(codec.reposition(c.sysid, lat, lon, alt_amsl,
+                                         max(CARROT_RADIUS_M, reach)))
 
     def stop_distance(self, c, speed: float) -> float:
         """Stopping on the rotors from ``speed``: v²/(2 a), a the lower of Q_TRANS_DECEL (the
@@ -381,10 +368,8 @@ class CopterDriver(Driver):
         return self.param(c, "WPNAV_SPEED_UP") / 100.0
 
     def goto(self, c, lat: float, lon: float, alt_amsl: float) -> None:
-        """SET_POSITION_TARGET_GLOBAL_INT, position only (mask 0x0DF8)."""
-        c.link.mav.set_position_target_global_int_send(
-            0, c.sysid, 1, mav.MAV_FRAME_GLOBAL_INT, 0x0DF8, deg_to_e7(lat), deg_to_e7(lon),
-            float(alt_amsl), 0, 0, 0, 0, 0, 0, 0, 0)
+        """SET_POSITION_TARGET_GLOBAL_INT, the position alone."""
+        c.link.mav.send(codec.position_target_global(c.sysid, lat, lon, alt_amsl))
 
     def speed(self, c, mps: float) -> None:
         """DO_CHANGE_SPEED ground speed (type 1)."""
