@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"skylane {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_terrain(sub)
+    _add_mission(sub)
     groups = {"root": sub, "bench": _add_bench(sub)}
     _add_plan(sub, groups["bench"])
     _add_companion(sub)
@@ -103,6 +104,36 @@ def positive_int(text: str) -> int:
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
     return value
+
+
+# -- mission -------------------------------------------------------------------------------------
+
+
+def _add_mission(sub) -> None:
+    mission = sub.add_parser("mission", help="the mission file format")
+    msub = mission.add_subparsers(dest="mission_command", required=True, parser_class=_Parser)
+    schema = msub.add_parser("schema", help="the mission file's JSON Schema (for editors and "
+                                            "validators)")
+    schema.add_argument("-o", "--output", type=Path, default=None,
+                        help="write it to this .json file (default: print it)")
+    schema.set_defaults(handler=_mission_schema)
+
+
+def _mission_schema(args: argparse.Namespace) -> None:
+    """Print or write :func:`companion.mission.schema.json_schema`."""
+    from companion.files import atomic_path
+    from companion.mission.schema import json_schema
+
+    doc = json_schema()
+    text = json.dumps(doc, indent=2) + "\n"
+    if args.output is None:
+        sys.stdout.write(text)
+        return
+    if args.output.is_dir() or not args.output.resolve().parent.is_dir():
+        raise UserError(f"--output: {args.output}: expected a file in an existing folder")
+    with atomic_path(args.output) as tmp:
+        tmp.write_text(text)
+    print(f"wrote {args.output}")
 
 
 # -- terrain -------------------------------------------------------------------------------------

@@ -228,3 +228,28 @@ def test_many_waypoints_are_checked_in_linear_time(tmp_path):
     mission = parse_mission(doc, "many")
     assert len(mission.vehicles[0].route) == 100001
     assert time.process_time() - t0 < 30.0  # linear: well under a second
+
+
+def test_exported_json_schema_takes_every_example_and_refuses_a_bad_field(tmp_path):
+    """`skylane mission schema -o FILE` writes a JSON Schema (draft 2020-12) that every shipped
+    example mission satisfies, and that refuses what the loader refuses as a shape: an
+    unknown field, a start that is not two numbers, a missing vehicles list."""
+    import json
+
+    import jsonschema
+
+    out = tmp_path / "mission.schema.json"
+    proc = subprocess.run([*CLI, "mission", "schema", "-o", str(out)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    schema = json.loads(out.read_text())
+    jsonschema.Draft202012Validator.check_schema(schema)
+    validator = jsonschema.Draft202012Validator(schema)
+    for path in MISSIONS:
+        doc = yaml.safe_load(path.read_text())
+        assert not list(validator.iter_errors(doc)), path.name
+    good = yaml.safe_load((REPO / "missions" / "head-on.yaml").read_text())
+    bad_start = {**good, "vehicles": [{**good["vehicles"][0], "start": [1.0]}]}
+    for bad in ({**good, "colour": "red"}, bad_start,
+                {k: v for k, v in good.items() if k != "vehicles"}):
+        assert list(validator.iter_errors(bad))

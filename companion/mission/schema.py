@@ -373,3 +373,17 @@ def _located(sub_loc: tuple[str | int, ...], message: str) -> PydanticCustomErro
     return PydanticCustomError("located", "{message}", {"message": message, "sub_loc": sub_loc})
 
 
+
+
+def json_schema() -> dict:
+    """The mission file's JSON Schema (draft 2020-12), as pydantic derives it from
+    :class:`Mission`, except that a vehicle field ``defaults`` may give is not required of
+    each vehicle (the file is read with the defaults applied first). The checks a schema
+    cannot express (class-dependent speed limits, unique ids, terrain clearance) are made
+    when a file is loaded."""
+    doc = Mission.model_json_schema()
+    vehicle = doc["$defs"]["VehicleSpec"]
+    inherited = set(Defaults.model_fields)
+    vehicle["required"] = [k for k in vehicle.get("required", []) if k not in inherited]
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema",
+            "$id": f"https://skylane.invalid/mission-v{MISSION_VERSION}.schema.json", **doc}
