@@ -66,6 +66,7 @@ from companion.mavlink.parameters import IDENTIFIED_PARAMS, to_model
 from companion.mavlink.router import GCS, VEHICLE, Router
 from companion.mavlink.tlog import TlogWriter
 from companion.picture import AdsbPicture
+from companion.planner.departures import HANDOFF_HEIGHT_M
 from companion.progress import PHASES, NoProgress
 from companion.routes import Routes
 from companion.setpoints import along_path_to_capture, beyond_capture, route_carrot
@@ -84,10 +85,9 @@ LATEST_ONLY = ("ATTITUDE", "VFR_HUD", "GLOBAL_POSITION_INT")
 #: speed-up, and well inside every failsafe timeout at real time.
 HEARTBEAT_S = 0.25
 PROGRESS_S = 0.5  # progress snapshots this often [s, wall]
-#: Take-off climbs straight ahead to this height [m], then the route takes over.
-HANDOFF_HEIGHT_M = 10.0
-#: and what the frame's driver needs (companion.mavlink.drivers); TKOFF_ALT is read back
-#: after the plane driver sets it
+#: The parameters read from each vehicle: its identification prior and what the frame's
+#: driver needs (companion.mavlink.drivers); TKOFF_ALT is read back after the plane driver
+#: sets it
 PARAMS_READ = (*IDENTIFIED_PARAMS, "Q_ENABLE", "Q_WP_SPEED_UP", "Q_TRANS_DECEL", "WPNAV_ACCEL",
                "WPNAV_SPEED_UP", "TKOFF_ALT", "MAV_GCS_SYSID", "MAV_GCS_SYSID_HI",
                "NAVL1_PERIOD", "NAVL1_DAMPING", "Q_GUIDED_MODE",

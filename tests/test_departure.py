@@ -247,3 +247,19 @@ def test_a_plane_departure_is_planned_for_the_design_wind(tmp_path):
     assert not runs[None]["moved"]["failed"], runs[None]["moved"]
     assert runs[None]["moved"]["departure"] == "climb-out"
     assert not runs[0]["drawn"]["failed"] and runs[0]["drawn"]["departure"] == "climb-out"
+
+
+def test_a_copter_whose_take_off_point_is_inside_terrain_is_not_launched():
+    """reorder-3's uav3 starts (at 50 m, in its tunnel) over the solid block below the
+    tunnel: from the ground even a copter's short climb is inside it. Planned from the
+    ground it is grounded with that reason (launched, it crashed on lifting off); the two
+    in the open take off as before."""
+    from companion.planner.departures import DEPARTURE
+    from companion.prepare import prepare_mission
+    from tests.conftest import REPO
+
+    prepared = prepare_mission(REPO / "missions" / "reorder-3.yaml", frame="copter")
+    _, plans = prepared.plan(from_the_ground=True)
+    assert [p.failed for p in plans] == [False, False, True]
+    assert plans[2].reason.startswith(DEPARTURE) and "inside or under terrain" in plans[2].reason
+    assert [p.departure for p in plans[:2]] == ["vertical", "vertical"]

@@ -39,6 +39,11 @@ def grounded_plan(spec):
     return PlanResult(here, 0.0, 0, False, "", 0, departure="not launched")
 
 
+#: A vehicle that cannot climb vertically to its mission altitude climbs straight up this far
+#: [m] (or to the mission altitude, if lower), then along its route under the autonomy.
+HANDOFF_HEIGHT_M = 10.0
+
+
 def takes_off_vertically(collider, frame: str, start_xy, altitude: float,
                          radius: float) -> bool:
     """A copter, or a QuadPlane whose column over its start is clear (the runtime's rule,
@@ -86,6 +91,17 @@ def plan_departures(planner, mission, classes, vehicles, results: list) -> list:
             continue
         alt, radius = float(spec.altitude_m), float(spec.exclusion_radius_m)
         frame = classes[spec.vehicle_class].frame
+        if frame == "copter" and not column_clear(
+                collider, np.asarray(spec.start, float), min(HANDOFF_HEIGHT_M, alt), 0.0,
+                radius):
+            # its take-off point is inside or right under a structure: even its short climb
+            # hits it (reorder-3's uav3 starts over the solid block under its tunnel, and a
+            # copter launched there crashed on lifting off)
+            out[i] = dataclasses.replace(
+                r, waypoints=None, length_m=float("nan"), failed=True, reason=DEPARTURE + (
+                    f"its take-off point is inside or under terrain (no clear climb of "
+                    f"{min(HANDOFF_HEIGHT_M, alt):g} m from the ground)"))
+            continue
         if takes_off_vertically(collider, frame, spec.start, alt, radius):
             # a QuadPlane's transition to the wing runs straight ahead from the top of its
             # climb: it faces its first leg (a copter turns where it hovers)
