@@ -90,8 +90,7 @@ PROGRESS_S = 0.5  # progress snapshots this often [s, wall]
 #: sets it
 PARAMS_READ = (*IDENTIFIED_PARAMS, "Q_ENABLE", "Q_WP_SPEED_UP", "Q_TRANS_DECEL", "WPNAV_ACCEL",
                "WPNAV_SPEED_UP", "TKOFF_ALT", "MAV_GCS_SYSID", "MAV_GCS_SYSID_HI",
-               "NAVL1_PERIOD", "NAVL1_DAMPING", "Q_GUIDED_MODE",
-               "Q_WP_ACCEL")
+               "NAVL1_PERIOD", "NAVL1_DAMPING", "Q_GUIDED_MODE", "Q_WP_ACCEL")
 #: Values the companion believes of those parameters (anything else is a corrupt reply).
 PARAM_RANGES = {"RLL2SRV_TCONST": (0.01, 10.0), "PTCH2SRV_TCONST": (0.01, 10.0),
                 "TECS_TIME_CONST": (0.05, 60.0), "AIRSPEED_MIN": (0.1, 200.0),

@@ -34,8 +34,9 @@ from companion.mavlink.frames import Frame, frame_of
 #: A departure step is re-sent after this much vehicle time without its effect [s].
 RETRY_S = 1.5
 #: Defaults of the parameters the drivers read when a vehicle did not report them.
-DEFAULTS = {"Q_TRANS_DECEL": 2.0, "Q_WP_ACCEL": 100.0, "WPNAV_ACCEL": 250.0, "Q_WP_SPEED_UP": 250.0,
-            "WPNAV_SPEED_UP": 250.0, "NAVL1_PERIOD": 17.0, "NAVL1_DAMPING": 0.75}
+DEFAULTS = {"Q_TRANS_DECEL": 2.0, "Q_WP_ACCEL": 100.0, "WPNAV_ACCEL": 250.0,
+            "Q_WP_SPEED_UP": 250.0, "WPNAV_SPEED_UP": 250.0, "NAVL1_PERIOD": 17.0,
+            "NAVL1_DAMPING": 0.75}
 #: Loiter radius of a plane's route carrot [m]: well inside the L1 distance it runs ahead.
 CARROT_RADIUS_M = 10.0
 #: A plane's carrot is the predicted path's point this many L1 times ahead, then pushed on

@@ -728,8 +728,8 @@ class PlaneAutopilot(Autopilot):
 
     def apply_param(self, name: str, value: float) -> None:
         row = self.air.params[self.i]
-        column = to_model(name, value)
-        if column is not None:
-            row[column[0]] = column[1]
+        mapped = to_model(name, value)  # (model column, value in model units)
+        if mapped is not None:
+            row[mapped[0]] = mapped[1]
         elif name == "AIRSPEED_CRUISE" and self.flying:
             self.air.speed_ref[self.i] = self.cruise()
