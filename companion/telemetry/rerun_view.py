@@ -21,36 +21,41 @@ cycle's trajectories, events and counters are buffered as rows (prebuilt Arrow a
 Python loop over vehicles); every entity is then sent with one ``send_columns`` call per
 ``batch_ticks`` rows, or after ``max_latency_s`` of wall time (live viewers). Constant styles
 (colours, widths, names) are logged once as static components.
+
+The recording and its sinks live in :mod:`companion.telemetry.recording`, the buffered rows and
+line strips in :mod:`companion.telemetry.columns`; their public names are importable from here.
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import os
-import shutil
-import socket
-import subprocess
-import sys
-import tempfile
 import time
-import urllib.parse
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
-from companion.errors import FieldError, UserError
-from companion.files import ClosedOnExit, publish
+from companion.files import ClosedOnExit
 from companion.telemetry import scene
+from companion.telemetry.columns import _EMPTY, TIMELINE, _Rows, _strips
+from companion.telemetry.recording import (
+    APPLICATION_ID,
+    DEFAULT_PORT,
+    Recording,
+    check_connect_url,
+    check_record_path,
+    default_blueprint,
+    open_recording,
+    spawn_viewer,
+)
 from companion.telemetry.scene import CycleRows, autonomy_cycle_rows, cycle_rows
 
-TIMELINE = "sim_time"
-DEFAULT_PORT = 9876
-APPLICATION_ID = "skylane"
+__all__ = ["APPLICATION_ID", "DEFAULT_PORT", "EVENT_LEVELS", "TIMELINE", "FleetView", "Recording",
+           "check_connect_url", "check_record_path", "default_blueprint", "open_recording",
+           "spawn_viewer"]
 
 #: TextLog level of each event kind (unknown kinds are INFO).
 EVENT_LEVELS = {"activation": "INFO", "reorder": "INFO", "arrival": "DEBUG",
@@ -61,264 +66,6 @@ _PREDICTED_RGB = (150, 190, 255)
 _REPLANNED_RGB = (255, 150, 0)
 _CONFLICT_RGB = (255, 40, 40)
 _ROUTE_RGB = (90, 110, 160)
-
-
-def check_record_path(path: str | os.PathLike) -> Path:
-    """The output path of a recording, validated before any work.
-
-    Raises
-    ------
-    UserError
-        Not ending in ``.rrd``, a directory, or its directory missing or not writable.
-    """
-    p = Path(path)
-    if p.suffix != ".rrd":
-        raise UserError(f"{p}: a recording file must end in .rrd")
-    if p.is_dir():
-        raise UserError(f"{p}: is a directory")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise UserError(f"{p}: directory {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise UserError(f"{p}: directory {parent} is not writable")
-    return p
-
-
-def check_connect_url(url: str, reachable: bool = False, timeout_s: float = 2.0) -> str:
-    """A viewer's gRPC URL, e.g. ``rerun+http://127.0.0.1:9876/proxy``; UserError otherwise.
-
-    With ``reachable``, also check that something listens there (a TCP connection).
-    """
-    parts = urllib.parse.urlsplit(url)
-    if parts.scheme not in ("rerun", "rerun+http", "rerun+https") or not parts.hostname:
-        raise FieldError("viewer", f"expected a viewer URL like "
-                        f"rerun+http://127.0.0.1:{DEFAULT_PORT}/proxy, got {url!r}")
-    if reachable:
-        port = parts.port or (443 if parts.scheme == "rerun+https" else DEFAULT_PORT)
-        try:
-            socket.create_connection((parts.hostname, port), timeout=timeout_s).close()
-        except OSError as exc:
-            raise FieldError("viewer", f"{url}: no Rerun viewer answers there "
-                            f"({exc.strerror or exc})") from None
-    return url
-
-
-class _AtomicFile:
-    """A recording written to a temporary file beside its target and renamed at the end, so
-    the target is either absent, the previous file, or the whole new recording."""
-
-    def __init__(self, path: str | os.PathLike) -> None:
-        self.path = check_record_path(path)
-        try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp",
-                                       dir=self.path.parent)
-        except OSError as exc:
-            raise UserError(f"{self.path}: cannot write in {self.path.parent} "
-                            f"({exc.strerror})") from None
-        os.close(fd)
-        self.tmp = Path(tmp)
-
-    def commit(self) -> None:
-        publish(self.tmp, self.path)  # a plain file's permissions (mkstemp made it 0600)
-
-    def discard(self) -> None:
-        with contextlib.suppress(FileNotFoundError):
-            self.tmp.unlink()
-
-
-class Recording(ClosedOnExit):
-    """An explicit recording stream and the ``.rrd`` it is writing, if any.
-
-    ``close`` sends everything, ends the stream and moves the complete file into place;
-    ``abort`` ends it and removes the partial file: a half-written ``.rrd`` never appears.
-    """
-
-    def __init__(self, stream: rr.RecordingStream, target: _AtomicFile | None = None,
-                 live: bool = True) -> None:
-        self.stream = stream
-        self.live = live  # someone watches as it happens (a viewer), not only a file
-        self._target = target
-        self._done = False
-
-    @property
-    def path(self) -> Path | None:
-        """The final ``.rrd`` path (None when not recording to a file)."""
-        return self._target.path if self._target is not None else None
-
-    def close(self) -> Path | None:
-        """Flush, disconnect and commit; returns the recording's path (None without one)."""
-        if self._done:
-            return self.path
-        self._done = True
-        lost = None
-        try:
-            self.stream.flush()
-        except RuntimeError as exc:  # a viewer went away; the file sink is still whole
-            lost = exc
-        except BaseException:
-            self.abort()
-            raise
-        try:
-            self.stream.disconnect()  # closes the file sink (footer written)
-        except BaseException:
-            self._discard()
-            raise
-        if self._target is not None:
-            self._target.commit()
-        if lost is not None:
-            raise UserError(f"rerun viewer: {str(lost).splitlines()[0]}"
-                            + (f" (the recording {self.path} is complete)" if self.path else ""))
-        return self.path
-
-    def abort(self) -> None:
-        """End the stream without producing a recording."""
-        if not self._done:
-            self._done = True
-            with contextlib.suppress(Exception):
-                self.stream.disconnect()
-            self._discard()
-
-    def _discard(self) -> None:
-        if self._target is not None:
-            self._target.discard()
-
-
-
-def spawn_viewer(path: str | os.PathLike, wait_s: float = 1.0) -> int:
-    """Open a ``.rrd`` in a native Rerun viewer (the ``rerun`` binary installed with rerun-sdk),
-    detached; returns its pid.
-
-    Raises
-    ------
-    UserError
-        The viewer exited at once (no display, or it could not read the file).
-    """
-    exe = shutil.which("rerun")
-    cmd = [exe] if exe else [sys.executable, "-m", "rerun"]
-    proc = subprocess.Popen([*cmd, str(path)], stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True)
-    try:
-        rc = proc.wait(timeout=wait_s)
-    except subprocess.TimeoutExpired:
-        proc.stderr.close()  # running: leave it to the user
-        return proc.pid
-    why = proc.stderr.read().decode(errors="replace").strip().splitlines()
-    proc.stderr.close()
-    raise UserError(f"{path}: the Rerun viewer exited at once (code {rc}"
-                    f"{': ' + why[-1][:200] if why else ''})")
-
-
-def default_blueprint(eye: tuple | None = None, look_at: tuple | None = None
-                      ) -> rrb.Blueprint:
-    """3D scene on the left; counters and the event log on the right.
-
-    ``eye`` / ``look_at``: initial camera position and target (x, y, z) [m], ENU.
-    """
-    controls = rrb.EyeControls3D(position=eye, look_target=look_at, eye_up=(0.0, 0.0, 1.0)) \
-        if eye is not None else None
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(origin="world", name="fleet", eye_controls=controls),
-            rrb.Vertical(rrb.TimeSeriesView(origin="stats", name="counters"),
-                         rrb.TextLogView(origin="events", name="events")),
-            column_shares=[3, 1]),
-        collapse_panels=True)
-
-
-def open_recording(*, record: str | os.PathLike | None = None, spawn: bool = False,
-                   connect: str | None = None, application_id: str = APPLICATION_ID,
-                   recording_id: str | None = None, port: int = DEFAULT_PORT,
-                   blueprint: rrb.Blueprint | None = None) -> Recording:
-    """A recording stream with the requested sinks (any combination, at least one).
-
-    Parameters
-    ----------
-    record : path of a ``.rrd`` to write (atomically, see :class:`Recording`)
-    spawn : start a native viewer (the ``rerun`` binary) on ``port`` and stream to it
-    connect : URL of a running viewer, e.g. ``rerun+http://127.0.0.1:9876/proxy``
-    recording_id : fixed id (default: a random one)
-    blueprint : the viewer layout (default :func:`default_blueprint`)
-
-    Raises
-    ------
-    UserError
-        No sink chosen, or a bad path or URL (checked before anything is written).
-    """
-    if record is None and not spawn and connect is None:
-        raise UserError("rerun view: choose a recording file, a spawned viewer or a URL")
-    url = check_connect_url(connect, reachable=True) if connect is not None else None
-    target = _AtomicFile(record) if record is not None else None
-    rec = rr.RecordingStream(application_id, recording_id=recording_id)
-    rr.set_log_time_enabled(False, recording=rec)  # only the simulation clock
-    rr.set_log_tick_enabled(False, recording=rec)
-    sinks: list = []
-    if target is not None:
-        sinks.append(rr.FileSink(str(target.tmp)))
-    if spawn:
-        rec.spawn(port=port, connect=False)
-        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
-    if url is not None:
-        sinks.append(rr.GrpcSink(url))
-    rec.set_sinks(*sinks, default_blueprint=blueprint or default_blueprint())
-    return Recording(rec, target, live=spawn or url is not None)
-
-
-class _Rows:
-    """Buffered rows of one entity: a time, an instance count and components per row, sent
-    as one ``send_columns`` call (each row's components are arrays of its instances)."""
-
-    def __init__(self, path: str, archetype, oldest) -> None:
-        self.path = path
-        self.archetype = archetype
-        self.view_oldest = oldest  # told the wall time when the buffer stops being empty
-        self.t: list[float] = []
-        self.lengths: list[int] = []
-        self.parts: dict[str, list] = {}
-        self.wall0 = np.inf  # wall time of the oldest buffered row
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-    def add(self, t: float, n: int, **components) -> None:
-        if not self.t:
-            self.wall0 = time.monotonic()
-            self.view_oldest(self.wall0)
-        self.t.append(t)
-        self.lengths.append(n)
-        for name, value in components.items():
-            self.parts.setdefault(name, []).append(value)
-
-    def send(self, rec: rr.RecordingStream) -> None:
-        if not self.t:
-            return
-        data = {name: _concat(parts) for name, parts in self.parts.items()}
-        rec.send_columns(self.path, [rr.TimeColumn(TIMELINE, duration=np.array(self.t))],
-                         _columns(self.archetype, _offsets(self.lengths), **data))
-        self.t, self.lengths, self.parts, self.wall0 = [], [], {}, np.inf
-
-
-def _offsets(lengths) -> np.ndarray:
-    """(R + 1,) int32 row offsets of R rows of ``lengths`` instances."""
-    out = np.zeros(len(lengths) + 1, np.int32)
-    np.cumsum(lengths, out=out[1:])
-    return out
-
-
-def _columns(archetype, offsets: np.ndarray, **data) -> list[rr.ComponentColumn]:
-    """Component columns of ``archetype`` with rows cut at ``offsets``: each component is
-    converted once (``archetype.columns`` would also build unit offsets per instance)."""
-    batches = archetype.from_fields(**data)
-    return [rr.ComponentColumn(getattr(archetype, f"descriptor_{name}")(),
-                               getattr(batches, name), offsets=offsets) for name in data]
-
-
-def _concat(parts: list):
-    if isinstance(parts[0], pa.Array):
-        return pa.concat_arrays(parts)
-    if isinstance(parts[0], np.ndarray):
-        return np.concatenate(parts)
-    return [x for p in parts for x in p]
 
 
 class FleetView(ClosedOnExit):
@@ -712,16 +459,3 @@ class FleetView(ClosedOnExit):
     def abort(self) -> None:
         """End the stream without producing a recording (the temporary file is removed)."""
         self.recording.abort()
-
-
-
-_STRIP_TYPE = rr.components.LineStrip3DBatch._ARROW_DATATYPE
-_EMPTY = (np.zeros((0, 3), np.float32), np.zeros(1, np.int32))
-
-
-def _strips(points: np.ndarray, offsets: np.ndarray) -> pa.Array:
-    """Packed strips ((P, 3) float32 points, (m + 1,) int32 offsets) as Rerun's LineStrip3D
-    Arrow array, built without a Python loop over the strips."""
-    inner = pa.FixedSizeListArray.from_arrays(
-        np.ascontiguousarray(points, np.float32).reshape(-1), type=_STRIP_TYPE.value_type)
-    return pa.ListArray.from_arrays(pa.array(offsets, pa.int32()), inner, type=_STRIP_TYPE)
