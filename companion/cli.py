@@ -15,10 +15,24 @@ from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from companion.errors import UserError, flag_message
+from companion import checks
+from companion.errors import FieldError, UserError, flag_message
 from companion.resources import data_path, resolve_mission_path
 
 EXIT_USER_ERROR = 2
+
+#: The one place configuration fields meet flags of other names: a command that hands a flag's
+#: value to a configuration reports that configuration's :class:`~companion.errors.FieldError`
+#: as the flag (``skylane bench sim --threads 1000`` → ``--threads: ...``). Any other plain
+#: field is its own flag (``min_separation`` → ``--min-separation``); a dotted configuration
+#: path not listed here is set by no flag and printed as it is (``avoidance.horizon_s: ...``).
+FIELD_FLAGS = {
+    "avoidance.fallback": "fallback",  # skylane bench sim
+    "avoidance.threads": "threads",  # skylane bench sim
+    "city.seed": "seed",  # the default city's --seed
+    "sim.dt": "dt",  # skylane sim
+    "sim.t_max": "t_max",  # skylane sim
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -55,7 +69,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         handler: Callable[[argparse.Namespace], int | None] = args.handler
         return int(handler(args) or 0)
     except UserError as exc:
-        print(f"skylane: error: {flag_message(exc)}", file=sys.stderr)
+        print(f"skylane: error: {flag_message(exc, FIELD_FLAGS)}", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print("skylane: interrupted", file=sys.stderr)
@@ -95,15 +109,29 @@ def add_terrain_flag(p: argparse.ArgumentParser, positional: bool = False) -> No
     p.add_argument("--seed", type=int, default=0, help="seed of the default city (default 0)")
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer > 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
-    return value
+def arg(check: Callable, parse: Callable[[str], object] = float, *bounds) -> Callable:
+    """An argparse ``type=`` made of a :mod:`companion.checks` check: the text parsed (``int``
+    or ``float``), then ``check(field, value, *bounds)``; a bad value is an
+    ``ArgumentTypeError`` with the check's problem (argparse names the flag: exit 2, one
+    line)."""
+
+    def convert(text: str):
+        try:
+            value = parse(text)
+        except ValueError:
+            what = "an integer" if parse is int else "a number"
+            raise argparse.ArgumentTypeError(f"not {what}: {text!r}") from None
+        try:
+            return check("", value, *bounds)
+        except FieldError as exc:
+            raise argparse.ArgumentTypeError(exc.problem) from None
+
+    convert.__name__ = getattr(check, "__name__", "value")
+    return convert
+
+
+#: argparse type: an integer >= 1.
+positive_int = arg(checks.integer, int, 1)
 
 
 # -- mission -------------------------------------------------------------------------------------
@@ -194,9 +222,7 @@ def _terrain_info(args: argparse.Namespace) -> None:
     from companion.terrain.terrain import load_terrain
 
     tol = WELD_TOLERANCE_M if args.weld_tolerance is None else args.weld_tolerance
-    if not (math.isfinite(tol) and 0 <= tol <= 1.0):
-        raise UserError(f"--weld-tolerance: must be in [0, 1] m (vertices closer than it are "
-                        f"merged), got {tol}")
+    checks.in_range("weld_tolerance", tol, 0, 1.0, "m")  # vertices closer than it are merged
     terrain = load_terrain(args.terrain, seed=args.seed, weld_tolerance=tol)
     info = terrain.info()
     clean = ", ".join(f"{k}={v}" for k, v in info["cleaning"].items())
@@ -343,11 +369,9 @@ def _bench_planner(args: argparse.Namespace) -> int:
     if args.vehicle_class not in load_vehicle_classes():
         raise UserError(f"--vehicle-class: unknown class {args.vehicle_class!r}")
     lo, hi = args.band
-    if not (0 <= lo < hi < math.inf):
-        raise UserError(f"--band: need finite 0 <= LO < HI, got {lo} {hi}")
-    for flag, value in (("--speed", args.speed), ("--radius", args.radius)):
-        if not (math.isfinite(value) and value > 0):
-            raise UserError(f"{flag}: must be a positive number, got {value}")
+    checks.check(0 <= lo < hi < math.inf, "band", f"need finite 0 <= LO < HI, got {lo} {hi}")
+    checks.positive("speed", args.speed, "m/s")
+    checks.positive("radius", args.radius, "m")
     terrain = load_terrain(args.terrain, seed=args.seed)
     r = planner_benchmark(terrain, missions=args.missions, seed=args.seed, band=(lo, hi),
                           vehicle_class=args.vehicle_class, speed=args.speed, radius=args.radius)
@@ -472,8 +496,7 @@ def _companion(args: argparse.Namespace) -> int:
     if args.tlog is not None:
         check_tlog_path(args.tlog)
     timeout = args.timeout if args.timeout is not None else mission.companion.timeout_s
-    if not 0 < timeout <= MAX_TIME_S:  # (NaN fails too)
-        raise UserError(f"--timeout: must be in (0, {MAX_TIME_S:g}] s, got {timeout}")
+    checks.in_range("timeout", timeout, 0, MAX_TIME_S, "s", open_lo=True)
     from companion.mavlink.signing import read_signing_key
 
     key = read_signing_key(args.signing_key) if args.signing_key is not None else None

@@ -6,6 +6,9 @@ can catch it like any ``ValueError``.
 
 from __future__ import annotations
 
+import re
+from collections.abc import Mapping
+
 
 class UserError(ValueError):
     """An input problem the user can fix; ``str(err)`` names the file/field and the problem."""
@@ -22,9 +25,14 @@ class FieldError(UserError):
         super().__init__(f"{field}: {problem}")
 
 
-def flag_message(err: UserError) -> str:
-    """The one line the CLI prints for ``err``: a :class:`FieldError` names its flag
-    (``min_separation`` → ``--min-separation``)."""
+def flag_message(err: UserError, flags: Mapping[str, str] | None = None) -> str:
+    """The one line the CLI prints for ``err``: a :class:`FieldError` names its flag, the one
+    ``flags`` maps its field to (a configuration field a flag sets under another name:
+    ``avoidance.threads`` → ``threads``), else the field itself when it is a plain name
+    (``min_separation`` → ``--min-separation``). A field no flag sets, a configuration path
+    (``avoidance.horizon_s``) or a parameter (``SIM_WIND_SPD``), is printed as it is."""
     if isinstance(err, FieldError):
-        return f"--{err.field.replace('_', '-')}: {err.problem}"
+        name = (flags or {}).get(err.field, err.field)
+        if re.fullmatch(r"[a-z][a-z0-9_]*", name):
+            return f"--{name.replace('_', '-')}: {err.problem}"
     return str(err)

@@ -6,12 +6,10 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
+from companion import checks
 from companion.cli import add_json_flag, add_progress_flags, emit, positive_int
 from companion.errors import UserError
 from simulator.environment import (
@@ -119,11 +117,6 @@ def _check_log_dir(path: Path | None) -> None:
                 where = f"{path}" if p == path else f"{path}: {p}"
                 raise UserError(f"--log-dir: {where} is not a directory")
             return
-
-
-def _positive_seconds(flag: str, value: float | None) -> None:
-    if value is not None and not (np.isfinite(value) and value > 0):
-        raise UserError(f"{flag}: must be a positive number of seconds, got {value}")
 
 
 def _workers(text: str) -> int | str:
@@ -257,8 +250,7 @@ MAX_SPEEDUP = 50.0
 
 
 def _check_speedup(speedup: float) -> None:
-    if not (math.isfinite(speedup) and 0 < speedup <= MAX_SPEEDUP):
-        raise UserError(f"--speedup: must be in (0, {MAX_SPEEDUP:g}], got {speedup}")
+    checks.in_range("speedup", speedup, 0, MAX_SPEEDUP, open_lo=True)
 
 
 def _host(text: str) -> str:
@@ -276,7 +268,8 @@ def _simulator(args: argparse.Namespace) -> int:
     from simulator.mavlink.launch import build_server, summarise_processes
 
     _check_speedup(args.speedup)
-    _positive_seconds("--duration", args.duration)
+    if args.duration is not None:
+        checks.positive("duration", args.duration, "s")
     _check_log_dir(args.log_dir)
     key = read_signing_key(args.signing_key) if args.signing_key else None
     server = build_server(vehicles=args.vehicles, mission=args.mission, host=args.host,
@@ -317,9 +310,7 @@ def _sitl(args: argparse.Namespace) -> int:
     if args.record is not None and (args.record.suffix != ".rrd" or
                                     not args.record.resolve().parent.is_dir()):
         raise UserError(f"--record: {args.record}: expected a .rrd file in an existing folder")
-    _positive_seconds("--timeout", args.timeout)
-    if args.timeout > 86400.0:
-        raise UserError(f"--timeout: must be at most 86400 s (a day), got {args.timeout:g}")
+    checks.in_range("timeout", args.timeout, 0, 86400.0, "s", open_lo=True)  # a day
     _check_log_dir(args.log_dir)
     from companion.mavlink.endpoints import check_gcs
 
@@ -365,7 +356,7 @@ def _nonconforming(summary: dict) -> bool:
 def _bench_sitl(args: argparse.Namespace) -> int:
     from simulator.mavlink.launch import sitl_benchmark
 
-    _positive_seconds("--duration", args.duration)
+    checks.positive("duration", args.duration, "s")
     result = sitl_benchmark(args.vehicles, args.duration, args.base_port, args.workers)
     per = ", ".join(f"{p['process']} {p['cpu_percent']} %" for p in result["cpu_per_process"])
     emit(result, args.json, [f"{result['vehicles']} vehicles on {result['workers']} worker(s): "
@@ -439,12 +430,6 @@ def _montecarlo(args: argparse.Namespace) -> int:
                             manoeuvres=tuple(m.strip() for m in args.manoeuvres.split(",")),
                             alternatives=args.alternatives,
                             min_separation_m=args.min_separation, phi_max_deg=args.phi_max)
-    from companion.avoidance.config import AvoidanceConfig
-
-    try:
-        AvoidanceConfig(manoeuvres=config.manoeuvres)  # validates the flag before any work
-    except UserError as exc:
-        raise UserError(f"--manoeuvres: {exc}") from None
     if args.resume and not args.db.is_file():
         raise UserError(f"--resume: {args.db}: no such campaign database (drop --resume to "
                         "start a new campaign)")
@@ -476,11 +461,10 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _sim(args: argparse.Namespace) -> int:
+    from simulator.fleet import SimConfig
     from simulator.run import run_mission_file
 
-    if not (np.isfinite(args.dt) and 0 < args.dt <= 1.0):
-        raise UserError(f"--dt: sim.dt must be in (0, 1] s, got {args.dt}")
-    _positive_seconds("--t-max", args.t_max)
+    SimConfig(dt=args.dt, t_max=args.t_max)  # --dt, --t-max checked before the planning
     view = None
     if args.record is not None or args.view or args.viewer is not None:
         import functools
@@ -564,12 +548,10 @@ def _view(args: argparse.Namespace) -> int:
 def _bench_sim(args: argparse.Namespace) -> int:
     from simulator.bench import sim_benchmark
 
-    _positive_seconds("--sim-seconds", args.sim_seconds)
-    if args.uavs > MAX_BENCH_UAVS:
-        raise UserError(f"--uavs: at most {MAX_BENCH_UAVS} (a city-size fleet), got {args.uavs}")
-    if not (np.isfinite(args.record_every) and args.record_every >= 0):
-        raise UserError(f"--record-every: must be a number of seconds >= 0, "
-                        f"got {args.record_every}")
+    checks.positive("sim_seconds", args.sim_seconds, "s")
+    checks.check(args.uavs <= MAX_BENCH_UAVS, "uavs",
+                 f"at most {MAX_BENCH_UAVS} (a city-size fleet), got {args.uavs}")
+    checks.non_negative("record_every", args.record_every, "s")
     if args.record is not False and args.record is not True:
         from companion.telemetry.rerun_view import check_record_path
 
@@ -577,12 +559,8 @@ def _bench_sim(args: argparse.Namespace) -> int:
     from companion.avoidance.config import AvoidanceConfig
 
     fallback = tuple(k for k in args.fallback.split(",") if k)
-    for flag, field, value in (("--fallback", "fallback", fallback),
-                               ("--threads", "threads", args.threads)):
-        try:
-            AvoidanceConfig(**{field: value})  # before the (long) planning
-        except UserError as e:
-            raise UserError(f"{flag}: {str(e).split(': ', 1)[-1]}") from None
+    # --fallback, --threads checked before the (long) planning (FIELD_FLAGS names the flags)
+    AvoidanceConfig(fallback=fallback, threads=args.threads)
     result = sim_benchmark(args.terrain, uavs=args.uavs, sim_seconds=args.sim_seconds,
                            seed=args.seed, avoidance=not args.no_avoidance, record=args.record,
                            repeats=args.repeats, record_every_s=args.record_every,
@@ -604,9 +582,8 @@ def _bench_prediction(args: argparse.Namespace) -> int:
     from simulator.prediction_bench import prediction_benchmark
 
     env = environment_from_args(args, SITL_DEFAULT)
-    if not (0 < args.seconds <= MAX_BENCH_S and 0 < args.every <= MAX_BENCH_S):
-        raise UserError(f"--seconds and --every: must be in (0, {MAX_BENCH_S:g}] s, got "
-                        f"{args.seconds:g} and {args.every:g}")
+    for name in ("seconds", "every"):
+        checks.in_range(name, getattr(args, name), 0, MAX_BENCH_S, "s", open_lo=True)
     frames = tuple(f.strip() for f in args.frames.split(",") if f.strip())
     r = prediction_benchmark(frames, args.vehicles, args.seconds, args.every,
                              env.seed, env)

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.errors import FieldError, UserError
+from companion import checks
+from companion.errors import FieldError
 
 #: SITL parameters and their defaults (`libraries/SITL/SITL.cpp` var_info / var_info2,
 #: `libraries/SITL/SIM_GPS.cpp` GPSParms). Vector parameters appear as _X/_Y/_Z, as on the wire.
@@ -74,14 +75,10 @@ class Environment:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name, value in self.sim_params().items():
-            lo, hi = SIM_BOUNDS[name]
-            if not (math.isfinite(value) and lo <= value <= hi):
-                raise UserError(f"{name}: must be in [{lo:g}, {hi:g}], got {value:g}")
-        if not (math.isfinite(self.mismatch) and 0 <= self.mismatch < 0.5):
-            raise FieldError("mismatch", f"must be in [0, 0.5), got {self.mismatch:g}")
-        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
-            raise FieldError("seed", f"must be an integer in [0, 2^63), got {self.seed!r}")
+        for name, value in self.sim_params().items():  # the SIM_* name: printed as it is
+            checks.in_range(name, value, *SIM_BOUNDS[name])
+        checks.in_range("mismatch", self.mismatch, 0, 0.5, open_hi=True)
+        checks.seed("seed", self.seed)
 
     def sim_params(self) -> dict[str, float]:
         """The SIM_* parameter values of this environment."""

@@ -16,13 +16,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion import guidance, model
+from companion import checks, guidance, model
 from companion.autonomy import Autonomy, AvoidanceStats, FleetEstimate
 from companion.avoidance.config import AvoidanceConfig
 from companion.avoidance.conflicts import overlap_pairs
 from companion.avoidance.prediction import predict
 from companion.avoidance.release import release_departures
-from companion.errors import UserError
 from companion.routes import Routes, straight_routes
 from companion.terrain.terrain import Terrain
 from simulator.fleet_view import SimView
@@ -68,10 +67,9 @@ class SimConfig:
     hold_departures: bool = False
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.dt) and 0 < self.dt <= 1.0):
-            raise UserError(f"sim.dt: must be in (0, 1] s, got {self.dt}")
-        if self.t_max is not None and not (np.isfinite(self.t_max) and self.t_max > 0):
-            raise UserError(f"sim.t_max: must be > 0, got {self.t_max}")
+        checks.in_range("sim.dt", self.dt, 0, 1.0, "s", open_lo=True)
+        if self.t_max is not None:
+            checks.positive("sim.t_max", self.t_max, "s")
 
 
 @dataclass(frozen=True)

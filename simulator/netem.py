@@ -18,7 +18,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from companion.errors import FieldError, UserError
+from companion import checks
+from companion.errors import UserError
 
 MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 SIGNED = 0x01  # MAVLink 2 incompat flag: a 13-byte signature follows the checksum
@@ -45,14 +46,9 @@ class Impairment:
 
     def __post_init__(self) -> None:
         for name in ("loss", "duplicate", "reorder"):
-            v = getattr(self, name)
-            if not 0.0 <= v <= 1.0:
-                raise FieldError(f"link_{name}", f"must be a probability in [0, 1], got {v}")
-        for name in ("latency_s", "jitter_s"):
-            v = getattr(self, name)
-            if not 0.0 <= v <= 10.0:
-                raise FieldError(f"link_{name.removesuffix('_s')}", f"must be in [0, 10] s, "
-                                f"got {v}")
+            checks.probability(f"link_{name}", getattr(self, name))
+        for name in ("latency", "jitter"):
+            checks.in_range(f"link_{name}", getattr(self, f"{name}_s"), 0.0, 10.0, "s")
 
     @property
     def active(self) -> bool:

@@ -13,9 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion import model
+from companion import checks, model
 from companion.avoidance.conflicts import overlap_pairs
-from companion.errors import UserError
 from companion.model import G
 from companion.terrain.collision import TerrainCollider
 
@@ -45,16 +44,14 @@ class TruthConfig:
     tau_mismatch: float = 0.0
 
     def __post_init__(self) -> None:
-        if len(self.wind_enu_mps) != 3 or not np.isfinite(self.wind_enu_mps).all():
-            raise UserError("truth.wind_enu_mps: expected 3 finite numbers")
-        for name in ("gust_std_mps", "position_noise_m", "tau_mismatch"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value < 0:
-                raise UserError(f"truth.{name}: must be a finite value >= 0, got {value}")
-        if not self.gust_tau_s > 0:
-            raise UserError(f"truth.gust_tau_s: must be > 0, got {self.gust_tau_s}")
-        if self.tau_mismatch >= 0.5:
-            raise UserError("truth.tau_mismatch: must be < 0.5 (time constants stay positive)")
+        checks.check(len(self.wind_enu_mps) == 3, "truth.wind_enu_mps", "expected 3 numbers")
+        for value in self.wind_enu_mps:
+            checks.number("truth.wind_enu_mps", value)
+        for name in ("gust_std_mps", "position_noise_m"):
+            checks.non_negative(f"truth.{name}", getattr(self, name))
+        checks.positive("truth.gust_tau_s", self.gust_tau_s)
+        # below 0.5: the true time constants stay positive
+        checks.in_range("truth.tau_mismatch", self.tau_mismatch, 0, 0.5, open_hi=True)
 
 
 @dataclass

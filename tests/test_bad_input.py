@@ -283,7 +283,7 @@ CASES = [
     ("montecarlo-sim-timeout-half-second", "montecarlo --sim-timeout 0.5 --sims 1 --uavs 2 "
                                            "--db {out}/mc.sqlite", "--sim-timeout"),
     ("montecarlo-phi-max-out-of-range", "montecarlo --phi-max 89 --sims 1 --uavs 2 "
-                                        "--db {out}/mc.sqlite", "phi_max_deg"),
+                                        "--db {out}/mc.sqlite", "--phi-max"),
     ("montecarlo-sensitivity-with-phi-max", "montecarlo --sensitivity --phi-max 45 --sims 1 "
                                             "--uavs 2 --db {out}/mc.sqlite", "--phi-max"),
     ("simulator-host-empty", "simulator --host= --vehicles 1 --duration 1", "--host"),

@@ -146,7 +146,7 @@ def test_killed_campaign_resumes_to_the_same_database(tmp_path):
     (["--band", "60-50"], "--band"),
     (["--band", "900-950"], "above the terrain's top"),
     (["--uavs", "5000"], "--uavs"),
-    (["--manoeuvres", "warp"], "avoidance.manoeuvres"),
+    (["--manoeuvres", "warp"], "--manoeuvres: choose from"),
     (["--dask", "tcp://127.0.0.1:9"], "--dask"),
 ])
 def test_bad_campaign_input(tmp_path, extra, needle):

@@ -91,4 +91,4 @@ def test_start_inside_a_building(tmp_path):
 
 def test_sim_bad_step():
     proc = run("sim", str(CROSSING), "--dt", "0")
-    assert proc.returncode == 2 and "sim.dt" in proc.stderr
+    assert proc.returncode == 2 and "--dt: must be in (0, 1] s" in proc.stderr

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
 
-from companion.errors import UserError
+from companion import checks
 
 MANOEUVRE_KINDS = ("vertical", "horizontal", "speed")
 #: At most this many avoidance threads [-].
@@ -84,32 +83,19 @@ class AvoidanceConfig:
     def __post_init__(self) -> None:
         for name in ("cycle_s", "horizon_s", "dt_s", "control_dt_s", "climb_m", "lateral_m",
                      "speed_mps"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise UserError(f"avoidance.{name}: must be > 0, got {value}")
-        if not (math.isfinite(self.separation_margin_m) and self.separation_margin_m >= 0):
-            raise UserError("avoidance.separation_margin_m: must be >= 0")
-        if self.dt_s > self.horizon_s:
-            raise UserError("avoidance.dt_s: must not exceed horizon_s")
-        if abs(self.dt_s / self.control_dt_s - self.substeps) > 1e-6 * self.substeps:
-            raise UserError(f"avoidance.control_dt_s: must divide dt_s ({self.dt_s:g} s) into "
-                            f"whole steps, got {self.control_dt_s:g}")
-        unknown = [m for m in self.manoeuvres if m not in MANOEUVRE_KINDS]
-        if unknown or not self.manoeuvres:
-            raise UserError(f"avoidance.manoeuvres: choose from {', '.join(MANOEUVRE_KINDS)}; "
-                            f"got {list(self.manoeuvres)}")
-        unknown = [m for m in self.fallback if m not in MANOEUVRE_KINDS]
-        if unknown:
-            raise UserError(f"avoidance.fallback: choose from {', '.join(MANOEUVRE_KINDS)}; "
-                            f"got {list(self.fallback)}")
-        if self.mode not in ("decoupled", "reorder"):
-            raise UserError(f"avoidance.mode: 'decoupled' or 'reorder', got {self.mode!r}")
-        if not (isinstance(self.segments, int) and 1 <= self.segments <= 4):
-            raise UserError("avoidance.segments: must be an integer in 1..4")
-        if not (isinstance(self.max_orders, int) and self.max_orders >= 1):
-            raise UserError("avoidance.max_orders: must be an integer >= 1")
-        if not (isinstance(self.threads, int) and 1 <= self.threads <= MAX_THREADS):
-            raise UserError(f"avoidance.threads: must be an integer in 1..{MAX_THREADS}")
+            checks.positive(f"avoidance.{name}", getattr(self, name))
+        checks.non_negative("avoidance.separation_margin_m", self.separation_margin_m)
+        checks.check(self.dt_s <= self.horizon_s, "avoidance.dt_s",
+                     f"must not exceed horizon_s ({self.horizon_s:g} s), got {self.dt_s:g}")
+        checks.check(abs(self.dt_s / self.control_dt_s - self.substeps) <= 1e-6 * self.substeps,
+                     "avoidance.control_dt_s", f"must divide dt_s ({self.dt_s:g} s) into whole "
+                                               f"steps, got {self.control_dt_s:g}")
+        checks.some_of("avoidance.manoeuvres", self.manoeuvres, MANOEUVRE_KINDS)
+        checks.some_of("avoidance.fallback", self.fallback, MANOEUVRE_KINDS, empty=True)
+        checks.one_of("avoidance.mode", self.mode, ("decoupled", "reorder"))
+        checks.integer("avoidance.segments", self.segments, 1, 4)
+        checks.integer("avoidance.max_orders", self.max_orders, 1)
+        checks.integer("avoidance.threads", self.threads, 1, MAX_THREADS)
 
         object.__setattr__(self, "_table", self._action_table())  # derived, not a field
 

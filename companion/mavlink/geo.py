@@ -20,6 +20,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pyproj import Transformer
 
+from companion import checks
+
 if TYPE_CHECKING:
     from companion.terrain.mesh import Frame
 
@@ -71,11 +73,9 @@ class GeoFrame:
     alt0: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.lat0) and math.isfinite(self.lon0)
-                and math.isfinite(self.alt0)):
-            raise ValueError(f"non-finite geodetic origin {self!r}")
-        if not (-90.0 <= self.lat0 <= 90.0 and -180.0 <= self.lon0 <= 180.0):
-            raise ValueError(f"geodetic origin out of range {self!r}")
+        checks.in_range("geo.lat0", self.lat0, -90.0, 90.0, "deg")
+        checks.in_range("geo.lon0", self.lon0, -180.0, 180.0, "deg")
+        checks.number("geo.alt0", self.alt0)
 
     @classmethod
     def from_frame(cls, frame: Frame, default_lat: float = DEFAULT_LAT,

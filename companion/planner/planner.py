@@ -23,7 +23,7 @@ from typing import Literal
 
 import numpy as np
 
-from companion.errors import UserError
+from companion import checks
 from companion.model import PHI_MAX, TAU_PHI, G
 from companion.planner.obstacles import ObstacleMap, build_obstacle_map
 from companion.planner.roadmap import Roadmap, build_roadmap
@@ -78,19 +78,12 @@ class PlannerConfig:
     dt_s: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.mode not in ("paper", "improved"):
-            raise UserError(f"planner.mode: must be 'paper' or 'improved', got {self.mode!r}")
-        if not (isinstance(self.alternatives, int) and self.alternatives >= 1):
-            raise UserError(f"planner.alternatives: must be an integer >= 1, got "
-                            f"{self.alternatives!r}")
+        checks.one_of("planner.mode", self.mode, ("paper", "improved"))
+        checks.integer("planner.alternatives", self.alternatives, 1)
         for name in ("spacing_m", "altitude_step_m", "radius_step_m", "dt_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise UserError(f"planner.{name}: must be > 0, got {value}")
+            checks.positive(f"planner.{name}", getattr(self, name))
         for name in ("slab_margin_m", "inflate_margin_m"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise UserError(f"planner.{name}: must be >= 0, got {value}")
+            checks.non_negative(f"planner.{name}", getattr(self, name))
 
 
 @dataclass(frozen=True)

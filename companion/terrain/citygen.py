@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from numbers import Integral, Real
 
 import numpy as np
 
+from companion import checks
 from companion.errors import UserError
 from companion.terrain.mesh import Mesh, make_mesh
 
@@ -114,21 +114,20 @@ class CityConfig:
         unit = {"vacant_fraction", "tower_prob_avenue", "tower_prob", "setback_prob"}
         for fld in fields(self):
             name, value = fld.name, getattr(self, fld.name)
+            path = f"city.{name}"
             if fld.type == "int":
-                if isinstance(value, bool) or not isinstance(value, Integral) or value < 0:
-                    raise UserError(f"{name}: must be an integer >= 0, got {value!r}")
+                checks.integer(path, value, 0)
                 continue
-            if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):
-                raise UserError(f"{name}: must be a finite number, got {value!r}")
-            if name in positive and value <= 0:
-                raise UserError(f"{name}: must be > 0 m, got {value!r}")
-            if name in unit and not 0 <= value <= 1:
-                raise UserError(f"{name}: must be a probability in [0, 1], got {value!r}")
-            if name in ("height_sigma", "setback_min_height") and value < 0:
-                raise UserError(f"{name}: must be >= 0, got {value!r}")
+            checks.number(path, value)
+            if name in positive:
+                checks.positive(path, value, "m")
+            if name in unit:
+                checks.probability(path, value)
+            if name in ("height_sigma", "setback_min_height"):
+                checks.non_negative(path, value)
         # Relations: every lot must fit a prism of at least _MIN_SIDE_M, and gaps/insets must
         # keep vertices of different prisms far beyond the 1 mm weld tolerance.
-        checks = [
+        relations = [
             ("lot_gap", self.lot_gap >= 0.5, "must be >= 0.5 m so buildings never share corners"),
             ("setback_inset", self.setback_inset >= 0.5, "must be >= 0.5 m"),
             ("vacant_fraction", self.vacant_fraction < 1, "must be < 1"),
@@ -143,9 +142,8 @@ class CityConfig:
             ("max_height", self.max_height >= self.min_height, "must be >= min_height"),
             ("tower_min_height", self.tower_min_height <= self.max_height, "must be <= max_height"),
         ]  # fmt: skip
-        for name, ok, problem in checks:
-            if not ok:
-                raise UserError(f"{name}: {problem}, got {getattr(self, name)!r}")
+        for name, ok, problem in relations:
+            checks.check(ok, f"city.{name}", f"{problem}, got {checks.shown(getattr(self, name))}")
 
 
 @dataclass(frozen=True, eq=False)

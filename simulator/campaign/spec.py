@@ -11,7 +11,8 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 
-from companion.errors import FieldError, UserError
+from companion import checks
+from companion.avoidance.config import MANOEUVRE_KINDS
 from companion.mission import MAX_ALTITUDE_M
 
 PAPER_BANDS = ((50.0, 60.0), (100.0, 110.0), (150.0, 160.0))
@@ -88,40 +89,30 @@ class CampaignConfig:
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if not self.bands:
-            raise FieldError("band", "at least one altitude band is needed")
+        checks.check(bool(self.bands), "band", "at least one altitude band is needed")
         for lo, hi in self.bands:
-            if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
-                raise FieldError("band", f"{lo:g}-{hi:g} is empty or negative (need 0 <= LO < HI)")
-            if hi > MAX_ALTITUDE_M:
-                raise FieldError("band", f"{lo:g}-{hi:g} reaches above {MAX_ALTITUDE_M:g} m")
-        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
-            raise FieldError("seed", f"must be an integer in [0, 2^63), got {self.seed!r}")
+            checks.check(math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi, "band",
+                         f"{lo:g}-{hi:g} is empty or negative (need 0 <= LO < HI)")
+            checks.check(hi <= MAX_ALTITUDE_M, "band",
+                         f"{lo:g}-{hi:g} reaches above {MAX_ALTITUDE_M:g} m")
+        checks.seed("seed", self.seed)
         for name in ("sims", "uavs", "max_draws", "alternatives"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
-                raise FieldError(name, f"must be an integer >= 1, got {value!r}")
-        if self.sims > 100_000:
-            raise FieldError("sims", f"at most 100000 simulations per band and mode (the paper "
-                            f"ran 1000), got {self.sims}")
-        if self.uavs > 1000:
-            raise FieldError("uavs", f"{self.uavs} UAVs do not fit one simulation (max 1000)")
-        unknown = [m for m in self.modes if m not in MODES]
-        if unknown or not self.modes:
-            raise FieldError("mode", f"choose from {', '.join(MODES)}, got {list(self.modes)}")
-        for name in ("speed_mps", "radius_m", "departure_s"):
+            checks.integer(name, getattr(self, name), 1)
+        checks.check(self.sims <= 100_000, "sims", f"at most 100000 simulations per band and "
+                                                   f"mode (the paper ran 1000), got {self.sims}")
+        checks.check(self.uavs <= 1000, "uavs",
+                     f"{self.uavs} UAVs do not fit one simulation (max 1000)")
+        checks.some_of("mode", self.modes, MODES)
+        for name, positive in (("speed_mps", True), ("radius_m", True), ("departure_s", False)):
             lo, hi = getattr(self, name)
-            if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
-                raise UserError(f"campaign.{name}: need 0 <= lo <= hi, got {lo} {hi}")
-        if not (math.isfinite(self.min_separation_m) and 0 <= self.min_separation_m <= 1e5):
-            raise FieldError("min_separation", f"must be in [0, 100000] m, got "
-                            f"{self.min_separation_m}")
-        if self.radius_m[0] <= 0 or self.speed_mps[0] <= 0:
-            raise UserError("campaign: speeds and radii must be > 0")
-        if self.phi_max_deg is not None and not (
-                math.isfinite(self.phi_max_deg) and 5.0 <= self.phi_max_deg <= 80.0):
-            raise UserError(f"campaign.phi_max_deg: must be in [5, 80] deg, got "
-                            f"{self.phi_max_deg}")
+            ok = math.isfinite(lo) and math.isfinite(hi) and lo <= hi and \
+                (lo > 0 or (lo == 0 and not positive))
+            checks.check(ok, f"campaign.{name}", f"need 0 {'<' if positive else '<='} lo <= hi, "
+                                                 f"got {lo:g} {hi:g}")
+        checks.in_range("min_separation", self.min_separation_m, 0, 1e5, "m")
+        if self.phi_max_deg is not None:
+            checks.in_range("phi_max", self.phi_max_deg, 5.0, 80.0, "deg")
+        checks.some_of("manoeuvres", self.manoeuvres, MANOEUVRE_KINDS)
 
     @property
     def variant(self) -> str:
