@@ -64,8 +64,7 @@ class FleetEstimate:
         air (:func:`companion.identification.air_state`). None: still air.
     margin : (N,) float64 or None
         Extra conflict margin per vehicle from its tracking error [m], added to its radius
-        for UAV-UAV separation, and against the terrain only for a manoeuvre that takes it
-        down or sideways off its route (on the route, a city street is narrower than a
+        for UAV-UAV separation (not against the terrain: a city street is narrower than a
         plane's tracking spread, and terrain clearance is the route planner's margin).
     traffic : Traffic or None
         Aircraft it does not control (released vehicles, ADS-B reports) at time t: every
@@ -423,8 +422,7 @@ class Autonomy:
         sit = Situation(est.t, take(est.state), take(r.waypoints), take(r.n_waypoints),
                         take(est.leg), take(r.altitude), take(r.cruise_speed), radius,
                         take(self.gains), take(params), take(self.accept), traj,
-                        self.collider, cfg, fixed, fixed_radius, take(wind), body,
-                        np.ascontiguousarray(radius - r.radius[idx]))
+                        self.collider, cfg, fixed, fixed_radius, take(wind), body)
         table = cfg.applied_actions()
         seg = cfg.horizon_s / cfg.segments
         replanned: list[int] = []

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion import model
 from companion.avoidance.config import AvoidanceConfig
 from companion.avoidance.conflicts import clusters, trajectory_conflicts
 from companion.errors import UserError
@@ -79,38 +78,6 @@ def test_blocked_vertical_escape_uses_horizontal_or_speed():
         assert lateral > 5.0  # someone moved off the centreline
 
 
-def _descent_under_a_ceiling(margin: float):
-    """The avoidance's counters and its last cycle for a vehicle meeting an intruder head-on
-    in a wide tunnel, with tracking ``margin`` [m]: its climb hits the ceiling (bottom
-    H + 6), its 15 m descent clears the floor (top H - 16.5) with its 2 m body alone."""
-    from companion.autonomy import Autonomy, FleetEstimate
-    from companion.avoidance.traffic import Traffic
-
-    terrain = boxes_terrain([(60, -60, 500, 60, H - 16.5), (60, -60, 500, 60, H + 40, H + 6),
-                             *POSTS])
-    routes = straight_routes(np.array([[0, 0, H]], float), np.array([[800, 0, H]], float),
-                             np.full(1, 10.0), np.full(1, 2.0), [MR])
-    auto = Autonomy(routes, terrain.collider, AvoidanceConfig())
-    state = np.zeros((1, 7))
-    state[0, :3], state[0, model.PSI], state[0, model.V] = [0, 0, H], np.pi / 2, 10.0  # east
-    intruder = Traffic(np.array([[300.0, 0, H]]), np.array([[-10.0, 0, 0]]), np.zeros(1),
-                       np.array([1.0]), ("intruder",))
-    auto.step(FleetEstimate(0.0, state, np.zeros(1, np.int64), np.ones(1, bool), intruder,
-                            margin=np.array([margin])))
-    return auto.stats, auto.last_cycle
-
-
-def test_a_manoeuvre_off_the_route_keeps_the_tracking_margin_from_the_terrain():
-    # with no tracking margin the descent under the intruder is clear, and flown ...
-    stats, cycle = _descent_under_a_ceiling(0.0)
-    assert stats.activations == 1 and stats.failures == 0
-    assert cycle.replanned_traj[0, :, 2].min() < H - 10.0
-    # ... with 3 m (a vehicle tracking 3 m off its prediction) it would meet the floor: no
-    # manoeuvre is clear. The route itself is not held to the margin (no terrain conflict
-    # on it: only the intruder activates the avoidance)
-    stats, cycle = _descent_under_a_ceiling(3.0)
-    assert stats.activations == 1 and stats.failures == 1
-    assert not len(cycle.terrain)
 
 
 @pytest.mark.manhattan

@@ -52,12 +52,6 @@ class Situation:
     #: (n,) radius against the terrain [m] where it differs from ``radius`` (which then
     #: carries each vehicle's tracking margin for UAV-UAV separation); None: ``radius``
     terrain_radius: np.ndarray | None = None
-    #: (n,) what is added to the terrain radius [m] for a sequence that leaves the route
-    #: downwards or sideways: each vehicle's tracking margin. The route itself was validated
-    #: clear by the planner; off it, below the roofs, a vehicle that tracks 8 m off its
-    #: prediction meets the building the prediction passed (campaign-100's planes, descending
-    #: onto an 87 m roof the predicted path missed). None: nothing added.
-    terrain_margin: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -174,22 +168,6 @@ class Obstacles:
                                     self.radius, self.active, self.lo, self.hi, self.margin)
 
 
-def _terrain_radii(sit: Situation, u: int, sequences: list[tuple[int, ...]]) -> np.ndarray:
-    """(len(sequences),) radius [m] vehicle u's predictions of ``sequences`` are checked
-    against the terrain with: its terrain radius, plus ``sit.terrain_margin`` for a sequence
-    with a descent or a lateral offset (:attr:`Situation.terrain_margin`)."""
-    r = (sit.radius if sit.terrain_radius is None else sit.terrain_radius)[u]
-    out = np.full(len(sequences), float(r))
-    if sit.terrain_margin is None or sit.terrain_margin[u] <= 0.0:
-        return out
-    table = sit.config.actions()
-    leaves = (table[:, 0] < 0.0) | (table[:, 1] != 0.0)
-    for k, seq in enumerate(sequences):
-        if any(leaves[a] for a in seq):
-            out[k] += float(sit.terrain_margin[u])
-    return out
-
-
 def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
     """A* over manoeuvre sequences for vehicle u against fixed obstacle trajectories.
 
@@ -211,7 +189,8 @@ def plan_vehicle(sit: Situation, u: int, obstacles: Obstacles) -> Choice:
 
     def evaluate(seqs: list[tuple[int, ...]]) -> None:
         trajs = _predict_sequences(sit, u, seqs, rows)
-        hits = terrain_conflicts(sit.collider, trajs, _terrain_radii(sit, u, seqs)) \
+        r_terrain = sit.radius if sit.terrain_radius is None else sit.terrain_radius
+        hits = terrain_conflicts(sit.collider, trajs, np.full(len(seqs), r_terrain[u])) \
             if sit.collider is not None else np.full(len(seqs), -1)
         ks = obstacles.first_conflicts(trajs, sit.radius[u])
         for r, seq in enumerate(seqs):
