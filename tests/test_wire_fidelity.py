@@ -29,7 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.mavlink import codec, frames
 from companion.mavlink.frames import Frame
 from simulator import sitl
-from simulator.mavlink import ftp
+from simulator.mavlink import downlink, ftp
 from simulator.mavlink.server import ServerConfig, SimulatorServer, VehicleSpec
 
 FRAMES = ("plane", "quadplane", "copter")
@@ -139,11 +139,11 @@ def test_autopilot_version_is_the_frames(vehicle):
     assert v.capabilities & mav.MAV_PROTOCOL_CAPABILITY_FTP
     assert bool(v.capabilities & mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED) == \
         (p.frame is Frame.COPTER)
-    major, minor, patch = codec.FIRMWARE_VERSION
+    major, minor, patch = downlink.FIRMWARE_VERSION
     assert v.flight_sw_version == \
         major << 24 | minor << 16 | patch << 8 | mav.FIRMWARE_VERSION_TYPE_OFFICIAL
     custom = bytes(v.flight_custom_version)
-    assert len(custom) == 8 and custom.isalnum() and custom == codec.FIRMWARE_HASH
+    assert len(custom) == 8 and custom.isalnum() and custom == downlink.FIRMWARE_HASH
     assert v.board_version == 0 and v.uid == 0
     serial = bytes(v.uid2)
     assert serial.rstrip(b"\0") and serial.endswith(b"\0" * 6)

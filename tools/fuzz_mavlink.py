@@ -83,6 +83,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink import codec, signing
 from companion.mavlink.geo import DEFAULT_LAT, DEFAULT_LON
+from simulator.mavlink import downlink, uplink
 
 FLT_MAX = 3.4028234663852886e38
 NAN, INF = math.nan, math.inf
@@ -116,7 +117,7 @@ PARAM_NAMES = ("SYSID_THISMAV", "SYSID_MYGCS", "AIRSPEED_CRUISE", "AIRSPEED_MIN"
                "FORMAT_VERSION")
 FRAMES = (0, 2, 3, 5, 6, 10, 11, 1, 7, 8, 9, 4, 21)
 MASKS = (0x0DF8, 0x09F8, 0x0DC7, 0x0DC0, 0x0C00, 0x0FFF, 0x0000, 0x0E38, 0x01F8, 0x0DFF)
-STREAMED = tuple(codec.DEFAULT_RATES_HZ)
+STREAMED = tuple(downlink.DEFAULT_RATES_HZ)
 
 INVALID = ("random", "junk", "truncated", "bitflip", "bad_crc", "header", "wrong_target",
            "nonfinite")
@@ -692,7 +693,7 @@ def _finite_problems(server, i: int, encode: bool = True) -> list[str]:
             bad.append(f"telemetry {msg_id}: {exc!r}")
     for item in p.mission:
         try:
-            codec.encode_mission_item_int(item, server.geo, p.home_alt, 255, 190).pack(enc)
+            uplink.encode_mission_item_int(item, server.geo, p.home_alt, 255, 190).pack(enc)
         except Exception as exc:
             bad.append(f"mission item {item.seq}: {exc!r}")
     return bad
@@ -725,7 +726,7 @@ def scenario(server) -> None:
             m = mav.MAVLink_mission_item_int_message(
                 p.sysid, 1, seq, 6, 16, 0, 1, 0, 0, 0, 0, round((DEFAULT_LAT + dn) * 1e7),
                 round((DEFAULT_LON + de) * 1e7), float(alt), 0)
-            items.append(codec.decode_mission_item_int(m, geo, p.home_alt))
+            items.append(uplink.decode_mission_item_int(m, geo, p.home_alt))
         p.mission = items
         p.upload = None
         p.failsafe = False

@@ -44,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fuzz_mavlink as fz  # the scenario, encoders and state checks
 
 from companion.mavlink import codec
+from simulator.mavlink import uplink
 
 KINDS = ("interleaved", "far", "items")
 ALTITUDES = (-500.0, -1.0, 0.0, 30.0, 120.0, 5000.0, 82999.0, 83000.0, 1e6, -1e30, 1e30,
@@ -148,8 +149,8 @@ def _far(r, server, k, problems) -> None:
             kind = r.choice(("setpoint", "reposition", "guided_item"))
             # refused beyond the limit: a mission item from it on (AP_Mission), a
             # DO_REPOSITION only past it (GCS_MAVLINK::handle_command_int_do_reposition)
-            limit_ok = abs(z) <= codec.LOCATION_ALT_MAX_M if kind == "reposition" else \
-                abs(z) < codec.LOCATION_ALT_MAX_M
+            limit_ok = abs(z) <= uplink.LOCATION_ALT_MAX_M if kind == "reposition" else \
+                abs(z) < uplink.LOCATION_ALT_MAX_M
             extreme = not (math.isfinite(z) and limit_ok)
             if kind == "setpoint":
                 msg = mav.MAVLink_set_position_target_global_int_message(
@@ -184,7 +185,7 @@ def _items(r, server, k, problems) -> None:
             lat, lon = _anywhere(r) if r.random() < 0.3 else _near(r)
             z = r.choice(ALTITUDES) if r.random() < 0.4 else r.uniform(20, 150)
             acks = _acks(c.send(_item(p.sysid, seq, lat, lon, z)))
-            if not (math.isfinite(z) and abs(z) < codec.LOCATION_ALT_MAX_M):
+            if not (math.isfinite(z) and abs(z) < uplink.LOCATION_ALT_MAX_M):
                 if acks != [mav.MAV_MISSION_INVALID_PARAM7]:
                     problems.append(f"v{k + 1}: item z={z} got {acks}")
                 refused = True
@@ -209,7 +210,7 @@ def _fly(server, seconds: float, problems) -> None:
         truth = server.air.truth
         for i in range(len(server.pilots)):
             z = float(server.air.state[i, 2])
-            if z < truth.ground - 1e-6 or abs(z) >= codec.LOCATION_ALT_MAX_M:
+            if z < truth.ground - 1e-6 or abs(z) >= uplink.LOCATION_ALT_MAX_M:
                 problems.append(f"v{i + 1}: z = {z:.1f} m (ground {truth.ground:g} m)")
             if bad := fz._finite_problems(server, i, encode=False):
                 problems.append(f"v{i + 1}: {bad}")

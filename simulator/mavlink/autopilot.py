@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink import codec, frames
 from companion.mavlink.frames import Frame
-from simulator.mavlink import conformance, ftp
+from simulator.mavlink import conformance, downlink, ftp, uplink
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.params import Param
 
@@ -35,7 +35,7 @@ UPLOAD_RETRY_S = 1.5
 #: server's telemetry); ArduPilot answers FAILED for ids it has no ap_message for
 #: (``GCS_MAVLINK::handle_command_request_message``).
 STREAMABLE = frozenset(getattr(mav, f"MAVLINK_MSG_ID_{n}") for n in
-                       (*codec.DEFAULT_RATES_HZ, "HOME_POSITION", "AUTOPILOT_VERSION",
+                       (*downlink.DEFAULT_RATES_HZ, "HOME_POSITION", "AUTOPILOT_VERSION",
                         "GPS_GLOBAL_ORIGIN"))
 AVAILABLE_MODES_ID = 435
 
@@ -74,14 +74,14 @@ class Autopilot:
         self.armed = False
         self.landing = False
         self.crashed = False
-        self.mission: list[codec.MissionItem] = []
+        self.mission: list[uplink.MissionItem] = []
         self.mission_current = 0
         self.route_items: list[int] = []  # mission seq of each route waypoint (AUTO)
         self.last_leg = 0
         self.upload: dict | None = None
         self.gcs_heard = -math.inf  # last traffic from the GCS sysid [s]; -inf = never seen
         self.failsafe = False  # the GCS failsafe is active
-        self.guided_target: codec.Target | None = None
+        self.guided_target: uplink.Target | None = None
         self.outbox: list = []
         self.armed_on_ground = math.inf  # when it was armed and still on the ground [s]
         #: what a peer sent that this firmware refused or ignored (:mod:`.conformance`); the
@@ -107,11 +107,11 @@ class Autopilot:
         return bool(self.air.hover[self.i]) and self.flying
 
     def say(self, severity: int, text: str) -> None:
-        self.outbox.append(codec.statustext(severity, text))
+        self.outbox.append(downlink.statustext(severity, text))
 
     def ack(self, msg, result: int):
-        return codec.command_ack(msg.command, result, msg.get_srcSystem(),
-                                 msg.get_srcComponent())
+        return downlink.command_ack(msg.command, result, msg.get_srcSystem(),
+                                    msg.get_srcComponent())
 
     def landed_state(self) -> int:
         if not self.flying:
@@ -208,8 +208,8 @@ class Autopilot:
         answered by a COMMAND_ACK whose command is the message id, 11 ("extraordinarily
         improper", says the source, but that is what a GCS gets)."""
         result = self._set_mode_common(msg.base_mode, msg.custom_mode, now)
-        return [codec.command_ack(mav.MAVLINK_MSG_ID_SET_MODE, result, msg.get_srcSystem(),
-                                  msg.get_srcComponent())]
+        return [downlink.command_ack(mav.MAVLINK_MSG_ID_SET_MODE, result, msg.get_srcSystem(),
+                                     msg.get_srcComponent())]
 
     def _on_command_long(self, msg, now):
         return self._command(msg, now, None)
@@ -271,7 +271,7 @@ class Autopilot:
         if not (math.isfinite(base_mode) and int(base_mode) &
                 A.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
             return A.MAV_RESULT_DENIED
-        mode = codec.mode_from_set_mode(base_mode, custom_mode, self.modes)
+        mode = uplink.mode_from_set_mode(base_mode, custom_mode, self.modes)
         if mode is None or not self.selectable(mode) or not self.set_mode(mode, now):
             return A.MAV_RESULT_FAILED
         return A.MAV_RESULT_ACCEPTED
@@ -325,8 +325,8 @@ class Autopilot:
     # parameters
     def _param_msg(self, name: str):
         p = self.params[name]
-        return codec.param_value(name, p.value, p.type, len(self.params),
-                                 self.param_names.index(name))
+        return downlink.param_value(name, p.value, p.type, len(self.params),
+                                    self.param_names.index(name))
 
     def _on_param_request_list(self, msg, now):
         return [self._param_msg(n) for n in self.param_names]
@@ -396,7 +396,7 @@ class Autopilot:
         one too) before it is used: a location's altitude must fit Location.alt (int32 cm,
         LOCATION_ALT_MAX_M), else MAV_MISSION_INVALID_PARAM7."""
         return msg.frame != A.MAV_FRAME_MISSION and not (
-            math.isfinite(msg.z) and abs(msg.z) < codec.LOCATION_ALT_MAX_M)
+            math.isfinite(msg.z) and abs(msg.z) < uplink.LOCATION_ALT_MAX_M)
 
     def _on_mission_item_int(self, msg, now):
         if msg.current in (2, 3) and self.upload is None:
@@ -416,7 +416,7 @@ class Autopilot:
         if self._altitude_unfit(msg):  # the upload is abandoned
             self.upload = None
             return [self._mission_ack(msg, A.MAV_MISSION_INVALID_PARAM7)]
-        item = codec.decode_mission_item_int(msg, self.geo, self.home_alt)
+        item = uplink.decode_mission_item_int(msg, self.geo, self.home_alt)
         if item is None:
             self.upload = None
             return [self._mission_ack(msg, A.MAV_MISSION_INVALID)]
@@ -435,7 +435,7 @@ class Autopilot:
         if self.upload is None:
             self.ignored(msg, now, "no mission upload")
             return []
-        item = codec.mission_item_to_int(msg)
+        item = uplink.mission_item_to_int(msg)
         if isinstance(item, int):
             self.upload = None
             return [self._mission_ack(msg, item)]
@@ -456,8 +456,8 @@ class Autopilot:
     def _on_mission_request_int(self, msg, now):
         if getattr(msg, "mission_type", 0) != 0 or not 0 <= msg.seq < len(self.mission):
             return [self._mission_ack(msg, A.MAV_MISSION_INVALID_SEQUENCE)]
-        return [codec.encode_mission_item_int(self.mission[msg.seq], self.geo, self.home_alt,
-                                              msg.get_srcSystem(), msg.get_srcComponent())]
+        return [uplink.encode_mission_item_int(self.mission[msg.seq], self.geo, self.home_alt,
+                                               msg.get_srcSystem(), msg.get_srcComponent())]
 
     _on_mission_request = _on_mission_request_int  # legacy request: answered with ITEM_INT
 
@@ -482,7 +482,7 @@ class Autopilot:
             self.mission_current = msg.seq
             if self.mode == self.modes["AUTO"] and self.flying:
                 self.fly_mission(max(msg.seq, 1))
-        return [codec.mission_current(self.mission_current, len(self.mission))]
+        return [downlink.mission_current(self.mission_current, len(self.mission))]
 
     # MAVFTP (simulator/mavlink/ftp.py; libraries/GCS_MAVLink/GCS_FTP.cpp)
     def _ftp_params(self) -> list[ftp.ParamEntry]:
@@ -495,27 +495,27 @@ class Autopilot:
         out = [mav.MAVLink_file_transfer_protocol_message(0, src[0], src[1], p)
                for p in payloads]
         if opened_params:  # GCS_FTP.cpp: opening @PARAM/param.pck sends the banner
-            out.append(codec.statustext(A.MAV_SEVERITY_INFO, self.banner()))
+            out.append(downlink.statustext(A.MAV_SEVERITY_INFO, self.banner()))
         return out
 
     # identity, home and modes as ArduPilot reports them
     def banner(self) -> str:
         """The firmware line of ``GCS_MAVLINK::send_banner``."""
         name = "ArduCopter" if self.frame is Frame.COPTER else "ArduPlane"
-        major, minor, patch = codec.FIRMWARE_VERSION
-        return f"{name} V{major}.{minor}.{patch} ({codec.FIRMWARE_HASH.decode()})"
+        major, minor, patch = downlink.FIRMWARE_VERSION
+        return f"{name} V{major}.{minor}.{patch} ({downlink.FIRMWARE_HASH.decode()})"
 
     def autopilot_version(self):
         """AUTOPILOT_VERSION of this frame; the board serial (uid2) is per vehicle."""
-        return codec.autopilot_version(frames.capabilities(self.frame),
-                                       b"SKYLANE\0" + int(self.sysid).to_bytes(4, "big"))
+        return downlink.autopilot_version(frames.capabilities(self.frame),
+                                          b"SKYLANE\0" + int(self.sysid).to_bytes(4, "big"))
 
     def home_position(self, now: float):
         """HOME_POSITION; ``now`` [s] since boot stamps it."""
-        return codec.home_position(self.geo, self.home, self.origin, int(now * 1e6))
+        return downlink.home_position(self.geo, self.home, self.origin, int(now * 1e6))
 
     def gps_global_origin(self, now: float):
-        return codec.gps_global_origin(self.geo, self.origin, int(now * 1e6))
+        return downlink.gps_global_origin(self.geo, self.origin, int(now * 1e6))
 
     def available_modes(self, index: int) -> list:
         """AVAILABLE_MODES for REQUEST_MESSAGE(435, index): every mode for 0, else that one
@@ -524,14 +524,14 @@ class Autopilot:
         modes = frames.available_modes(self.frame)
         wanted = range(1, len(modes) + 1) if index == 0 else \
             ([index] if 1 <= index <= len(modes) else [])
-        return [codec.available_modes(i, len(modes), int(modes[i - 1]),
-                                      frames.mode_name(self.frame, modes[i - 1]),
-                                      frames.selectable(self.frame, modes[i - 1]))
+        return [downlink.available_modes(i, len(modes), int(modes[i - 1]),
+                                         frames.mode_name(self.frame, modes[i - 1]),
+                                         frames.selectable(self.frame, modes[i - 1]))
                 for i in wanted]
 
     def _on_timesync(self, msg, now):
         if msg.tc1 == 0:
-            return [codec.timesync_reply(msg, int(now * 1e9))]
+            return [downlink.timesync_reply(msg, int(now * 1e9))]
 
     # -- timers ------------------------------------------------------------------------------------
 
@@ -566,7 +566,7 @@ class Autopilot:
             return
         leg = int(self.air.leg[self.i])
         while self.last_leg < leg and self.last_leg < len(self.route_items):
-            self.outbox.append(codec.mission_item_reached(self.route_items[self.last_leg]))
+            self.outbox.append(downlink.mission_item_reached(self.route_items[self.last_leg]))
             self.last_leg += 1
             if self.last_leg < len(self.route_items):
                 self.mission_current = self.route_items[self.last_leg]

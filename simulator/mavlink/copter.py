@@ -18,8 +18,8 @@ import math
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.mavlink import codec
 from companion.mavlink.codec import CopterMode as M
+from simulator.mavlink import downlink, uplink
 from simulator.mavlink.autopilot import Autopilot
 
 A = mav
@@ -194,7 +194,7 @@ class CopterAutopilot(Autopilot):
         """DO_REPOSITION (``GCS_MAVLINK_Copter::handle_command_int_do_reposition``): not in
         GUIDED and no CHANGE_MODE flag → DENIED; a bad location → DENIED; param1 and param4
         ignored; the target becomes GUIDED's destination."""
-        decoded = codec.decode_reposition(msg, self.geo, self.home_alt)
+        decoded = uplink.decode_reposition(msg, self.geo, self.home_alt)
         if decoded is None or (msg.x == 0 and msg.y == 0):
             return A.MAV_RESULT_DENIED
         target, _speed, change_mode = decoded
@@ -237,7 +237,7 @@ class CopterAutopilot(Autopilot):
 
     # -- setpoints -------------------------------------------------------------------------------
 
-    def _guided_setpoint(self, msg, target: codec.Target | None, now: float) -> None:
+    def _guided_setpoint(self, msg, target: uplink.Target | None, now: float) -> None:
         """Pos / vel / pos+vel (acceleration is not modelled); an invalid one stops it
         (``mode_guided.init(true)``). Velocity targets expire after GUID_TIMEOUT."""
         if not self.flying:
@@ -266,10 +266,10 @@ class CopterAutopilot(Autopilot):
             self.ignored(msg, now, "not in GUIDED")
             return
         psi = float(self.air.state[self.i, 3])
-        target = codec.decode_position_target_local(msg, self.position - self.origin, psi)
+        target = uplink.decode_position_target_local(msg, self.position - self.origin, psi)
         if target is not None and target.position_enu is not None:
-            target = codec.Target(np.asarray(target.position_enu) + self.origin,
-                                  target.velocity_enu, target.yaw)
+            target = uplink.Target(np.asarray(target.position_enu) + self.origin,
+                                   target.velocity_enu, target.yaw)
         self._guided_setpoint(msg, target, now)
 
     def setpoint_global(self, msg, now) -> None:
@@ -278,7 +278,7 @@ class CopterAutopilot(Autopilot):
         if self.mode != M.GUIDED:
             self.ignored(msg, now, "not in GUIDED")
             return
-        target = codec.decode_position_target_global(msg, self.geo, self.home_alt)
+        target = uplink.decode_position_target_global(msg, self.geo, self.home_alt)
         terrain = msg.coordinate_frame in (A.MAV_FRAME_GLOBAL_TERRAIN_ALT,
                                            A.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
         if target is not None and terrain and target.position_enu is not None and \
@@ -292,7 +292,7 @@ class CopterAutopilot(Autopilot):
         is acknowledged without effect (no vehicle override in ArduCopter)."""
         if msg.current == 3:
             return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
-        item = codec.decode_mission_item_int(msg, self.geo, self.home_alt)
+        item = uplink.decode_mission_item_int(msg, self.geo, self.home_alt)
         if self.mode != M.GUIDED or item is None or item.position_enu is None or \
                 item.command != A.MAV_CMD_NAV_WAYPOINT:
             return [self._mission_ack(msg, A.MAV_MISSION_ERROR)]
@@ -385,7 +385,7 @@ class CopterAutopilot(Autopilot):
                 if self.mode in (M.AUTO, M.AUTO_RTL) and 0 <= k < len(self.mission) and \
                         self.mission[k].command in LAND_ITEMS:
                     # ``AP_Mission::update``: the landing item verifies once landed
-                    self.outbox.append(codec.mission_item_reached(self.mission_current))
+                    self.outbox.append(downlink.mission_item_reached(self.mission_current))
                 self.touch_down(self.home[2])
 
     def _next_item(self) -> None:
@@ -393,7 +393,7 @@ class CopterAutopilot(Autopilot):
         if not 0 <= seq < len(self.mission):
             self.hold()
             return
-        self.outbox.append(codec.mission_item_reached(seq))
+        self.outbox.append(downlink.mission_item_reached(seq))
         it = self.mission[seq]
         if it.command == A.MAV_CMD_NAV_LOITER_UNLIM:
             return  # holds there for ever

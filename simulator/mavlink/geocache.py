@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.mavlink.codec import GeoFrame
+from companion.mavlink.geo import GeoFrame
 
 
 class StepGeo:
-    """A :class:`GeoFrame` stand-in for the codec whose ``enu_to_geodetic`` answers from one
-    vectorised conversion of ``state[:, :3]`` (ENU [m]) made at the first call after
-    :meth:`invalidate`.
+    """A :class:`GeoFrame` stand-in for the telemetry builders (:mod:`simulator.mavlink.downlink`)
+    whose ``enu_to_geodetic`` answers from one vectorised conversion of ``state[:, :3]``
+    (ENU [m]) made at the first call after :meth:`invalidate`.
 
     Answers are looked up by the exact (x, y, z) floats asked for: a position that is not a
     current row of ``state`` (moved since, or any other point) falls back to the exact scalar
@@ -52,5 +52,5 @@ class StepGeo:
         hit = self._table.get((float(x), float(y), float(z)))
         return hit if hit is not None else self.geo.enu_to_geodetic(x, y, z)
 
-    def __getattr__(self, name):  # anything else the codec may read from a GeoFrame
+    def __getattr__(self, name):  # anything else a builder may read from a GeoFrame
         return getattr(self.geo, name)

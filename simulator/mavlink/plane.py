@@ -19,10 +19,10 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion import model
-from companion.mavlink import codec
 from companion.mavlink.codec import PlaneMode as M
 from companion.mavlink.frames import Frame
 from companion.mavlink.parameters import to_model
+from simulator.mavlink import downlink, uplink
 from simulator.mavlink.autopilot import Autopilot
 
 A = mav
@@ -139,7 +139,7 @@ class PlaneAutopilot(Autopilot):
         circled, not reached). MISSION_ITEM_REACHED(0) comes once the circle is reached
         (``reached_loiter_target``: see :meth:`frame_tick`)."""
         target = np.asarray(target, float)
-        self.guided_target = codec.Target(target, loiter_radius=radius)
+        self.guided_target = uplink.Target(target, loiter_radius=radius)
         self.guided_reached = False
         alt = float(target[2]) if self.alt_override is None else self.alt_override
         r = abs(self.p("WP_LOITER_RAD")) if radius is None else radius
@@ -294,7 +294,7 @@ class PlaneAutopilot(Autopilot):
         sanitising (lat = lon = 0, relative altitude 0) or cannot be read → DENIED; not in
         GUIDED without the CHANGE_MODE flag → FAILED; param1 (speed) ignored; param3 > 0 the
         loiter radius."""
-        decoded = codec.decode_reposition(msg, self.geo, self.home_alt)
+        decoded = uplink.decode_reposition(msg, self.geo, self.home_alt)
         relative = msg.frame in (A.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                                  A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
         if decoded is None or (msg.x == 0 and msg.y == 0) or (relative and msg.z == 0):
@@ -480,7 +480,7 @@ class PlaneAutopilot(Autopilot):
         """MISSION_ITEM_INT current=2 (``GCS_MAVLINK_Plane::handle_guided_request``): GUIDED only
         (else MISSION_ACK ERROR), a DO_REPOSITION without the radius; current=3 changes the
         target altitude in any mode (``handle_change_alt_request``)."""
-        item = codec.decode_mission_item_int(msg, self.geo, self.home_alt)
+        item = uplink.decode_mission_item_int(msg, self.geo, self.home_alt)
         if item is None:
             return [self._mission_ack(msg, A.MAV_MISSION_INVALID)]
         if msg.current == 3:
@@ -577,7 +577,7 @@ class PlaneAutopilot(Autopilot):
     def _mission_item_done(self, now: float) -> None:
         """The AUTO take-off item finished: MISSION_ITEM_REACHED and on to the next item."""
         seq, self.auto_item = self.auto_item, None
-        self.outbox.append(codec.mission_item_reached(seq))
+        self.outbox.append(downlink.mission_item_reached(seq))
         self.fly_mission(seq + 1)
 
     def route_done(self, now: float) -> list:
@@ -586,7 +586,7 @@ class PlaneAutopilot(Autopilot):
             return []
         if self.mode == M.AUTO and self.route_items:
             last = self.route_items[-1]
-            msgs = [codec.mission_item_reached(last)]
+            msgs = [downlink.mission_item_reached(last)]
             item = self.mission[last]
             self.route_items = []
             if item.command in LAND_ITEMS:
@@ -662,7 +662,7 @@ class PlaneAutopilot(Autopilot):
         self.guided_reached = True
         if self.quadplane and self.p("Q_GUIDED_MODE") >= 1:
             self.hover(g.position_enu, float(g.position_enu[2]))
-        self.outbox.append(codec.mission_item_reached(0))
+        self.outbox.append(downlink.mission_item_reached(0))
 
     def _takeoff_done(self, now: float) -> None:
         top = self.takeoff_alt

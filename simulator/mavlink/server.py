@@ -26,7 +26,7 @@ from companion.mavlink import codec, signing
 from companion.mavlink.frames import Frame
 from companion.mavlink.tlog import TlogWriter
 from simulator.environment import Environment
-from simulator.mavlink import conformance
+from simulator.mavlink import conformance, downlink
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.autopilot import make_autopilot
 from simulator.mavlink.geocache import StepGeo
@@ -50,9 +50,9 @@ def _msg_id(name: str) -> int:
 
 
 #: Default telemetry rates and REQUEST_DATA_STREAM groups, by message id.
-DEFAULT_RATES = {_msg_id(n): hz for n, hz in codec.DEFAULT_RATES_HZ.items()}
+DEFAULT_RATES = {_msg_id(n): hz for n, hz in downlink.DEFAULT_RATES_HZ.items()}
 STREAM_GROUPS = {sid: tuple(_msg_id(n) for n in names)
-                 for sid, names in codec.STREAM_MESSAGES.items()}
+                 for sid, names in downlink.STREAM_MESSAGES.items()}
 
 
 @dataclass(frozen=True)
@@ -348,27 +348,27 @@ class SimulatorServer:
         if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
             return p.heartbeat()
         if msg_id == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return codec.global_position_int(s, v, self.geo_now, p.home_alt, boot_ms)
+            return downlink.global_position_int(s, v, self.geo_now, p.home_alt, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             # relative to the EKF origin (GCS_MAVLINK::send_local_position)
-            return codec.local_position_ned(s - np.r_[p.origin, np.zeros(4)], v, boot_ms)
+            return downlink.local_position_ned(s - np.r_[p.origin, np.zeros(4)], v, boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_ATTITUDE:
-            return codec.attitude(s, np.zeros(3), boot_ms)
+            return downlink.attitude(s, np.zeros(3), boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_VFR_HUD:
-            return codec.vfr_hud(s, v, 50 if p.flying else 0, alt_amsl)
+            return downlink.vfr_hud(s, v, 50 if p.flying else 0, alt_amsl)
         if msg_id == mav.MAVLINK_MSG_ID_GPS_RAW_INT:
             fix, fix_v = self.air.gps_fix(i)
-            return codec.gps_raw_int(np.r_[fix, s[3:]], fix_v, self.geo_fix, boot_ms * 1000)
+            return downlink.gps_raw_int(np.r_[fix, s[3:]], fix_v, self.geo_fix, boot_ms * 1000)
         if msg_id == mav.MAVLINK_MSG_ID_SYS_STATUS:
-            return codec.sys_status(100, 12600)
+            return downlink.sys_status(100, 12600)
         if msg_id == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return codec.extended_sys_state(p.landed_state(), p.vtol_state())
+            return downlink.extended_sys_state(p.landed_state(), p.vtol_state())
         if msg_id == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
-            return codec.battery_status(100, 12600)
+            return downlink.battery_status(100, 12600)
         if msg_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
-            return codec.mission_current(p.mission_current, len(p.mission))
+            return downlink.mission_current(p.mission_current, len(p.mission))
         if msg_id == mav.MAVLINK_MSG_ID_SYSTEM_TIME:
-            return codec.system_time(int(time.time() * 1e6), boot_ms)
+            return downlink.system_time(int(time.time() * 1e6), boot_ms)
         if msg_id == mav.MAVLINK_MSG_ID_HOME_POSITION:
             return p.home_position(self.t)
         if msg_id == mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
