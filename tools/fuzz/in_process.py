@@ -12,8 +12,8 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.mavlink import codec
 from companion.mavlink.geo import DEFAULT_LAT, DEFAULT_LON
+from simulator.mavlink import uplink
 
 from .messages import MODES
 from .report import _note, _ok, _summary
@@ -88,7 +88,7 @@ def _finite_problems(server, i: int, encode: bool = True) -> list[str]:
             bad.append(f"telemetry {msg_id}: {exc!r}")
     for item in p.mission:
         try:
-            codec.encode_mission_item_int(item, server.geo, p.home_alt, 255, 190).pack(enc)
+            uplink.encode_mission_item_int(item, server.geo, p.home_alt, 255, 190).pack(enc)
         except Exception as exc:
             bad.append(f"mission item {item.seq}: {exc!r}")
     return bad
@@ -121,7 +121,7 @@ def scenario(server) -> None:
             m = mav.MAVLink_mission_item_int_message(
                 p.sysid, 1, seq, 6, 16, 0, 1, 0, 0, 0, 0, round((DEFAULT_LAT + dn) * 1e7),
                 round((DEFAULT_LON + de) * 1e7), float(alt), 0)
-            items.append(codec.decode_mission_item_int(m, geo, p.home_alt))
+            items.append(uplink.decode_mission_item_int(m, geo, p.home_alt))
         p.mission = items
         p.upload = None
         p.failsafe = False

@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink import codec
 from companion.mavlink.geo import DEFAULT_LAT, DEFAULT_LON
+from simulator.mavlink import downlink
 
 from .wire import C
 
@@ -45,7 +46,7 @@ PARAM_NAMES = ("SYSID_THISMAV", "SYSID_MYGCS", "AIRSPEED_CRUISE", "AIRSPEED_MIN"
                "FORMAT_VERSION")
 FRAMES = (0, 2, 3, 5, 6, 10, 11, 1, 7, 8, 9, 4, 21)
 MASKS = (0x0DF8, 0x09F8, 0x0DC7, 0x0DC0, 0x0C00, 0x0FFF, 0x0000, 0x0E38, 0x01F8, 0x0DFF)
-STREAMED = tuple(codec.DEFAULT_RATES_HZ)
+STREAMED = tuple(downlink.DEFAULT_RATES_HZ)
 
 
 def _cls(name: str):
