@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import numpy as np
 import trimesh
 
 from companion.errors import UserError
-from companion.files import publish
+from companion.files import atomic_path
 from companion.terrain.mesh import Frame, Mesh, make_mesh
 
 _FRAME_TAG = "skylane-frame"
@@ -98,16 +97,10 @@ def save_ply(path: str | os.PathLike, mesh: Mesh) -> Path:
     face_rec = np.empty(nf, dtype=[("n", "u1"), ("i", "<i4", (3,))])
     face_rec["n"] = 3
     face_rec["i"] = mesh.faces
-    fd, tmp = tempfile.mkstemp(dir=p.parent or ".", prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(("\n".join(header) + "\n").encode("ascii"))
-            fh.write(np.ascontiguousarray(mesh.vertices, dtype="<f8").tobytes())
-            fh.write(face_rec.tobytes())
-        publish(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(p) as tmp, open(tmp, "wb") as fh:
+        fh.write(("\n".join(header) + "\n").encode("ascii"))
+        fh.write(np.ascontiguousarray(mesh.vertices, dtype="<f8").tobytes())
+        fh.write(face_rec.tobytes())
     return p
 
 
