@@ -388,7 +388,6 @@ class Autonomy:
         cfg, r = self.config, self.routes
         self.stats.cycles += 1
         clock = self.clock() if self.clock else 0.0
-        it = self.intent
         traj, check_from = self._predict(est, idx)
         clock = self._tick("prediction", clock)
         params, wind, radius_all = est.model(r)
@@ -423,46 +422,63 @@ class Autonomy:
                         take(est.leg), take(r.altitude), take(r.cruise_speed), radius,
                         take(self.gains), take(params), take(self.accept), traj,
                         self.collider, cfg, fixed, fixed_radius, take(wind), body)
-        table = cfg.applied_actions()
-        seg = cfg.horizon_s / cfg.segments
+        replanned, failed, events = self._resolve(sit, groups, idx, traj, est.t)
+        self._tick("resolution", clock)
+        rows = np.searchsorted(idx, replanned)
+        self.last_cycle = CycleRecord(predicted=predicted, replanned=np.array(replanned, np.int64),
+                                      replanned_traj=traj[rows], failed=np.array(failed, np.int64),
+                                      events=tuple(events), **record)
+
+    def _resolve(self, sit: Situation, groups: list, idx: np.ndarray, traj: np.ndarray,
+                 t: float) -> tuple[list[int], list[int], list]:
+        """Resolve each conflict cluster of ``groups`` (rows of ``idx``, the airborne
+        vehicles) in turn and apply its choices at time ``t`` [s]; rows of ``traj`` become
+        the new predictions, so later clusters plan around them. Returns the vehicles whose
+        intent changed (sorted), those left without a conflict-free one, and the events."""
         replanned: list[int] = []
         failed: list[int] = []
         events: list[tuple[float, str, tuple[int, ...], str]] = []
         obstacles = Obstacles.of(sit)  # kept with each cluster's choices, for the next
         for group in groups:
             res = resolve_cluster(sit, group, obstacles)
-            self.stats.activations += 1
-            self.stats.failures += res.failures > 0
-            self.stats.decoupled_failures += res.decoupled_failures > 0
-            self.stats.vehicle_failures += res.failures
-            self.stats.vehicle_resolutions += len(res.choices)
-            self.stats.orders_tried += res.orders_tried
+            self._count(res)
             for u, choice in res.choices.items():
-                g = idx[u]
+                g = int(idx[u])
                 if not choice.ok:
-                    self.stats.failed_vehicles.add(int(g))
-                before = (it.t0[g].copy(), it.t1[g].copy(), it.dh[g].copy(), it.dlat[g].copy(),
-                          it.dv[g].copy())
-                it.t0[g] = it.t1[g] = it.dh[g] = it.dlat[g] = it.dv[g] = 0.0
-                for j, a in enumerate(choice.actions):
-                    it.t0[g, j] = est.t + j * seg
-                    it.t1[g, j] = est.t + (j + 1) * seg
-                    it.dh[g, j], it.dlat[g, j], it.dv[g, j] = table[a]
-                after = (it.t0[g], it.t1[g], it.dh[g], it.dlat[g], it.dv[g])
-                if any(not np.array_equal(b, a) for b, a in zip(before, after, strict=True)):
-                    replanned.append(int(g))
-                self._intents_end = max(self._intents_end, float(it.t1[g].max()))
+                    self.stats.failed_vehicles.add(g)
+                if self._set_intent(g, choice.actions, t):
+                    replanned.append(g)
                 traj[u] = choice.traj  # later clusters plan around the new intent
-                self._refs_cached = (np.inf, -np.inf, None)
-                self._pred_valid[g] = False  # new intent: predict afresh next cycle
-            events += _cycle_events(est.t, idx, group, res)
+            events += _cycle_events(t, idx, group, res)
             failed += [int(idx[u]) for u in sorted(res.choices) if not res.choices[u].ok]
-        self._tick("resolution", clock)
-        replanned.sort()
-        rows = np.searchsorted(idx, replanned)
-        self.last_cycle = CycleRecord(predicted=predicted, replanned=np.array(replanned, np.int64),
-                                      replanned_traj=traj[rows], failed=np.array(failed, np.int64),
-                                      events=tuple(events), **record)
+        return sorted(replanned), failed, events
+
+    def _count(self, res) -> None:
+        """One cluster's resolution into the counters."""
+        self.stats.activations += 1
+        self.stats.failures += res.failures > 0
+        self.stats.decoupled_failures += res.decoupled_failures > 0
+        self.stats.vehicle_failures += res.failures
+        self.stats.vehicle_resolutions += len(res.choices)
+        self.stats.orders_tried += res.orders_tried
+
+    def _set_intent(self, g: int, actions: tuple[int, ...], t: float) -> bool:
+        """Vehicle g's intent from time ``t`` [s]: ``actions`` (rows of the applied action
+        table), one per segment of the horizon. Returns whether it changed."""
+        it, cfg = self.intent, self.config
+        table, seg = cfg.applied_actions(), cfg.horizon_s / cfg.segments
+        before = (it.t0[g].copy(), it.t1[g].copy(), it.dh[g].copy(), it.dlat[g].copy(),
+                  it.dv[g].copy())
+        it.t0[g] = it.t1[g] = it.dh[g] = it.dlat[g] = it.dv[g] = 0.0
+        for j, a in enumerate(actions):
+            it.t0[g, j] = t + j * seg
+            it.t1[g, j] = t + (j + 1) * seg
+            it.dh[g, j], it.dlat[g, j], it.dv[g, j] = table[a]
+        after = (it.t0[g], it.t1[g], it.dh[g], it.dlat[g], it.dv[g])
+        self._intents_end = max(self._intents_end, float(it.t1[g].max()))
+        self._refs_cached = (np.inf, -np.inf, None)
+        self._pred_valid[g] = False  # new intent: predict afresh next cycle
+        return any(not np.array_equal(b, a) for b, a in zip(before, after, strict=True))
 
 
 def _predict_then_wind(state, waypoints, n_waypoints, leg, altitude, speed, gains, params,

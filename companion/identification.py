@@ -193,21 +193,24 @@ class Identifier:
                            None if h_err is None else self.h_err[r],
                            None if vref is None else self.vref[r])
         if xt is not None:
-            # the spread of settled route flight only: not the convergence of a climb-out or
-            # of a new leg (those are transients the prediction models, not tracking noise)
-            on = np.isfinite(xt)
-            if h_err is not None:
-                on &= np.abs(h_err) < SETTLED_ALT_M
-            r, x = rows[on], xt[on]
-            self.track_m1[r] += x
-            self.track_m2[r] += x * x
-            self.track_w[r] += 1.0
-            self.excited["track"][r] += np.where(np.isfinite(dt[on]), np.minimum(dt[on], 1.0),
-                                                 0.0)
+            self._tracking(rows, xt, h_err, dt)
         self.t[rows], self.v_air[rows], self.gamma[rows], self.phi[rows] = t, v_air, gamma, phi
         self.speed[rows] = speed
         self.h_err[rows] = np.nan if h_err is None else h_err
         self.vref[rows] = np.nan if vref is None else vref
+
+    def _tracking(self, rows, xt, h_err, dt) -> None:
+        """Accumulate the cross-track errors ``xt`` [m] of ``rows`` (intervals ``dt`` [s]):
+        the spread of settled route flight only, not the convergence of a climb-out or of a
+        new leg (those are transients the prediction models, not tracking noise)."""
+        on = np.isfinite(xt)
+        if h_err is not None:
+            on &= np.abs(h_err) < SETTLED_ALT_M
+        r, x = rows[on], xt[on]
+        self.track_m1[r] += x
+        self.track_m2[r] += x * x
+        self.track_w[r] += 1.0
+        self.excited["track"][r] += np.where(np.isfinite(dt[on]), np.minimum(dt[on], 1.0), 0.0)
 
     def _decay(self, rows, lam) -> None:
         for d in (self.sum, self.weight, self.sxy, self.sxx, self.excited):
