@@ -1,5 +1,6 @@
 """Output files are written atomically: to a temporary file beside the target, then renamed
-(:func:`atomic_path`, the one way every output of the project is written)."""
+(:func:`atomic_path`, or :class:`PendingFile` for a writer that keeps it open: the one way
+every output of the project is written)."""
 
 from __future__ import annotations
 
@@ -19,20 +20,37 @@ def publish(tmp: str | os.PathLike, final: str | os.PathLike) -> None:
     os.replace(tmp, final)
 
 
+class PendingFile:
+    """A new empty file beside ``final`` (named ``.<name>.<random><suffix>``) that becomes
+    ``final`` on :meth:`commit` (:func:`publish`: a plain file's permissions, one rename) or
+    disappears on :meth:`discard`, leaving ``final`` untouched: for writers that hold their
+    output open for a while (a recording); others use :func:`atomic_path`."""
+
+    def __init__(self, final: str | os.PathLike, suffix: str = ".tmp") -> None:
+        self.path = Path(final)
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.",
+                                   suffix=suffix)
+        os.close(fd)
+        self.tmp = Path(tmp)
+
+    def commit(self) -> None:
+        publish(self.tmp, self.path)
+
+    def discard(self) -> None:
+        self.tmp.unlink(missing_ok=True)
+
+
 @contextlib.contextmanager
 def atomic_path(final: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]:
-    """``with atomic_path(p) as tmp:`` write ``tmp`` (a new empty file beside ``p``, named
-    ``.<name>.<random><suffix>``; give the suffix a writer needs, e.g. ".png" for matplotlib);
-    on success it becomes ``p`` (:func:`publish`: a plain file's permissions, one rename),
+    """``with atomic_path(p) as tmp:`` write ``tmp`` (a :class:`PendingFile` beside ``p``;
+    give the suffix a writer needs, e.g. ".png" for matplotlib); on success it becomes ``p``,
     on an exception it is removed and ``p`` is untouched."""
-    p = Path(final)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=suffix)
-    os.close(fd)
+    pending = PendingFile(final, suffix)
     try:
-        yield Path(tmp)
-        publish(tmp, p)
+        yield pending.tmp
+        pending.commit()
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        pending.discard()
         raise
 
 

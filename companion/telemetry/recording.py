@@ -14,7 +14,6 @@ import shutil
 import socket
 import subprocess
 import sys
-import tempfile
 import urllib.parse
 from pathlib import Path
 
@@ -22,7 +21,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from companion.errors import FieldError, UserError
-from companion.files import ClosedOnExit, publish
+from companion.files import ClosedOnExit, PendingFile
 
 DEFAULT_PORT = 9876
 APPLICATION_ID = "skylane"
@@ -68,27 +67,14 @@ def check_connect_url(url: str, reachable: bool = False, timeout_s: float = 2.0)
     return url
 
 
-class _AtomicFile:
-    """A recording written to a temporary file beside its target and renamed at the end, so
-    the target is either absent, the previous file, or the whole new recording."""
-
-    def __init__(self, path: str | os.PathLike) -> None:
-        self.path = check_record_path(path)
-        try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp",
-                                       dir=self.path.parent)
-        except OSError as exc:
-            raise UserError(f"{self.path}: cannot write in {self.path.parent} "
-                            f"({exc.strerror})") from None
-        os.close(fd)
-        self.tmp = Path(tmp)
-
-    def commit(self) -> None:
-        publish(self.tmp, self.path)  # a plain file's permissions (mkstemp made it 0600)
-
-    def discard(self) -> None:
-        with contextlib.suppress(FileNotFoundError):
-            self.tmp.unlink()
+def _pending(path: str | os.PathLike) -> PendingFile:
+    """The recording's file, written beside its target and renamed at the end, so the target
+    is either absent, the previous file, or the whole new recording."""
+    target = check_record_path(path)
+    try:
+        return PendingFile(target)
+    except OSError as exc:
+        raise UserError(f"{target}: cannot write in {target.parent} ({exc.strerror})") from None
 
 
 class Recording(ClosedOnExit):
@@ -98,7 +84,7 @@ class Recording(ClosedOnExit):
     ``abort`` ends it and removes the partial file: a half-written ``.rrd`` never appears.
     """
 
-    def __init__(self, stream: rr.RecordingStream, target: _AtomicFile | None = None,
+    def __init__(self, stream: rr.RecordingStream, target: PendingFile | None = None,
                  live: bool = True) -> None:
         self.stream = stream
         self.live = live  # someone watches as it happens (a viewer), not only a file
@@ -213,7 +199,7 @@ def open_recording(*, record: str | os.PathLike | None = None, spawn: bool = Fal
     if record is None and not spawn and connect is None:
         raise UserError("rerun view: choose a recording file, a spawned viewer or a URL")
     url = check_connect_url(connect, reachable=True) if connect is not None else None
-    target = _AtomicFile(record) if record is not None else None
+    target = _pending(record) if record is not None else None
     rec = rr.RecordingStream(application_id, recording_id=recording_id)
     rr.set_log_time_enabled(False, recording=rec)  # only the simulation clock
     rr.set_log_tick_enabled(False, recording=rec)
