@@ -231,7 +231,7 @@ def test_clearing_the_fence_or_rally_points_keeps_the_mission(server):
 
 
 def test_one_read_serves_a_bounded_chunk_of_a_flood(server):
-    from simulator.mavlink.server import READ_CHUNK
+    from simulator.mavlink.links import READ_CHUNK
 
     w = Wire(server)
     frame = w.enc.pack(mav.MAVLink_param_request_list_message(1, 1))
@@ -278,7 +278,7 @@ def test_a_client_that_never_reads_gets_gaps_not_a_queue(server):
     UARTDriver ``txspace``): a client that stops reading later sees fresh telemetry after a
     gap, never minutes of queued frames (a 1 MiB queue here once kept a busy companion 120 s
     behind); a reply it asked for is still queued (ArduPilot defers those)."""
-    from simulator.mavlink.server import TX_BUFFER_BYTES
+    from simulator.mavlink.links import TX_BUFFER_BYTES
 
     w = Wire(server)
     link = server.links[w.lid]

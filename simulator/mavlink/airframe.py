@@ -7,7 +7,8 @@ one vectorised step turns them into references with ArduPilot-like navigation
 every airborne vehicle with the fleet truth (:class:`simulator.truth.FleetTruth`: the same step
 the in-process fleet flies) through the SITL environment (:mod:`simulator.environment`: wind,
 turbulence, GPS, mismatch), checks it against the terrain and reports who reached the end of
-its route. The companion's model and controllers are not used here.
+its route. The navigation and SIM_ parameters it reads from each vehicle's table are
+:mod:`simulator.mavlink.nav_params`'. The companion's model and controllers are not used here.
 
 Known difference: a route's last point counts as reached within :attr:`Airframe.accept` (5 m)
 or past its finish line, where ArduPlane's `verify_nav_wp` uses WP_RADIUS capped by L1; and a
@@ -18,7 +19,6 @@ closer than L1 or WP_LOITER_RAD: on ArduPlane that circles.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,44 +27,13 @@ from companion import model
 from companion.mavlink.frames import Frame
 from companion.terrain.collision import TerrainCollider
 from simulator import navigation as nav
-from simulator.environment import (
-    SIM_DEFAULTS,
-    Environment,
-    Gps,
-    Turbulence,
-    draw_mismatch,
-    wind_enu,
-)
+from simulator.environment import Environment, Gps, Turbulence, draw_mismatch, wind_enu
+from simulator.mavlink.nav_params import default_arrays, read_tables
 from simulator.truth import FleetTruth
 
 MAX_WAYPOINTS = 64
 LOITER_POINTS = 16  # kept for callers; loiters are flown as circles (L1 loiter), not polygons
 PARAM_REFRESH_S = 1.0  # a PARAM_SET of a navigation or SIM_ parameter acts within this [s]
-
-#: Navigation parameters read from each vehicle's table (ArduPilot names, ArduPilot defaults
-#: for a table without them; see :func:`simulator.mavlink.params.navigation_params`).
-WING_PARAMS = {"NAVL1_PERIOD": 17.0, "NAVL1_DAMPING": 0.75, "TECS_CLMB_MAX": 5.0,
-               "TECS_SINK_MAX": 5.0, "TECS_TIME_CONST": 5.0, "WP_RADIUS": 90.0}
-#: Multirotor parameters by suffix: (copter name, QuadPlane name, default, scale to SI).
-ROTOR_PARAMS = {
-    "speed_xy": ("WPNAV_SPEED", "Q_WP_SPEED", 500.0, 0.01),
-    "speed_up": ("WPNAV_SPEED_UP", "Q_WP_SPEED_UP", 250.0, 0.01),
-    "speed_dn": ("WPNAV_SPEED_DN", "Q_WP_SPEED_DN", 150.0, 0.01),
-    "accel_xy": ("WPNAV_ACCEL", "Q_WP_ACCEL", 100.0, 0.01),
-    "accel_z": ("WPNAV_ACCEL_Z", "Q_WP_ACCEL_Z", 100.0, 0.01),
-    "radius": ("WPNAV_RADIUS", "Q_WP_RADIUS", 200.0, 0.01),
-    "angle_max": ("ANGLE_MAX", "Q_ANGLE_MAX", 3000.0, math.radians(0.01)),
-    "pos_xy_p": ("PSC_POSXY_P", "Q_P_POSXY_P", 1.0, 1.0),
-    "vel_xy_p": ("PSC_VELXY_P", "Q_P_VELXY_P", 2.0, 1.0),
-    "vel_xy_i": ("PSC_VELXY_I", "Q_P_VELXY_I", 1.0, 1.0),
-    "pos_z_p": ("PSC_POSZ_P", "Q_P_POSZ_P", 1.0, 1.0),
-    "vel_z_p": ("PSC_VELZ_P", "Q_P_VELZ_P", 5.0, 1.0),
-    "slew_yaw": ("ATC_SLEW_YAW", "Q_A_SLEW_YAW", 6000.0, math.radians(0.01)),
-    # a QuadPlane stopping from forward flight decelerates at Q_TRANS_DECEL
-    # (`QuadPlane::vtol_position_controller`); a copter has no such phase (0)
-    "trans_decel": ("", "Q_TRANS_DECEL", 2.0, 1.0),
-}
-
 
 @dataclass
 class StepEvents:
@@ -118,6 +87,27 @@ class Airframe:
         self.velocity[:] = 0.0
         self.hover = self.truth.rotor
         self.homes = homes.astype(float).copy()
+        self._init_route(homes, params)
+        self.radius = self.truth.radius
+        self.accept = np.full(n, 5.0)
+        self.collider = collider
+        self._init_rotor_targets(homes)
+        self.tables: list[dict] | None = None
+        self.frames = [Frame.QUADPLANE] * n
+        self.t = 0.0
+        self.next_refresh = 0.0
+        self.turbulence = Turbulence(n, rng)
+        self.gps = Gps(homes.astype(float), rng, dt)
+        #: (N, 3) reported positions [m] and velocities [m/s] (the GPS-based estimate) as of
+        #: the last step; updated in place (telemetry converts the whole array once a step)
+        self.reported_pos = homes.astype(float).copy()
+        self.reported_vel = np.zeros((n, 3))
+        self.wing_nav, self.rotor_nav, self.sim = default_arrays(n, env)
+        self._default_rotor_limits()
+
+    def _init_route(self, homes: np.ndarray, params: np.ndarray) -> None:
+        """Every vehicle on the ground at home, its wing-borne route there."""
+        n = len(homes)
         self.flying = np.zeros(n, dtype=bool)
         self.waypoints = np.repeat(homes[:, None, :], MAX_WAYPOINTS, axis=1)
         self.n_waypoints = np.full(n, 2, dtype=np.int64)
@@ -131,9 +121,10 @@ class Airframe:
         self.alt_ref = homes[:, 2].copy()
         self.h_dem = homes[:, 2].copy()  # TECS height demand [m]
         self.speed_ref = params[:, model.V_MIN].copy()
-        self.radius = self.truth.radius
-        self.accept = np.full(n, 5.0)
-        self.collider = collider
+
+    def _init_rotor_targets(self, homes: np.ndarray) -> None:
+        """Every vehicle's multirotor target: hold home (none flies on its rotors yet)."""
+        n = len(homes)
         self.hover_xy = homes[:, :2].copy()
         self.target = homes.astype(float).copy()
         self.target_vel = np.zeros((n, 3))
@@ -148,24 +139,6 @@ class Airframe:
         self.hover_speed = np.ones(n)
         self.multirotor = np.zeros(n, dtype=bool)  # a copter: never wing-borne
         self.rotor_route = np.zeros(n, dtype=bool)  # a copter following the route arrays
-        self.tables: list[dict] | None = None
-        self.frames = [Frame.QUADPLANE] * n
-        self.t = 0.0
-        self.next_refresh = 0.0
-        self.turbulence = Turbulence(n, rng)
-        self.gps = Gps(homes.astype(float), rng, dt)
-        #: (N, 3) reported positions [m] and velocities [m/s] (the GPS-based estimate) as of
-        #: the last step; updated in place (telemetry converts the whole array once a step)
-        self.reported_pos = homes.astype(float).copy()
-        self.reported_vel = np.zeros((n, 3))
-        self.wing_nav = {k: np.full(n, v) for k, v in WING_PARAMS.items()}
-        self.rotor_nav = {k: np.full(n, d * s) for k, (_, _, d, s) in ROTOR_PARAMS.items()}
-        self.sim = {k: np.full(n, v) for k, v in SIM_DEFAULTS.items()}
-        for k, v in env.sim_params().items():
-            self.sim[k][:] = v
-        self.vz_limits[:] = np.column_stack([self.rotor_nav["speed_up"],
-                                             self.rotor_nav["speed_dn"]])
-        self.hover_speed[:] = self.rotor_nav["speed_xy"]
 
     # -- parameters ------------------------------------------------------------------------
 
@@ -180,6 +153,11 @@ class Airframe:
                 if k in table:
                     table[k].value = v
         self._refresh()
+        self._default_rotor_limits()
+
+    def _default_rotor_limits(self) -> None:
+        """Every vehicle's multirotor speed limits back to its table's (WPNAV_SPEED* /
+        Q_WP_SPEED*)."""
         self.vz_limits[:] = np.column_stack([self.rotor_nav["speed_up"],
                                              self.rotor_nav["speed_dn"]])
         self.hover_speed[:] = self.rotor_nav["speed_xy"]
@@ -188,18 +166,7 @@ class Airframe:
         if self.tables is None:
             self.truth.refresh_params()
             return
-        for i, (table, frame) in enumerate(zip(self.tables, self.frames, strict=True)):
-            for k, d in WING_PARAMS.items():
-                p = table.get(k)
-                self.wing_nav[k][i] = d if p is None else p.value
-            for k, (copter, quad, d, s) in ROTOR_PARAMS.items():
-                name = copter if frame is Frame.COPTER else quad
-                p = table.get(name)
-                self.rotor_nav[k][i] = (0.0 if not name else d if p is None else p.value) * s
-            for k in SIM_DEFAULTS:
-                p = table.get(k)
-                if p is not None:
-                    self.sim[k][i] = p.value
+        read_tables(self.tables, self.frames, self.wing_nav, self.rotor_nav, self.sim)
         self.truth.refresh_params()  # the autopilot rewrites rows of params on PARAM_SET
 
     # -- fixed-wing targets ---------------------------------------------------------------

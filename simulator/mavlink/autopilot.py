@@ -7,8 +7,9 @@ rules (which modes, commands and setpoints it accepts and how it flies them) liv
 :mod:`simulator.mavlink.plane` (ArduPlane, plain and QuadPlane) and
 :mod:`simulator.mavlink.copter` (ArduCopter); :func:`make_autopilot` picks one. The physics
 lives in :class:`simulator.mavlink.airframe.Airframe`; an autopilot only rewrites its vehicle's
-row. Every rule cites the ArduPilot source it follows (``ArduPilot/ardupilot``; summary in
-``shared/reference/ardupilot.md``).
+row. The mission and parameter protocols are its bases (:mod:`.mission_protocol`,
+:mod:`.param_protocol`). Every rule cites the ArduPilot source it follows
+(``ArduPilot/ardupilot``; summary in ``shared/reference/ardupilot.md``).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from companion.mavlink import codec, frames
 from companion.mavlink.frames import Frame
 from simulator.mavlink import conformance, downlink, ftp, uplink
 from simulator.mavlink.airframe import Airframe
+from simulator.mavlink.mission_protocol import MissionProtocol
+from simulator.mavlink.param_protocol import ParameterProtocol
 from simulator.mavlink.params import Param
 
 A = mav  # enum namespace
@@ -30,7 +33,6 @@ A = mav  # enum namespace
 #: (``GCS_MAVLINK::handle_command_component_arm_disarm``).
 FORCE_ARM = 2989
 FORCE_DISARM = 21196
-UPLOAD_RETRY_S = 1.5
 #: What the simulator can send on REQUEST_MESSAGE / at a SET_MESSAGE_INTERVAL rate (the
 #: server's telemetry); ArduPilot answers FAILED for ids it has no ap_message for
 #: (``GCS_MAVLINK::handle_command_request_message``).
@@ -40,7 +42,7 @@ STREAMABLE = frozenset(getattr(mav, f"MAVLINK_MSG_ID_{n}") for n in
 AVAILABLE_MODES_ID = 435
 
 
-class Autopilot:
+class Autopilot(MissionProtocol, ParameterProtocol):
     """Vehicle ``index`` of an :class:`Airframe`, MAVLink system ``sysid``, flying ``frame``.
 
     Subclasses supply the frame's behaviour: :meth:`set_mode`, :meth:`frame_command`,
@@ -322,182 +324,6 @@ class Autopilot:
     def _on_set_position_target_global_int(self, msg, now):
         self.setpoint_global(msg, now)
 
-    # parameters
-    def _param_msg(self, name: str):
-        p = self.params[name]
-        return downlink.param_value(name, p.value, p.type, len(self.params),
-                                    self.param_names.index(name))
-
-    def _on_param_request_list(self, msg, now):
-        return [self._param_msg(n) for n in self.param_names]
-
-    def _on_param_request_read(self, msg, now):
-        # ``GCS_MAVLINK::param_io_timer``: an index or name it has not → no PARAM_VALUE
-        if msg.param_index >= 0:
-            if msg.param_index < len(self.param_names):
-                return [self._param_msg(self.param_names[msg.param_index])]
-            self.ignored(msg, now, "unknown parameter index")
-            return []
-        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else \
-            msg.param_id.decode(errors="replace").rstrip("\x00")
-        if name not in self.params:
-            self.ignored(msg, now, f"unknown parameter {name}")
-            return []
-        return [self._param_msg(name)]
-
-    def _on_param_set(self, msg, now):
-        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else \
-            msg.param_id.decode(errors="replace").rstrip("\x00")
-        if name not in self.params or not math.isfinite(msg.param_value):
-            # ``GCS_MAVLINK::handle_param_set``: unknown name (or NaN) → no PARAM_VALUE
-            self.ignored(msg, now, f"unknown parameter {name}" if name not in self.params
-                         else f"{name} value not finite")
-            return []
-        p = self.params[name]
-        value = float(np.clip(msg.param_value, p.lo, p.hi))
-        if p.type != 9:
-            value = float(round(value))
-        if name == "SYSID_THISMAV":
-            value = float(self.sysid)  # identity is fixed for the process' lifetime
-        p.value = value
-        self.apply_param(name, value)
-        return [self._param_msg(name)]
-
-    def apply_param(self, name: str, value: float) -> None:
-        """A parameter changed: push what the truth model reads (subclasses extend)."""
-
-    # missions (mission_type 0 only; fence/rally are answered empty)
-    def _on_mission_count(self, msg, now):
-        kind = getattr(msg, "mission_type", 0)
-        if kind != 0:
-            return [mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                    A.MAV_MISSION_UNSUPPORTED, kind)]
-        if not self._upload_owner(msg):
-            return [self._mission_ack(msg, A.MAV_MISSION_DENIED)]
-        if msg.count == 0:
-            self.mission = []
-            self.upload = None
-            return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
-        self.upload = {"count": msg.count, "items": [], "sys": msg.get_srcSystem(),
-                       "comp": msg.get_srcComponent(), "asked": now, "tries": 0}
-        return [self._request(0)]
-
-    def _request(self, seq: int):
-        u = self.upload
-        return mav.MAVLink_mission_request_int_message(u["sys"], u["comp"], seq, 0)
-
-    def _mission_ack(self, msg, result: int):
-        return mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                               result, getattr(msg, "mission_type", 0))
-
-    @staticmethod
-    def _altitude_unfit(msg) -> bool:
-        """AP_Mission::mavlink_int_to_mission_cmd, run on every MISSION_ITEM_INT (a guided
-        one too) before it is used: a location's altitude must fit Location.alt (int32 cm,
-        LOCATION_ALT_MAX_M), else MAV_MISSION_INVALID_PARAM7."""
-        return msg.frame != A.MAV_FRAME_MISSION and not (
-            math.isfinite(msg.z) and abs(msg.z) < uplink.LOCATION_ALT_MAX_M)
-
-    def _on_mission_item_int(self, msg, now):
-        if msg.current in (2, 3) and self.upload is None:
-            if self._altitude_unfit(msg):
-                return [self._mission_ack(msg, A.MAV_MISSION_INVALID_PARAM7)]
-            return self.guided_item(msg, now)
-        u = self.upload
-        if u is None:  # ``MissionItemProtocol::handle_mission_item``: no upload running
-            self.ignored(msg, now, "no mission upload")
-            return []
-        expected = len(u["items"])
-        if msg.seq != expected:  # out of sequence: asked for again
-            self.ignored(msg, now, "mission item out of sequence")
-            return [self._request(expected)]
-        if not self._upload_owner(msg):  # another system's item: refused, the upload goes on
-            return [self._mission_ack(msg, A.MAV_MISSION_DENIED)]
-        if self._altitude_unfit(msg):  # the upload is abandoned
-            self.upload = None
-            return [self._mission_ack(msg, A.MAV_MISSION_INVALID_PARAM7)]
-        item = uplink.decode_mission_item_int(msg, self.geo, self.home_alt)
-        if item is None:
-            self.upload = None
-            return [self._mission_ack(msg, A.MAV_MISSION_INVALID)]
-        u["items"].append(item)
-        u["asked"], u["tries"] = now, 0
-        if len(u["items"]) < u["count"]:
-            return [self._request(len(u["items"]))]
-        self.mission = u["items"]
-        self.upload = None
-        self.mission_current = 1 if len(self.mission) > 1 else 0
-        return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
-
-    def _on_mission_item(self, msg, now):
-        # a float MISSION_ITEM is converted, then stored like a MISSION_ITEM_INT
-        # (GCS_MAVLINK::handle_mission_item, AP_Mission::convert_MISSION_ITEM_to_MISSION_ITEM_INT)
-        if self.upload is None:
-            self.ignored(msg, now, "no mission upload")
-            return []
-        item = uplink.mission_item_to_int(msg)
-        if isinstance(item, int):
-            self.upload = None
-            return [self._mission_ack(msg, item)]
-        item._header = msg._header  # the ACK and the next request go back to the sender
-        return self._on_mission_item_int(item, now)
-
-    def guided_item(self, msg, now) -> list:
-        """MISSION_ITEM_INT with current=2 (a guided target) or 3 (an altitude change)
-        (``GCS_MAVLINK::handle_mission_item``): the frame decides."""
-        return [self._mission_ack(msg, A.MAV_MISSION_ERROR)]
-
-    def _on_mission_request_list(self, msg, now):
-        kind = getattr(msg, "mission_type", 0)
-        n = len(self.mission) if kind == 0 else 0
-        return [mav.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                  n, kind)]
-
-    def _on_mission_request_int(self, msg, now):
-        if getattr(msg, "mission_type", 0) != 0 or not 0 <= msg.seq < len(self.mission):
-            return [self._mission_ack(msg, A.MAV_MISSION_INVALID_SEQUENCE)]
-        return [uplink.encode_mission_item_int(self.mission[msg.seq], self.geo, self.home_alt,
-                                               msg.get_srcSystem(), msg.get_srcComponent())]
-
-    _on_mission_request = _on_mission_request_int  # legacy request: answered with ITEM_INT
-
-    def _upload_owner(self, msg) -> bool:
-        """Whether ``msg`` may act on the mission: no upload is running, or the system and
-        component that opened it sent it (``MissionItemProtocol::handle_mission_count``,
-        ``handle_mission_item``, ``cancel_upload``: any other gets MAV_MISSION_DENIED)."""
-        u = self.upload
-        return u is None or (msg.get_srcSystem(), msg.get_srcComponent()) == (u["sys"],
-                                                                               u["comp"])
-
-    def _on_mission_clear_all(self, msg, now):
-        if not self._upload_owner(msg):
-            return [self._mission_ack(msg, A.MAV_MISSION_DENIED)]
-        if getattr(msg, "mission_type", 0) in (0, A.MAV_MISSION_TYPE_ALL):  # not fence/rally
-            self.upload = None
-            self.mission = []
-        return [self._mission_ack(msg, A.MAV_MISSION_ACCEPTED)]
-
-    def _on_mission_set_current(self, msg, now):
-        if 0 <= msg.seq < len(self.mission):
-            self.mission_current = msg.seq
-            if self.mode == self.modes["AUTO"] and self.flying:
-                self.fly_mission(max(msg.seq, 1))
-        return [downlink.mission_current(self.mission_current, len(self.mission))]
-
-    # MAVFTP (simulator/mavlink/ftp.py; libraries/GCS_MAVLink/GCS_FTP.cpp)
-    def _ftp_params(self) -> list[ftp.ParamEntry]:
-        return [ftp.ParamEntry(n, p.type, p.value, self.param_defaults.get(n, p.value))
-                for n, p in self.params.items()]
-
-    def _on_file_transfer_protocol(self, msg, now):
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        payloads, opened_params = self.ftp.handle(msg.payload, src, now)
-        out = [mav.MAVLink_file_transfer_protocol_message(0, src[0], src[1], p)
-               for p in payloads]
-        if opened_params:  # GCS_FTP.cpp: opening @PARAM/param.pck sends the banner
-            out.append(downlink.statustext(A.MAV_SEVERITY_INFO, self.banner()))
-        return out
-
     # identity, home and modes as ArduPilot reports them
     def banner(self) -> str:
         """The firmware line of ``GCS_MAVLINK::send_banner``."""
@@ -538,15 +364,7 @@ class Autopilot:
     def tick(self, now: float) -> list:
         """Timers: upload retries, the GCS failsafe, then the frame's own (take-off and landing
         completion, timeouts, mission progress)."""
-        u = self.upload
-        if u is not None and now - u["asked"] > UPLOAD_RETRY_S:
-            u["tries"] += 1
-            u["asked"] = now
-            if u["tries"] > 5:
-                self.upload = None
-                self.say(A.MAV_SEVERITY_WARNING, "Mission upload timed out")
-            else:
-                self.outbox.append(self._request(len(u["items"])))
+        self._retry_upload(now)
         if math.isfinite(self.gcs_heard) and not self.failsafe and \
                 now - self.gcs_heard > self.gcs_timeout() and self.gcs_failsafe_enabled():
             # the timers run only once the GCS has been seen (``Plane::check_long_failsafe``,

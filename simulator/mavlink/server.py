@@ -3,26 +3,24 @@
 One selector loop for every socket of every vehicle (TCP server 5760 + 10 i like ArduPilot SITL,
 optional UDP out to a GCS and to the companion), batched physics for all vehicles at a fixed
 step on simulated time (real time x ``speedup``), per-link telemetry schedules, MAVLink 2
-signing and a .tlog per vehicle. This is the I/O edge: it alone reads the wall clock.
+signing and a .tlog per vehicle. This is the I/O edge: it alone reads the wall clock. The
+sockets and links are :mod:`simulator.mavlink.links`' (the server's base); here the fleet, the
+loop, telemetry, dispatch to the autopilots and the ground truth.
 """
 
 from __future__ import annotations
 
-import heapq
 import json
-import math
-import selectors
-import socket
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.errors import FieldError
-from companion.mavlink import codec, signing
+from companion.mavlink import codec
 from companion.mavlink.frames import Frame
 from companion.mavlink.tlog import TlogWriter
 from simulator.environment import Environment
@@ -30,6 +28,7 @@ from simulator.mavlink import conformance, downlink
 from simulator.mavlink.airframe import Airframe
 from simulator.mavlink.autopilot import make_autopilot
 from simulator.mavlink.geocache import StepGeo
+from simulator.mavlink.links import DEFAULT_RATES, STREAM_GROUPS, LinkEndpoints
 from simulator.mavlink.params import default_params
 from simulator.traffic import ADSB_PERIOD_S, Intruders, in_range, too_close
 
@@ -38,21 +37,6 @@ TICK_S = 0.1
 #: Simulated time may lag the (sped-up) wall clock by this much before it is slowed down [s].
 MAX_LAG_S = 0.25
 MAX_STEPS_PER_LOOP = 4  # physics steps between two rounds of I/O
-#: Bytes read from one TCP client per loop turn: a client flooding requests (each a burst of
-#: replies) must not hold up the other links' telemetry and replies for long
-READ_CHUNK = 8192
-#: A TCP link's write buffer [bytes]: AP_HAL_SITL's UARTDriver ``_writebuffer`` (16 KiB).
-TX_BUFFER_BYTES = 16384
-
-
-def _msg_id(name: str) -> int:
-    return getattr(mav, f"MAVLINK_MSG_ID_{name}")
-
-
-#: Default telemetry rates and REQUEST_DATA_STREAM groups, by message id.
-DEFAULT_RATES = {_msg_id(n): hz for n, hz in downlink.DEFAULT_RATES_HZ.items()}
-STREAM_GROUPS = {sid: tuple(_msg_id(n) for n in names)
-                 for sid, names in downlink.STREAM_MESSAGES.items()}
 
 
 @dataclass(frozen=True)
@@ -109,48 +93,31 @@ class ServerConfig:
     traffic: Intruders | None = None
     strict: bool = False
 
-
-class _Sink:
-    """File-like object pymavlink's MAVLink wants; we send frames ourselves."""
-
-    def write(self, data: bytes) -> None:  # pragma: no cover - never used for sending
-        pass
-
-
-class SigningParser(mav.MAVLink):
-    """pymavlink's parser, except that a frame with a bad signature leaves its stream's
-    timestamp alone: pymavlink records the timestamp before it checks the signature, so one
-    forged frame stamped in the future would lock the real sender out."""
-
-    def check_signature(self, msgbuf, src_system, src_component) -> bool:
-        streams = self.signing.stream_timestamps
-        key = (msgbuf[-13], src_system, src_component)
-        before = streams.get(key)
-        if super().check_signature(msgbuf, src_system, src_component):
-            return True
-        if before is None:
-            streams.pop(key, None)
-        else:
-            streams[key] = before
-        return False
+def _check_fleet_size(specs: list[VehicleSpec]) -> None:
+    if not specs:
+        raise FieldError("vehicles", "at least one vehicle is needed")
+    if len(specs) > 254:
+        raise FieldError("vehicles", f"at most 254 vehicles (one MAVLink sysid each), "
+                        f"got {len(specs)}")
 
 
-@dataclass
-class Link:
-    """One client connection of one vehicle, with its own parser, signing and stream rates."""
+def _load_physics_kernels(homes: np.ndarray, params: np.ndarray, collider) -> None:
+    """Load (or compile) the numba physics now: lazily, at the first take-off, it stalled
+    every endpoint of the process for one to three seconds.
 
-    vehicle: int
-    sock: socket.socket
-    kind: str  # "tcp" or "udp"
-    peer: tuple[str, int] | None
-    parser: mav.MAVLink
-    rates: dict[int, float] = field(default_factory=dict)  # msg id -> Hz
-    generation: dict[int, int] = field(default_factory=dict)
-    outbuf: bytearray = field(default_factory=bytearray)
-    closed: bool = False
+    Two vehicles flying, one as a multirotor: every kernel of the step, the separation check
+    (two airborne) included, is loaded now (a test checks no kernel is first used at a
+    take-off)."""
+    warm = Airframe(np.repeat(homes[:1], 2, axis=0) + [[0.0, 0.0, 1000.0],
+                                                        [5.0, 0.0, 1000.0]],
+                    np.zeros(2), np.repeat(params[:1], 2, axis=0), np.ones(2), collider)
+    warm.launch(0)
+    warm.launch(1)
+    warm.hover_at(1, warm.state[1, :2], 1010.0, 2.5, 1.5, 5.0)
+    warm.step(PHYSICS_DT_S)
 
 
-class SimulatorServer:
+class SimulatorServer(LinkEndpoints):
     """The simulated fleet behind MAVLink endpoints. Use :meth:`run` (blocking)."""
 
     def __init__(self, specs: list[VehicleSpec], config: ServerConfig, terrain=None, *,
@@ -165,11 +132,7 @@ class SimulatorServer:
         from companion.model import ModelParams
         from companion.vehicles import load_vehicle_classes
 
-        if not specs:
-            raise FieldError("vehicles", "at least one vehicle is needed")
-        if len(specs) > 254:
-            raise FieldError("vehicles", f"at most 254 vehicles (one MAVLink sysid each), "
-                            f"got {len(specs)}")
+        _check_fleet_size(specs)
         classes = load_vehicle_classes()
         self.config = config
         self.index_offset = index_offset
@@ -186,44 +149,18 @@ class SimulatorServer:
                             np.array([s.radius for s in specs]),
                             terrain.collider if terrain is not None else None,
                             config.environment, PHYSICS_DT_S, index_offset)
-        # load (or compile) the numba physics now: lazily, at the first take-off, it stalled
-        # every endpoint of the process for one to three seconds
-        # two vehicles flying, one as a multirotor: every kernel of the step, the separation
-        # check (two airborne) included, is loaded now (a test checks no kernel is first used
-        # at a take-off)
-        warm = Airframe(np.repeat(homes[:1], 2, axis=0) + [[0.0, 0.0, 1000.0],
-                                                            [5.0, 0.0, 1000.0]],
-                        np.zeros(2), np.repeat(params[:1], 2, axis=0), np.ones(2),
-                        self.air.collider)
-        warm.launch(0)
-        warm.launch(1)
-        warm.hover_at(1, warm.state[1, :2], 1010.0, 2.5, 1.5, 5.0)
-        warm.step(PHYSICS_DT_S)
-        self.pilots = []
-        for i, s in enumerate(specs):
-            cls = classes[s.vehicle_class]
-            cruise = s.cruise or float(np.clip(1.3 * cls.v_min, cls.v_min, cls.v_max))
-            sysid = s.sysid if s.sysid is not None else index_offset + i + 1
-            frame = Frame(s.frame or cls.frame)
-            self.pilots.append(make_autopilot(i, sysid, self.air, self.geo,
-                                              default_params(sysid, cls, cruise, frame),
-                                              homes[i], frame))
+        _load_physics_kernels(homes, params, self.air.collider)
+        self.pilots = [self._make_pilot(i, s, classes[s.vehicle_class], homes[i])
+                       for i, s in enumerate(specs)]
         # the vehicles navigate by (and the SIM_ disturbances come from) their own tables
         self.air.bind_params([p.params for p in self.pilots], [p.frame for p in self.pilots])
         # telemetry reports the GPS-based estimate (positions) and the raw fixes (GPS_RAW_INT),
         # each array converted to lat/lon once per physics step
         self.geo_now = StepGeo(self.geo, self.air.reported_pos)
         self.geo_fix = StepGeo(self.geo, self.air.gps.fix_pos)
-        self.sel = selectors.DefaultSelector()
-        #: sysid -> signing stream timestamps, shared by all links of the vehicle (as
-        #: ArduPilot's): a signed frame captured on one link cannot be replayed on another
-        self.signing_streams: dict[int, dict] = {}
-        self.links: list[Link] = []
-        self.queue: list[tuple[float, int, int, int]] = []  # (due, link id, msg id, generation)
+        self._init_links()
         self.t = 0.0
         self.time_slipped = 0.0  # simulated seconds given up to CPU starvation
-        self.messages_sent = 0
-        self.frames_not_sent = 0  # frames a TCP client's full write buffer had no room for
         self.overlaps: set[tuple[int, int]] = set()
         self.traffic_close: set[tuple[int, int]] = set()  # (vehicle, aircraft) too close now
         self.next_adsb = 0.0
@@ -232,24 +169,21 @@ class SimulatorServer:
         self.truth_events: list[dict] = []
         self.conformance_log = None
         self.conformance: list[dict] = []  # what a peer sent that the firmware refuses/ignores
+        self._open_logs()
         self._open_endpoints()
 
-    # -- endpoints -----------------------------------------------------------------------------
+    def _make_pilot(self, i: int, spec: VehicleSpec, cls, home: np.ndarray):
+        """Vehicle i's autopilot: the spec's frame (else its class's), sysid (else its fleet
+        index + 1) and cruise speed (else 1.3 v_min within the class's limits)."""
+        cruise = spec.cruise or float(np.clip(1.3 * cls.v_min, cls.v_min, cls.v_max))
+        sysid = spec.sysid if spec.sysid is not None else self.index_offset + i + 1
+        frame = Frame(spec.frame or cls.frame)
+        return make_autopilot(i, sysid, self.air, self.geo,
+                              default_params(sysid, cls, cruise, frame), home, frame)
 
-    def _parser(self, sysid: int) -> mav.MAVLink:
-        p = SigningParser(_Sink(), srcSystem=sysid, srcComponent=1)
-        p.robust_parsing = True
-        if self.config.signing_key is not None:
-            p.signing.stream_timestamps = self.signing_streams.setdefault(sysid, {})
-            p.signing.secret_key = self.config.signing_key
-            p.signing.sign_outgoing = True
-            p.signing.link_id = 0
-            p.signing.timestamp = signing.timestamp()
-            p.signing.allow_unsigned_callback = \
-                lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_RADIO_STATUS
-        return p
-
-    def _open_endpoints(self) -> None:
+    def _open_logs(self) -> None:
+        """A .tlog per vehicle, ground_truth.jsonl (unless a truth sink takes the records) and
+        conformance.jsonl in the configured log directory, if any."""
         c = self.config
         if c.log_dir is not None:
             c.log_dir.mkdir(parents=True, exist_ok=True)
@@ -259,88 +193,11 @@ class SimulatorServer:
                 self.truth_log = open(c.log_dir / "ground_truth.jsonl", "a")
             # every worker appends whole lines to the one file
             self.conformance_log = open(c.log_dir / "conformance.jsonl", "a")
-        for i in range(len(self.pilots)):
-            port = c.base_port + 10 * (self.index_offset + i)
-            srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                srv.bind((c.host, port))
-            except OSError as exc:
-                raise FieldError("base_port", f"cannot listen on {c.host}:{port} ({exc})") \
-                    from None
-            srv.listen(4)
-            srv.setblocking(False)
-            self.sel.register(srv, selectors.EVENT_READ, ("accept", i))
-            for out, step in ((c.gcs, 0), (c.companion, 1)):
-                if out is None:
-                    continue
-                u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                u.bind((c.host, 0))
-                u.setblocking(False)
-                link = self._add_link(i, u, "udp",
-                                      (out[0], out[1] + step * (self.index_offset + i)))
-                self.sel.register(u, selectors.EVENT_READ, ("link", link))
 
-    def _add_link(self, i: int, sock, kind: str, peer) -> int:
-        # the vehicle's own sysid (a mission may set it): it signs and stamps what we send
-        link = Link(i, sock, kind, peer, self._parser(self.pilots[i].sysid))
-        self.links.append(link)
-        lid = len(self.links) - 1
-        for msg_id, hz in DEFAULT_RATES.items():
-            self._set_rate(lid, msg_id, hz)
-        return lid
-
-    def _set_rate(self, lid: int, msg_id: int, hz: float) -> None:
-        link = self.links[lid]
-        gen = link.generation.get(msg_id, 0) + 1
-        link.generation[msg_id] = gen
-        if hz > 0 and math.isfinite(hz):
-            link.rates[msg_id] = min(hz, 50.0)
-            heapq.heappush(self.queue, (self.t, lid, msg_id, gen))
-        else:
-            link.rates.pop(msg_id, None)
-
-    # -- sending ---------------------------------------------------------------------------------
-
-    def _send(self, lid: int, msg, stream: bool = False) -> None:
-        link = self.links[lid]
-        if link.closed:
-            return
-        try:
-            data = msg.pack(link.parser)
-        except Exception:  # a field out of range must never stop the loop
-            return
-        if stream and link.kind != "udp" and len(link.outbuf) + len(data) > TX_BUFFER_BYTES:
-            # a client that does not keep up: the stream message is not sent, as ArduPilot
-            # sends streams only while they fit its port's write buffer
-            # (``HALSITL::UARTDriver::write`` takes at most ``txspace()``, and
-            # ``GCS_MAVLINK::update_send`` checks the payload space before each message):
-            # it sees gaps, never telemetry queued for minutes. (Replies, parameters and
-            # acknowledgements are queued: ArduPilot defers them, ``send_queued_parameters``.)
-            self.frames_not_sent += 1
-            return
-        # one sequence per channel, +1 a frame (the MAVLink C library ArduPilot sends with,
-        # mavlink_helpers.h _mav_finalize_message_chan_send: current_tx_seq++); pymavlink's
-        # pack() alone leaves it at 0, which a GCS counts as 255 frames lost per frame
-        link.parser.seq = (link.parser.seq + 1) % 256
-        self.messages_sent += 1
-        if self.tlogs:
-            self._log(link.vehicle, data)
-        if link.kind == "udp":
-            try:
-                link.sock.sendto(data, link.peer)
-            except OSError:
-                pass
-        else:
-            link.outbuf += data
-
-    def _broadcast(self, i: int, msgs) -> None:
-        for lid, link in enumerate(self.links):
-            if link.vehicle == i and not link.closed:
-                for m in msgs:
-                    self._send(lid, m)
+    # -- telemetry and replies -------------------------------------------------------------------
 
     def _telemetry(self, i: int, msg_id: int):
+        """Vehicle i's message ``msg_id`` now (None: one it does not send)."""
         p = self.pilots[i]
         s, v = self.air.reported(i)  # the GPS-based estimate, not the truth
         boot_ms = int(self.t * 1000) & 0xFFFFFFFF
@@ -377,33 +234,9 @@ class SimulatorServer:
             return p.autopilot_version()
         return None
 
-    # -- receiving -------------------------------------------------------------------------------
-
-    def _read(self, lid: int) -> None:
-        link = self.links[lid]
-        try:
-            if link.kind == "udp":
-                data, _ = link.sock.recvfrom(65535)
-            else:
-                data = link.sock.recv(READ_CHUNK)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            data = b""
-        if not data:
-            if link.kind == "tcp":
-                self._close(lid)
-            return
-        for msg in codec.parse_frames(link.parser, data):
-            if self.tlogs:  # one record per frame: a read may hold several, or half of one
-                self._log(link.vehicle, msg.get_msgbuf())
-            self._dispatch(lid, msg)
-
-    def _log(self, i: int, frame: bytes) -> None:
-        """One .tlog record (companion.mavlink.tlog: the project's one tlog writer)."""
-        self.tlogs[i].record(frame)
-
     def _dispatch(self, lid: int, msg) -> None:
+        """One message from link ``lid``: stream requests set its rates, anything else goes to
+        the vehicle's autopilot, whose replies go back on the link."""
         link = self.links[lid]
         pilot = self.pilots[link.vehicle]
         if msg.get_type() == "REQUEST_DATA_STREAM":
@@ -442,15 +275,6 @@ class SimulatorServer:
                 print(f"conformance: t={e['t']} sysid {e['sysid']} ({e['frame']}) from "
                       f"{e['src_sysid']}/{e['src_compid']}: {conformance.kind(e)}",
                       file=sys.stderr, flush=True)
-
-    def _close(self, lid: int) -> None:
-        link = self.links[lid]
-        link.closed = True
-        try:
-            self.sel.unregister(link.sock)
-        except (KeyError, ValueError):
-            pass
-        link.sock.close()
 
     # -- loop ------------------------------------------------------------------------------------
 
@@ -513,57 +337,61 @@ class SimulatorServer:
 
     def run(self, duration: float | None = None) -> dict:
         """Serve until ``duration`` simulated seconds (forever if None); returns statistics."""
-        wall0 = wall_start = time.monotonic()
+        wall_start = time.monotonic()
         cpu0 = time.process_time()
-        next_physics = PHYSICS_DT_S
-        next_tick = 0.0
         sent0 = self.messages_sent
-        speed = self.config.speedup
         try:
-            while duration is None or self.t < duration:
-                sim_now = (time.monotonic() - wall0) * speed if self.clock is None \
-                    else self.clock.now()
-                if self.clock is None and sim_now - next_physics > MAX_LAG_S:
-                    # CPU-starved: slow simulated time down (as SITL does under load) rather
-                    # than run seconds of flight in one burst with no telemetry or commands
-                    slip = sim_now - next_physics - MAX_LAG_S
-                    wall0 += slip / speed
-                    sim_now -= slip
-                    self.time_slipped += slip
-                steps = 0
-                while next_physics <= sim_now and steps < MAX_STEPS_PER_LOOP:
-                    self._physics()
-                    next_physics += PHYSICS_DT_S
-                    steps += 1
-                if self.config.traffic is not None and self.t >= self.next_adsb:
-                    self.next_adsb = self.t + ADSB_PERIOD_S
-                    self._adsb()
-                if self.t >= next_tick:
-                    next_tick = self.t + TICK_S
-                    for i, p in enumerate(self.pilots):
-                        out = p.tick(self.t)
-                        if out:
-                            self._broadcast(i, out)
-                self._stream()
-                self._flush()
-                wait = max(0.0, min(next_physics - sim_now, TICK_S) / speed) \
-                    if self.clock is None else self.clock.wait_s(next_physics)
-                for key, _ in self.sel.select(timeout=min(wait, 0.01)):
-                    kind, arg = key.data
-                    if kind == "accept":
-                        try:
-                            conn, _ = key.fileobj.accept()
-                        except OSError:
-                            continue
-                        conn.setblocking(False)
-                        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                        lid = self._add_link(arg, conn, "tcp", None)
-                        self.sel.register(conn, selectors.EVENT_READ, ("link", lid))
-                    else:
-                        self._read(arg)
+            self._serve(duration, wall_start)
         except KeyboardInterrupt:
             pass
-        wall = time.monotonic() - wall_start
+        return self._statistics(time.monotonic() - wall_start, cpu0, sent0)
+
+    def _serve(self, duration: float | None, wall0: float) -> None:
+        """The loop from wall time ``wall0``: physics on time, timers, telemetry, then I/O
+        until the next physics step is due."""
+        next_physics = PHYSICS_DT_S
+        next_tick = 0.0
+        speed = self.config.speedup
+        while duration is None or self.t < duration:
+            sim_now = (time.monotonic() - wall0) * speed if self.clock is None \
+                else self.clock.now()
+            if self.clock is None and sim_now - next_physics > MAX_LAG_S:
+                # CPU-starved: slow simulated time down (as SITL does under load) rather
+                # than run seconds of flight in one burst with no telemetry or commands
+                slip = sim_now - next_physics - MAX_LAG_S
+                wall0 += slip / speed
+                sim_now -= slip
+                self.time_slipped += slip
+            steps = 0
+            while next_physics <= sim_now and steps < MAX_STEPS_PER_LOOP:
+                self._physics()
+                next_physics += PHYSICS_DT_S
+                steps += 1
+            next_tick = self._timers(next_tick)
+            self._stream()
+            self._flush()
+            wait = max(0.0, min(next_physics - sim_now, TICK_S) / speed) \
+                if self.clock is None else self.clock.wait_s(next_physics)
+            self._poll(min(wait, 0.01))
+
+    def _timers(self, next_tick: float) -> float:
+        """ADS-B reports when due, and every autopilot's timers once per TICK_S; returns when
+        the timers are next due."""
+        if self.config.traffic is not None and self.t >= self.next_adsb:
+            self.next_adsb = self.t + ADSB_PERIOD_S
+            self._adsb()
+        if self.t >= next_tick:
+            next_tick = self.t + TICK_S
+            for i, p in enumerate(self.pilots):
+                out = p.tick(self.t)
+                if out:
+                    self._broadcast(i, out)
+        return next_tick
+
+    def _statistics(self, wall: float, cpu0: float, sent0: int) -> dict:
+        """What :meth:`run` returns: ``wall`` [s] of serving, from process time ``cpu0`` and
+        ``sent0`` messages sent."""
+        speed = self.config.speedup
         return {"vehicles": len(self.pilots), "sim_s": round(self.t, 3),
                 "time_slipped_s": round(self.time_slipped, 3),
                 "wall_s": round(wall, 3),
@@ -574,30 +402,6 @@ class SimulatorServer:
                 if wall > 0 else 0.0,
                 "ground_truth_events": len(self.truth_events),
                 "conformance": conformance.summarise(self.conformance)}
-
-    def _stream(self) -> None:
-        q = self.queue
-        while q and q[0][0] <= self.t:
-            due, lid, msg_id, gen = heapq.heappop(q)
-            link = self.links[lid]
-            if link.closed or link.generation.get(msg_id) != gen or msg_id not in link.rates:
-                continue
-            m = self._telemetry(link.vehicle, msg_id)
-            if m is not None:
-                self._send(lid, m, stream=True)
-            nxt = due + 1.0 / link.rates[msg_id]
-            heapq.heappush(q, (max(nxt, self.t), lid, msg_id, gen))
-
-    def _flush(self) -> None:
-        for lid, link in enumerate(self.links):
-            if link.outbuf and not link.closed:
-                try:
-                    n = link.sock.send(link.outbuf)
-                    del link.outbuf[:n]
-                except (BlockingIOError, InterruptedError):
-                    pass
-                except OSError:
-                    self._close(lid)
 
     def close(self) -> None:
         """Close every socket and log."""

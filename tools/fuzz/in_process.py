@@ -70,7 +70,7 @@ def _finite_problems(server, i: int, encode: bool = True) -> list[str]:
             if not (math.isfinite(q.value) and q.lo <= q.value <= q.hi)]
     if int(p.mode) not in MODES:
         bad.append(f"mode {p.mode}")
-    from simulator.mavlink.server import DEFAULT_RATES
+    from simulator.mavlink.links import DEFAULT_RATES
 
     for link in server.links:
         if link.vehicle == i and len(link.rates) > 2 * len(DEFAULT_RATES):

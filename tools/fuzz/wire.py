@@ -23,7 +23,7 @@ def now_signing() -> int:
 
 def parser(key: bytes | None = None) -> mav.MAVLink:
     """A parser like the simulator's (robust parsing; signing as the server has it)."""
-    from simulator.mavlink.server import SigningParser
+    from simulator.mavlink.links import SigningParser
 
     p = SigningParser(_Sink(), srcSystem=0, srcComponent=0)
     p.robust_parsing = True
