@@ -188,7 +188,7 @@ def prediction_benchmark(frames: tuple[str, ...] = ("plane", "quadplane", "copte
             if air.multirotor[i]:
                 air.track(i, target, None)
                 air.hover_speed[i] = speed[i]
-            else:  # GUIDED circles the carrot at its radius (simulator.mavlink.plane_flight: fly_to)
+            else:  # GUIDED circles the carrot at its radius (plane_flight.PlaneFlight.fly_to)
                 air.loiter(i, target, CARROT_RADIUS_M, float(alt[i]), float(speed[i]))
         xt = cross_track(state, wp3[rows, leg], wp3[rows, leg + 1])
         ident.update(rows, np.full(n, t), vel, air.state[:, [model.PHI, model.GAMMA, model.PSI]],
