@@ -62,14 +62,7 @@ def collision_benchmark(
     rng = np.random.default_rng(seed)
     p0, p1, r = sample_sweeps(terrain.mesh.bounds(), queries, rng)
     col = terrain.collider
-    col.sweep_hits(p0[:8], p1[:8], r[:8])  # compile / warm caches outside the timing
-    col.first_hits(p0[:8], p1[:8], r[:8])
-    hits = col.sweep_hits(p0, p1, r)
-    rate = _rate(lambda: col.sweep_hits(p0, p1, r), queries, repeats=3)
-    first_rate = _rate(lambda: col.first_hits(p0, p1, r), queries)
-    clear_n = min(queries, 100_000)
-    col.clearance(p0[:8], 50.0)
-    clear_rate = _rate(lambda: col.clearance(p0[:clear_n], 50.0), clear_n)
+    hits, rate, first_rate, clear_rate = _bvh_rates(col, p0, p1, r)
 
     nb = min(brute_samples, queries)
     ref = brute_force_sweep_hits(terrain.mesh, p0[:nb], p1[:nb], r[:nb])
@@ -80,13 +73,7 @@ def collision_benchmark(
     naive_rate = _rate(lambda: col.naive_sweep_hits(p0[:nn], p1[:nn], r[:nn]), nn)
 
     nf = min(fcl_samples, queries)
-    fcl = FclTerrain(terrain.mesh)
-    fcl_hits = np.empty(nf, dtype=bool)
-
-    def run_fcl():
-        fcl_hits[:] = fcl.sweep_hits(p0[:nf], p1[:nf], r[:nf])
-
-    fcl_rate = _rate(run_fcl, nf)
+    fcl_hits, fcl_rate = _fcl_rate(terrain, p0[:nf], p1[:nf], r[:nf])
     return {
         "benchmark": "collision",
         "terrain": terrain.mesh.source,
@@ -107,6 +94,34 @@ def collision_benchmark(
         "disagreements_vs_fcl": int((fcl_hits != hits[:nf]).sum()),
         "threads": 1,
     }
+
+
+def _bvh_rates(col, p0: np.ndarray, p1: np.ndarray,
+               r: np.ndarray) -> tuple[np.ndarray, float, float, float]:
+    """The BVH's hits for every query, and its rates [queries/s] of sweep, first-hit and
+    clearance queries (clearance on at most 100 000 of the start points)."""
+    queries = len(p0)
+    col.sweep_hits(p0[:8], p1[:8], r[:8])  # compile / warm caches outside the timing
+    col.first_hits(p0[:8], p1[:8], r[:8])
+    hits = col.sweep_hits(p0, p1, r)
+    rate = _rate(lambda: col.sweep_hits(p0, p1, r), queries, repeats=3)
+    first_rate = _rate(lambda: col.first_hits(p0, p1, r), queries)
+    clear_n = min(queries, 100_000)
+    col.clearance(p0[:8], 50.0)
+    clear_rate = _rate(lambda: col.clearance(p0[:clear_n], 50.0), clear_n)
+    return hits, rate, first_rate, clear_rate
+
+
+def _fcl_rate(terrain: Terrain, p0: np.ndarray, p1: np.ndarray,
+              r: np.ndarray) -> tuple[np.ndarray, float]:
+    """python-fcl's hits for these queries and its rate [queries/s]."""
+    fcl = FclTerrain(terrain.mesh)
+    fcl_hits = np.empty(len(p0), dtype=bool)
+
+    def run_fcl():
+        fcl_hits[:] = fcl.sweep_hits(p0, p1, r)
+
+    return fcl_hits, _rate(run_fcl, len(p0))
 
 
 def sample_missions(planner, n: int, band: tuple[float, float], radius: float,

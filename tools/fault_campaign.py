@@ -204,205 +204,248 @@ def _cmdline(p) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> dict:
-    rng = np.random.default_rng(args.seed)
-    work = Path(args.workdir or tempfile.mkdtemp(prefix="skylane-faults-"))
-    work.mkdir(parents=True, exist_ok=True)
-    for old in [*work.glob("reference.sqlite*"), *work.glob("round*.sqlite*")]:
-        old.unlink()  # databases of an earlier run of this script
-    mc = ["--sims", str(args.sims), "--uavs", str(args.uavs), "--seed", str(args.campaign_seed),
-          "--mode", args.mode, "--json"]
-    for band in args.band:
-        mc += ["--band", band]
-    fleet = Fleet(args.backend, args.workers)
-    stats = Counter()
-    problems: list[str] = []
+    """The whole fault campaign (see the module docstring); its JSON summary."""
+    campaign = _FaultCampaign(args)
     t_start = time.perf_counter()
     try:
-        mc += fleet.flags(args.workers)
-        ref_db = work / "reference.sqlite"
+        campaign.run_reference()
+        while campaign.stats["kills"] < args.kills:
+            campaign.inject_fault()
+        campaign.finish()
+    finally:
+        campaign.fleet.close()
+    return campaign.summary(time.perf_counter() - t_start)
+
+
+class _FaultCampaign:
+    """One run of this script: the reference campaign, then rounds of the same campaign into
+    fresh databases (``round<N>.sqlite``), each resumed after every kill until complete."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.rng = np.random.default_rng(args.seed)
+        self.work = Path(args.workdir or tempfile.mkdtemp(prefix="skylane-faults-"))
+        self.work.mkdir(parents=True, exist_ok=True)
+        for old in [*self.work.glob("reference.sqlite*"), *self.work.glob("round*.sqlite*")]:
+            old.unlink()  # databases of an earlier run of this script
+        self.mc = ["--sims", str(args.sims), "--uavs", str(args.uavs), "--seed",
+                   str(args.campaign_seed), "--mode", args.mode, "--json"]
+        for band in args.band:
+            self.mc += ["--band", band]
+        self.fleet = Fleet(args.backend, args.workers)
+        self.mc += self.fleet.flags(args.workers)
+        self.stats = Counter()
+        self.problems: list[str] = []
+        self.rounds = 0
+        self.db = self.work / "round0.sqlite"  # the round being run
+        self.proc = None  # its coordinator, while one runs
+
+    # -- the reference, and the coordinators of the rounds ---------------------------------------
+
+    def run_reference(self) -> None:
+        """The uninterrupted campaign, and the times the fault schedule is scaled by: start-up
+        (a resume with nothing to do) and one simulation."""
+        ref_db = self.work / "reference.sqlite"
         t0 = time.perf_counter()
-        subprocess.run(_cli(*mc, "--db", str(ref_db)), check=True, capture_output=True,
+        subprocess.run(_cli(*self.mc, "--db", str(ref_db)), check=True, capture_output=True,
                        timeout=3600)
         t_ref = time.perf_counter() - t0
         t0 = time.perf_counter()
-        subprocess.run(_cli(*mc, "--db", str(ref_db), "--resume"), check=True,
+        subprocess.run(_cli(*self.mc, "--db", str(ref_db), "--resume"), check=True,
                        capture_output=True, timeout=600)
-        t_boot = time.perf_counter() - t0
-        reference = load(ref_db)
-        n_total = sum(reference["simulations"].values())
-        per_sim = max(0.05, (t_ref - t_boot) / n_total)
-        print(f"reference: {n_total} simulations in {t_ref:.1f} s (start-up {t_boot:.1f} s, "
-              f"{per_sim:.2f} s per simulation)", flush=True)
+        self.t_boot = time.perf_counter() - t0
+        self.reference = load(ref_db)
+        self.n_total = sum(self.reference["simulations"].values())
+        self.per_sim = max(0.05, (t_ref - self.t_boot) / self.n_total)
+        print(f"reference: {self.n_total} simulations in {t_ref:.1f} s (start-up "
+              f"{self.t_boot:.1f} s, {self.per_sim:.2f} s per simulation)", flush=True)
 
-        rounds = 0
-        db = work / "round0.sqlite"
-        proc = None
+    def start(self, pause_at: int = 0) -> subprocess.Popen:
+        """A coordinator resuming the current round (in child mode, pausing inside its
+        ``pause_at``-th save)."""
+        env = dict(os.environ)
+        marker = self.work / "paused.json"
+        marker.unlink(missing_ok=True)
+        if pause_at:
+            env[PAUSE_ENV], env[MARKER_ENV] = str(pause_at), str(marker)
+            cmd = [sys.executable, str(Path(__file__).resolve()), "child", *self.mc]
+        else:
+            cmd = _cli(*self.mc)
+        self.stats["coordinator_starts"] += 1
+        with open(self.work / "coordinator.err", "w") as err:
+            return subprocess.Popen([*cmd, "--db", str(self.db), "--resume"], env=env, cwd=REPO,
+                                    stdout=subprocess.DEVNULL, stderr=err)
 
-        def start(pause_at: int = 0):
-            env = dict(os.environ)
-            marker = work / "paused.json"
-            marker.unlink(missing_ok=True)
-            if pause_at:
-                env[PAUSE_ENV], env[MARKER_ENV] = str(pause_at), str(marker)
-                cmd = [sys.executable, str(Path(__file__).resolve()), "child", *mc]
+    def finished(self, p: subprocess.Popen) -> None:
+        """A coordinator ended by itself: a round is complete (or it gave up)."""
+        err = (self.work / "coordinator.err").read_text()
+        if p.returncode != 0:
+            self.stats["coordinator_errors"] += 1
+            last = (err.strip().splitlines() or ["?"])[-1]
+            print(f"  coordinator exited {p.returncode}: {last}", flush=True)
+            return  # resumed next
+        verdict = compare(self.reference, load(self.db))
+        self.rounds += 1
+        for k in ("lost", "duplicated", "changed", "extra"):
+            self.stats[f"results_{k}"] += verdict[k]
+        if not verdict["campaign_rows_equal"]:
+            self.problems.append(f"{self.db.name}: campaign row differs")
+        print(f"  round {self.rounds} complete: {json.dumps(verdict)}", flush=True)
+        self.db = self.work / f"round{self.rounds}.sqlite"
+
+    def kill_coordinator(self, p: subprocess.Popen, kind: str) -> None:
+        """SIGKILL it; then the database must pass its integrity check and every worker of
+        the dead coordinator must exit by itself within 10 s (else it counts as an orphan)."""
+        kids = _children(p.pid)
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait()
+        self.stats["kills"] += 1
+        self.stats[f"{kind}_kills"] += 1
+        if self.db.exists():
+            con = sqlite3.connect(self.db, timeout=30)
+            ok = con.execute("PRAGMA integrity_check").fetchone()[0]
+            con.close()
+            if ok != "ok":
+                self.stats["integrity_failures"] += 1
+                self.problems.append(f"{self.db.name} after kill {self.stats['kills']}: {ok}")
+        deadline = time.time() + 10
+        alive = kids
+        while alive and time.time() < deadline:
+            time.sleep(0.2)
+            alive = [k for k in alive if _alive(k)]
+        if alive:
+            self.stats["orphan_processes"] += len(alive)
+            self.problems.append(f"orphans after kill {self.stats['kills']}: "
+                                 f"{[k.pid for k in alive]}")
+            for k in alive:
+                k.kill()
+
+    # -- the faults ------------------------------------------------------------------------------
+
+    def inject_fault(self) -> None:
+        """One fault of a kind drawn at random (a round that completed meanwhile is checked
+        first); the seeded schedule draws in the same order whatever happens."""
+        if self.proc is not None and self.proc.poll() is not None:
+            self.finished(self.proc)
+            self.proc = None
+        kinds = ["coordinator", "mid-write"] + (["worker"] if self.args.workers > 1 or
+                                                self.args.backend == "dask" else [])
+        kind = str(self.rng.choice(kinds, p=_weights(kinds)))
+        if kind == "mid-write" and self.proc is not None:
+            kind = "coordinator"  # one is running already (a worker was killed)
+        before = _count(self.db)
+        if kind == "mid-write":
+            remaining = self.n_total - before
+            if remaining >= 1:
+                self._kill_mid_write(before, remaining)
+                return
+            kind = "coordinator"
+        self._kill_at_random_moment(kind, before)
+
+    def _kill_mid_write(self, before: int, remaining: int) -> None:
+        """A coordinator paused inside one of its next saves (uncommitted pages in the WAL),
+        killed there: exactly the saves before it must be stored."""
+        k = int(self.rng.integers(1, min(3, remaining) + 1))
+        self.proc = self.start(pause_at=k)
+        marker = self.work / "paused.json"
+        deadline = time.time() + 600
+        while not marker.exists() and self.proc.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
+        if not marker.exists():
+            self.problems.append(f"mid-write pause at save {k} never reached")
+            if self.proc.poll() is None:
+                self.kill_coordinator(self.proc, "coordinator")
             else:
-                cmd = _cli(*mc)
-            stats["coordinator_starts"] += 1
-            with open(work / "coordinator.err", "w") as err:
-                return subprocess.Popen([*cmd, "--db", str(db), "--resume"], env=env, cwd=REPO,
-                                        stdout=subprocess.DEVNULL, stderr=err)
+                self.finished(self.proc)
+            self.proc = None
+            return
+        time.sleep(0.05)
+        spill = json.loads(marker.read_text())
+        self.stats["mid_write_uncommitted_on_disk"] += spill["wal_after"] > spill["wal_before"]
+        self.kill_coordinator(self.proc, "mid_write")
+        self.proc = None
+        after = _count(self.db)
+        if after != before + k - 1:
+            self.problems.append(f"mid-write kill: {after} stored, expected {before + k - 1}")
+        print(f"kill {self.stats['kills']}: mid-write in save {k}: {after} stored", flush=True)
 
-        def finished(p) -> None:
-            """A coordinator ended by itself: a round is complete (or it gave up)."""
-            nonlocal db, rounds
-            err = (work / "coordinator.err").read_text()
-            if p.returncode != 0:
-                stats["coordinator_errors"] += 1
-                last = (err.strip().splitlines() or ["?"])[-1]
-                print(f"  coordinator exited {p.returncode}: {last}", flush=True)
-                return  # resumed next
-            verdict = compare(reference, load(db))
-            rounds += 1
-            for k in ("lost", "duplicated", "changed", "extra"):
-                stats[f"results_{k}"] += verdict[k]
-            if not verdict["campaign_rows_equal"]:
-                problems.append(f"{db.name}: campaign row differs")
-            print(f"  round {rounds} complete: {json.dumps(verdict)}", flush=True)
-            db = work / f"round{rounds}.sqlite"
+    def _kill_at_random_moment(self, kind: str, before: int) -> None:
+        """Kill the coordinator or one worker after 0-3 more saves, then a random part of a
+        simulation's time (0 saves: anywhere in start-up, before the first result)."""
+        if self.proc is None:
+            self.proc = self.start()
+        saves = int(self.rng.integers(0, 4))
+        t0 = time.time()
+        while _count(self.db) < before + saves and self.proc.poll() is None:
+            time.sleep(0.05)
+        delay = float(self.rng.uniform(0, self.t_boot + self.per_sim if saves == 0
+                                       else 2 * self.per_sim))
+        t_wait = time.time() + delay
+        while time.time() < t_wait and self.proc.poll() is None:
+            time.sleep(0.02)
+        delay = time.time() - t0
+        if self.proc.poll() is not None:
+            self.stats["campaign_done_before_kill"] += 1
+            return
+        if kind == "coordinator":
+            self.kill_coordinator(self.proc, "coordinator")
+            self.proc = None
+            print(f"kill {self.stats['kills']}: coordinator after {delay:.1f} s: "
+                  f"{_count(self.db)} stored", flush=True)
+            return
+        pids = self.fleet.worker_pids(self.proc.pid)
+        if not pids:
+            return
+        victim = int(self.rng.choice(pids))
+        try:
+            os.kill(victim, signal.SIGKILL)
+        except ProcessLookupError:
+            return
+        self.stats["kills"] += 1
+        self.stats["worker_kills"] += 1
+        print(f"kill {self.stats['kills']}: worker {victim} after {delay:.1f} s: "
+              f"{_count(self.db)} stored", flush=True)
 
-        def kill_coordinator(p, kind: str) -> None:
-            kids = _children(p.pid)
-            os.kill(p.pid, signal.SIGKILL)
-            p.wait()
-            stats["kills"] += 1
-            stats[f"{kind}_kills"] += 1
-            if db.exists():
-                con = sqlite3.connect(db, timeout=30)
-                ok = con.execute("PRAGMA integrity_check").fetchone()[0]
-                con.close()
-                if ok != "ok":
-                    stats["integrity_failures"] += 1
-                    problems.append(f"{db.name} after kill {stats['kills']}: {ok}")
-            deadline = time.time() + 10
-            alive = kids
-            while alive and time.time() < deadline:
-                time.sleep(0.2)
-                alive = [k for k in alive if _alive(k)]
-            if alive:
-                stats["orphan_processes"] += len(alive)
-                problems.append(f"orphans after kill {stats['kills']}: {[k.pid for k in alive]}")
-                for k in alive:
-                    k.kill()
+    # -- the end ---------------------------------------------------------------------------------
 
-        while stats["kills"] < args.kills:
-            if proc is not None and proc.poll() is not None:
-                finished(proc)
-                proc = None
-            kinds = ["coordinator", "mid-write"] + (["worker"] if args.workers > 1 or
-                                                    args.backend == "dask" else [])
-            kind = str(rng.choice(kinds, p=_weights(kinds)))
-            if kind == "mid-write" and proc is not None:
-                kind = "coordinator"  # one is running already (a worker was killed)
-            before = _count(db)
-            if kind == "mid-write":
-                remaining = n_total - before
-                if remaining < 1:
-                    kind = "coordinator"
-                else:
-                    k = int(rng.integers(1, min(3, remaining) + 1))
-                    proc = start(pause_at=k)
-                    marker = work / "paused.json"
-                    deadline = time.time() + 600
-                    while not marker.exists() and proc.poll() is None and \
-                            time.time() < deadline:
-                        time.sleep(0.05)
-                    if not marker.exists():
-                        problems.append(f"mid-write pause at save {k} never reached")
-                        if proc.poll() is None:
-                            kill_coordinator(proc, "coordinator")
-                        else:
-                            finished(proc)
-                        proc = None
-                        continue
-                    time.sleep(0.05)
-                    spill = json.loads(marker.read_text())
-                    stats["mid_write_uncommitted_on_disk"] += spill["wal_after"] > \
-                        spill["wal_before"]
-                    kill_coordinator(proc, "mid_write")
-                    proc = None
-                    after = _count(db)
-                    if after != before + k - 1:
-                        problems.append(f"mid-write kill: {after} stored, expected "
-                                        f"{before + k - 1}")
-                    print(f"kill {stats['kills']}: mid-write in save {k}: {after} stored",
-                          flush=True)
-                    continue
-            if proc is None:
-                proc = start()
-            # a random moment: after 0-3 more saves, then a random part of a simulation's time
-            # (0 saves: anywhere in start-up, before the first result)
-            saves = int(rng.integers(0, 4))
-            t0 = time.time()
-            while _count(db) < before + saves and proc.poll() is None:
-                time.sleep(0.05)
-            delay = float(rng.uniform(0, t_boot + per_sim if saves == 0 else 2 * per_sim))
-            t_wait = time.time() + delay
-            while time.time() < t_wait and proc.poll() is None:
-                time.sleep(0.02)
-            delay = time.time() - t0
-            if proc.poll() is not None:
-                stats["campaign_done_before_kill"] += 1
-                continue
-            if kind == "coordinator":
-                kill_coordinator(proc, "coordinator")
-                proc = None
-                print(f"kill {stats['kills']}: coordinator after {delay:.1f} s: "
-                      f"{_count(db)} stored", flush=True)
-            else:
-                pids = fleet.worker_pids(proc.pid)
-                if not pids:
-                    continue
-                victim = int(rng.choice(pids))
-                try:
-                    os.kill(victim, signal.SIGKILL)
-                except ProcessLookupError:
-                    continue
-                stats["kills"] += 1
-                stats["worker_kills"] += 1
-                print(f"kill {stats['kills']}: worker {victim} after {delay:.1f} s: "
-                      f"{_count(db)} stored", flush=True)
-
-        # finish the last round without faults, and check a further resume has nothing to do
-        if proc is None and db.exists():
-            proc = start()
-        while proc is not None:
-            proc.wait(timeout=3600)
-            finished(proc)
-            proc = start() if proc.returncode != 0 and stats["coordinator_errors"] < 10 else None
-        last = work / f"round{max(rounds - 1, 0)}.sqlite"
-        again = subprocess.run(_cli(*mc, "--db", str(last), "--resume"), capture_output=True,
-                               text=True, timeout=600)
+    def finish(self) -> None:
+        """Finish the last round without faults, and check a further resume has nothing to
+        do."""
+        if self.proc is None and self.db.exists():
+            self.proc = self.start()
+        while self.proc is not None:
+            self.proc.wait(timeout=3600)
+            self.finished(self.proc)
+            self.proc = self.start() if self.proc.returncode != 0 and \
+                self.stats["coordinator_errors"] < 10 else None
+        last = self.work / f"round{max(self.rounds - 1, 0)}.sqlite"
+        again = subprocess.run(_cli(*self.mc, "--db", str(last), "--resume"),
+                               capture_output=True, text=True, timeout=600)
         rerun = json.loads(again.stdout.strip().splitlines()[-1])["simulations_run"]
         if rerun:
-            problems.append(f"a resume of the finished {last.name} ran {rerun} simulations")
-    finally:
-        fleet.close()
-    ok = not problems and all(stats[f"results_{k}"] == 0 for k in
-                              ("lost", "duplicated", "changed", "extra"))
-    return {
-        "ok": ok, "backend": args.backend, "workers": args.workers, "seed": args.seed,
-        "kills_survived": stats["kills"], "coordinator_kills": stats["coordinator_kills"],
-        "mid_write_kills": stats["mid_write_kills"],
-        "mid_write_uncommitted_on_disk": stats["mid_write_uncommitted_on_disk"],
-        "worker_kills": stats["worker_kills"], "coordinator_starts": stats["coordinator_starts"],
-        "coordinator_errors": stats["coordinator_errors"], "rounds_completed": rounds,
-        "simulations_per_round": n_total, "results_lost": stats["results_lost"],
-        "results_duplicated": stats["results_duplicated"],
-        "results_changed": stats["results_changed"], "results_extra": stats["results_extra"],
-        "integrity_failures": stats["integrity_failures"],
-        "orphan_processes": stats["orphan_processes"], "problems": problems,
-        "wall_s": round(time.perf_counter() - t_start, 1), "workdir": str(work),
-    }
+            self.problems.append(f"a resume of the finished {last.name} ran {rerun} simulations")
+
+    def summary(self, wall_s: float) -> dict:
+        """The JSON summary; ``ok`` when no result was lost, duplicated, changed or extra and
+        nothing else went wrong."""
+        stats, args = self.stats, self.args
+        ok = not self.problems and all(stats[f"results_{k}"] == 0 for k in
+                                       ("lost", "duplicated", "changed", "extra"))
+        return {
+            "ok": ok, "backend": args.backend, "workers": args.workers, "seed": args.seed,
+            "kills_survived": stats["kills"], "coordinator_kills": stats["coordinator_kills"],
+            "mid_write_kills": stats["mid_write_kills"],
+            "mid_write_uncommitted_on_disk": stats["mid_write_uncommitted_on_disk"],
+            "worker_kills": stats["worker_kills"],
+            "coordinator_starts": stats["coordinator_starts"],
+            "coordinator_errors": stats["coordinator_errors"], "rounds_completed": self.rounds,
+            "simulations_per_round": self.n_total, "results_lost": stats["results_lost"],
+            "results_duplicated": stats["results_duplicated"],
+            "results_changed": stats["results_changed"], "results_extra": stats["results_extra"],
+            "integrity_failures": stats["integrity_failures"],
+            "orphan_processes": stats["orphan_processes"], "problems": self.problems,
+            "wall_s": round(wall_s, 1), "workdir": str(self.work),
+        }
 
 
 def _weights(kinds: list[str]) -> list[float]:

@@ -27,6 +27,19 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0, tlog
     without recording it again (it is in the log as received: each frame once, as
     mavlink-router logs).
     """
+    conn = _connect(url)
+    _pace_reconnects(conn, tlog)
+    if tlog is not None:
+        _log_received(conn, tlog)
+    if signing_key is not None:
+        conn.setup_signing(signing_key, sign_outgoing=True, link_id=link_id & 0xFF,
+                           initial_timestamp=signing.timestamp())
+    return conn
+
+
+def _connect(url: str):
+    """The pymavlink connection itself, as the companion (a bad or unopenable URL is a
+    FieldError of ``connect``)."""
     os.environ.setdefault("MAVLINK20", "1")  # the link layer's choice, made before first use
     from pymavlink import mavutil
 
@@ -35,12 +48,17 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0, tlog
     except ValueError as exc:
         raise FieldError("connect", f"{exc}") from None
     try:
-        conn = mavutil.mavlink_connection(url, source_system=COMPANION_SYSID,
+        return mavutil.mavlink_connection(url, source_system=COMPANION_SYSID,
                                           source_component=COMPANION_COMPID, autoreconnect=True)
     except OSError as exc:
         raise FieldError("connect", f"cannot open {url} ({exc})") from None
-    # A lost TCP peer: one reconnect attempt every RECONNECT_S, never pymavlink's blocking
-    # retry-and-sleep (one silent vehicle must not stall the loop that flies the others).
+
+
+def _pace_reconnects(conn, tlog) -> None:
+    """Wrap ``conn.write``/``recv`` (and add ``conn.forward``): a lost TCP peer gets one
+    reconnect attempt every RECONNECT_S, never pymavlink's blocking retry-and-sleep (one
+    silent vehicle must not stall the loop that flies the others); every frame written is
+    recorded in ``tlog``, except the ones ``forward`` routes on."""
     conn.retries = 0
     next_try = [0.0]
     raw_write, raw_recv = conn.write, conn.recv
@@ -69,20 +87,16 @@ def open_link(url: str, signing_key: bytes | None = None, link_id: int = 0, tlog
     conn.write, conn.recv = write, recv
     # a frame routed on from another link: already in the tlog as received there
     conn.forward = lambda buf: write(buf, log=False)
-    if tlog is not None:
-        raw_recv_msg = conn.recv_msg
-
-        def recv_msg():
-            msg = raw_recv_msg()
-            if msg is not None and msg.get_type() != "BAD_DATA":
-                tlog.record(msg.get_msgbuf())
-            return msg
-
-        conn.recv_msg = recv_msg
-    if signing_key is not None:
-        conn.setup_signing(signing_key, sign_outgoing=True, link_id=link_id & 0xFF,
-                           initial_timestamp=signing.timestamp())
-    return conn
 
 
+def _log_received(conn, tlog) -> None:
+    """Record every (good) frame ``conn.recv_msg`` returns in ``tlog``."""
+    raw_recv_msg = conn.recv_msg
 
+    def recv_msg():
+        msg = raw_recv_msg()
+        if msg is not None and msg.get_type() != "BAD_DATA":
+            tlog.record(msg.get_msgbuf())
+        return msg
+
+    conn.recv_msg = recv_msg

@@ -80,17 +80,41 @@ def clean_mesh(mesh: Mesh, weld_tolerance: float = WELD_TOLERANCE_M) -> tuple[Me
     """
     if not np.isfinite(weld_tolerance) or weld_tolerance < 0:
         raise UserError(f"weld_tolerance: must be a finite value >= 0, got {weld_tolerance}")
-    v, f = mesh.vertices, mesh.faces
+    v, f, n_dup_v = _merge_duplicate_vertices(mesh.vertices, mesh.faces)
+    v, f, n_weld = _weld_vertices(v, f, weld_tolerance)
+    f, n_zero = _drop_degenerate_faces(v, f)
+    f, n_dup_f = _drop_duplicate_faces(f)
+    if len(f) == 0:
+        raise UserError(f"{mesh.source}: no valid triangles left after cleaning")
+    v, f, n_unref = _drop_unreferenced_vertices(v, f)
+    report = CleaningReport(
+        duplicate_vertices=int(n_dup_v),
+        welded_vertices=int(n_weld),
+        zero_area_faces=n_zero,
+        duplicate_faces=int(n_dup_f),
+        unreferenced_vertices=n_unref,
+        weld_tolerance_m=float(weld_tolerance),
+    )
+    return make_mesh(v, f, frame=mesh.frame, source=mesh.source), report
 
-    # 1. exact duplicates (keeping vertices in order of first appearance)
+
+# The five steps of clean_mesh, in its order: each takes the vertices and faces the step before
+# left and returns them with the number it removed.
+
+
+def _merge_duplicate_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """1. Exact duplicates merged, keeping vertices in order of first appearance."""
     uniq, first_seen, inverse = np.unique(v, axis=0, return_index=True, return_inverse=True)
     n_dup_v = len(v) - len(uniq)
     order = np.argsort(first_seen)
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
-    v, f = uniq[order], rank[inverse.reshape(-1)][f]
+    return uniq[order], rank[inverse.reshape(-1)][f], n_dup_v
 
-    # 2. weld within tolerance: union-find over close pairs so chains collapse to one vertex
+
+def _weld_vertices(v: np.ndarray, f: np.ndarray,
+                   weld_tolerance: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """2. Weld within tolerance: union-find over close pairs so chains collapse to one vertex."""
     n_weld = 0
     if weld_tolerance > 0:
         pairs = cKDTree(v).query_pairs(weld_tolerance, output_type="ndarray")
@@ -105,39 +129,32 @@ def clean_mesh(mesh: Mesh, weld_tolerance: float = WELD_TOLERANCE_M) -> tuple[Me
             first = np.full(n_comp, len(v), dtype=np.int64)
             np.minimum.at(first, label, np.arange(len(v)))
             v, f = v[first], label[f]
+    return v, f, n_weld
 
-    # 3. degenerate faces: repeated corners or (near) zero area
+
+def _drop_degenerate_faces(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, int]:
+    """3. Degenerate faces dropped: repeated corners or (near) zero area."""
     tri = v[f]
     area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     keep = (area2 > 2 * ZERO_AREA_M2) & (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (
         f[:, 0] != f[:, 2]
     )
-    n_zero = int((~keep).sum())
-    f = f[keep]
+    return f[keep], int((~keep).sum())
 
-    # 4. duplicate faces, regardless of corner order; keep the first occurrence
+
+def _drop_duplicate_faces(f: np.ndarray) -> tuple[np.ndarray, int]:
+    """4. Duplicate faces dropped, regardless of corner order; the first occurrence is kept."""
     _, first_idx = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
-    n_dup_f = len(f) - len(first_idx)
-    f = f[np.sort(first_idx)]
-    if len(f) == 0:
-        raise UserError(f"{mesh.source}: no valid triangles left after cleaning")
+    return f[np.sort(first_idx)], len(f) - len(first_idx)
 
-    # 5. unreferenced vertices
+
+def _drop_unreferenced_vertices(v: np.ndarray,
+                                f: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """5. Vertices no face uses dropped, the faces renumbered."""
     used = np.zeros(len(v), dtype=bool)
     used[f.ravel()] = True
     remap = np.cumsum(used) - 1
-    n_unref = int((~used).sum())
-    v, f = v[used], remap[f]
-
-    report = CleaningReport(
-        duplicate_vertices=int(n_dup_v),
-        welded_vertices=int(n_weld),
-        zero_area_faces=n_zero,
-        duplicate_faces=int(n_dup_f),
-        unreferenced_vertices=n_unref,
-        weld_tolerance_m=float(weld_tolerance),
-    )
-    return make_mesh(v, f, frame=mesh.frame, source=mesh.source), report
+    return v[used], remap[f], int((~used).sum())
 
 
 def connected_groups(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:

@@ -261,6 +261,27 @@ def _extrude_records(
 
     outlines = [v for v in volumes if v.kind == "building"]
     parts = [v for v in volumes if v.kind == "part"]
+    has_parts = _apply_parts(outlines, parts)
+    polys, z0, z1, unusable = _prisms(v for v in volumes if not v.replaced)
+    skipped += unusable
+    if not polys:
+        raise UserError(f"{p}: no buildings found ({skipped} features had no usable footprint)")
+    vertices, faces = extrude_polygons(polys, np.array(z0), np.array(z1))
+    return ImportResult(
+        mesh=make_mesh(vertices, faces, frame=frame, source=str(p)),
+        volumes=len(polys),
+        outlines=len(outlines),
+        parts=len(parts),
+        replaced=int(has_parts.sum()),
+        skipped=skipped,
+        bad_tags=sum(bad.values()),
+        height_sources=dict(Counter(v.source for v in volumes)),
+    )
+
+
+def _apply_parts(outlines: list[_Volume], parts: list[_Volume]) -> np.ndarray:
+    """Finish every height; an outline that contains parts is marked replaced by them, and
+    without a height of its own takes the tallest part's. Returns which outlines had parts."""
     for v in parts:
         _finish_height(v, None)
     has_parts = np.zeros(len(outlines), dtype=bool)
@@ -276,28 +297,21 @@ def _extrude_records(
     for v, pmax, hp in zip(outlines, parts_max, has_parts, strict=True):
         _finish_height(v, pmax if np.isfinite(pmax) else None)
         v.replaced = bool(hp)
+    return has_parts
 
-    polys, z0, z1 = [], [], []
-    for v in (v for v in volumes if not v.replaced):
+
+def _prisms(volumes) -> tuple[list, list[float], list[float], int]:
+    """The polygons to extrude with their floors and roofs, and how many volumes had no
+    usable footprint."""
+    polys, z0, z1, unusable = [], [], [], 0
+    for v in volumes:
         pieces = polygon_pieces(v.geom)
         if not pieces:
-            skipped += 1
+            unusable += 1
         polys.extend(pieces)
         z0.extend([v.bottom] * len(pieces))
         z1.extend([v.top] * len(pieces))
-    if not polys:
-        raise UserError(f"{p}: no buildings found ({skipped} features had no usable footprint)")
-    vertices, faces = extrude_polygons(polys, np.array(z0), np.array(z1))
-    return ImportResult(
-        mesh=make_mesh(vertices, faces, frame=frame, source=str(p)),
-        volumes=len(polys),
-        outlines=len(outlines),
-        parts=len(parts),
-        replaced=int(has_parts.sum()),
-        skipped=skipped,
-        bad_tags=sum(bad.values()),
-        height_sources=dict(Counter(v.source for v in volumes)),
-    )
+    return polys, z0, z1, unusable
 
 
 #: Tallest building height read from a tag [m] (the tallest tower stands 828 m): taller is a
