@@ -272,8 +272,11 @@ class _FaultCampaign:
         else:
             cmd = _cli(*self.mc)
         self.stats["coordinator_starts"] += 1
+        # a round's first coordinator starts the campaign: --resume refuses a database that
+        # does not exist yet (the montecarlo command's rule)
+        resume = ["--resume"] if self.db.is_file() else []
         with open(self.work / "coordinator.err", "w") as err:
-            return subprocess.Popen([*cmd, "--db", str(self.db), "--resume"], env=env, cwd=REPO,
+            return subprocess.Popen([*cmd, "--db", str(self.db), *resume], env=env, cwd=REPO,
                                     stdout=subprocess.DEVNULL, stderr=err)
 
     def finished(self, p: subprocess.Popen) -> None:
