@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from companion.planner.planner import PlannerConfig
 from companion.routes import Routes, straight_routes
 from companion.terrain.terrain import Terrain, load_terrain
 from companion.vehicles import load_vehicle_classes
-from simulator.fleet import SimConfig, simulate
+from simulator.fleet import SimConfig, SimResult, simulate
 
 MANHATTAN = Path(__file__).resolve().parents[2] / "shared" / "data" / "manhattan_midtown_lod1.ply"
 
@@ -95,42 +96,16 @@ def _record_overhead(routes: Routes, terrain: Terrain, config: SimConfig, base, 
     are timed apart.
     """
     from companion.telemetry.rerun_view import check_record_path
-    from companion.telemetry.static import log_scene
-    from companion.telemetry.view_process import ViewProcess
 
     keep = check_record_path(record) if record is not True else None
     plain: list[tuple[float, float, float]] = []
-    recorded: list[tuple[float, float, float]] = []
-    static_s = close_s = 0.0
-    child_cpu: list[float] = []
-    size = 0
-    same = True
+    runs: list[_RecordedRun] = []
     with tempfile.TemporaryDirectory(prefix="skylane-bench-") as tmp:
         for k in range(repeats):
             plain.append(_timed(lambda: simulate(routes, terrain, config, profile=profile))[1])
             path = keep if keep is not None and k == repeats - 1 else Path(tmp) / f"{k}.rrd"
-            t0 = time.perf_counter()
-            child0 = _children_cpu()
-            view = ViewProcess.open(routes.ids, record=path, every_s=every_s)
-            try:
-                log_scene(view, routes, terrain)
-                view.flush()  # the static scene written before the timed flight
-                t1 = time.perf_counter()
-                result, times = _timed(lambda v=view: simulate(routes, terrain, config,
-                                                                profile=profile, view=v))
-                t2 = time.perf_counter()
-            except BaseException:
-                view.abort()
-                raise
-            view.close()
-            child_cpu.append(_children_cpu() - child0)
-            static_s, close_s = max(static_s, t1 - t0), max(close_s, time.perf_counter() - t2)
-            recorded.append(times)
-            size = path.stat().st_size
-            same &= bool((result.arrived == base.arrived).all()
-                         and result.avoidance.activations == base.avoidance.activations
-                         and len(result.uav_conflicts) == len(base.uav_conflicts))
-    p, r = np.array(plain), np.array(recorded)
+            runs.append(_recorded_flight(routes, terrain, config, profile, path, every_s))
+    p, r = np.array(plain), np.array([run.times for run in runs])
     best_p, best_r = p.min(axis=0), r.min(axis=0)
     return {"record_overhead": round(float(best_r[0] / best_p[0]), 4),
             "record_overhead_median": round(float(np.median(r[:, 0] / p[:, 0])), 4),
@@ -138,11 +113,59 @@ def _record_overhead(routes: Routes, terrain: Terrain, config: SimConfig, base, 
             "record_overhead_main_thread": round(float(best_r[2] / best_p[2]), 4),
             "recorded_wall_s": np.round(r[:, 0], 4).tolist(),
             "unrecorded_wall_s": np.round(p[:, 0], 4).tolist(),
-            "record_view_process_cpu_s": np.round(child_cpu, 3).tolist(),
-            "record_static_s": round(static_s, 4), "record_close_s": round(close_s, 4),
-            "record_every_s": every_s, "record_bytes": size,
+            "record_view_process_cpu_s": np.round([run.child_cpu_s for run in runs],
+                                                  3).tolist(),
+            "record_static_s": round(max(run.static_s for run in runs), 4),
+            "record_close_s": round(max(run.close_s for run in runs), 4),
+            "record_every_s": every_s, "record_bytes": runs[-1].size if runs else 0,
             "record_path": None if keep is None else str(keep),
-            "record_same_flight": same}
+            "record_same_flight": all(_same_flight(run.result, base) for run in runs)}
+
+
+@dataclass(frozen=True)
+class _RecordedRun:
+    """One flight recorded by :func:`_recorded_flight`."""
+
+    result: SimResult
+    times: tuple[float, float, float]  # as :func:`_timed`
+    static_s: float  # opening the view and writing the static scene [s]
+    close_s: float  # closing the view (the file written whole) [s]
+    child_cpu_s: float  # the view process's CPU time [s]
+    size: int  # the recording's bytes
+
+
+def _recorded_flight(routes: Routes, terrain: Terrain, config: SimConfig, profile: bool,
+                     path: Path, every_s: float) -> _RecordedRun:
+    """Fly ``config`` while a view process records it to ``path``, the static scene written
+    before the timed flight."""
+    from companion.telemetry.static import log_scene
+    from companion.telemetry.view_process import ViewProcess
+
+    t0 = time.perf_counter()
+    child0 = _children_cpu()
+    view = ViewProcess.open(routes.ids, record=path, every_s=every_s)
+    try:
+        log_scene(view, routes, terrain)
+        view.flush()  # the static scene written before the timed flight
+        t1 = time.perf_counter()
+        result, times = _timed(lambda: simulate(routes, terrain, config, profile=profile,
+                                                view=view))
+        t2 = time.perf_counter()
+    except BaseException:
+        view.abort()
+        raise
+    view.close()
+    child_cpu_s = _children_cpu() - child0
+    return _RecordedRun(result, times, t1 - t0, time.perf_counter() - t2, child_cpu_s,
+                        path.stat().st_size)
+
+
+def _same_flight(result: SimResult, base: SimResult) -> bool:
+    """Whether a recorded flight flew as the unrecorded one: arrivals, activations and
+    losses of separation."""
+    return bool((result.arrived == base.arrived).all()
+                and result.avoidance.activations == base.avoidance.activations
+                and len(result.uav_conflicts) == len(base.uav_conflicts))
 
 
 def _children_cpu() -> float:

@@ -144,124 +144,218 @@ def simulate(routes: Routes, terrain: Terrain | None, config: SimConfig,
     rate (``every_s``; default every step); the view is flushed, not closed, at the end.
     Flying is the same with or without a view.
     """
-    n = len(routes)
-    rng = np.random.default_rng(config.seed)
-    dist = Disturbances.create(config.truth, n, rng)
-    gains = guidance.design_gains(routes.params, routes.cruise_speed).array
-    start = routes.waypoints[:, 0].copy()
-    start[:, 2] = routes.altitude
-    state = model.initial_state(start, guidance.initial_heading(routes.waypoints),
-                                routes.cruise_speed)
-    collider = terrain.collider if terrain is not None else None
-    truth = FleetTruth(state, routes.params, routes.radius, collider, dist.tau_factor)
-    autonomy = Autonomy(routes, collider, config.avoidance,
-                        clock=time.perf_counter if profile else None)
-    leg = np.zeros(n, dtype=np.int64)
-    arrived = np.zeros(n, dtype=bool)
-    crashed = np.zeros(n, dtype=bool)
-    arrival_time = np.full(n, np.nan)
-    accept = np.full(n, config.accept_radius)
+    flight = _Flight.start(routes, terrain, config, profile, view)
     t_max = config.t_max if config.t_max is not None else _auto_t_max(routes)
-    collisions: list[dict] = []
-    conflicts: list[dict] = []
-    in_conflict: set[tuple[int, int]] = set()
-    in_terrain = np.zeros(n, dtype=bool)
-    steps = 0
-    t = 0.0
-    wind_now = dist.wind(0.0)  # (N, 3) wind over the coming step [m/s]
-    track = [state[:, :3].copy()] if config.record_track else None
-    avoidance_events: list[dict] = []
-    cycle = None  # the last autonomy cycle seen
-    hook = SimView(view, routes, autonomy) if view is not None else None
-    if hook is not None:
-        hook.step(t, state, arrived, crashed, collisions, conflicts)
-    hold = config.hold_departures and config.avoidance.enabled
-    launched = np.zeros(n, dtype=bool)  # departed (with hold: released)
-    launch_time = np.full(n, np.inf)
-    held = np.zeros(n, dtype=bool)  # a check kept it on the ground
-    rows = None  # (active indices, then their routes' and gains' rows): gathered on change
-    next_due = float(routes.departure.min()) if n else np.inf  # the next departure [s]
-    touching = False  # a vehicle is in contact with the terrain
+    departures = flight.departures
     wall0 = time.perf_counter()
-    while t < t_max - 1e-9:
-        due = (routes.departure <= t + 1e-9) & ~launched if t + 1e-9 >= next_due else None
-        if due is not None and due.any() and (
-                not hold or not (launched & ~arrived & ~crashed).any()):
-            # nothing in the air (or no hold): the due vehicles go, clear of one another
-            go = _released(routes, autonomy, state, due, t, None) if hold else due
-            launched |= go
-            launch_time[go] = t
-            held |= due & ~go
-        if due is not None:  # the next departure not yet launched [s]
-            waiting = routes.departure[~launched]
-            next_due = float(waiting.min()) if len(waiting) else np.inf
-        active = launched & ~arrived & ~crashed
+    while flight.t < t_max - 1e-9:
+        if flight.t + 1e-9 >= departures.next_due:
+            departures.launch_due(flight)
+        active = departures.launched & ~flight.arrived & ~flight.crashed
         if not active.any():
-            if (routes.departure > t).any():
-                t = float(routes.departure[routes.departure > t].min())  # skip idle time
+            later = routes.departure > flight.t
+            if later.any():
+                flight.t = float(routes.departure[later].min())  # skip idle time
                 continue
             break
+        flight.step(active)
+    flight.autonomy.close()
+    if flight.hook is not None:
+        flight.hook.finish()
+    return flight.result(time.perf_counter() - wall0)
+
+
+@dataclass
+class _Departures:
+    """Who has taken off and when. With ``hold``, a due vehicle takes off only once
+    :func:`_released` finds its first t_hor of flight clear of the traffic; ``held`` marks
+    those a check kept on the ground."""
+
+    routes: Routes
+    hold: bool
+    launched: np.ndarray  # (N,) departed (with hold: released)
+    launch_time: np.ndarray  # (N,) [s]; inf: not yet
+    held: np.ndarray  # (N,) a check kept it on the ground
+    next_due: float  # the next departure not yet launched [s]
+
+    @classmethod
+    def create(cls, routes: Routes, hold: bool) -> _Departures:
+        n = len(routes)
+        return cls(routes, hold, np.zeros(n, dtype=bool), np.full(n, np.inf),
+                   np.zeros(n, dtype=bool), float(routes.departure.min()) if n else np.inf)
+
+    def _due(self, t: float) -> np.ndarray:
+        return (self.routes.departure <= t + 1e-9) & ~self.launched
+
+    def _launch(self, go: np.ndarray, due: np.ndarray, t: float) -> None:
+        self.launched |= go
+        self.launch_time[go] = t
+        self.held |= due & ~go
+
+    def launch_due(self, flight: _Flight) -> None:
+        """At a step's start, once a departure time is reached: with nothing in the air (or
+        no hold) the due vehicles go, clear of one another."""
+        due = self._due(flight.t)
+        if due.any() and (not self.hold
+                          or not (self.launched & ~flight.arrived & ~flight.crashed).any()):
+            go = _released(self.routes, flight.autonomy, flight.state, due, flight.t,
+                           None) if self.hold else due
+            self._launch(go, due, flight.t)
+        waiting = self.routes.departure[~self.launched]
+        self.next_due = float(waiting.min()) if len(waiting) else np.inf
+
+    def release_at_cycle(self, flight: _Flight, cycle) -> None:
+        """With hold, at a new avoidance cycle: the due vehicles clear of its traffic go."""
+        due = self._due(flight.t)
+        if self.hold and due.any():
+            go = _released(self.routes, flight.autonomy, flight.state, due, flight.t, cycle)
+            self._launch(go, due, flight.t + flight.config.dt)  # they fly from the next step
+
+    def delays(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """:attr:`SimResult.departure_delay` and :attr:`SimResult.departure_held`."""
+        if not self.hold:
+            return None, None
+        return self.launch_time - self.routes.departure, self.held
+
+
+@dataclass
+class _Flight:
+    """What the fixed-step loop of :func:`simulate` carries from one step to the next."""
+
+    routes: Routes
+    config: SimConfig
+    dist: Disturbances
+    truth: FleetTruth
+    autonomy: Autonomy
+    collider: object | None
+    hook: SimView | None
+    departures: _Departures
+    gains: np.ndarray
+    accept: np.ndarray
+    state: np.ndarray  # (N, 7) true states; FleetTruth.step updates it in place
+    leg: np.ndarray
+    arrived: np.ndarray
+    crashed: np.ndarray
+    arrival_time: np.ndarray
+    in_terrain: np.ndarray  # (N,) in contact with the terrain after the last step
+    wind_now: np.ndarray  # (N, 3) wind over the coming step [m/s]
+    track: list[np.ndarray] | None
+    t: float = 0.0
+    steps: int = 0
+    touching: bool = False  # a vehicle is in contact with the terrain
+    cycle: object = None  # the last autonomy cycle seen
+    rows: tuple | None = None  # (active indices, then their routes' and gains' rows)
+    collisions: list[dict] = field(default_factory=list)
+    conflicts: list[dict] = field(default_factory=list)
+    in_conflict: set[tuple[int, int]] = field(default_factory=set)
+    avoidance_events: list[dict] = field(default_factory=list)
+
+    @classmethod
+    def start(cls, routes: Routes, terrain: Terrain | None, config: SimConfig, profile: bool,
+              view) -> _Flight:
+        """The fleet on its starting points, the autonomy, and the view's first step."""
+        n = len(routes)
+        rng = np.random.default_rng(config.seed)
+        dist = Disturbances.create(config.truth, n, rng)
+        start = routes.waypoints[:, 0].copy()
+        start[:, 2] = routes.altitude
+        state = model.initial_state(start, guidance.initial_heading(routes.waypoints),
+                                    routes.cruise_speed)
+        collider = terrain.collider if terrain is not None else None
+        truth = FleetTruth(state, routes.params, routes.radius, collider, dist.tau_factor)
+        autonomy = Autonomy(routes, collider, config.avoidance,
+                            clock=time.perf_counter if profile else None)
+        flight = cls(
+            routes=routes, config=config, dist=dist, truth=truth, autonomy=autonomy,
+            collider=collider, hook=SimView(view, routes, autonomy) if view is not None else None,
+            departures=_Departures.create(routes, config.hold_departures
+                                          and config.avoidance.enabled),
+            gains=guidance.design_gains(routes.params, routes.cruise_speed).array,
+            accept=np.full(n, config.accept_radius), state=state,
+            leg=np.zeros(n, dtype=np.int64), arrived=np.zeros(n, dtype=bool),
+            crashed=np.zeros(n, dtype=bool), arrival_time=np.full(n, np.nan),
+            in_terrain=np.zeros(n, dtype=bool), wind_now=dist.wind(0.0),
+            track=[state[:, :3].copy()] if config.record_track else None)
+        if flight.hook is not None:
+            flight.hook.step(0.0, state, flight.arrived, flight.crashed, flight.collisions,
+                             flight.conflicts)
+        return flight
+
+    def step(self, active: np.ndarray) -> None:
+        """One fixed step of the ``active`` vehicles: the autonomy's references, the route
+        followers' commands, the truth's integration, then the ground-truth events."""
+        n, state, dt = len(self.routes), self.state, self.config.dt
         idx = np.flatnonzero(active)
         # all-active is the common case: plain views instead of gathered copies
         sel = slice(None) if len(idx) == n else idx
-        if rows is None or not np.array_equal(rows[0], idx):  # the fleet's rows for them
-            rows = (idx, *(a[sel] for a in (routes.waypoints, routes.n_waypoints, gains,
-                                            routes.params, accept)))
-        _, waypoints, n_waypoints, row_gains, row_params, row_accept = rows
+        if self.rows is None or not np.array_equal(self.rows[0], idx):
+            self.rows = (idx, *(a[sel] for a in (self.routes.waypoints, self.routes.n_waypoints,
+                                                 self.gains, self.routes.params, self.accept)))
+        _, waypoints, n_waypoints, row_gains, row_params, row_accept = self.rows
         observed = state.copy()
-        observed[sel, :3] = dist.observe(observed[sel, :3])
-        refs = autonomy.step(FleetEstimate(t, observed, leg, active))
-        if autonomy.last_cycle is not cycle:
-            cycle = autonomy.last_cycle
-            avoidance_events += [{"t": round(te, 4), "kind": kind,
-                                  "ids": [routes.ids[i] for i in who], "text": text}
-                                 for te, kind, who, text in cycle.events]
-            if hook is not None:
-                hook.cycle(cycle)
-            due = (routes.departure <= t + 1e-9) & ~launched
-            if hold and due.any():
-                go = _released(routes, autonomy, state, due, t, cycle)
-                launched |= go
-                launch_time[go] = t + config.dt  # they fly from the next step
-                held |= due & ~go
-        ground_vel = dist.observe_velocity(model.velocity(state[sel]) + wind_now[sel])
+        observed[sel, :3] = self.dist.observe(observed[sel, :3])
+        refs = self.autonomy.step(FleetEstimate(self.t, observed, self.leg, active))
+        if self.autonomy.last_cycle is not self.cycle:
+            self._new_cycle(self.autonomy.last_cycle)
+        wind_now = self.wind_now
+        ground_vel = self.dist.observe_velocity(model.velocity(state[sel]) + wind_now[sel])
         cmd, new_leg, done, _ = guidance.follow_routes(
-            observed[sel], ground_vel, waypoints, n_waypoints, leg[sel], refs.altitude[sel],
+            observed[sel], ground_vel, waypoints, n_waypoints, self.leg[sel], refs.altitude[sel],
             refs.speed[sel], refs.lateral_offset[sel], row_gains, row_params, row_accept)
-        leg[sel] = new_leg
-        moved = truth.step(sel, config.dt, cmd, None, wind_now[sel])  # updates state
-        wind_now = dist.wind(config.dt)
-        t += config.dt
-        steps += 1
-        if collider is not None and (touching or moved.hit.any()):
-            onset = moved.hit & ~in_terrain[sel]  # one event per entry into contact
-            in_terrain[sel] = moved.hit
-            for j in np.flatnonzero(onset):
-                i = idx[j]
-                s, face = collider.first_hits(moved.before[j], state[i, :3], routes.radius[i])
-                where = moved.before[j] + s * (state[i, :3] - moved.before[j])
-                collisions.append({"t": round(t - config.dt + s * config.dt, 4),
-                                   "id": routes.ids[i], "face": face,
-                                   "position": np.round(where, 3).tolist()})
-                if config.stop_on_collision:
-                    crashed[i] = True
-            touching = bool(in_terrain.any())
-        if track is not None:
-            track.append(state[:, :3].copy())
-        _record_conflicts(state, routes, moved.overlaps, t, in_conflict, conflicts)
+        self.leg[sel] = new_leg
+        moved = self.truth.step(sel, dt, cmd, None, wind_now[sel])  # updates state
+        self.wind_now = self.dist.wind(dt)
+        self.t += dt
+        self.steps += 1
+        if self.collider is not None and (self.touching or moved.hit.any()):
+            self._terrain_contacts(moved, idx, sel)
+        if self.track is not None:
+            self.track.append(state[:, :3].copy())
+        _record_conflicts(state, self.routes, moved.overlaps, self.t, self.in_conflict,
+                          self.conflicts)
         if done.any():
             just = idx[done]
-            arrived[just] = True
-            arrival_time[just] = t
-        if hook is not None:
-            hook.step(t, state, arrived, crashed, collisions, conflicts)
-    autonomy.close()
-    if hook is not None:
-        hook.finish()
-    return SimResult(routes.ids, t, steps, time.perf_counter() - wall0, arrived, arrival_time,
-                     state, collisions, conflicts, autonomy.stats, config.avoidance.enabled,
-                     np.array(track) if track is not None else None, avoidance_events,
-                     launch_time - routes.departure if hold else None, held if hold else None)
+            self.arrived[just] = True
+            self.arrival_time[just] = self.t
+        if self.hook is not None:
+            self.hook.step(self.t, state, self.arrived, self.crashed, self.collisions,
+                           self.conflicts)
+
+    def _new_cycle(self, cycle) -> None:
+        """An autonomy cycle ran this step: keep its events, show it, release held
+        departures clear of its traffic."""
+        self.cycle = cycle
+        ids = self.routes.ids
+        self.avoidance_events += [{"t": round(te, 4), "kind": kind, "ids": [ids[i] for i in who],
+                                   "text": text} for te, kind, who, text in cycle.events]
+        if self.hook is not None:
+            self.hook.cycle(cycle)
+        self.departures.release_at_cycle(self, cycle)
+
+    def _terrain_contacts(self, moved, idx: np.ndarray, sel) -> None:
+        """One collision event per entry into contact with the terrain, at the first hit
+        along the step's sweep; with ``stop_on_collision`` the vehicle stops there."""
+        dt, state = self.config.dt, self.state
+        onset = moved.hit & ~self.in_terrain[sel]
+        self.in_terrain[sel] = moved.hit
+        for j in np.flatnonzero(onset):
+            i = idx[j]
+            s, face = self.collider.first_hits(moved.before[j], state[i, :3],
+                                               self.routes.radius[i])
+            where = moved.before[j] + s * (state[i, :3] - moved.before[j])
+            self.collisions.append({"t": round(self.t - dt + s * dt, 4),
+                                    "id": self.routes.ids[i], "face": face,
+                                    "position": np.round(where, 3).tolist()})
+            if self.config.stop_on_collision:
+                self.crashed[i] = True
+        self.touching = bool(self.in_terrain.any())
+
+    def result(self, wall_s: float) -> SimResult:
+        return SimResult(self.routes.ids, self.t, self.steps, wall_s, self.arrived,
+                         self.arrival_time, self.state, self.collisions, self.conflicts,
+                         self.autonomy.stats, self.config.avoidance.enabled,
+                         np.array(self.track) if self.track is not None else None,
+                         self.avoidance_events, *self.departures.delays())
 
 
 def _released(routes: Routes, autonomy: Autonomy, state: np.ndarray, due: np.ndarray,

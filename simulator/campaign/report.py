@@ -75,19 +75,7 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
         raise UserError(f"{p}: no such file")
     if Path(out).exists() and not Path(out).is_dir():
         raise FieldError("out", f"{out} is not a directory")
-    try:
-        try:  # read-only; a WAL left by a killed or running campaign is read as it is
-            con = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
-            store.check_schema(con, p)
-            metrics = store.band_metrics(con)
-        except sqlite3.OperationalError:
-            # a rollback journal left by a campaign killed while committing (databases made
-            # before WAL mode) must be rolled back first, which read-only cannot do
-            con = sqlite3.connect(p)
-            store.check_schema(con, p)
-            metrics = store.band_metrics(con)
-    except sqlite3.DatabaseError as exc:
-        raise UserError(f"{p}: not a Skylane campaign database ({exc})") from None
+    con, metrics = _open(p)
     if not metrics:
         raise UserError(f"{p}: holds no simulations")
     out_dir = Path(out)
@@ -95,6 +83,41 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise FieldError("out", f"cannot create {out_dir} ({exc.strerror})") from None
+    files = {}
+    for name, header, rows, title in _tables(metrics):
+        files[f"{name}.md"] = _write_md(out_dir / f"{name}.md", title, header, rows)
+        files[f"{name}.csv"] = _write_csv(out_dir / f"{name}.csv", header, rows)
+    # the figures show one campaign: the class's own parameters when stored, else the first
+    base = [m for m in metrics if not m["variant"]] or \
+        [m for m in metrics if m["campaign"] == metrics[0]["campaign"]]
+    files["fig19.png"] = _fig19(out_dir / "fig19.png", base)
+    snap = _fig18(out_dir / "fig18.png", con, base)
+    if snap:
+        files["fig18.png"] = snap
+    con.close()
+    return {"out": str(out_dir), "files": sorted(files), "bands": metrics}
+
+
+def _open(p: Path) -> tuple[sqlite3.Connection, list[dict]]:
+    """The campaign database at ``p`` (checked) and its metrics per band."""
+    try:
+        try:  # read-only; a WAL left by a killed or running campaign is read as it is
+            con = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
+            store.check_schema(con, p)
+            return con, store.band_metrics(con)
+        except sqlite3.OperationalError:
+            # a rollback journal left by a campaign killed while committing (databases made
+            # before WAL mode) must be rolled back first, which read-only cannot do
+            con = sqlite3.connect(p)
+            store.check_schema(con, p)
+            return con, store.band_metrics(con)
+    except sqlite3.DatabaseError as exc:
+        raise UserError(f"{p}: not a Skylane campaign database ({exc})") from None
+
+
+def _tables(metrics: list[dict]) -> list[tuple[str, list[str], list[tuple], str]]:
+    """(file name, header, rows, title) of Tables 1 and 2, and of the sensitivity table when
+    the database holds several variants."""
     h1, t1 = _side_by_side(metrics, TABLE1, lambda m: (
         m["attempts"], m["replans"], m["failures"], _rate(m["replan_rate"]),
         _rate(m["failure_rate"]), _rate(m["attempts_replanned_share"]), m["unreachable"],
@@ -112,19 +135,7 @@ def write_report(db: str | os.PathLike, out: str | os.PathLike) -> dict:
                        "Sensitivity to the turn radius R = v^2 / (g tan phi_max), the vehicle "
                        "parameters the paper leaves open: the same missions at each bank limit "
                        "and speed."))
-    files = {}
-    for name, header, rows, title in tables:
-        files[f"{name}.md"] = _write_md(out_dir / f"{name}.md", title, header, rows)
-        files[f"{name}.csv"] = _write_csv(out_dir / f"{name}.csv", header, rows)
-    # the figures show one campaign: the class's own parameters when stored, else the first
-    base = [m for m in metrics if not m["variant"]] or \
-        [m for m in metrics if m["campaign"] == metrics[0]["campaign"]]
-    files["fig19.png"] = _fig19(out_dir / "fig19.png", base)
-    snap = _fig18(out_dir / "fig18.png", con, base)
-    if snap:
-        files["fig18.png"] = snap
-    con.close()
-    return {"out": str(out_dir), "files": sorted(files), "bands": metrics}
+    return tables
 
 
 def _sensitivity(study: list[dict]) -> tuple[list[str], list[tuple]]:

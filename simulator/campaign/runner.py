@@ -126,11 +126,29 @@ def run_simulation(task: SimTask) -> SimRecord:
     cfg = task.config
     terrain, planner = _context(task.terrain, task.mode, cfg.altitude_step_m, cfg.radius_step_m,
                                 cfg.alternatives)
-    band = cfg.bands[task.band]
-    cls = load_vehicle_classes()[cfg.vehicle_class]
-    params = ModelParams.from_classes([cls]).array[0]
+    params = ModelParams.from_classes([load_vehicle_classes()[cfg.vehicle_class]]).array[0]
     if cfg.phi_max_deg is not None:  # a variant of the sensitivity study
         params[model.PHI_MAX] = math.radians(cfg.phi_max_deg)
+    stats, accepted = _plan_missions(task, terrain, planner, params)
+    routes = _routes(sorted(accepted), accepted, params)
+    avoid = AvoidanceConfig(manoeuvres=tuple(cfg.manoeuvres), horizon_s=cfg.horizon_s,
+                            mode="reorder" if task.mode == "improved" else "decoupled")
+    sim = SimConfig(seed=int(task.seed_sequence().generate_state(1)[0]), avoidance=avoid,
+                    record_track=task.snapshot)
+    flight = simulate(routes, terrain, sim) if accepted else None
+    return _record(task, stats, accepted, routes, flight, sim.dt, wall0)
+
+
+def _plan_missions(task: SimTask, terrain: Terrain, planner: RoutePlanner,
+                   params: np.ndarray) -> tuple[np.ndarray, dict[int, tuple]]:
+    """Draw and plan every UAV slot's mission, redrawing a slot whose attempt failed, was too
+    short or meets another UAV at its start, until each is accepted or out of draws.
+
+    Returns (stats: (uavs, 11) each slot's counters, columns DRAWS...; accepted: {slot:
+    (mission as :func:`_draw` returns it, route waypoints)}).
+    """
+    cfg = task.config
+    band = cfg.bands[task.band]
     lo, hi = terrain.mesh.bounds()[:, :2]
     slot_rngs = [np.random.default_rng(s) for s in task.seed_sequence().spawn(cfg.uavs)]
     stats = np.zeros((cfg.uavs, 11), dtype=np.int64)
@@ -151,49 +169,46 @@ def run_simulation(task: SimTask) -> SimRecord:
         vehicles = [Vehicle(drawn[j][1], drawn[j][2], params) for j in slots]
         results = planner.plan_many([drawn[j][4] for j in slots], [drawn[j][5] for j in slots],
                                     [drawn[j][0] for j in slots], vehicles)
-        pending = []
-        fresh = []
-        for j, res in zip(slots, results, strict=True):
-            stats[j, ATTEMPTS] += 1
-            stats[j, REPLANS] += res.replans
-            stats[j, REPLANNED] += res.replans > 0
-            stats[j, TIMEOUT_CANDIDATES] += res.timeouts
-            if res.failed:
-                column = {"collision": FAILURES, "unreachable": UNREACHABLE,
-                          "timeout": TIMED_OUT}[res.cause]
-                stats[j, column] += 1
-                stats[j, LIMITED] += res.limited
-                pending.append(j)
-            elif res.length_m < drawn[j][1] * cfg.horizon_s:
-                stats[j, DISCARDED] += 1  # shorter than t_hor: discarded, but a valid attempt
-                pending.append(j)
-            else:
-                fresh.append(j)
-                accepted[j] = (drawn[j], res.waypoints)
+        pending, fresh = _count_attempts(drawn, results, stats, accepted, cfg.horizon_s)
         for j in _departure_conflicts(accepted, fresh, params, cfg.horizon_s):
             del accepted[j]  # it would meet another UAV within t_hor of its start
             stats[j, CONFLICTS] += 1
             pending.append(j)
+    return stats, accepted
+
+
+def _count_attempts(drawn: dict, results: list, stats: np.ndarray, accepted: dict,
+                    horizon_s: float) -> tuple[list[int], list[int]]:
+    """Count each drawn slot's planning attempt in ``stats`` and accept the routes that
+    succeeded and are at least cruise speed x t_hor long: (slots to redraw, slots accepted
+    now)."""
+    pending, fresh = [], []
+    for j, res in zip(drawn, results, strict=True):
+        stats[j, ATTEMPTS] += 1
+        stats[j, REPLANS] += res.replans
+        stats[j, REPLANNED] += res.replans > 0
+        stats[j, TIMEOUT_CANDIDATES] += res.timeouts
+        if res.failed:
+            column = {"collision": FAILURES, "unreachable": UNREACHABLE,
+                      "timeout": TIMED_OUT}[res.cause]
+            stats[j, column] += 1
+            stats[j, LIMITED] += res.limited
+            pending.append(j)
+        elif res.length_m < drawn[j][1] * horizon_s:
+            stats[j, DISCARDED] += 1  # shorter than t_hor: discarded, but a valid attempt
+            pending.append(j)
+        else:
+            fresh.append(j)
+            accepted[j] = (drawn[j], res.waypoints)
+    return pending, fresh
+
+
+def _record(task: SimTask, stats: np.ndarray, accepted: dict, routes: Routes, flight,
+            dt: float, wall0: float) -> SimRecord:
+    """The simulation's record from the planning counters and the flight (None: no UAV was
+    accepted, nothing flew)."""
     slots = sorted(accepted)
-    routes = _routes(slots, accepted, params)
-    avoid = AvoidanceConfig(manoeuvres=tuple(cfg.manoeuvres), horizon_s=cfg.horizon_s,
-                            mode="reorder" if task.mode == "improved" else "decoupled")
-    sim = SimConfig(seed=int(task.seed_sequence().generate_state(1)[0]), avoidance=avoid,
-                    record_track=task.snapshot)
-    flight = simulate(routes, terrain, sim) if len(slots) else None
-    uav_rows = []
-    for j in range(cfg.uavs):
-        m = accepted.get(j)
-        uav_rows.append((j, *map(int, stats[j, :5]),
-                         *((m[0][0], m[0][1], m[0][2], float(np.linalg.norm(
-                             np.diff(m[1][:, :2], axis=0), axis=1).sum())) if m else
-                           (None, None, None, None)), *map(int, stats[j, 5:10])))
     a = flight.avoidance if flight else None
-    snapshot = None
-    if flight is not None and flight.track is not None:
-        every = max(1, round(SNAPSHOT_EVERY_S / sim.dt))
-        until = round(SNAPSHOT_UNTIL_S / sim.dt) + 1
-        snapshot = flight.track[:until:every].astype(np.float32)
     ids = {name: i for i, name in enumerate(routes.ids)}
     failed = a.failed_vehicles if a else set()
     los = flight.uav_conflicts if flight else []
@@ -221,12 +236,34 @@ def run_simulation(task: SimTask) -> SimRecord:
         vehicle_resolutions=a.vehicle_resolutions if a else 0,
         vehicle_failures=a.vehicle_failures if a else 0,
         unreported=int(unreported),
-        uav_rows=uav_rows,
+        uav_rows=_uav_rows(stats, accepted),
         los=[(e["t"], slots[ids[e["ids"][0]]], slots[ids[e["ids"][1]]], e["distance"])
              for e in los],
         terrain=[(e["t"], slots[ids[e["id"]]], *e["position"]) for e in terr],
-        snapshot=snapshot,
+        snapshot=_snapshot(flight, dt),
     )
+
+
+def _uav_rows(stats: np.ndarray, accepted: dict) -> list[tuple]:
+    """:attr:`SimRecord.uav_rows`: per slot its counters and, if accepted, its mission."""
+    rows = []
+    for j in range(len(stats)):
+        m = accepted.get(j)
+        rows.append((j, *map(int, stats[j, :5]),
+                     *((m[0][0], m[0][1], m[0][2], float(np.linalg.norm(
+                         np.diff(m[1][:, :2], axis=0), axis=1).sum())) if m else
+                       (None, None, None, None)), *map(int, stats[j, 5:10])))
+    return rows
+
+
+def _snapshot(flight, dt: float) -> np.ndarray | None:
+    """Positions every SNAPSHOT_EVERY_S for the first SNAPSHOT_UNTIL_S of a recorded
+    track (float32), else None."""
+    if flight is None or flight.track is None:
+        return None
+    every = max(1, round(SNAPSHOT_EVERY_S / dt))
+    until = round(SNAPSHOT_UNTIL_S / dt) + 1
+    return flight.track[:until:every].astype(np.float32)
 
 
 def _departure_conflicts(accepted: dict, fresh: list[int], params: np.ndarray,
