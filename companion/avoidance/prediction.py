@@ -45,6 +45,8 @@ class Intent:
                                             (self.dv != 0)).any(axis=1)
 
 
+# one numba kernel, one loop over vehicles and steps (79 lines): split, it would pay a call
+# per vehicle-step in the avoidance's hottest path
 @njit(cache=True, nogil=True)
 def predict(state, waypoints, n_waypoints, leg, altitude, speed, gains, params, accept,
             seg_t0, seg_t1, seg_dh, seg_dlat, seg_dv, t0, dt, steps, wind, substeps):

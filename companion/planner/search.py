@@ -8,6 +8,8 @@ import numpy as np
 from numba import njit
 
 
+# one numba kernel (74 lines): the heap loop reads best as a whole, and a helper call per
+# relaxed edge would slow every route query
 @njit(cache=True, nogil=True)
 def astar(adj_ptr, adj_node, adj_chain, weight, xy, src, src_cost, dst, dst_cost, goal_xy):
     """Cheapest path from any source junction to any target junction, plus entry/exit costs.
