@@ -282,6 +282,8 @@ class Autonomy:
         failed: list[int] = []
         events: list[tuple[float, str, tuple[int, ...], str]] = []
         obstacles = Obstacles.of(sit)  # kept with each cluster's choices, for the next
+        # once per cycle: with a fallback, the applied table is a widened configuration's
+        table, seg = self.config.applied_actions(), self.config.horizon_s / self.config.segments
         for group in groups:
             res = resolve_cluster(sit, group, obstacles)
             self._count(res)
@@ -289,7 +291,7 @@ class Autonomy:
                 g = int(idx[u])
                 if not choice.ok:
                     self.stats.failed_vehicles.add(g)
-                if self._set_intent(g, choice.actions, t):
+                if self._set_intent(g, [tuple(table[a]) for a in choice.actions], t, seg):
                     replanned.append(g)
                 traj[u] = choice.traj  # later clusters plan around the new intent
             events += _cycle_events(t, idx, group, res)
@@ -305,18 +307,17 @@ class Autonomy:
         self.stats.vehicle_resolutions += len(res.choices)
         self.stats.orders_tried += res.orders_tried
 
-    def _set_intent(self, g: int, actions: tuple[int, ...], t: float) -> bool:
-        """Vehicle g's intent from time ``t`` [s]: ``actions`` (rows of the applied action
-        table), one per segment of the horizon. Returns whether it changed."""
-        it, cfg = self.intent, self.config
-        table, seg = cfg.applied_actions(), cfg.horizon_s / cfg.segments
+    def _set_intent(self, g: int, offsets: list, t: float, seg: float) -> bool:
+        """Vehicle g's intent from time ``t`` [s]: ``offsets`` (altitude [m], lateral [m],
+        speed [m/s]) one per segment of ``seg`` [s]. Returns whether it changed."""
+        it = self.intent
         before = (it.t0[g].copy(), it.t1[g].copy(), it.dh[g].copy(), it.dlat[g].copy(),
                   it.dv[g].copy())
         it.t0[g] = it.t1[g] = it.dh[g] = it.dlat[g] = it.dv[g] = 0.0
-        for j, a in enumerate(actions):
+        for j, offset in enumerate(offsets):
             it.t0[g, j] = t + j * seg
             it.t1[g, j] = t + (j + 1) * seg
-            it.dh[g, j], it.dlat[g, j], it.dv[g, j] = table[a]
+            it.dh[g, j], it.dlat[g, j], it.dv[g, j] = offset
         after = (it.t0[g], it.t1[g], it.dh[g], it.dlat[g], it.dv[g])
         self._intents_end = max(self._intents_end, float(it.t1[g].max()))
         self._refs_cached = (np.inf, -np.inf, None)
